@@ -1,0 +1,16 @@
+//! destine-predictor: the DESTINE trajectory predictor (paper section III), its
+//! baselines and metrics. Knows nothing about SUMO: it sees [`scene::Scene`]s.
+
+pub mod scene;
+
+pub use scene::{
+    AgentKind, AgentPrediction, AgentState, PredictError, Prediction, Predictor, Scene, SceneAgent,
+    SceneLane,
+};
+
+/// Observed steps per scene (2 s at 10 Hz).
+pub const T_OBS: usize = 20;
+/// Predicted steps per agent (3 s at 10 Hz).
+pub const T_PRED: usize = 30;
+/// Seconds between steps.
+pub const DT_S: f64 = 0.1;

@@ -1,0 +1,208 @@
+//! The types shared by the simulation side and every predictor: what a
+//! predictor sees ([`Scene`]) and what it returns ([`Prediction`]).
+//!
+//! World coordinates are metres in the source's frame (the SUMO network frame,
+//! or an Argoverse 2 city frame), `f64` so that translation invariance holds to
+//! well under a millimetre far from the origin. Headings are radians,
+//! counter-clockwise from +x.
+
+use serde::{Deserialize, Serialize};
+
+/// The class of a traffic participant, as SUMO's vehicle classes and
+/// Argoverse 2's object types name them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AgentKind {
+    Passenger,
+    Truck,
+    Bus,
+    Motorcycle,
+    Bicycle,
+    Pedestrian,
+    Other,
+}
+
+impl AgentKind {
+    /// All kinds, in a fixed order (the order of the model's kind embedding).
+    pub const ALL: [AgentKind; 7] = [
+        AgentKind::Passenger,
+        AgentKind::Truck,
+        AgentKind::Bus,
+        AgentKind::Motorcycle,
+        AgentKind::Bicycle,
+        AgentKind::Pedestrian,
+        AgentKind::Other,
+    ];
+
+    /// Index into [`AgentKind::ALL`].
+    pub fn index(self) -> usize {
+        match self {
+            AgentKind::Passenger => 0,
+            AgentKind::Truck => 1,
+            AgentKind::Bus => 2,
+            AgentKind::Motorcycle => 3,
+            AgentKind::Bicycle => 4,
+            AgentKind::Pedestrian => 5,
+            AgentKind::Other => 6,
+        }
+    }
+
+    /// The kind for a SUMO vehicle class (`vClass`), e.g. `passenger`, `truck`.
+    pub fn from_sumo_class(vclass: &str) -> AgentKind {
+        match vclass {
+            "passenger" | "private" | "taxi" | "emergency" | "authority" | "army" | "vip"
+            | "evehicle" | "custom1" | "custom2" => AgentKind::Passenger,
+            "truck" | "trailer" | "delivery" | "coach" => AgentKind::Truck,
+            "bus" | "tram" | "rail_urban" => AgentKind::Bus,
+            "motorcycle" | "moped" => AgentKind::Motorcycle,
+            "bicycle" => AgentKind::Bicycle,
+            "pedestrian" => AgentKind::Pedestrian,
+            _ => AgentKind::Other,
+        }
+    }
+
+    /// The snake_case name used in summaries and recordings.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            AgentKind::Passenger => "passenger",
+            AgentKind::Truck => "truck",
+            AgentKind::Bus => "bus",
+            AgentKind::Motorcycle => "motorcycle",
+            AgentKind::Bicycle => "bicycle",
+            AgentKind::Pedestrian => "pedestrian",
+            AgentKind::Other => "other",
+        }
+    }
+}
+
+/// One observed state of an agent at one 10 Hz step.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AgentState {
+    /// Centre of the agent's footprint, metres, world frame.
+    pub x_m: f64,
+    pub y_m: f64,
+    /// Radians, counter-clockwise from +x.
+    pub heading_rad: f64,
+    pub speed_mps: f64,
+    /// False where the agent was not observed at this step (not yet departed,
+    /// teleporting, or a gap in the source data); the other fields are then
+    /// meaningless and must not be read.
+    pub valid: bool,
+}
+
+impl AgentState {
+    /// A state that marks a missing observation.
+    pub const INVALID: AgentState = AgentState {
+        x_m: 0.0,
+        y_m: 0.0,
+        heading_rad: 0.0,
+        speed_mps: 0.0,
+        valid: false,
+    };
+}
+
+/// One agent of a scene: who it is and its last `T_obs` states.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SceneAgent {
+    /// The source's id (SUMO vehicle id, AV2 track id).
+    pub id: String,
+    pub kind: AgentKind,
+    pub length_m: f64,
+    pub width_m: f64,
+    /// `[T_obs]` states at 10 Hz, oldest first; the last one is "now" (t = 0)
+    /// and is valid for every agent a predictor is asked about.
+    pub history: Vec<AgentState>,
+}
+
+impl SceneAgent {
+    /// The state at t = 0 (the last of the history), if any.
+    pub fn current(&self) -> Option<&AgentState> {
+        self.history.last().filter(|s| s.valid)
+    }
+}
+
+/// One lane near the agents, as a centre line with a width.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SceneLane {
+    pub id: String,
+    /// `[P, 2]` centre-line points, metres, world frame, in driving direction.
+    pub centerline: Vec<[f64; 2]>,
+    pub width_m: f64,
+    /// True inside a junction (SUMO internal lanes, AV2 `is_intersection`).
+    pub is_intersection: bool,
+}
+
+/// What a predictor sees at one instant.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Scene {
+    /// Simulation (or log) time of t = 0, seconds.
+    pub time_s: f64,
+    /// `[N]` agents; all share the same history length.
+    pub agents: Vec<SceneAgent>,
+    /// `[L]` lanes near the agents.
+    pub lanes: Vec<SceneLane>,
+}
+
+/// The multimodal forecast for one agent.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AgentPrediction {
+    /// The agent's id, as in the scene.
+    pub id: String,
+    /// `[K, T_pred, 2]` predicted centre positions, metres, world frame, at
+    /// 10 Hz starting 0.1 s after t = 0.
+    pub modes: Vec<Vec<[f64; 2]>>,
+    /// `[K, T_pred, 2]` per-point scale of the predictive distribution along
+    /// world x and y (the Laplace scale of the NLL), metres. Empty for
+    /// predictors without an uncertainty estimate.
+    pub scales_m: Vec<Vec<[f64; 2]>>,
+    /// `[K]` mode probabilities, summing to 1.
+    pub probabilities: Vec<f64>,
+    /// `[K, 2]` predicted goals (the endpoint the mode aims for), world frame.
+    /// Empty for predictors without goals.
+    pub goals: Vec<[f64; 2]>,
+    /// `[K, W, 2]` coarse waypoints, world frame. Empty when not produced.
+    pub waypoints: Vec<Vec<[f64; 2]>>,
+}
+
+impl AgentPrediction {
+    /// Number of modes K.
+    pub fn num_modes(&self) -> usize {
+        self.modes.len()
+    }
+
+    /// Index of the most probable mode (ties: the lowest index).
+    pub fn most_probable_mode(&self) -> Option<usize> {
+        let mut best: Option<(usize, f64)> = None;
+        for (k, &p) in self.probabilities.iter().enumerate() {
+            if best.is_none_or(|(_, bp)| p > bp) {
+                best = Some((k, p));
+            }
+        }
+        best.map(|(k, _)| k)
+    }
+}
+
+/// A predictor's answer for a whole scene: one entry per scene agent, in the
+/// scene's order.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Prediction {
+    pub agents: Vec<AgentPrediction>,
+}
+
+/// Why a prediction could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum PredictError {
+    #[error("agent {agent}: {reason}")]
+    BadAgent { agent: String, reason: String },
+    #[error("model: {0}")]
+    Model(String),
+}
+
+/// Anything that forecasts the agents of a scene: DESTINE and the baselines.
+pub trait Predictor: Send + Sync {
+    /// A short name (`destine`, `cv`, `ctrv`, ...), used in summaries.
+    fn name(&self) -> &str;
+    /// Forecast every agent of the scene. The answer has one
+    /// [`AgentPrediction`] per scene agent, in the scene's order.
+    fn predict(&self, scene: &Scene) -> Result<Prediction, PredictError>;
+}
