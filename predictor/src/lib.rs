@@ -1,6 +1,9 @@
 //! destine-predictor: the DESTINE trajectory predictor (paper section III), its
 //! baselines and metrics. Knows nothing about SUMO: it sees [`scene::Scene`]s.
 
+pub mod baseline;
+pub mod dataset;
+pub mod metrics;
 pub mod scene;
 
 pub use scene::{
@@ -14,3 +17,13 @@ pub const T_OBS: usize = 20;
 pub const T_PRED: usize = 30;
 /// Seconds between steps.
 pub const DT_S: f64 = 0.1;
+
+pub mod config;
+pub mod encoder;
+pub mod features;
+pub mod nn;
+pub mod sample;
+pub mod decoder;
+pub mod goal;
+pub mod model;
+pub mod tta;

@@ -1,1 +1,8 @@
+//! destine-sim: everything in destine that knows about SUMO — the TraCI
+//! client, the `sumo` process, road networks and observation of vehicles.
+
+pub mod net;
+pub mod observe;
+pub mod scenario;
+pub mod sumo;
 pub mod traci;

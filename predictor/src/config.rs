@@ -1,0 +1,342 @@
+//! [`PredictorConfig`]: the DESTINE hyperparameters (paper section IV-A), the
+//! named presets `paper` and `cpu`, and the ablation switches of the paper's
+//! tables III-VI. Saved as JSON beside the weights, so a checkpoint says how it
+//! was made and loading it under another config is an error.
+
+use serde::{Deserialize, Serialize};
+
+use crate::{T_OBS, T_PRED};
+
+/// Which goal predictor produces the per-mode goals (paper table IV, and the
+/// "goal" column of table III).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum GoalVariant {
+    /// No goal predictor: the decoders see only the context encoding.
+    None,
+    /// The static "learned goal predictor": an MLP on h with `layers` linear
+    /// layers (the paper compares 2, 4 and 6).
+    LearnedMlp { layers: usize },
+    /// The dynamic goal queries of paper eq. (1) with `layers` transformer
+    /// layers (the paper compares 2 and 4).
+    Dynamic { layers: usize },
+}
+
+/// How the temporal transductive alignment masks its attention (paper table V).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TtaMode {
+    /// No TTA: the fine decoder's output is final.
+    Off,
+    /// Full self-attention over the 30 predicted steps.
+    NoMask,
+    /// Windowed square-subsequent mask: step t sees steps t - tw ..= t.
+    Masked,
+    /// As `Masked`, with the observed history as extra keys (times <= 0).
+    MaskedWithHistory,
+}
+
+/// Temporal transductive alignment settings (paper section III-F, eq. 2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TtaConfig {
+    pub mode: TtaMode,
+    /// Attention layers (the paper compares 1 and 2).
+    pub layers: usize,
+    /// Window tw in 10 Hz steps (paper: 2 s = 20 steps).
+    pub window_steps: usize,
+    /// Embedding width of the TTA tokens.
+    pub hidden_dim: usize,
+}
+
+/// Every hyperparameter of the DESTINE model and its loss.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PredictorConfig {
+    /// Name of the preset this config came from (informational).
+    pub preset: String,
+    /// Embedding width C (paper: 128).
+    pub hidden_dim: usize,
+    /// Attention heads (paper: 8).
+    pub num_heads: usize,
+    /// Hidden width of the transformer MLPs.
+    pub ffn_dim: usize,
+    /// Number of modes K (paper: 6).
+    pub num_modes: usize,
+    /// Observed steps at 10 Hz (paper: 20); must equal [`crate::T_OBS`].
+    pub obs_steps: usize,
+    /// Predicted steps at 10 Hz (paper: 30); must equal [`crate::T_PRED`].
+    pub pred_steps: usize,
+    /// Radius r of the local patches, metres (paper: 50 m).
+    pub local_radius_m: f64,
+    /// Most neighbours per agent inside r (the nearest at t = 0 are kept).
+    pub max_neighbors: usize,
+    /// Most lane segments per agent inside r (the nearest are kept).
+    pub max_lane_segments: usize,
+    /// Lane centre lines are cut into vectors at most this long, metres.
+    pub lane_segment_m: f64,
+    /// Temporal transformer layers of the local encoder.
+    pub temporal_layers: usize,
+    /// Global interaction layers.
+    pub global_layers: usize,
+    /// Layers of the coarse and of the fine decoder, each.
+    pub decoder_layers: usize,
+    /// Width D of the features that the dynamic goal filters act on.
+    pub goal_filter_dim: usize,
+    /// Goal predictor variant.
+    pub goal: GoalVariant,
+    /// Waypoint (coarse) rate, Hz: 0 (no coarse decoder), 1, 2 or 3 (paper: 1).
+    pub waypoint_rate_hz: usize,
+    /// Temporal transductive alignment.
+    pub tta: TtaConfig,
+    /// Loss mixing weights alpha (goal), gamma (waypoints), beta (trajectory).
+    pub loss_goal_weight: f64,
+    pub loss_waypoint_weight: f64,
+    pub loss_traj_weight: f64,
+}
+
+/// A config that cannot build a model.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    #[error("unknown preset {0:?} (expected paper or cpu)")]
+    UnknownPreset(String),
+    #[error("invalid config field {field}: {reason}")]
+    Invalid { field: &'static str, reason: String },
+}
+
+impl Default for PredictorConfig {
+    fn default() -> Self {
+        Self::paper()
+    }
+}
+
+impl PredictorConfig {
+    /// The paper's model (section IV-A): C = 128, 4 layers, 8 heads, r = 50 m,
+    /// K = 6, 20 + 30 steps at 10 Hz, waypoints at 1 Hz, dynamic goal queries
+    /// with 4 layers, one masked TTA layer with tw = 2 s.
+    pub fn paper() -> Self {
+        Self {
+            preset: "paper".into(),
+            hidden_dim: 128,
+            num_heads: 8,
+            ffn_dim: 512,
+            num_modes: 6,
+            obs_steps: T_OBS,
+            pred_steps: T_PRED,
+            local_radius_m: 50.0,
+            max_neighbors: 32,
+            max_lane_segments: 64,
+            lane_segment_m: 5.0,
+            temporal_layers: 4,
+            global_layers: 4,
+            decoder_layers: 4,
+            goal_filter_dim: 32,
+            goal: GoalVariant::Dynamic { layers: 4 },
+            waypoint_rate_hz: 1,
+            tta: TtaConfig {
+                mode: TtaMode::Masked,
+                layers: 1,
+                window_steps: 20,
+                hidden_dim: 64,
+            },
+            loss_goal_weight: 1.0,
+            loss_waypoint_weight: 1.0,
+            loss_traj_weight: 1.0,
+        }
+    }
+
+    /// A small model for closed-loop use on a 2-core CPU: every agent of a
+    /// busy scene at every 100 ms step. Same structure as `paper`, narrower
+    /// and shallower.
+    pub fn cpu() -> Self {
+        Self {
+            preset: "cpu".into(),
+            hidden_dim: 32,
+            num_heads: 4,
+            ffn_dim: 64,
+            max_neighbors: 8,
+            max_lane_segments: 16,
+            temporal_layers: 1,
+            global_layers: 1,
+            decoder_layers: 1,
+            goal_filter_dim: 16,
+            goal: GoalVariant::Dynamic { layers: 2 },
+            tta: TtaConfig {
+                mode: TtaMode::Masked,
+                layers: 1,
+                window_steps: 20,
+                hidden_dim: 32,
+            },
+            ..Self::paper()
+        }
+    }
+
+    /// A preset by name (`paper` or `cpu`).
+    pub fn preset(name: &str) -> Result<Self, ConfigError> {
+        match name {
+            "paper" => Ok(Self::paper()),
+            "cpu" => Ok(Self::cpu()),
+            other => Err(ConfigError::UnknownPreset(other.to_string())),
+        }
+    }
+
+    /// Number of coarse waypoints: 3 s times the waypoint rate.
+    pub fn num_waypoints(&self) -> usize {
+        3 * self.waypoint_rate_hz
+    }
+
+    /// `[W]` future step indices (1-based, 1..=30) of the coarse waypoints:
+    /// t = j / rate seconds rounded to the 10 Hz grid, e.g. 10, 20, 30 at 1 Hz.
+    pub fn waypoint_steps(&self) -> Vec<usize> {
+        let rate = self.waypoint_rate_hz;
+        (1..=self.num_waypoints())
+            .map(|j| ((10 * j) as f64 / rate as f64).round() as usize)
+            .collect()
+    }
+
+    /// Checks every field; a model is only ever built from a valid config.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |field: &'static str, reason: String| Err(ConfigError::Invalid { field, reason });
+        if self.obs_steps != T_OBS {
+            return bad("obs_steps", format!("{} != T_OBS = {T_OBS}", self.obs_steps));
+        }
+        if self.pred_steps != T_PRED {
+            return bad(
+                "pred_steps",
+                format!("{} != T_PRED = {T_PRED}", self.pred_steps),
+            );
+        }
+        if self.hidden_dim == 0 || self.num_heads == 0 || self.hidden_dim % self.num_heads != 0 {
+            return bad(
+                "hidden_dim",
+                format!(
+                    "{} must be a positive multiple of num_heads = {}",
+                    self.hidden_dim, self.num_heads
+                ),
+            );
+        }
+        if self.tta.hidden_dim == 0 || self.tta.hidden_dim % self.num_heads != 0 {
+            return bad(
+                "tta.hidden_dim",
+                format!(
+                    "{} must be a positive multiple of num_heads = {}",
+                    self.tta.hidden_dim, self.num_heads
+                ),
+            );
+        }
+        for (field, v) in [
+            ("ffn_dim", self.ffn_dim),
+            ("num_modes", self.num_modes),
+            ("max_neighbors", self.max_neighbors),
+            ("max_lane_segments", self.max_lane_segments),
+            ("temporal_layers", self.temporal_layers),
+            ("global_layers", self.global_layers),
+            ("decoder_layers", self.decoder_layers),
+            ("goal_filter_dim", self.goal_filter_dim),
+        ] {
+            if v == 0 {
+                return bad(field, "must be positive".into());
+            }
+        }
+        if !(self.local_radius_m.is_finite() && self.local_radius_m > 0.0) {
+            return bad("local_radius_m", format!("{}", self.local_radius_m));
+        }
+        if !(self.lane_segment_m.is_finite() && self.lane_segment_m > 0.0) {
+            return bad("lane_segment_m", format!("{}", self.lane_segment_m));
+        }
+        match self.goal {
+            GoalVariant::None => {}
+            GoalVariant::LearnedMlp { layers } if [2, 4, 6].contains(&layers) => {}
+            GoalVariant::Dynamic { layers } if [2, 4].contains(&layers) => {}
+            GoalVariant::LearnedMlp { layers } => {
+                return bad("goal", format!("learned MLP layers {layers} not in 2/4/6"));
+            }
+            GoalVariant::Dynamic { layers } => {
+                return bad("goal", format!("dynamic layers {layers} not in 2/4"));
+            }
+        }
+        if self.waypoint_rate_hz > 3 {
+            return bad(
+                "waypoint_rate_hz",
+                format!("{} not in 0..=3", self.waypoint_rate_hz),
+            );
+        }
+        if self.tta.mode != TtaMode::Off && !(1..=2).contains(&self.tta.layers) {
+            return bad("tta.layers", format!("{} not in 1..=2", self.tta.layers));
+        }
+        if self.tta.window_steps == 0 {
+            return bad("tta.window_steps", "must be positive".into());
+        }
+        Ok(())
+    }
+
+    /// Every ablation variant of the paper's tables III-VI, applied to `self`,
+    /// with a short label (`goal=dynamic4`, `wp=2hz`, `tta=masked_hist1`, ...).
+    pub fn ablation_variants(&self) -> Vec<(String, PredictorConfig)> {
+        let mut out = Vec::new();
+        let with = |f: &dyn Fn(&mut PredictorConfig)| {
+            let mut c = self.clone();
+            f(&mut c);
+            c
+        };
+        out.push((
+            "goal=none".to_string(),
+            with(&|c| c.goal = GoalVariant::None),
+        ));
+        for layers in [2, 4, 6] {
+            out.push((
+                format!("goal=learned{layers}"),
+                with(&|c| c.goal = GoalVariant::LearnedMlp { layers }),
+            ));
+        }
+        for layers in [2, 4] {
+            out.push((
+                format!("goal=dynamic{layers}"),
+                with(&|c| c.goal = GoalVariant::Dynamic { layers }),
+            ));
+        }
+        for rate in 0..=3 {
+            out.push((format!("wp={rate}hz"), with(&|c| c.waypoint_rate_hz = rate)));
+        }
+        out.push(("tta=off".to_string(), with(&|c| c.tta.mode = TtaMode::Off)));
+        for (name, mode) in [
+            ("nomask", TtaMode::NoMask),
+            ("masked", TtaMode::Masked),
+            ("masked_hist", TtaMode::MaskedWithHistory),
+        ] {
+            for layers in [1, 2] {
+                out.push((
+                    format!("tta={name}{layers}"),
+                    with(&|c| {
+                        c.tta.mode = mode;
+                        c.tta.layers = layers;
+                    }),
+                ));
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_are_valid_and_roundtrip() {
+        for c in [PredictorConfig::paper(), PredictorConfig::cpu()] {
+            c.validate().unwrap();
+            let s = serde_json::to_string(&c).unwrap();
+            let back: PredictorConfig = serde_json::from_str(&s).unwrap();
+            assert_eq!(back, c);
+            for (_, v) in c.ablation_variants() {
+                v.validate().unwrap();
+            }
+        }
+        assert_eq!(PredictorConfig::paper().waypoint_steps(), vec![10, 20, 30]);
+        let mut c = PredictorConfig::paper();
+        c.waypoint_rate_hz = 3;
+        assert_eq!(c.waypoint_steps(), vec![3, 7, 10, 13, 17, 20, 23, 27, 30]);
+        c.goal = GoalVariant::Dynamic { layers: 3 };
+        assert!(c.validate().is_err());
+        assert!(PredictorConfig::preset("gpu").is_err());
+    }
+}

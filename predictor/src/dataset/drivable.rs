@@ -1,0 +1,100 @@
+//! The drivable-area query of the off-road metrics (HOR, SOR) for maps given
+//! as polygons: a point is drivable when it lies inside any polygon.
+
+use super::map::Av2Map;
+use crate::metrics::DrivableArea;
+
+/// One simple polygon with its bounding box.
+#[derive(Debug, Clone, PartialEq)]
+struct Polygon {
+    /// `[P, 2]` vertices, world frame, not repeated at the end.
+    points: Vec<[f64; 2]>,
+    min: [f64; 2],
+    max: [f64; 2],
+}
+
+impl Polygon {
+    fn new(points: Vec<[f64; 2]>) -> Option<Self> {
+        if points.len() < 3 {
+            return None;
+        }
+        let mut min = [f64::INFINITY; 2];
+        let mut max = [f64::NEG_INFINITY; 2];
+        for p in &points {
+            for d in 0..2 {
+                min[d] = min[d].min(p[d]);
+                max[d] = max[d].max(p[d]);
+            }
+        }
+        Some(Polygon { points, min, max })
+    }
+
+    /// Even-odd rule (crossings of a ray towards +x).
+    fn contains(&self, q: [f64; 2]) -> bool {
+        if q[0] < self.min[0] || q[0] > self.max[0] || q[1] < self.min[1] || q[1] > self.max[1] {
+            return false;
+        }
+        let mut inside = false;
+        let n = self.points.len();
+        let mut j = n - 1;
+        for i in 0..n {
+            let a = self.points[i];
+            let b = self.points[j];
+            if (a[1] > q[1]) != (b[1] > q[1]) {
+                let x_cross = a[0] + (q[1] - a[1]) * (b[0] - a[0]) / (b[1] - a[1]);
+                if q[0] < x_cross {
+                    inside = !inside;
+                }
+            }
+            j = i;
+        }
+        inside
+    }
+}
+
+/// A union of polygons (drivable areas, lane areas, junction shapes).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct DrivablePolygons {
+    polygons: Vec<Polygon>,
+}
+
+impl DrivablePolygons {
+    /// From `[M][P, 2]` polygons; those with fewer than 3 points are ignored.
+    pub fn from_polygons(polygons: impl IntoIterator<Item = Vec<[f64; 2]>>) -> Self {
+        DrivablePolygons {
+            polygons: polygons.into_iter().filter_map(Polygon::new).collect(),
+        }
+    }
+
+    /// The drivable area of an AV2 map: its drivable-area polygons united with
+    /// every lane segment's area (left boundary, then the right one reversed),
+    /// so maps whose drivable areas leave out some lanes still work.
+    pub fn from_av2_map(map: &Av2Map) -> Self {
+        let areas = map
+            .drivable_areas
+            .values()
+            .map(|a| a.area_boundary.iter().map(|p| p.xy()).collect::<Vec<_>>());
+        let lanes = map.lane_segments.values().map(|l| l.polygon_xy());
+        Self::from_polygons(areas.chain(lanes))
+    }
+
+    /// Number of polygons.
+    pub fn len(&self) -> usize {
+        self.polygons.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.polygons.is_empty()
+    }
+
+    /// True when `xy_m` lies inside any polygon.
+    pub fn contains_point_xy(&self, xy_m: [f64; 2]) -> bool {
+        self.polygons.iter().any(|p| p.contains(xy_m))
+    }
+}
+
+impl DrivableArea for DrivablePolygons {
+    fn contains_point(&self, xy_m: [f64; 2]) -> bool {
+        self.contains_point_xy(xy_m)
+    }
+}

@@ -1,0 +1,165 @@
+//! Coarse-to-fine decoders (paper section III-E). The coarse decoder takes
+//! [goal, h] as queries and h as memory and predicts waypoints at the
+//! waypoint rate (the last one, at 3 s, is the refined goal); the fine
+//! decoder takes [h, waypoints] and predicts 30 points at 10 Hz with
+//! per-point Laplace scales and a confidence per mode.
+
+use candle_core::{Result, Tensor, D};
+use candle_nn::{Init, VarBuilder};
+
+use crate::config::PredictorConfig;
+use crate::goal::OUTPUT_UNIT_M;
+use crate::nn::{DecoderLayer, EmbedMlp, LayerNorm, Linear};
+use crate::T_PRED;
+
+/// A transformer decoder stack over the K mode queries of each agent.
+#[derive(Debug, Clone)]
+struct ModeDecoder {
+    /// `[1, K, C]`
+    pos_q: Tensor,
+    /// `[1, K, C]`
+    pos_h: Tensor,
+    layers: Vec<DecoderLayer>,
+    ln_out: LayerNorm,
+}
+
+impl ModeDecoder {
+    fn new(cfg: &PredictorConfig, vb: VarBuilder) -> Result<Self> {
+        let c = cfg.hidden_dim;
+        let k = cfg.num_modes;
+        let randn = Init::Randn {
+            mean: 0.0,
+            stdev: 0.02,
+        };
+        Ok(Self {
+            pos_q: vb.get_with_hints((1, k, c), "pos_q", randn)?,
+            pos_h: vb.get_with_hints((1, k, c), "pos_h", randn)?,
+            layers: (0..cfg.decoder_layers)
+                .map(|i| {
+                    DecoderLayer::new(c, cfg.num_heads, cfg.ffn_dim, vb.pp(format!("layer{i}")))
+                })
+                .collect::<Result<Vec<_>>>()?,
+            ln_out: LayerNorm::new(c, vb.pp("ln_out"))?,
+        })
+    }
+
+    /// `q` `[A, K, C]`, memory `h` `[A, K, C]` -> `[A, K, C]`.
+    fn forward(&self, q: &Tensor, h: &Tensor) -> Result<Tensor> {
+        let mut q = q.clone();
+        for layer in &self.layers {
+            q = layer.forward(&q, &self.pos_q, h, &self.pos_h)?;
+        }
+        self.ln_out.forward(&q)
+    }
+}
+
+/// The coarse (waypoint) decoder.
+#[derive(Debug, Clone)]
+pub struct CoarseDecoder {
+    goal_embed: Option<EmbedMlp>,
+    query_proj: Linear,
+    decoder: ModeDecoder,
+    head: EmbedMlp,
+    num_waypoints: usize,
+}
+
+impl CoarseDecoder {
+    /// `with_goal`: whether a goal predictor feeds this decoder.
+    pub fn new(cfg: &PredictorConfig, with_goal: bool, vb: VarBuilder) -> Result<Self> {
+        let c = cfg.hidden_dim;
+        let w = cfg.num_waypoints();
+        Ok(Self {
+            goal_embed: if with_goal {
+                Some(EmbedMlp::new(2, c, c, vb.pp("goal_embed"))?)
+            } else {
+                None
+            },
+            query_proj: Linear::new(c, c, vb.pp("query_proj"))?,
+            decoder: ModeDecoder::new(cfg, vb.pp("decoder"))?,
+            head: EmbedMlp::new(c, c, w * 2, vb.pp("head"))?,
+            num_waypoints: w,
+        })
+    }
+
+    /// `h` `[A, K, C]`, `goal_m` `[A, K, 2]` (agent frame) -> waypoints
+    /// `[A, K, W, 2]`, metres, agent frame.
+    pub fn forward(&self, h: &Tensor, goal_m: Option<&Tensor>) -> Result<Tensor> {
+        let (a, k, _) = h.dims3()?;
+        let mut q = self.query_proj.forward(h)?;
+        if let (Some(embed), Some(goal)) = (&self.goal_embed, goal_m) {
+            q = (q + embed.forward(&(goal / OUTPUT_UNIT_M)?)?)?;
+        }
+        let z = self.decoder.forward(&q, h)?;
+        let wp = self.head.forward(&z)?.reshape((a, k, self.num_waypoints, 2))?;
+        wp * OUTPUT_UNIT_M
+    }
+}
+
+/// What the fine decoder is conditioned on besides h.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FineCondition {
+    /// Nothing (no goal, no waypoints).
+    None,
+    /// The goal `[A, K, 2]` (no coarse decoder).
+    Goal,
+    /// The waypoints `[A, K, W, 2]`.
+    Waypoints(usize),
+}
+
+/// The fine (10 Hz) decoder's output.
+#[derive(Debug, Clone)]
+pub struct FineOutput {
+    /// `[A, K, T_PRED, 4]` raw values: mean x, y (metres, agent frame) and
+    /// unconstrained scale x, y (see [`crate::nn::positive_scale`]).
+    pub raw: Tensor,
+    /// `[A, K]` confidence logit.
+    pub logit: Tensor,
+}
+
+/// The fine decoder.
+#[derive(Debug, Clone)]
+pub struct FineDecoder {
+    cond_embed: Option<EmbedMlp>,
+    query_proj: Linear,
+    decoder: ModeDecoder,
+    head: EmbedMlp,
+    conf: EmbedMlp,
+}
+
+impl FineDecoder {
+    pub fn new(cfg: &PredictorConfig, cond: FineCondition, vb: VarBuilder) -> Result<Self> {
+        let c = cfg.hidden_dim;
+        let cond_dim = match cond {
+            FineCondition::None => 0,
+            FineCondition::Goal => 2,
+            FineCondition::Waypoints(w) => 2 * w,
+        };
+        Ok(Self {
+            cond_embed: if cond_dim > 0 {
+                Some(EmbedMlp::new(cond_dim, c, c, vb.pp("cond_embed"))?)
+            } else {
+                None
+            },
+            query_proj: Linear::new(c, c, vb.pp("query_proj"))?,
+            decoder: ModeDecoder::new(cfg, vb.pp("decoder"))?,
+            head: EmbedMlp::new(c, c, T_PRED * 4, vb.pp("head"))?,
+            conf: EmbedMlp::new(c, c, 1, vb.pp("conf"))?,
+        })
+    }
+
+    /// `h` `[A, K, C]`, `cond_m` `[A, K, X]` (goal or flattened waypoints,
+    /// metres) -> trajectories.
+    pub fn forward(&self, h: &Tensor, cond_m: Option<&Tensor>) -> Result<FineOutput> {
+        let (a, k, _) = h.dims3()?;
+        let mut q = self.query_proj.forward(h)?;
+        if let (Some(embed), Some(cond)) = (&self.cond_embed, cond_m) {
+            q = (q + embed.forward(&(cond / OUTPUT_UNIT_M)?)?)?;
+        }
+        let z = self.decoder.forward(&q, h)?;
+        let raw = self.head.forward(&z)?.reshape((a, k, T_PRED, 4))?;
+        let mean = (raw.narrow(D::Minus1, 0, 2)? * OUTPUT_UNIT_M)?;
+        let raw = Tensor::cat(&[&mean, &raw.narrow(D::Minus1, 2, 2)?], D::Minus1)?;
+        let logit = self.conf.forward(&z)?.squeeze(D::Minus1)?;
+        Ok(FineOutput { raw, logit })
+    }
+}

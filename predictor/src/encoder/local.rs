@@ -1,0 +1,122 @@
+//! The local encoder: per-step agent-agent attention inside the radius r,
+//! a temporal transformer with a class token, and agent-lane attention.
+//! Output: h_l `[A, C]`.
+
+use candle_core::{Result, Tensor, D};
+use candle_nn::{Init, VarBuilder};
+
+use crate::config::PredictorConfig;
+use crate::features::{
+    FeatureBatch, AGENT_STEP_FEATURES, LANE_FEATURES, NEIGHBOR_FEATURES, SIZE_FEATURES,
+};
+use crate::nn::{EmbedMlp, EncoderLayer, FeedForward, LayerNorm, Linear, MultiHeadAttention};
+use crate::{AgentKind, T_OBS};
+
+/// One query attending over a padded set of keys, with residual and MLP:
+/// `z = q + attn(LN(q), keys) * any; z + FFN(LN(z))`.
+#[derive(Debug, Clone)]
+pub struct SetAttention {
+    ln_q: LayerNorm,
+    attn: MultiHeadAttention,
+    ln_ffn: LayerNorm,
+    ffn: FeedForward,
+}
+
+impl SetAttention {
+    pub fn new(cfg: &PredictorConfig, vb: VarBuilder) -> Result<Self> {
+        let c = cfg.hidden_dim;
+        Ok(Self {
+            ln_q: LayerNorm::new(c, vb.pp("ln_q"))?,
+            attn: MultiHeadAttention::new(c, cfg.num_heads, vb.pp("attn"))?,
+            ln_ffn: LayerNorm::new(c, vb.pp("ln_ffn"))?,
+            ffn: FeedForward::new(c, cfg.ffn_dim, vb.pp("ffn"))?,
+        })
+    }
+
+    /// `q` `[B, 1, C]`, `keys` `[B, M, C]`, `bias` `[B, 1, 1, M]`, `any`
+    /// `[B, 1, 1]` (0 zeroes the message of a row without keys). Returns `[B, 1, C]`.
+    pub fn forward(&self, q: &Tensor, keys: &Tensor, bias: &Tensor, any: &Tensor) -> Result<Tensor> {
+        let x = self.ln_q.forward(q)?;
+        let msg = self.attn.forward(&x, keys, keys, Some(bias))?.broadcast_mul(any)?;
+        let z = (q + msg)?;
+        let y = self.ln_ffn.forward(&z)?;
+        &z + self.ffn.forward(&y)?
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct LocalEncoder {
+    center_embed: EmbedMlp,
+    /// `[kinds, C]`
+    kind_embed: Tensor,
+    size_embed: Linear,
+    nbr_embed: EmbedMlp,
+    agent_agent: SetAttention,
+    /// `[1, 1, C]`
+    cls_token: Tensor,
+    /// `[1, T + 1, C]`
+    temporal_pos: Tensor,
+    temporal: Vec<EncoderLayer>,
+    temporal_ln: LayerNorm,
+    lane_embed: EmbedMlp,
+    agent_lane: SetAttention,
+}
+
+impl LocalEncoder {
+    pub fn new(cfg: &PredictorConfig, vb: VarBuilder) -> Result<Self> {
+        let c = cfg.hidden_dim;
+        let randn = Init::Randn {
+            mean: 0.0,
+            stdev: 0.02,
+        };
+        let temporal = (0..cfg.temporal_layers)
+            .map(|i| EncoderLayer::new(c, cfg.num_heads, cfg.ffn_dim, vb.pp(format!("temporal{i}"))))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            center_embed: EmbedMlp::new(AGENT_STEP_FEATURES, c, c, vb.pp("center_embed"))?,
+            kind_embed: vb.get_with_hints((AgentKind::ALL.len(), c), "kind_embed", randn)?,
+            size_embed: Linear::new(SIZE_FEATURES, c, vb.pp("size_embed"))?,
+            nbr_embed: EmbedMlp::new(NEIGHBOR_FEATURES, c, c, vb.pp("nbr_embed"))?,
+            agent_agent: SetAttention::new(cfg, vb.pp("agent_agent"))?,
+            cls_token: vb.get_with_hints((1, 1, c), "cls_token", randn)?,
+            temporal_pos: vb.get_with_hints((1, T_OBS + 1, c), "temporal_pos", randn)?,
+            temporal,
+            temporal_ln: LayerNorm::new(c, vb.pp("temporal_ln"))?,
+            lane_embed: EmbedMlp::new(LANE_FEATURES, c, c, vb.pp("lane_embed"))?,
+            agent_lane: SetAttention::new(cfg, vb.pp("agent_lane"))?,
+        })
+    }
+
+    /// Returns h_l `[A, C]`.
+    pub fn forward(&self, fb: &FeatureBatch) -> Result<Tensor> {
+        let a = fb.num_agents();
+        let (_, t, _) = fb.agent_steps.dims3()?;
+        // [A, T, C]: own motion + kind + size.
+        let own = self.center_embed.forward(&fb.agent_steps)?;
+        let c = own.dim(D::Minus1)?;
+        let kind = self.kind_embed.index_select(&fb.kind, 0)?;
+        let stat = (kind + self.size_embed.forward(&fb.size)?)?.unsqueeze(1)?;
+        let own = own.broadcast_add(&stat)?;
+        // Per-step agent-agent attention: [A * T, 1, C] over [A * T, M, C].
+        let q = own.reshape((a * t, 1, c))?;
+        let nbr = self.nbr_embed.forward(&fb.nbr_feat)?;
+        let steps = self
+            .agent_agent
+            .forward(&q, &nbr, &fb.nbr_bias, &fb.nbr_any)?
+            .reshape((a, t, c))?;
+        // Temporal transformer with a class token at the end: [A, T + 1, C].
+        let cls = self.cls_token.broadcast_as((a, 1, c))?;
+        let mut x = Tensor::cat(&[&steps, &cls], 1)?.broadcast_add(&self.temporal_pos)?;
+        for layer in &self.temporal {
+            x = layer.forward(&x, Some(&fb.step_bias))?;
+        }
+        // [A, 1, C]
+        let cls_out = self.temporal_ln.forward(&x.narrow(1, t, 1)?)?;
+        // Agent-lane attention.
+        let lanes = self.lane_embed.forward(&fb.lane_feat)?;
+        let h = self
+            .agent_lane
+            .forward(&cls_out, &lanes, &fb.lane_bias, &fb.lane_any)?;
+        h.reshape((a, c))
+    }
+}

@@ -1,0 +1,493 @@
+//! Scene -> tensors. Every agent gets its own frame (HiVT): origin at its
+//! position at t = 0, x axis along its heading at t = 0. All geometry the
+//! network sees is relative and expressed in such a frame, computed in `f64`
+//! before the cast to `f32`, so that moving and rotating a whole scene leaves
+//! the network's input unchanged.
+//!
+//! Scenes batch by concatenating their agents: neighbours and lanes are
+//! gathered per agent into fixed slots (`M` neighbours, `Ml` lane vectors)
+//! with padding masks, and neighbours never cross scene boundaries, so the
+//! cost grows linearly with the number of agents at fixed density.
+
+use candle_core::{Device, Result, Tensor};
+
+use crate::config::PredictorConfig;
+use crate::nn::MASK_BIAS;
+use crate::{AgentKind, AgentState, PredictError, Scene, T_OBS, T_PRED};
+
+/// Positions and displacements enter the network in units of 10 m.
+pub const POS_SCALE: f64 = 0.1;
+/// Per-step own features: motion (2), position (2), heading cos/sin (2), speed (1).
+pub const AGENT_STEP_FEATURES: usize = 7;
+/// Per-step neighbour features: relative position (2), motion (2), relative
+/// heading cos/sin (2), kind one-hot (7).
+pub const NEIGHBOR_FEATURES: usize = 6 + AgentKind::ALL.len();
+/// Global edge features: relative position (2), relative heading cos/sin (2).
+pub const GLOBAL_FEATURES: usize = 4;
+/// Lane vector features: midpoint (2), direction vector (2), width (1),
+/// intersection flag (1).
+pub const LANE_FEATURES: usize = 6;
+/// Static agent features: length, width (m / 10).
+pub const SIZE_FEATURES: usize = 2;
+
+/// An agent's frame: its pose at t = 0 in the world.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AgentFrame {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub heading_rad: f64,
+}
+
+impl AgentFrame {
+    /// A world point in this agent's frame.
+    pub fn point_in_agent(&self, p: [f64; 2]) -> [f64; 2] {
+        let (s, c) = self.heading_rad.sin_cos();
+        let dx = p[0] - self.x_m;
+        let dy = p[1] - self.y_m;
+        [c * dx + s * dy, -s * dx + c * dy]
+    }
+
+    /// A world vector (a displacement) in this agent's frame.
+    pub fn vector_in_agent(&self, v: [f64; 2]) -> [f64; 2] {
+        let (s, c) = self.heading_rad.sin_cos();
+        [c * v[0] + s * v[1], -s * v[0] + c * v[1]]
+    }
+
+    /// A point of this agent's frame in the world.
+    pub fn world_from_agent(&self, p: [f64; 2]) -> [f64; 2] {
+        let (s, c) = self.heading_rad.sin_cos();
+        [
+            self.x_m + c * p[0] - s * p[1],
+            self.y_m + s * p[0] + c * p[1],
+        ]
+    }
+
+    /// Per-axis scales of this agent's frame as world-axis scales: the
+    /// extent of the rotated scale box, `|R| s`.
+    pub fn world_scale_from_agent(&self, s_agent: [f64; 2]) -> [f64; 2] {
+        let (s, c) = self.heading_rad.sin_cos();
+        [
+            c.abs() * s_agent[0] + s.abs() * s_agent[1],
+            s.abs() * s_agent[0] + c.abs() * s_agent[1],
+        ]
+    }
+}
+
+/// One straight piece of a lane centre line, world frame.
+#[derive(Debug, Clone, Copy)]
+struct LaneVector {
+    start: [f64; 2],
+    end: [f64; 2],
+    width_m: f64,
+    intersection: bool,
+}
+
+/// The network's input for a batch of scenes (`A` agents over all scenes,
+/// `T = T_OBS`, `M = max_neighbors`, `Ml = max_lane_segments`).
+#[derive(Debug, Clone)]
+pub struct FeatureBatch {
+    /// `[A]` frame of each agent.
+    pub frames: Vec<AgentFrame>,
+    /// `[A]` (scene index, agent index within the scene).
+    pub agent_ids: Vec<(usize, usize)>,
+    /// `[S]` number of agents per scene.
+    pub agents_per_scene: Vec<usize>,
+    /// `[A, T, 7]` own features per step (zero where invalid).
+    pub agent_steps: Tensor,
+    /// `[A, 1, 1, T + 1]` additive key mask of the temporal transformer (the
+    /// last key, the class token, is always allowed).
+    pub step_bias: Tensor,
+    /// `[A]` u32 kind index.
+    pub kind: Tensor,
+    /// `[A, 2]` length and width / 10.
+    pub size: Tensor,
+    /// `[A * T, M, 13]` neighbour features per agent and step.
+    pub nbr_feat: Tensor,
+    /// `[A * T, 1, 1, M]` additive key mask (neighbour valid and within r).
+    pub nbr_bias: Tensor,
+    /// `[A * T, 1, 1]` 1 where at least one neighbour is valid.
+    pub nbr_any: Tensor,
+    /// `[A * M]` u32 batch index of each neighbour slot (0 for empty slots).
+    pub nbr_index: Tensor,
+    /// `[A, M, 4]` neighbour pose at t = 0 relative to the agent.
+    pub glob_feat: Tensor,
+    /// `[A, 1, 1, M]` additive key mask at t = 0.
+    pub glob_bias: Tensor,
+    /// `[A, 1, 1]` 1 where at least one neighbour exists at t = 0.
+    pub glob_any: Tensor,
+    /// `[A, Ml, 6]` nearest lane vectors within r.
+    pub lane_feat: Tensor,
+    /// `[A, 1, 1, Ml]` additive key mask.
+    pub lane_bias: Tensor,
+    /// `[A, 1, 1]` 1 where at least one lane vector is near.
+    pub lane_any: Tensor,
+    /// `[A, T, 2]` observed positions in the agent's frame, metres.
+    pub history_m: Tensor,
+    /// `[A, T]` 1 where observed.
+    pub history_valid: Tensor,
+}
+
+impl FeatureBatch {
+    /// Number of agents over all scenes.
+    pub fn num_agents(&self) -> usize {
+        self.frames.len()
+    }
+}
+
+fn bias_of(valid: bool) -> f32 {
+    if valid {
+        0.0
+    } else {
+        MASK_BIAS as f32
+    }
+}
+
+fn dist2(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)
+}
+
+/// Lane centre lines cut into vectors at most `max_len_m` long.
+fn lane_vectors(scene: &Scene, max_len_m: f64) -> Vec<LaneVector> {
+    let mut out = Vec::new();
+    for lane in &scene.lanes {
+        for w in lane.centerline.windows(2) {
+            let (a, b) = (w[0], w[1]);
+            let len = dist2(a, b).sqrt();
+            if !len.is_finite() || len <= 1e-6 {
+                continue;
+            }
+            let pieces = (len / max_len_m).ceil().max(1.0) as usize;
+            for p in 0..pieces {
+                let f0 = p as f64 / pieces as f64;
+                let f1 = (p + 1) as f64 / pieces as f64;
+                let lerp = |f: f64| [a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])];
+                out.push(LaneVector {
+                    start: lerp(f0),
+                    end: lerp(f1),
+                    width_m: lane.width_m,
+                    intersection: lane.is_intersection,
+                });
+            }
+        }
+    }
+    out
+}
+
+/// Checks the scene's shape: `T_OBS` states per agent, valid at t = 0.
+pub fn check_scene(scene: &Scene) -> std::result::Result<(), PredictError> {
+    for a in &scene.agents {
+        if a.history.len() != T_OBS {
+            return Err(PredictError::BadAgent {
+                agent: a.id.clone(),
+                reason: format!("history has {} states, expected {T_OBS}", a.history.len()),
+            });
+        }
+        if a.current().is_none() {
+            return Err(PredictError::BadAgent {
+                agent: a.id.clone(),
+                reason: "no valid state at t = 0".into(),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The frame of every agent of the scenes, in batch order.
+pub fn frames_of(scenes: &[&Scene]) -> std::result::Result<Vec<AgentFrame>, PredictError> {
+    let mut frames = Vec::new();
+    for scene in scenes {
+        check_scene(scene)?;
+        for a in &scene.agents {
+            let Some(s) = a.current() else {
+                return Err(PredictError::BadAgent {
+                    agent: a.id.clone(),
+                    reason: "no valid state at t = 0".into(),
+                });
+            };
+            frames.push(AgentFrame {
+                x_m: s.x_m,
+                y_m: s.y_m,
+                heading_rad: s.heading_rad,
+            });
+        }
+    }
+    Ok(frames)
+}
+
+/// Builds the network's input for a batch of scenes.
+pub fn build_features(
+    cfg: &PredictorConfig,
+    scenes: &[&Scene],
+    dev: &Device,
+) -> std::result::Result<FeatureBatch, PredictError> {
+    let frames = frames_of(scenes)?;
+    build_with_frames(cfg, scenes, frames, dev).map_err(|e| PredictError::Model(e.to_string()))
+}
+
+fn build_with_frames(
+    cfg: &PredictorConfig,
+    scenes: &[&Scene],
+    frames: Vec<AgentFrame>,
+    dev: &Device,
+) -> Result<FeatureBatch> {
+    let t_obs = T_OBS;
+    let m = cfg.max_neighbors;
+    let ml = cfg.max_lane_segments;
+    let r2 = cfg.local_radius_m * cfg.local_radius_m;
+    let n_total = frames.len();
+    let n_kinds = AgentKind::ALL.len();
+
+    let mut agent_steps = vec![0f32; n_total * t_obs * AGENT_STEP_FEATURES];
+    let mut step_bias = vec![0f32; n_total * (t_obs + 1)];
+    let mut kind = vec![0u32; n_total];
+    let mut size = vec![0f32; n_total * SIZE_FEATURES];
+    let mut nbr_feat = vec![0f32; n_total * t_obs * m * NEIGHBOR_FEATURES];
+    let mut nbr_bias = vec![MASK_BIAS as f32; n_total * t_obs * m];
+    let mut nbr_any = vec![0f32; n_total * t_obs];
+    let mut nbr_index = vec![0u32; n_total * m];
+    let mut glob_feat = vec![0f32; n_total * m * GLOBAL_FEATURES];
+    let mut glob_bias = vec![MASK_BIAS as f32; n_total * m];
+    let mut glob_any = vec![0f32; n_total];
+    let mut lane_feat = vec![0f32; n_total * ml * LANE_FEATURES];
+    let mut lane_bias = vec![MASK_BIAS as f32; n_total * ml];
+    let mut lane_any = vec![0f32; n_total];
+    let mut history_m = vec![0f32; n_total * t_obs * 2];
+    let mut history_valid = vec![0f32; n_total * t_obs];
+    let mut agent_ids = Vec::with_capacity(n_total);
+    let mut agents_per_scene = Vec::with_capacity(scenes.len());
+
+    let mut base = 0usize;
+    for (si, scene) in scenes.iter().enumerate() {
+        let n = scene.agents.len();
+        agents_per_scene.push(n);
+        let lanes = lane_vectors(scene, cfg.lane_segment_m);
+        let pos = |s: &AgentState| [s.x_m, s.y_m];
+        for (ai, agent) in scene.agents.iter().enumerate() {
+            let gi = base + ai;
+            agent_ids.push((si, ai));
+            let fr = frames[gi];
+            kind[gi] = agent.kind.index() as u32;
+            size[gi * 2] = (agent.length_m * POS_SCALE) as f32;
+            size[gi * 2 + 1] = (agent.width_m * POS_SCALE) as f32;
+
+            // Own steps.
+            for t in 0..t_obs {
+                let s = agent.history[t];
+                let o = (gi * t_obs + t) * AGENT_STEP_FEATURES;
+                step_bias[gi * (t_obs + 1) + t] = bias_of(s.valid);
+                if !s.valid {
+                    continue;
+                }
+                let p = fr.point_in_agent(pos(&s));
+                history_m[(gi * t_obs + t) * 2] = p[0] as f32;
+                history_m[(gi * t_obs + t) * 2 + 1] = p[1] as f32;
+                history_valid[gi * t_obs + t] = 1.0;
+                let motion = match t.checked_sub(1).map(|tp| agent.history[tp]) {
+                    Some(prev) if prev.valid => {
+                        fr.vector_in_agent([s.x_m - prev.x_m, s.y_m - prev.y_m])
+                    }
+                    _ => [0.0, 0.0],
+                };
+                let dh = s.heading_rad - fr.heading_rad;
+                let f = [
+                    motion[0] / (10.0 * crate::DT_S),
+                    motion[1] / (10.0 * crate::DT_S),
+                    p[0] * POS_SCALE,
+                    p[1] * POS_SCALE,
+                    dh.cos(),
+                    dh.sin(),
+                    s.speed_mps * POS_SCALE,
+                ];
+                for (k, v) in f.iter().enumerate() {
+                    agent_steps[o + k] = *v as f32;
+                }
+            }
+
+            // Neighbours: the nearest within r at t = 0.
+            let p0 = [fr.x_m, fr.y_m];
+            let mut cands: Vec<(f64, usize)> = scene
+                .agents
+                .iter()
+                .enumerate()
+                .filter(|(j, _)| *j != ai)
+                .filter_map(|(j, other)| {
+                    let s = other.current()?;
+                    let d2 = dist2(p0, pos(s));
+                    (d2 <= r2).then_some((d2, j))
+                })
+                .collect();
+            cands.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            cands.truncate(m);
+            if !cands.is_empty() {
+                glob_any[gi] = 1.0;
+            }
+            for (slot, &(_, j)) in cands.iter().enumerate() {
+                let other = &scene.agents[j];
+                nbr_index[gi * m + slot] = (base + j) as u32;
+                let oframe = frames[base + j];
+                let rel = fr.point_in_agent([oframe.x_m, oframe.y_m]);
+                let dh = oframe.heading_rad - fr.heading_rad;
+                let g = [rel[0] * POS_SCALE, rel[1] * POS_SCALE, dh.cos(), dh.sin()];
+                let go = (gi * m + slot) * GLOBAL_FEATURES;
+                for (k, v) in g.iter().enumerate() {
+                    glob_feat[go + k] = *v as f32;
+                }
+                glob_bias[gi * m + slot] = 0.0;
+                for t in 0..t_obs {
+                    let si_ = agent.history[t];
+                    let sj = other.history[t];
+                    if !(si_.valid && sj.valid) || dist2(pos(&si_), pos(&sj)) > r2 {
+                        continue;
+                    }
+                    let rel = fr.vector_in_agent([sj.x_m - si_.x_m, sj.y_m - si_.y_m]);
+                    let motion = match t.checked_sub(1).map(|tp| other.history[tp]) {
+                        Some(prev) if prev.valid => {
+                            fr.vector_in_agent([sj.x_m - prev.x_m, sj.y_m - prev.y_m])
+                        }
+                        _ => [0.0, 0.0],
+                    };
+                    let dh = sj.heading_rad - fr.heading_rad;
+                    let row = gi * t_obs + t;
+                    let o = (row * m + slot) * NEIGHBOR_FEATURES;
+                    let f = [
+                        rel[0] * POS_SCALE,
+                        rel[1] * POS_SCALE,
+                        motion[0] / (10.0 * crate::DT_S),
+                        motion[1] / (10.0 * crate::DT_S),
+                        dh.cos(),
+                        dh.sin(),
+                    ];
+                    for (k, v) in f.iter().enumerate() {
+                        nbr_feat[o + k] = *v as f32;
+                    }
+                    nbr_feat[o + 6 + other.kind.index().min(n_kinds - 1)] = 1.0;
+                    nbr_bias[row * m + slot] = 0.0;
+                    nbr_any[row] = 1.0;
+                }
+            }
+
+            // Lane vectors: the nearest midpoints within r.
+            let mut lc: Vec<(f64, usize)> = lanes
+                .iter()
+                .enumerate()
+                .filter_map(|(li, l)| {
+                    let mid = [(l.start[0] + l.end[0]) * 0.5, (l.start[1] + l.end[1]) * 0.5];
+                    let d2 = dist2(p0, mid);
+                    (d2 <= r2).then_some((d2, li))
+                })
+                .collect();
+            lc.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            lc.truncate(ml);
+            if !lc.is_empty() {
+                lane_any[gi] = 1.0;
+            }
+            for (slot, &(_, li)) in lc.iter().enumerate() {
+                let l = lanes[li];
+                let mid = [(l.start[0] + l.end[0]) * 0.5, (l.start[1] + l.end[1]) * 0.5];
+                let pm = fr.point_in_agent(mid);
+                let v = fr.vector_in_agent([l.end[0] - l.start[0], l.end[1] - l.start[1]]);
+                let f = [
+                    pm[0] * POS_SCALE,
+                    pm[1] * POS_SCALE,
+                    v[0] * 2.0 * POS_SCALE,
+                    v[1] * 2.0 * POS_SCALE,
+                    l.width_m * 2.0 * POS_SCALE,
+                    if l.intersection { 1.0 } else { 0.0 },
+                ];
+                let o = (gi * ml + slot) * LANE_FEATURES;
+                for (k, x) in f.iter().enumerate() {
+                    lane_feat[o + k] = *x as f32;
+                }
+                lane_bias[gi * ml + slot] = 0.0;
+            }
+        }
+        base += n;
+    }
+
+    let a = n_total;
+    Ok(FeatureBatch {
+        frames,
+        agent_ids,
+        agents_per_scene,
+        agent_steps: Tensor::from_vec(agent_steps, (a, t_obs, AGENT_STEP_FEATURES), dev)?,
+        step_bias: Tensor::from_vec(step_bias, (a, 1, 1, t_obs + 1), dev)?,
+        kind: Tensor::from_vec(kind, a, dev)?,
+        size: Tensor::from_vec(size, (a, SIZE_FEATURES), dev)?,
+        nbr_feat: Tensor::from_vec(nbr_feat, (a * t_obs, m, NEIGHBOR_FEATURES), dev)?,
+        nbr_bias: Tensor::from_vec(nbr_bias, (a * t_obs, 1, 1, m), dev)?,
+        nbr_any: Tensor::from_vec(nbr_any, (a * t_obs, 1, 1), dev)?,
+        nbr_index: Tensor::from_vec(nbr_index, a * m, dev)?,
+        glob_feat: Tensor::from_vec(glob_feat, (a, m, GLOBAL_FEATURES), dev)?,
+        glob_bias: Tensor::from_vec(glob_bias, (a, 1, 1, m), dev)?,
+        glob_any: Tensor::from_vec(glob_any, (a, 1, 1), dev)?,
+        lane_feat: Tensor::from_vec(lane_feat, (a, ml, LANE_FEATURES), dev)?,
+        lane_bias: Tensor::from_vec(lane_bias, (a, 1, 1, ml), dev)?,
+        lane_any: Tensor::from_vec(lane_any, (a, 1, 1), dev)?,
+        history_m: Tensor::from_vec(history_m, (a, t_obs, 2), dev)?,
+        history_valid: Tensor::from_vec(history_valid, (a, t_obs), dev)?,
+    })
+}
+
+/// Ground truth for a batch, in each agent's frame.
+#[derive(Debug, Clone)]
+pub struct TargetBatch {
+    /// `[A, T_PRED, 2]` future positions in the agent's frame, metres.
+    pub future_m: Tensor,
+    /// `[A, T_PRED]` 1 where observed (and the agent is scored).
+    pub valid: Tensor,
+    /// `[A, 2]` the position at the last step (the goal), metres.
+    pub goal_m: Tensor,
+    /// `[A]` 1 where the last step is observed and the agent is scored.
+    pub goal_valid: Tensor,
+    /// Host copy of `future_m`, `[A][T_PRED]`.
+    pub future_host: Vec<Vec<[f64; 2]>>,
+    /// Host copy of `valid`.
+    pub valid_host: Vec<Vec<bool>>,
+}
+
+/// Futures (world frame, `[A][T_PRED]`) in the agents' frames; agents not
+/// scored get an all-invalid row.
+pub fn build_targets(
+    frames: &[AgentFrame],
+    futures: &[&[AgentState]],
+    scored: &[bool],
+    dev: &Device,
+) -> Result<TargetBatch> {
+    let a = frames.len();
+    let mut fut = vec![0f32; a * T_PRED * 2];
+    let mut valid = vec![0f32; a * T_PRED];
+    let mut goal = vec![0f32; a * 2];
+    let mut goal_valid = vec![0f32; a];
+    let mut future_host = vec![vec![[0.0; 2]; T_PRED]; a];
+    let mut valid_host = vec![vec![false; T_PRED]; a];
+    for (i, fr) in frames.iter().enumerate() {
+        let Some(row) = futures.get(i) else { continue };
+        if !scored.get(i).copied().unwrap_or(false) {
+            continue;
+        }
+        for (t, s) in row.iter().take(T_PRED).enumerate() {
+            if !s.valid {
+                continue;
+            }
+            let p = fr.point_in_agent([s.x_m, s.y_m]);
+            fut[(i * T_PRED + t) * 2] = p[0] as f32;
+            fut[(i * T_PRED + t) * 2 + 1] = p[1] as f32;
+            valid[i * T_PRED + t] = 1.0;
+            future_host[i][t] = p;
+            valid_host[i][t] = true;
+            if t == T_PRED - 1 {
+                goal[i * 2] = p[0] as f32;
+                goal[i * 2 + 1] = p[1] as f32;
+                goal_valid[i] = 1.0;
+            }
+        }
+    }
+    Ok(TargetBatch {
+        future_m: Tensor::from_vec(fut, (a, T_PRED, 2), dev)?,
+        valid: Tensor::from_vec(valid, (a, T_PRED), dev)?,
+        goal_m: Tensor::from_vec(goal, (a, 2), dev)?,
+        goal_valid: Tensor::from_vec(goal_valid, a, dev)?,
+        future_host,
+        valid_host,
+    })
+}

@@ -1,0 +1,637 @@
+//! Trajectory-forecasting metrics as the Argoverse evaluation code computes
+//! them: pure functions over predicted modes, the realized (ground-truth)
+//! track and its validity mask, each returning a value together with whether
+//! it is defined ([`MetricResult`]).
+//!
+//! # Conventions
+//!
+//! - A prediction of one agent is `[K, T, 2]` positions (world frame, metres)
+//!   with `[K]` probabilities; the truth is `[T, 2]` positions with a `[T]`
+//!   validity mask. Step `t` (0-based) is `(t + 1) * 0.1 s` after t = 0.
+//! - Only steps that are valid in the truth *and* present in both arrays are
+//!   compared. Masked steps are never counted as zero error.
+//! - **FDE** is the error at the *last valid* truth step (the end of the
+//!   realized track within the horizon), not at step `T - 1` when that step is
+//!   masked. **ADE** is the mean error over the valid steps.
+//! - The **best mode** is the selected mode with the lowest FDE (ties: the more
+//!   probable mode, then the lower index). minADE, minDE@h and the Brier
+//!   probability are the best mode's, so minADE is the ADE *of the lowest-FDE mode*, not the lowest ADE.
+//! - With `k` modes evaluated ("K = k"), the `k` most probable modes are kept and
+//!   their probabilities renormalized to sum to 1 (as the Argoverse evaluation
+//!   does when pruning guesses); with K = 1 that is the most probable mode, with
+//!   probability 1, so brier-minFDE@1 equals minFDE@1.
+//! - **Miss**: minFDE > [`MISS_THRESHOLD_M`] (2 m).
+//! - **brier-minFDE** = minFDE + (1 - p_best)^2.
+//! - **minDE@1s/2s/3s**: the best mode's error at steps 10, 20, 30 (1-based, so
+//!   indices 9, 19, 29); undefined (not counted) when that step is masked, even
+//!   if the FDE is defined through an earlier step.
+//! - **Off-road** (HOR, SOR): on the top-1 (most probable) trajectory, over its
+//!   points at valid truth steps, whatever `k` is. An agent is off-road when any
+//!   such point is outside the drivable area (HOR = share of agents, percent);
+//!   SOR is the share of all such points outside (percent, pooled over agents).
+//!
+//! [`MetricsAccumulator`] sums per-agent results over agents, scenes and shards
+//! and yields a [`MetricsSummary`] with the summary keys of the run JSON.
+
+use serde::{Deserialize, Serialize};
+
+use crate::scene::{AgentPrediction, AgentState};
+
+/// A miss is a minFDE above this, metres (Argoverse).
+pub const MISS_THRESHOLD_M: f64 = 2.0;
+/// 0-based step indices of minDE@1s, @2s, @3s (steps 10, 20, 30 at 10 Hz).
+pub const DE_STEP_INDICES: [usize; 3] = [9, 19, 29];
+
+/// A metric's value and whether it is defined. An undefined metric (no valid
+/// step to compare, a masked horizon, no drivable area) must not be averaged.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MetricResult {
+    pub value: f64,
+    pub valid: bool,
+}
+
+impl MetricResult {
+    /// A defined value.
+    pub fn defined(value: f64) -> Self {
+        MetricResult { value, valid: true }
+    }
+
+    /// An undefined value (its `value` is NaN and must not be read).
+    pub const UNDEFINED: MetricResult = MetricResult {
+        value: f64::NAN,
+        valid: false,
+    };
+
+    /// The value, if defined.
+    pub fn get(self) -> Option<f64> {
+        self.valid.then_some(self.value)
+    }
+}
+
+/// Where agents may drive: the drivable-area query the off-road metrics need.
+///
+/// Implemented for any `Fn([f64; 2]) -> bool`, and by
+/// [`crate::dataset::DrivablePolygons`] for Argoverse 2 maps.
+pub trait DrivableArea {
+    /// True when the world-frame point `[x_m, y_m]` is on the drivable area.
+    fn contains_point(&self, xy_m: [f64; 2]) -> bool;
+}
+
+impl<F: Fn([f64; 2]) -> bool> DrivableArea for F {
+    fn contains_point(&self, xy_m: [f64; 2]) -> bool {
+        self(xy_m)
+    }
+}
+
+/// Splits realized states into `([T, 2]` positions, `[T]` validity`)`.
+pub fn truth_from_states(states: &[AgentState]) -> (Vec<[f64; 2]>, Vec<bool>) {
+    let xy = states.iter().map(|s| [s.x_m, s.y_m]).collect();
+    let valid = states.iter().map(|s| s.valid).collect();
+    (xy, valid)
+}
+
+fn distance_m(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+/// The steps compared: valid in the truth and present in both arrays.
+fn compared_steps<'a>(
+    pred_xy: &'a [[f64; 2]],
+    truth_xy: &'a [[f64; 2]],
+    truth_valid: &'a [bool],
+) -> impl Iterator<Item = usize> + 'a {
+    let t_max = pred_xy.len().min(truth_xy.len()).min(truth_valid.len());
+    (0..t_max).filter(move |&t| truth_valid[t])
+}
+
+/// `[T]` per-step L2 errors of one trajectory; masked steps are undefined.
+///
+/// `pred_xy`: `[T, 2]`, `truth_xy`: `[T, 2]`, `truth_valid`: `[T]`. The output has
+/// the length of the longest input; steps missing from any input are undefined.
+pub fn displacement_errors(
+    pred_xy: &[[f64; 2]],
+    truth_xy: &[[f64; 2]],
+    truth_valid: &[bool],
+) -> Vec<MetricResult> {
+    let t_len = pred_xy.len().max(truth_xy.len()).max(truth_valid.len());
+    let mut out = vec![MetricResult::UNDEFINED; t_len];
+    for t in compared_steps(pred_xy, truth_xy, truth_valid) {
+        out[t] = MetricResult::defined(distance_m(pred_xy[t], truth_xy[t]));
+    }
+    out
+}
+
+/// Average displacement error of one trajectory over its valid steps, metres.
+pub fn ade(pred_xy: &[[f64; 2]], truth_xy: &[[f64; 2]], truth_valid: &[bool]) -> MetricResult {
+    let mut sum_m = 0.0;
+    let mut n = 0usize;
+    for t in compared_steps(pred_xy, truth_xy, truth_valid) {
+        sum_m += distance_m(pred_xy[t], truth_xy[t]);
+        n += 1;
+    }
+    if n == 0 {
+        MetricResult::UNDEFINED
+    } else {
+        MetricResult::defined(sum_m / n as f64)
+    }
+}
+
+/// Final displacement error of one trajectory: the error at the last valid
+/// truth step (see the module docs), metres.
+pub fn fde(pred_xy: &[[f64; 2]], truth_xy: &[[f64; 2]], truth_valid: &[bool]) -> MetricResult {
+    match compared_steps(pred_xy, truth_xy, truth_valid).last() {
+        Some(t) => MetricResult::defined(distance_m(pred_xy[t], truth_xy[t])),
+        None => MetricResult::UNDEFINED,
+    }
+}
+
+/// Displacement error at the 0-based step `t`; undefined when it is masked.
+pub fn de_at(
+    pred_xy: &[[f64; 2]],
+    truth_xy: &[[f64; 2]],
+    truth_valid: &[bool],
+    t: usize,
+) -> MetricResult {
+    match (pred_xy.get(t), truth_xy.get(t), truth_valid.get(t)) {
+        (Some(&p), Some(&g), Some(true)) => MetricResult::defined(distance_m(p, g)),
+        _ => MetricResult::UNDEFINED,
+    }
+}
+
+/// Indices of the `k` most probable modes, most probable first (ties: the lower
+/// index first). `probabilities`: `[K]`. Returns all `K` when `k >= K`.
+pub fn top_k_modes(probabilities: &[f64], k: usize) -> Vec<usize> {
+    let mut idx: Vec<usize> = (0..probabilities.len()).collect();
+    // NaN probabilities sort last.
+    idx.sort_by(|&a, &b| {
+        let pa = if probabilities[a].is_nan() {
+            f64::NEG_INFINITY
+        } else {
+            probabilities[a]
+        };
+        let pb = if probabilities[b].is_nan() {
+            f64::NEG_INFINITY
+        } else {
+            probabilities[b]
+        };
+        pb.total_cmp(&pa).then(a.cmp(&b))
+    });
+    idx.truncate(k);
+    idx
+}
+
+/// Among `candidates` (mode indices into `modes: [K, T, 2]`), the one with the
+/// lowest FDE and that FDE; `None` when no candidate has a defined, finite FDE.
+/// Ties go to the candidate listed first (with [`top_k_modes`] order: the more
+/// probable mode).
+pub fn best_mode_by_fde(
+    modes: &[Vec<[f64; 2]>],
+    candidates: &[usize],
+    truth_xy: &[[f64; 2]],
+    truth_valid: &[bool],
+) -> Option<(usize, f64)> {
+    let mut best: Option<(usize, f64)> = None;
+    for &k in candidates {
+        let Some(mode) = modes.get(k) else { continue };
+        let Some(fde_m) = fde(mode, truth_xy, truth_valid).get() else {
+            continue;
+        };
+        if !fde_m.is_finite() {
+            continue;
+        }
+        if best.is_none_or(|(_, b)| fde_m < b) {
+            best = Some((k, fde_m));
+        }
+    }
+    best
+}
+
+/// Off-road counts of one trajectory: how many of its points at valid truth
+/// steps were checked and how many of them lie outside the drivable area.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct OffroadCounts {
+    pub points_checked: usize,
+    pub points_outside: usize,
+}
+
+impl OffroadCounts {
+    /// Whether any checked point is outside (undefined with no checked point).
+    pub fn any_outside(&self) -> MetricResult {
+        if self.points_checked == 0 {
+            MetricResult::UNDEFINED
+        } else {
+            MetricResult::defined(if self.points_outside > 0 { 1.0 } else { 0.0 })
+        }
+    }
+
+    /// Share of checked points outside, percent.
+    pub fn outside_pct(&self) -> MetricResult {
+        if self.points_checked == 0 {
+            MetricResult::UNDEFINED
+        } else {
+            MetricResult::defined(100.0 * self.points_outside as f64 / self.points_checked as f64)
+        }
+    }
+}
+
+/// Counts the points of `pred_xy: [T, 2]` at valid truth steps (`truth_valid:
+/// [T]`) that are outside `drivable`.
+pub fn offroad_counts(
+    pred_xy: &[[f64; 2]],
+    truth_valid: &[bool],
+    drivable: &dyn DrivableArea,
+) -> OffroadCounts {
+    let t_max = pred_xy.len().min(truth_valid.len());
+    let mut counts = OffroadCounts::default();
+    for t in (0..t_max).filter(|&t| truth_valid[t]) {
+        counts.points_checked += 1;
+        if !drivable.contains_point(pred_xy[t]) {
+            counts.points_outside += 1;
+        }
+    }
+    counts
+}
+
+/// Everything a per-agent metric may look at.
+#[derive(Clone, Copy)]
+pub struct MetricInput<'a> {
+    /// `[K, T, 2]` predicted positions, world frame, metres.
+    pub modes: &'a [Vec<[f64; 2]>],
+    /// `[K]` mode probabilities.
+    pub probabilities: &'a [f64],
+    /// `[T, 2]` realized positions.
+    pub truth_xy: &'a [[f64; 2]],
+    /// `[T]` validity of the realized positions.
+    pub truth_valid: &'a [bool],
+    /// How many of the most probable modes are evaluated (1 or 6).
+    pub k: usize,
+    /// The drivable area for the off-road metrics, if known.
+    pub drivable: Option<&'a dyn DrivableArea>,
+}
+
+impl<'a> MetricInput<'a> {
+    /// The input for one agent's prediction.
+    pub fn new(
+        pred: &'a AgentPrediction,
+        truth_xy: &'a [[f64; 2]],
+        truth_valid: &'a [bool],
+        k: usize,
+        drivable: Option<&'a dyn DrivableArea>,
+    ) -> Self {
+        MetricInput {
+            modes: &pred.modes,
+            probabilities: &pred.probabilities,
+            truth_xy,
+            truth_valid,
+            k,
+            drivable,
+        }
+    }
+}
+
+/// One agent's metrics at one K.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AgentScore {
+    /// The best mode (index into the prediction's modes), if any mode could be
+    /// compared.
+    pub best_mode: Option<usize>,
+    /// The best mode's probability, renormalized over the evaluated modes.
+    pub p_best: f64,
+    pub min_ade_m: MetricResult,
+    pub min_fde_m: MetricResult,
+    /// 1.0 for a miss, 0.0 otherwise.
+    pub miss: MetricResult,
+    pub brier_min_fde_m: MetricResult,
+    /// `[3]` minDE at 1 s, 2 s, 3 s.
+    pub min_de_m: [MetricResult; 3],
+    /// Off-road counts of the top-1 trajectory; `None` without a drivable area.
+    pub offroad: Option<OffroadCounts>,
+}
+
+/// Scores one agent at one K (see the module docs for every convention).
+pub fn score_agent(input: &MetricInput<'_>) -> AgentScore {
+    let selected = top_k_modes(input.probabilities, input.k.max(1));
+    let p_sum: f64 = selected
+        .iter()
+        .filter_map(|&k| input.probabilities.get(k))
+        .filter(|p| p.is_finite())
+        .sum();
+    let offroad = match (input.drivable, selected.first()) {
+        (Some(drivable), Some(&top)) => input
+            .modes
+            .get(top)
+            .map(|mode| offroad_counts(mode, input.truth_valid, drivable)),
+        _ => None,
+    };
+    let Some((best, fde_m)) =
+        best_mode_by_fde(input.modes, &selected, input.truth_xy, input.truth_valid)
+    else {
+        return AgentScore {
+            best_mode: None,
+            p_best: f64::NAN,
+            min_ade_m: MetricResult::UNDEFINED,
+            min_fde_m: MetricResult::UNDEFINED,
+            miss: MetricResult::UNDEFINED,
+            brier_min_fde_m: MetricResult::UNDEFINED,
+            min_de_m: [MetricResult::UNDEFINED; 3],
+            offroad,
+        };
+    };
+    let p_raw = input.probabilities.get(best).copied().unwrap_or(0.0);
+    let p_best = if p_sum > 0.0 && p_raw.is_finite() {
+        p_raw / p_sum
+    } else {
+        0.0
+    };
+    let mode = &input.modes[best];
+    AgentScore {
+        best_mode: Some(best),
+        p_best,
+        min_ade_m: ade(mode, input.truth_xy, input.truth_valid),
+        min_fde_m: MetricResult::defined(fde_m),
+        miss: MetricResult::defined(if fde_m > MISS_THRESHOLD_M { 1.0 } else { 0.0 }),
+        brier_min_fde_m: MetricResult::defined(fde_m + (1.0 - p_best).powi(2)),
+        min_de_m: DE_STEP_INDICES.map(|t| de_at(mode, input.truth_xy, input.truth_valid, t)),
+        offroad,
+    }
+}
+
+/// A per-agent metric: input in, value and validity out.
+pub type MetricFn = fn(&MetricInput<'_>) -> MetricResult;
+
+fn metric_min_ade(i: &MetricInput<'_>) -> MetricResult {
+    score_agent(i).min_ade_m
+}
+fn metric_min_fde(i: &MetricInput<'_>) -> MetricResult {
+    score_agent(i).min_fde_m
+}
+fn metric_miss(i: &MetricInput<'_>) -> MetricResult {
+    score_agent(i).miss
+}
+fn metric_brier(i: &MetricInput<'_>) -> MetricResult {
+    score_agent(i).brier_min_fde_m
+}
+fn metric_de_1s(i: &MetricInput<'_>) -> MetricResult {
+    score_agent(i).min_de_m[0]
+}
+fn metric_de_2s(i: &MetricInput<'_>) -> MetricResult {
+    score_agent(i).min_de_m[1]
+}
+fn metric_de_3s(i: &MetricInput<'_>) -> MetricResult {
+    score_agent(i).min_de_m[2]
+}
+/// Per agent: 100 when the top-1 trajectory leaves the drivable area, else 0.
+fn metric_hor(i: &MetricInput<'_>) -> MetricResult {
+    match score_agent(i).offroad {
+        Some(c) => {
+            let r = c.any_outside();
+            MetricResult {
+                value: 100.0 * r.value,
+                valid: r.valid,
+            }
+        }
+        None => MetricResult::UNDEFINED,
+    }
+}
+fn metric_sor(i: &MetricInput<'_>) -> MetricResult {
+    match score_agent(i).offroad {
+        Some(c) => c.outside_pct(),
+        None => MetricResult::UNDEFINED,
+    }
+}
+
+/// The registry: metric names (the summary keys, with "miss_rate" per agent
+/// being 1 for a miss) and their per-agent functions.
+const REGISTRY: [(&str, MetricFn); 9] = [
+    ("min_ade_m", metric_min_ade),
+    ("min_fde_m", metric_min_fde),
+    ("miss_rate", metric_miss),
+    ("brier_min_fde_m", metric_brier),
+    ("min_de_1s_m", metric_de_1s),
+    ("min_de_2s_m", metric_de_2s),
+    ("min_de_3s_m", metric_de_3s),
+    ("hor_pct", metric_hor),
+    ("sor_pct", metric_sor),
+];
+
+/// The names [`metric_by_name`] knows, in summary order.
+pub fn metric_names() -> Vec<&'static str> {
+    REGISTRY.iter().map(|(n, _)| *n).collect()
+}
+
+/// Why a metric could not be looked up.
+#[derive(Debug, thiserror::Error)]
+pub enum MetricsError {
+    #[error("unknown metric `{name}`; known metrics: {}", known.join(", "))]
+    UnknownMetric {
+        name: String,
+        known: Vec<&'static str>,
+    },
+}
+
+/// The per-agent function of a metric by its name; unknown names are an error.
+pub fn metric_by_name(name: &str) -> Result<MetricFn, MetricsError> {
+    REGISTRY
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, f)| *f)
+        .ok_or_else(|| MetricsError::UnknownMetric {
+            name: name.to_owned(),
+            known: metric_names(),
+        })
+}
+
+/// Looks up several metrics at once, failing on the first unknown name.
+pub fn metrics_by_name(names: &[&str]) -> Result<Vec<(String, MetricFn)>, MetricsError> {
+    names
+        .iter()
+        .map(|n| metric_by_name(n).map(|f| ((*n).to_owned(), f)))
+        .collect()
+}
+
+/// A running mean of defined values.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct MeanAccumulator {
+    pub sum: f64,
+    pub count: usize,
+}
+
+impl MeanAccumulator {
+    /// Adds a value when it is defined and finite.
+    pub fn add(&mut self, r: MetricResult) {
+        if let Some(v) = r.get().filter(|v| v.is_finite()) {
+            self.sum += v;
+            self.count += 1;
+        }
+    }
+
+    pub fn merge(&mut self, other: &MeanAccumulator) {
+        self.sum += other.sum;
+        self.count += other.count;
+    }
+
+    /// The mean; `None` with no value.
+    pub fn mean(&self) -> Option<f64> {
+        (self.count > 0).then(|| self.sum / self.count as f64)
+    }
+}
+
+/// Sums of one K's per-agent scores.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct KAccumulator {
+    /// Agents with a defined minFDE (the denominator of the displacement metrics).
+    pub agents: usize,
+    pub min_ade_m: MeanAccumulator,
+    pub min_fde_m: MeanAccumulator,
+    pub miss: MeanAccumulator,
+    pub brier_min_fde_m: MeanAccumulator,
+    pub min_de_m: [MeanAccumulator; 3],
+    /// Agents whose top-1 trajectory had a checked point.
+    pub offroad_agents_checked: usize,
+    /// Of those, agents with a point outside.
+    pub offroad_agents_outside: usize,
+    pub offroad_points_checked: usize,
+    pub offroad_points_outside: usize,
+}
+
+impl KAccumulator {
+    pub fn add(&mut self, s: &AgentScore) {
+        if s.min_fde_m.get().is_some() {
+            self.agents += 1;
+        }
+        self.min_ade_m.add(s.min_ade_m);
+        self.min_fde_m.add(s.min_fde_m);
+        self.miss.add(s.miss);
+        self.brier_min_fde_m.add(s.brier_min_fde_m);
+        for (acc, r) in self.min_de_m.iter_mut().zip(s.min_de_m) {
+            acc.add(r);
+        }
+        if let Some(c) = s.offroad.filter(|c| c.points_checked > 0) {
+            self.offroad_agents_checked += 1;
+            if c.points_outside > 0 {
+                self.offroad_agents_outside += 1;
+            }
+            self.offroad_points_checked += c.points_checked;
+            self.offroad_points_outside += c.points_outside;
+        }
+    }
+
+    pub fn merge(&mut self, o: &KAccumulator) {
+        self.agents += o.agents;
+        self.min_ade_m.merge(&o.min_ade_m);
+        self.min_fde_m.merge(&o.min_fde_m);
+        self.miss.merge(&o.miss);
+        self.brier_min_fde_m.merge(&o.brier_min_fde_m);
+        for (a, b) in self.min_de_m.iter_mut().zip(&o.min_de_m) {
+            a.merge(b);
+        }
+        self.offroad_agents_checked += o.offroad_agents_checked;
+        self.offroad_agents_outside += o.offroad_agents_outside;
+        self.offroad_points_checked += o.offroad_points_checked;
+        self.offroad_points_outside += o.offroad_points_outside;
+    }
+
+    pub fn summary(&self) -> KMetrics {
+        let pct = |num: usize, den: usize| (den > 0).then(|| 100.0 * num as f64 / den as f64);
+        KMetrics {
+            count: self.agents,
+            min_ade_m: self.min_ade_m.mean(),
+            min_fde_m: self.min_fde_m.mean(),
+            miss_rate: self.miss.mean(),
+            brier_min_fde_m: self.brier_min_fde_m.mean(),
+            min_de_1s_m: self.min_de_m[0].mean(),
+            min_de_2s_m: self.min_de_m[1].mean(),
+            min_de_3s_m: self.min_de_m[2].mean(),
+            hor_pct: pct(self.offroad_agents_outside, self.offroad_agents_checked),
+            sor_pct: pct(self.offroad_points_outside, self.offroad_points_checked),
+        }
+    }
+}
+
+/// The summary of one K: means over the agents where each metric is defined;
+/// `None` (JSON `null`) where no agent had it defined.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct KMetrics {
+    /// Scored agents with a defined minFDE.
+    pub count: usize,
+    pub min_ade_m: Option<f64>,
+    pub min_fde_m: Option<f64>,
+    /// Fraction (0..1) of agents with minFDE > 2 m.
+    pub miss_rate: Option<f64>,
+    pub brier_min_fde_m: Option<f64>,
+    pub min_de_1s_m: Option<f64>,
+    pub min_de_2s_m: Option<f64>,
+    pub min_de_3s_m: Option<f64>,
+    /// Percent of agents whose top-1 trajectory leaves the drivable area.
+    pub hor_pct: Option<f64>,
+    /// Percent of top-1 points (at valid truth steps) outside the drivable area.
+    pub sor_pct: Option<f64>,
+}
+
+/// `metrics.k1` and `metrics.k6` of a run summary.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct MetricsSummary {
+    pub k1: KMetrics,
+    pub k6: KMetrics,
+}
+
+/// Sums per-agent metrics at K = 1 and K = 6 over agents, scenes, runs and
+/// shards; [`MetricsAccumulator::merge`] combines accumulators exactly (the
+/// merged summary equals the summary of all agents added to one accumulator).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct MetricsAccumulator {
+    pub k1: KAccumulator,
+    pub k6: KAccumulator,
+}
+
+impl MetricsAccumulator {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Scores one scored agent at K = 1 and K = 6 and adds it.
+    ///
+    /// `truth_xy`: `[T, 2]`, `truth_valid`: `[T]`. Returns the two scores.
+    pub fn add_agent(
+        &mut self,
+        pred: &AgentPrediction,
+        truth_xy: &[[f64; 2]],
+        truth_valid: &[bool],
+        drivable: Option<&dyn DrivableArea>,
+    ) -> (AgentScore, AgentScore) {
+        let s1 = score_agent(&MetricInput::new(pred, truth_xy, truth_valid, 1, drivable));
+        let s6 = score_agent(&MetricInput::new(pred, truth_xy, truth_valid, 6, drivable));
+        self.add_scores(&s1, &s6);
+        (s1, s6)
+    }
+
+    /// Like [`MetricsAccumulator::add_agent`], with the truth as states
+    /// (`[T]`, validity from [`AgentState::valid`]).
+    pub fn add_agent_states(
+        &mut self,
+        pred: &AgentPrediction,
+        truth: &[AgentState],
+        drivable: Option<&dyn DrivableArea>,
+    ) -> (AgentScore, AgentScore) {
+        let (xy, valid) = truth_from_states(truth);
+        self.add_agent(pred, &xy, &valid, drivable)
+    }
+
+    /// Adds already computed K = 1 and K = 6 scores.
+    pub fn add_scores(&mut self, k1: &AgentScore, k6: &AgentScore) {
+        self.k1.add(k1);
+        self.k6.add(k6);
+    }
+
+    pub fn merge(&mut self, other: &MetricsAccumulator) {
+        self.k1.merge(&other.k1);
+        self.k6.merge(&other.k6);
+    }
+
+    pub fn summary(&self) -> MetricsSummary {
+        MetricsSummary {
+            k1: self.k1.summary(),
+            k6: self.k6.summary(),
+        }
+    }
+}

@@ -1,0 +1,426 @@
+//! Shared layers: seeded initialization, linear, layer norm, MLPs, multi-head
+//! attention and transformer sub-layers.
+//!
+//! candle 0.11.1 has no backward pass for its fused `softmax_last_dim`,
+//! `layer_norm` and `rms_norm`; the layers here use the fused kernels only
+//! when the input does not track gradients (inference from plain tensors) and
+//! fall back to compositions of basic ops otherwise.
+
+use std::collections::HashMap;
+
+use candle_core::{DType, Device, Result, Shape, Tensor, Var, D};
+use candle_nn::{Init, VarBuilder, VarMap};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Additive bias for masked attention keys (finite, so that a row with every
+/// key masked stays finite; such rows are zeroed by the callers).
+pub const MASK_BIAS: f64 = -1e9;
+
+/// FNV-1a, a hash that is stable across Rust versions and platforms.
+fn fnv1a(s: &str) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in s.bytes() {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+/// Draws a tensor for `init` from a generator seeded by `seed` and `name`, so
+/// that a variable's initial value depends only on the seed and its name.
+fn sample_init(shape: &Shape, init: Init, seed: u64, name: &str, dev: &Device) -> Result<Tensor> {
+    let n = shape.elem_count();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ fnv1a(name));
+    let normal = |rng: &mut ChaCha8Rng| {
+        // Box-Muller.
+        let u1: f64 = rng.random::<f64>().max(1e-12);
+        let u2: f64 = rng.random::<f64>();
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    };
+    let values: Vec<f32> = match init {
+        Init::Const(c) => vec![c as f32; n],
+        Init::Randn { mean, stdev } => (0..n)
+            .map(|_| (mean + stdev * normal(&mut rng)) as f32)
+            .collect(),
+        Init::Uniform { lo, up } => (0..n)
+            .map(|_| (lo + (up - lo) * rng.random::<f64>()) as f32)
+            .collect(),
+        Init::Kaiming { .. } => {
+            let dims = shape.dims();
+            let fan_in: usize = dims.iter().skip(1).product::<usize>().max(1);
+            let std = (2.0 / fan_in as f64).sqrt();
+            (0..n).map(|_| (std * normal(&mut rng)) as f32).collect()
+        }
+    };
+    Tensor::from_vec(values, shape.clone(), dev)
+}
+
+/// A [`candle_nn::var_builder::SimpleBackend`] that creates missing variables
+/// in a [`VarMap`] with seeded, name-keyed initial values (candle's own CPU
+/// generator cannot be seeded), making model construction deterministic.
+pub struct SeededInit {
+    varmap: VarMap,
+    seed: u64,
+}
+
+impl SeededInit {
+    /// A [`VarBuilder`] whose variables land in `varmap`.
+    pub fn var_builder(varmap: &VarMap, seed: u64, dev: &Device) -> VarBuilder<'static> {
+        let backend = SeededInit {
+            varmap: varmap.clone(),
+            seed,
+        };
+        VarBuilder::from_backend(Box::new(backend), DType::F32, dev.clone())
+    }
+
+    fn lock(&self) -> Result<std::sync::MutexGuard<'_, HashMap<String, Var>>> {
+        self.varmap
+            .data()
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("var map lock poisoned".into()))
+    }
+}
+
+impl candle_nn::var_builder::SimpleBackend for SeededInit {
+    fn get(&self, s: Shape, name: &str, h: Init, dtype: DType, dev: &Device) -> Result<Tensor> {
+        let mut data = self.lock()?;
+        if let Some(v) = data.get(name) {
+            if v.shape() != &s {
+                candle_core::bail!("variable {name}: shape {:?} != {:?}", v.shape(), s);
+            }
+            return Ok(v.as_tensor().clone());
+        }
+        let t = sample_init(&s, h, self.seed, name, dev)?.to_dtype(dtype)?;
+        let var = Var::from_tensor(&t)?;
+        let out = var.as_tensor().clone();
+        data.insert(name.to_string(), var);
+        Ok(out)
+    }
+
+    fn get_unchecked(&self, name: &str, _dtype: DType, _dev: &Device) -> Result<Tensor> {
+        match self.lock()?.get(name) {
+            Some(v) => Ok(v.as_tensor().clone()),
+            None => candle_core::bail!("variable {name} is missing"),
+        }
+    }
+
+    fn contains_tensor(&self, name: &str) -> bool {
+        self.lock().map(|d| d.contains_key(name)).unwrap_or(false)
+    }
+}
+
+/// Softmax over the last dimension: the fused kernel at inference, basic ops
+/// (with a backward pass) when gradients are tracked.
+pub fn softmax_last(x: &Tensor) -> Result<Tensor> {
+    if x.track_op() {
+        candle_nn::ops::softmax(x, D::Minus1)
+    } else {
+        candle_nn::ops::softmax_last_dim(&x.contiguous()?)
+    }
+}
+
+/// `ln(1 + exp(x))`, stable for large |x|, with a backward pass.
+pub fn softplus(x: &Tensor) -> Result<Tensor> {
+    // max(x, 0) + ln(1 + exp(-|x|))
+    let pos = x.relu()?;
+    let tail = (x.abs()?.neg()?.exp()? + 1.0)?.log()?;
+    pos + tail
+}
+
+/// A positive scale from an unconstrained value: `softplus(x) + 1e-2` metres.
+pub fn positive_scale(x: &Tensor) -> Result<Tensor> {
+    softplus(x)? + 1e-2
+}
+
+/// `y = x W^T + b`, over any leading dimensions: `[..., in] -> [..., out]`,
+/// computed as one matrix product.
+#[derive(Debug, Clone)]
+pub struct Linear {
+    /// `[out, in]`
+    weight: Tensor,
+    /// `[out]`
+    bias: Option<Tensor>,
+    in_dim: usize,
+    out_dim: usize,
+}
+
+impl Linear {
+    pub fn new(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Self> {
+        Self::with_bias(in_dim, out_dim, true, vb)
+    }
+
+    pub fn with_bias(in_dim: usize, out_dim: usize, bias: bool, vb: VarBuilder) -> Result<Self> {
+        let bound = 1.0 / (in_dim as f64).sqrt();
+        let weight = vb.get_with_hints(
+            (out_dim, in_dim),
+            "weight",
+            Init::Uniform {
+                lo: -bound,
+                up: bound,
+            },
+        )?;
+        let bias = if bias {
+            Some(vb.get_with_hints(
+                out_dim,
+                "bias",
+                Init::Uniform {
+                    lo: -bound,
+                    up: bound,
+                },
+            )?)
+        } else {
+            None
+        };
+        Ok(Self {
+            weight,
+            bias,
+            in_dim,
+            out_dim,
+        })
+    }
+
+    /// `[..., in] -> [..., out]`
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let dims = x.dims().to_vec();
+        let rows = x.elem_count() / self.in_dim.max(1);
+        let x2 = x.reshape((rows, self.in_dim))?;
+        let mut y = x2.matmul(&self.weight.t()?)?;
+        if let Some(b) = &self.bias {
+            y = y.broadcast_add(b)?;
+        }
+        let mut out_dims = dims;
+        if let Some(last) = out_dims.last_mut() {
+            *last = self.out_dim;
+        }
+        y.reshape(out_dims)
+    }
+}
+
+/// Layer normalization over the last dimension with learned gain and bias.
+#[derive(Debug, Clone)]
+pub struct LayerNorm {
+    weight: Tensor,
+    bias: Tensor,
+}
+
+impl LayerNorm {
+    pub fn new(dim: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            weight: vb.get_with_hints(dim, "weight", Init::Const(1.0))?,
+            bias: vb.get_with_hints(dim, "bias", Init::Const(0.0))?,
+        })
+    }
+
+    /// `[..., C] -> [..., C]`
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if x.track_op() || self.weight.track_op() {
+            candle_nn::ops::layer_norm_slow(x, &self.weight, &self.bias, 1e-5)
+        } else {
+            candle_nn::ops::layer_norm(&x.contiguous()?, &self.weight, &self.bias, 1e-5)
+        }
+    }
+}
+
+/// The embedding MLP of HiVT: Linear -> LayerNorm -> ReLU -> Linear.
+/// `[..., in] -> [..., out]`
+#[derive(Debug, Clone)]
+pub struct EmbedMlp {
+    l1: Linear,
+    ln: LayerNorm,
+    l2: Linear,
+}
+
+impl EmbedMlp {
+    pub fn new(in_dim: usize, hidden: usize, out_dim: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            l1: Linear::new(in_dim, hidden, vb.pp("l1"))?,
+            ln: LayerNorm::new(hidden, vb.pp("ln"))?,
+            l2: Linear::new(hidden, out_dim, vb.pp("l2"))?,
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.l2.forward(&self.ln.forward(&self.l1.forward(x)?)?.relu()?)
+    }
+}
+
+/// The transformer feed-forward: Linear -> ReLU -> Linear. `[..., C] -> [..., C]`
+#[derive(Debug, Clone)]
+pub struct FeedForward {
+    l1: Linear,
+    l2: Linear,
+}
+
+impl FeedForward {
+    pub fn new(dim: usize, hidden: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            l1: Linear::new(dim, hidden, vb.pp("l1"))?,
+            l2: Linear::new(hidden, dim, vb.pp("l2"))?,
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.l2.forward(&self.l1.forward(x)?.relu()?)
+    }
+}
+
+/// Multi-head scaled dot-product attention with input and output projections.
+#[derive(Debug, Clone)]
+pub struct MultiHeadAttention {
+    q: Linear,
+    k: Linear,
+    v: Linear,
+    o: Linear,
+    heads: usize,
+    dim: usize,
+}
+
+impl MultiHeadAttention {
+    pub fn new(dim: usize, heads: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            q: Linear::new(dim, dim, vb.pp("q"))?,
+            k: Linear::new(dim, dim, vb.pp("k"))?,
+            v: Linear::new(dim, dim, vb.pp("v"))?,
+            o: Linear::new(dim, dim, vb.pp("o"))?,
+            heads,
+            dim,
+        })
+    }
+
+    /// Attention of `query` `[B, Lq, C]` over keys `key` and values `value`
+    /// `[B, Lk, C]`. `bias` is an additive mask broadcastable to
+    /// `[B, 1, Lq, Lk]` (0 where allowed, [`MASK_BIAS`] where not).
+    /// Returns `[B, Lq, C]`.
+    pub fn forward(
+        &self,
+        query: &Tensor,
+        key: &Tensor,
+        value: &Tensor,
+        bias: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        let (b, lq, _) = query.dims3()?;
+        let (_, lk, _) = key.dims3()?;
+        let h = self.heads;
+        let dh = self.dim / h;
+        let scale = 1.0 / (dh as f64).sqrt();
+        // [B, L, C] -> [B, H, L, dh]
+        let split = |x: Tensor, l: usize| -> Result<Tensor> {
+            x.reshape((b, l, h, dh))?.transpose(1, 2)?.contiguous()
+        };
+        let q = (self.q.forward(query)? * scale)?;
+        let k = split(self.k.forward(key)?, lk)?;
+        let v = split(self.v.forward(value)?, lk)?;
+        let out = if lq == 1 {
+            // One query per batch row: elementwise products are far cheaper
+            // than B * H tiny matrix products.
+            let q = q.reshape((b, h, 1, dh))?;
+            // [B, H, Lk]
+            let mut scores = k.broadcast_mul(&q)?.sum(D::Minus1)?;
+            if let Some(bias) = bias {
+                let bias = bias.reshape((bias.dim(0)?, 1, lk))?;
+                scores = scores.broadcast_add(&bias)?;
+            }
+            let w = softmax_last(&scores)?.unsqueeze(D::Minus1)?;
+            // [B, H, dh]
+            v.broadcast_mul(&w)?.sum(2)?.reshape((b, 1, self.dim))?
+        } else {
+            let q = split(q, lq)?;
+            // [B, H, Lq, Lk]
+            let mut scores = q.matmul(&k.t()?)?;
+            if let Some(bias) = bias {
+                scores = scores.broadcast_add(bias)?;
+            }
+            let w = softmax_last(&scores)?;
+            // [B, H, Lq, dh] -> [B, Lq, C]
+            w.matmul(&v)?
+                .transpose(1, 2)?
+                .reshape((b, lq, self.dim))?
+        };
+        self.o.forward(&out)
+    }
+}
+
+/// A pre-norm transformer decoder layer (paper eq. 1): self-attention among
+/// the queries, cross-attention to a memory, MLP; each with a residual.
+#[derive(Debug, Clone)]
+pub struct DecoderLayer {
+    ln_self: LayerNorm,
+    self_attn: MultiHeadAttention,
+    ln_cross: LayerNorm,
+    cross_attn: MultiHeadAttention,
+    ln_ffn: LayerNorm,
+    ffn: FeedForward,
+}
+
+impl DecoderLayer {
+    pub fn new(dim: usize, heads: usize, ffn_dim: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            ln_self: LayerNorm::new(dim, vb.pp("ln_self"))?,
+            self_attn: MultiHeadAttention::new(dim, heads, vb.pp("self_attn"))?,
+            ln_cross: LayerNorm::new(dim, vb.pp("ln_cross"))?,
+            cross_attn: MultiHeadAttention::new(dim, heads, vb.pp("cross_attn"))?,
+            ln_ffn: LayerNorm::new(dim, vb.pp("ln_ffn"))?,
+            ffn: FeedForward::new(dim, ffn_dim, vb.pp("ffn"))?,
+        })
+    }
+
+    /// `q` `[B, Lq, C]` queries with position embedding `q_pos` (broadcast to
+    /// q), `mem` `[B, Lm, C]` memory with `mem_pos`. Returns `[B, Lq, C]`.
+    pub fn forward(
+        &self,
+        q: &Tensor,
+        q_pos: &Tensor,
+        mem: &Tensor,
+        mem_pos: &Tensor,
+    ) -> Result<Tensor> {
+        let x = self.ln_self.forward(q)?;
+        let xp = x.broadcast_add(q_pos)?;
+        let q = (q + self.self_attn.forward(&xp, &xp, &x, None)?)?;
+        let x = self.ln_cross.forward(&q)?.broadcast_add(q_pos)?;
+        let mp = mem.broadcast_add(mem_pos)?;
+        let q = (&q + self.cross_attn.forward(&x, &mp, mem, None)?)?;
+        let x = self.ln_ffn.forward(&q)?;
+        &q + self.ffn.forward(&x)?
+    }
+}
+
+/// A pre-norm transformer encoder layer with an optional additive mask.
+#[derive(Debug, Clone)]
+pub struct EncoderLayer {
+    ln_attn: LayerNorm,
+    attn: MultiHeadAttention,
+    ln_ffn: LayerNorm,
+    ffn: FeedForward,
+}
+
+impl EncoderLayer {
+    pub fn new(dim: usize, heads: usize, ffn_dim: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            ln_attn: LayerNorm::new(dim, vb.pp("ln_attn"))?,
+            attn: MultiHeadAttention::new(dim, heads, vb.pp("attn"))?,
+            ln_ffn: LayerNorm::new(dim, vb.pp("ln_ffn"))?,
+            ffn: FeedForward::new(dim, ffn_dim, vb.pp("ffn"))?,
+        })
+    }
+
+    /// `x` `[B, L, C]`, `bias` broadcastable to `[B, 1, L, L]`. Returns `[B, L, C]`.
+    pub fn forward(&self, x: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+        let y = self.ln_attn.forward(x)?;
+        let x = (x + self.attn.forward(&y, &y, &y, bias)?)?;
+        let y = self.ln_ffn.forward(&x)?;
+        &x + self.ffn.forward(&y)?
+    }
+}
+
+/// Builds plain (non-variable) tensors from a var map, for a fast inference
+/// copy of a model: layers built from them take the fused kernels.
+pub fn frozen_tensors(varmap: &VarMap) -> Result<HashMap<String, Tensor>> {
+    let data = varmap
+        .data()
+        .lock()
+        .map_err(|_| candle_core::Error::Msg("var map lock poisoned".into()))?;
+    data.iter()
+        .map(|(k, v)| Ok((k.clone(), v.as_tensor().detach().copy()?)))
+        .collect()
+}

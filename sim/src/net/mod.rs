@@ -1,0 +1,552 @@
+//! SUMO road networks (`.net.xml`, `.net.xml.gz`) as a [`RoadMap`]: lanes
+//! with centre lines and widths, junction outlines, the network's
+//! geo-`location`, and spatial queries over the drivable area.
+//!
+//! Coordinates are metres in the network frame (SUMO's x/y, after its
+//! `netOffset`), as `[x, y]` pairs like the predictor's [`SceneLane`].
+//!
+//! The drivable area is the union of
+//! - every vehicle lane's outline: its centre line swept by half the lane
+//!   width to each side, flat at the two ends, with round joins at the inner
+//!   vertices (so no wedge opens on the outside of a bend), and
+//! - every junction's polygon.
+//!
+//! Lanes that only pedestrians (and wheelchairs) may use — sidewalks,
+//! crossings, walking areas — are lanes of the map but not drivable.
+//!
+//! ```no_run
+//! # fn main() -> Result<(), destine_sim::net::NetError> {
+//! use destine_sim::net::RoadMap;
+//! let map = RoadMap::from_file("scenarios/grid4/grid4.net.xml")?;
+//! if let Some((lane, distance_m)) = map.nearest_lane([100.0, 95.0]) {
+//!     println!("{lane} at {distance_m:.2} m; drivable: {}", map.is_drivable([100.0, 95.0]));
+//! }
+//! let near = map.lanes_within([100.0, 95.0], 50.0);
+//! # let _ = near;
+//! # Ok(())
+//! # }
+//! ```
+
+mod parse;
+mod spatial;
+mod vclass;
+
+use std::borrow::Borrow;
+use std::collections::HashMap;
+use std::fmt;
+use std::io::BufRead;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use destine_predictor::SceneLane;
+
+pub use vclass::{VehicleClass, VehicleClasses};
+
+use spatial::SpatialIndex;
+
+/// SUMO's lane width where a lane gives none (`SUMO_const_laneWidth`).
+pub const DEFAULT_LANE_WIDTH_M: f64 = 3.2;
+
+/// What went wrong reading a network. Every variant names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum NetError {
+    #[error("cannot read network file {path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: malformed XML near byte {position}: {source}")]
+    Xml {
+        path: PathBuf,
+        position: u64,
+        #[source]
+        source: quick_xml::Error,
+    },
+    #[error("{path}: no <net> root element (is this a SUMO network file?)")]
+    NotANetwork { path: PathBuf },
+    #[error("{path}: <{element}{}> has no `{attribute}` attribute", id_suffix(.id))]
+    MissingAttribute {
+        path: PathBuf,
+        element: &'static str,
+        id: Option<String>,
+        attribute: &'static str,
+    },
+    #[error("{path}: <{element}{}> attribute {attribute}=\"{value}\": {problem}", id_suffix(.id))]
+    BadAttribute {
+        path: PathBuf,
+        element: &'static str,
+        id: Option<String>,
+        attribute: &'static str,
+        value: String,
+        problem: String,
+    },
+    #[error("{path}: <lane> outside an <edge>: lane {id}")]
+    LaneOutsideEdge { path: PathBuf, id: String },
+    #[error("{path}: lane {id} appears twice")]
+    DuplicateLane { path: PathBuf, id: String },
+    #[error("{path}: the network has no lanes")]
+    NoLanes { path: PathBuf },
+}
+
+fn id_suffix(id: &Option<String>) -> String {
+    match id {
+        Some(id) => format!(" id=\"{id}\""),
+        None => String::new(),
+    }
+}
+
+macro_rules! string_id {
+    ($(#[$doc:meta])* $name:ident) => {
+        $(#[$doc])*
+        #[derive(Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+        pub struct $name(Arc<str>);
+
+        impl $name {
+            pub fn new(id: &str) -> Self {
+                $name(Arc::from(id))
+            }
+
+            pub fn as_str(&self) -> &str {
+                &self.0
+            }
+        }
+
+        impl fmt::Display for $name {
+            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str(&self.0)
+            }
+        }
+
+        impl fmt::Debug for $name {
+            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                write!(f, "{}({:?})", stringify!($name), &*self.0)
+            }
+        }
+
+        impl Borrow<str> for $name {
+            fn borrow(&self) -> &str {
+                &self.0
+            }
+        }
+
+        impl AsRef<str> for $name {
+            fn as_ref(&self) -> &str {
+                &self.0
+            }
+        }
+
+        impl From<&str> for $name {
+            fn from(id: &str) -> Self {
+                $name::new(id)
+            }
+        }
+    };
+}
+
+string_id!(
+    /// A SUMO lane id (`<edge>_<index>`, `:<junction>_<n>_<index>` inside
+    /// junctions). Cheap to clone.
+    LaneId
+);
+string_id!(
+    /// A SUMO edge id.
+    EdgeId
+);
+string_id!(
+    /// A SUMO junction (node) id.
+    JunctionId
+);
+
+/// The `function` of an edge.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum EdgeFunction {
+    /// An ordinary road between two junctions.
+    Normal,
+    /// A connection through a junction (the ids start with `:`).
+    Internal,
+    /// A macroscopic connector (district source or sink).
+    Connector,
+    /// A pedestrian crossing.
+    Crossing,
+    /// A pedestrian walking area.
+    WalkingArea,
+}
+
+impl EdgeFunction {
+    fn from_sumo(name: &str) -> Option<EdgeFunction> {
+        match name {
+            "normal" => Some(EdgeFunction::Normal),
+            "internal" => Some(EdgeFunction::Internal),
+            "connector" => Some(EdgeFunction::Connector),
+            "crossing" => Some(EdgeFunction::Crossing),
+            "walkingarea" => Some(EdgeFunction::WalkingArea),
+            _ => None,
+        }
+    }
+}
+
+/// One lane of the network.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Lane {
+    pub id: LaneId,
+    pub edge: EdgeId,
+    pub function: EdgeFunction,
+    /// Index within the edge, 0 = the rightmost lane.
+    pub index: usize,
+    /// `[P, 2]` centre-line points in driving direction, at least two.
+    pub centerline: Vec<[f64; 2]>,
+    pub width_m: f64,
+    pub speed_mps: f64,
+    /// SUMO's lane length (may differ from the length of the centre line).
+    pub length_m: f64,
+    pub allowed: VehicleClasses,
+    /// The lanes a vehicle on this one can drive into next, from the
+    /// network's `<connection>`s: internal lanes of the junction ahead, or
+    /// (from an internal lane) the next internal or normal lane. Sorted.
+    pub successors: Vec<LaneId>,
+    /// The lanes whose successor this one is. Sorted.
+    pub predecessors: Vec<LaneId>,
+}
+
+impl Lane {
+    /// True for the lanes inside junctions (`function="internal"`).
+    pub fn is_internal(&self) -> bool {
+        self.function == EdgeFunction::Internal
+    }
+
+    pub fn allows(&self, class: VehicleClass) -> bool {
+        self.allowed.contains(class)
+    }
+
+    /// True where the lane is part of the drivable area (some class other
+    /// than pedestrians may use it).
+    pub fn is_drivable(&self) -> bool {
+        self.allowed.has_vehicles()
+    }
+
+    /// The left boundary (seen in driving direction): the centre line offset
+    /// by half the width, with mitred corners.
+    pub fn left_boundary(&self) -> Vec<[f64; 2]> {
+        offset_polyline(&self.centerline, 0.5 * self.width_m)
+    }
+
+    /// The right boundary (seen in driving direction).
+    pub fn right_boundary(&self) -> Vec<[f64; 2]> {
+        offset_polyline(&self.centerline, -0.5 * self.width_m)
+    }
+
+    /// The closed outline: the right boundary forward, then the left one
+    /// backward (counter-clockwise for a straight lane).
+    pub fn outline(&self) -> Vec<[f64; 2]> {
+        let mut outline = self.right_boundary();
+        outline.extend(self.left_boundary().into_iter().rev());
+        outline
+    }
+
+    /// The lane as the predictor sees it.
+    pub fn to_scene_lane(&self) -> SceneLane {
+        SceneLane {
+            id: self.id.as_str().to_owned(),
+            centerline: self.centerline.clone(),
+            width_m: self.width_m,
+            is_intersection: self.function != EdgeFunction::Normal,
+        }
+    }
+}
+
+impl From<&Lane> for SceneLane {
+    fn from(lane: &Lane) -> SceneLane {
+        lane.to_scene_lane()
+    }
+}
+
+/// One junction (node) of the network. (SUMO's `internal` junctions, the
+/// waiting points inside a junction, are not kept.)
+#[derive(Debug, Clone, PartialEq)]
+pub struct Junction {
+    pub id: JunctionId,
+    /// SUMO's junction `type`: `priority`, `traffic_light`, `dead_end`,
+    /// `right_before_left`, ...
+    pub kind: String,
+    /// The node's position.
+    pub position: [f64; 2],
+    /// The junction's outline polygon (not closed: the last point is not a
+    /// copy of the first). Empty where the network gives none; fewer than
+    /// three points add nothing to the drivable area.
+    pub outline: Vec<[f64; 2]>,
+}
+
+/// The `<location>` element: how the network frame relates to the source
+/// data's coordinates.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Location {
+    /// Added to the original (projected) coordinates to get network ones.
+    pub net_offset_m: [f64; 2],
+    /// Bounding box of the network after conversion: `[x_min, y_min, x_max, y_max]`.
+    pub conv_boundary_m: [f64; 4],
+    /// Bounding box of the input data, in its own units (degrees for
+    /// geo-referenced input).
+    pub orig_boundary: [f64; 4],
+    /// The proj.4 definition of the projection; `!` for none.
+    pub proj_parameter: String,
+}
+
+/// A parsed SUMO network with a spatial index over its lanes and junctions.
+pub struct RoadMap {
+    source: PathBuf,
+    location: Location,
+    lanes: Vec<Lane>,
+    lane_by_id: HashMap<LaneId, usize>,
+    junctions: Vec<Junction>,
+    index: SpatialIndex,
+}
+
+impl fmt::Debug for RoadMap {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("RoadMap")
+            .field("source", &self.source)
+            .field("lanes", &self.lanes.len())
+            .field("junctions", &self.junctions.len())
+            .finish_non_exhaustive()
+    }
+}
+
+impl RoadMap {
+    /// Reads a `.net.xml` or gzip-compressed `.net.xml.gz` (recognised by its
+    /// content, not its name).
+    pub fn from_file(path: impl AsRef<Path>) -> Result<RoadMap, NetError> {
+        let path = path.as_ref();
+        parse::read_file(path).and_then(|parsed| RoadMap::build(path, parsed))
+    }
+
+    /// Reads an uncompressed network from `reader`; `source` names it in
+    /// errors.
+    pub fn from_reader(reader: impl BufRead, source: impl AsRef<Path>) -> Result<RoadMap, NetError> {
+        let source = source.as_ref();
+        parse::read(reader, source).and_then(|parsed| RoadMap::build(source, parsed))
+    }
+
+    fn build(source: &Path, parsed: parse::ParsedNet) -> Result<RoadMap, NetError> {
+        let parse::ParsedNet {
+            location,
+            mut lanes,
+            junctions,
+            connections,
+        } = parsed;
+        if lanes.is_empty() {
+            return Err(NetError::NoLanes {
+                path: source.to_owned(),
+            });
+        }
+        let mut lane_by_id = HashMap::with_capacity(lanes.len());
+        for (i, lane) in lanes.iter().enumerate() {
+            if lane_by_id.insert(lane.id.clone(), i).is_some() {
+                return Err(NetError::DuplicateLane {
+                    path: source.to_owned(),
+                    id: lane.id.to_string(),
+                });
+            }
+        }
+        // Connections to lanes the file does not define (a network written
+        // without internal lanes still names `via` lanes) are skipped.
+        for (from, to) in connections {
+            if let (Some(&f), Some(&t)) = (lane_by_id.get(&from), lane_by_id.get(&to)) {
+                lanes[f].successors.push(to);
+                lanes[t].predecessors.push(from);
+            }
+        }
+        for lane in &mut lanes {
+            lane.successors.sort();
+            lane.successors.dedup();
+            lane.predecessors.sort();
+            lane.predecessors.dedup();
+        }
+        let index = SpatialIndex::new(&lanes, &junctions);
+        Ok(RoadMap {
+            source: source.to_owned(),
+            location,
+            lanes,
+            lane_by_id,
+            junctions,
+            index,
+        })
+    }
+
+    /// The file this map was read from.
+    pub fn source(&self) -> &Path {
+        &self.source
+    }
+
+    pub fn location(&self) -> &Location {
+        &self.location
+    }
+
+    /// Every lane, internal ones included, in file order.
+    pub fn lanes(&self) -> &[Lane] {
+        &self.lanes
+    }
+
+    pub fn lane(&self, id: &str) -> Option<&Lane> {
+        self.lane_by_id.get(id).map(|&i| &self.lanes[i])
+    }
+
+    pub fn junctions(&self) -> &[Junction] {
+        &self.junctions
+    }
+
+    /// The drivable area as polygons: each drivable lane's outline, then
+    /// every junction outline with three points or more. (Round joins at a
+    /// lane's inner vertices are not drawn; [`RoadMap::is_drivable`]
+    /// includes them.)
+    pub fn drivable_polygons(&self) -> Vec<Vec<[f64; 2]>> {
+        self.lanes
+            .iter()
+            .filter(|l| l.is_drivable())
+            .map(Lane::outline)
+            .chain(
+                self.junctions
+                    .iter()
+                    .filter(|j| j.outline.len() >= 3)
+                    .map(|j| j.outline.clone()),
+            )
+            .collect()
+    }
+
+    /// Whether `point` lies on the drivable area (boundary included).
+    ///
+    /// Performance: a BVH descent to the few lane segments and junctions
+    /// whose boxes hold the point.
+    pub fn is_drivable(&self, point: [f64; 2]) -> bool {
+        self.index.is_drivable(point)
+    }
+
+    /// The lane whose centre line passes closest to `point`, with that
+    /// distance in metres; internal lanes and sidewalks included. `None` only
+    /// for a map without lanes, which [`RoadMap::from_file`] never returns.
+    pub fn nearest_lane(&self, point: [f64; 2]) -> Option<(LaneId, f64)> {
+        self.nearest_lane_where(point, |_| true)
+    }
+
+    /// As [`RoadMap::nearest_lane`], among the lanes for which `keep` holds
+    /// (e.g. `|l| l.allows(VehicleClass::Passenger)`).
+    pub fn nearest_lane_where(
+        &self,
+        point: [f64; 2],
+        keep: impl Fn(&Lane) -> bool,
+    ) -> Option<(LaneId, f64)> {
+        self.index
+            .nearest_lane(point, |lane| keep(&self.lanes[lane]))
+            .map(|(lane, distance_m)| (self.lanes[lane].id.clone(), distance_m))
+    }
+
+    /// The lanes whose centre line comes within `radius_m` of `point`,
+    /// nearest first (ties in file order); internal lanes and sidewalks included.
+    pub fn lanes_within(&self, point: [f64; 2], radius_m: f64) -> Vec<LaneId> {
+        self.index
+            .lanes_within(point, radius_m)
+            .into_iter()
+            .map(|(lane, _)| self.lanes[lane].id.clone())
+            .collect()
+    }
+
+    /// As [`RoadMap::lanes_within`], with each lane's distance in metres.
+    pub fn lanes_within_with_distance(
+        &self,
+        point: [f64; 2],
+        radius_m: f64,
+    ) -> Vec<(&Lane, f64)> {
+        self.index
+            .lanes_within(point, radius_m)
+            .into_iter()
+            .map(|(lane, distance_m)| (&self.lanes[lane], distance_m))
+            .collect()
+    }
+
+    /// The lanes within `radius_m` of `point` as the predictor's
+    /// [`SceneLane`]s, nearest first.
+    pub fn scene_lanes_within(&self, point: [f64; 2], radius_m: f64) -> Vec<SceneLane> {
+        self.index
+            .lanes_within(point, radius_m)
+            .into_iter()
+            .map(|(lane, _)| self.lanes[lane].to_scene_lane())
+            .collect()
+    }
+}
+
+/// `line` offset sideways by `offset_m` (positive: to the left of the
+/// direction of travel), with mitred corners; the miter is limited to four
+/// times the offset at very sharp corners.
+fn offset_polyline(line: &[[f64; 2]], offset_m: f64) -> Vec<[f64; 2]> {
+    let n = line.len();
+    let normal = |a: [f64; 2], b: [f64; 2]| -> Option<[f64; 2]> {
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let len = dx.hypot(dy);
+        (len > 1e-12).then(|| [-dy / len, dx / len])
+    };
+    // The normal of each segment, degenerate ones borrowing a neighbour's.
+    let mut normals: Vec<Option<[f64; 2]>> = line.windows(2).map(|w| normal(w[0], w[1])).collect();
+    for i in 1..normals.len() {
+        if normals[i].is_none() {
+            normals[i] = normals[i - 1];
+        }
+    }
+    for i in (0..normals.len().saturating_sub(1)).rev() {
+        if normals[i].is_none() {
+            normals[i] = normals[i + 1];
+        }
+    }
+    let fallback = [0.0, 0.0];
+    (0..n)
+        .map(|i| {
+            let before = if i > 0 { normals[i - 1] } else { None };
+            let after = normals.get(i).copied().flatten();
+            let [x, y] = line[i];
+            let m = match (before, after) {
+                (Some(a), Some(b)) => {
+                    let sum = [a[0] + b[0], a[1] + b[1]];
+                    let len = sum[0].hypot(sum[1]);
+                    if len < 1e-12 {
+                        a
+                    } else {
+                        let bisector = [sum[0] / len, sum[1] / len];
+                        let cos_half = bisector[0] * a[0] + bisector[1] * a[1];
+                        let scale = (1.0 / cos_half.max(0.25)).min(4.0);
+                        [bisector[0] * scale, bisector[1] * scale]
+                    }
+                }
+                (Some(a), None) | (None, Some(a)) => a,
+                (None, None) => fallback,
+            };
+            [x + m[0] * offset_m, y + m[1] * offset_m]
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn offsets_of_a_bend_are_mitred() {
+        let line = [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]];
+        let left = offset_polyline(&line, 1.0);
+        let right = offset_polyline(&line, -1.0);
+        let close = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).abs() < 1e-12 && (a[1] - b[1]).abs() < 1e-12;
+        assert!(close(left[0], [0.0, 1.0]));
+        assert!(close(left[1], [9.0, 1.0]));
+        assert!(close(left[2], [9.0, 10.0]));
+        assert!(close(right[1], [11.0, -1.0]));
+    }
+
+    #[test]
+    fn error_messages_name_element_and_attribute() {
+        let e = NetError::MissingAttribute {
+            path: PathBuf::from("a.net.xml"),
+            element: "lane",
+            id: Some("e_0".into()),
+            attribute: "shape",
+        };
+        assert_eq!(e.to_string(), "a.net.xml: <lane id=\"e_0\"> has no `shape` attribute");
+    }
+}

@@ -1,0 +1,190 @@
+//! The spatial index of a [`super::RoadMap`]: parry BVHs over the lanes'
+//! centre-line segments and over the junction polygons.
+
+use parry2d_f64::bounding_volume::{Aabb, BoundingVolume};
+use parry2d_f64::math::Point;
+use parry2d_f64::partitioning::{Bvh, BvhBuildStrategy};
+use parry2d_f64::query::{PointQuery, PointQueryWithLocation};
+use parry2d_f64::shape::{Segment, SegmentPointLocation};
+use parry2d_f64::utils::point_in_poly2d;
+
+use super::{Junction, Lane};
+
+/// Points this close to an outline count as inside it (metres).
+const TOLERANCE_M: f64 = 1e-9;
+
+/// One segment of one lane's centre line.
+struct LaneSegment {
+    /// Index of the lane in the map's lane list.
+    lane: usize,
+    segment: Segment,
+    half_width_m: f64,
+    /// The segment starts (ends) the lane: its outline is cut flat there
+    /// instead of rounded.
+    starts_lane: bool,
+    ends_lane: bool,
+    drivable: bool,
+}
+
+impl LaneSegment {
+    /// Whether `point` is inside this segment's piece of the lane outline:
+    /// the rectangle along the segment, plus a disc of half the width at each
+    /// inner vertex of the lane (the round join with the next segment).
+    fn contains(&self, point: &Point<f64>) -> bool {
+        let (projection, location) = self
+            .segment
+            .project_local_point_and_get_location(point, true);
+        let distance_m = (projection.point - point).norm();
+        if distance_m > self.half_width_m + TOLERANCE_M {
+            return false;
+        }
+        match location {
+            SegmentPointLocation::OnEdge(_) => true,
+            SegmentPointLocation::OnVertex(vertex) => {
+                let is_lane_end = if vertex == 0 {
+                    self.starts_lane
+                } else {
+                    self.ends_lane
+                };
+                // At a lane's ends only the points on the end line itself
+                // are inside (the outline is flat there).
+                !is_lane_end || self.distance_beyond_end_m(point, vertex) <= TOLERANCE_M
+            }
+        }
+    }
+
+    /// How far `point` lies beyond the segment's end `vertex` (0 = a,
+    /// 1 = b), measured along the segment.
+    fn distance_beyond_end_m(&self, point: &Point<f64>, vertex: u32) -> f64 {
+        let direction = self.segment.b - self.segment.a;
+        let length_m = direction.norm();
+        if length_m <= TOLERANCE_M {
+            return (point - self.segment.a).norm();
+        }
+        let along_m = (point - self.segment.a).dot(&direction) / length_m;
+        if vertex == 0 {
+            -along_m
+        } else {
+            along_m - length_m
+        }
+    }
+}
+
+pub(super) struct SpatialIndex {
+    segments: Vec<LaneSegment>,
+    segment_bvh: Bvh,
+    junctions: Vec<Vec<Point<f64>>>,
+    junction_bvh: Bvh,
+}
+
+fn point(p: [f64; 2]) -> Point<f64> {
+    Point::new(p[0], p[1])
+}
+
+impl SpatialIndex {
+    pub fn new(lanes: &[Lane], junctions: &[Junction]) -> SpatialIndex {
+        let mut segments = Vec::new();
+        for (lane_index, lane) in lanes.iter().enumerate() {
+            let count = lane.centerline.len().saturating_sub(1);
+            for (i, pair) in lane.centerline.windows(2).enumerate() {
+                segments.push(LaneSegment {
+                    lane: lane_index,
+                    segment: Segment::new(point(pair[0]), point(pair[1])),
+                    half_width_m: 0.5 * lane.width_m,
+                    starts_lane: i == 0,
+                    ends_lane: i + 1 == count,
+                    drivable: lane.is_drivable(),
+                });
+            }
+        }
+        // Boxes hold the whole lane piece, so that they serve the drivable
+        // test and are lower bounds for distances to the centre line.
+        let segment_boxes = segments.iter().map(|s| {
+            Aabb::from_points([s.segment.a, s.segment.b]).loosened(s.half_width_m + TOLERANCE_M)
+        });
+        let segment_bvh = Bvh::from_iter(BvhBuildStrategy::default(), segment_boxes.enumerate());
+
+        let polygons: Vec<Vec<Point<f64>>> = junctions
+            .iter()
+            .filter(|j| j.outline.len() >= 3)
+            .map(|j| j.outline.iter().copied().map(point).collect())
+            .collect();
+        let junction_boxes = polygons
+            .iter()
+            .map(|poly| Aabb::from_points(poly.iter().copied()).loosened(TOLERANCE_M));
+        let junction_bvh = Bvh::from_iter(BvhBuildStrategy::default(), junction_boxes.enumerate());
+
+        SpatialIndex {
+            segments,
+            segment_bvh,
+            junctions: polygons,
+            junction_bvh,
+        }
+    }
+
+    pub fn is_drivable(&self, p: [f64; 2]) -> bool {
+        let p = point(p);
+        let on_lane = self
+            .segment_bvh
+            .leaves(|node| node.aabb().contains_local_point(&p))
+            .any(|leaf| {
+                self.segments
+                    .get(leaf as usize)
+                    .is_some_and(|s| s.drivable && s.contains(&p))
+            });
+        on_lane
+            || self
+                .junction_bvh
+                .leaves(|node| node.aabb().contains_local_point(&p))
+                .any(|leaf| {
+                    self.junctions
+                        .get(leaf as usize)
+                        .is_some_and(|poly| point_in_poly2d(&p, poly))
+                })
+    }
+
+    /// The nearest lane for which `keep` holds, by distance from `p` to its
+    /// centre line: `(lane index, distance_m)`.
+    pub fn nearest_lane(&self, p: [f64; 2], keep: impl Fn(usize) -> bool) -> Option<(usize, f64)> {
+        let p = point(p);
+        self.segment_bvh
+            .find_best(
+                f64::INFINITY,
+                |node, _| node.aabb().distance_to_local_point(&p, true),
+                |leaf, _| {
+                    let s = self.segments.get(leaf as usize)?;
+                    keep(s.lane).then(|| s.segment.distance_to_local_point(&p, true))
+                },
+            )
+            .and_then(|(leaf, distance_m)| {
+                self.segments
+                    .get(leaf as usize)
+                    .map(|s| (s.lane, distance_m))
+            })
+    }
+
+    /// Every lane whose centre line comes within `radius_m` of `p`, as
+    /// `(lane index, distance_m)`, nearest first, ties in file order.
+    pub fn lanes_within(&self, p: [f64; 2], radius_m: f64) -> Vec<(usize, f64)> {
+        let centre = point(p);
+        let r = radius_m.max(0.0);
+        let query = Aabb::new(
+            Point::new(p[0] - r, p[1] - r),
+            Point::new(p[0] + r, p[1] + r),
+        );
+        let mut hits: Vec<(usize, f64)> = self
+            .segment_bvh
+            .intersect_aabb(&query)
+            .filter_map(|leaf| {
+                let s = self.segments.get(leaf as usize)?;
+                let distance_m = s.segment.distance_to_local_point(&centre, true);
+                (distance_m <= r).then_some((s.lane, distance_m))
+            })
+            .collect();
+        // One entry a lane, at its nearest segment.
+        hits.sort_unstable_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+        hits.dedup_by_key(|hit| hit.0);
+        hits.sort_unstable_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+        hits
+    }
+}

@@ -1,0 +1,159 @@
+//! `destine bench`: speed measurements, side by side in one run.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+use destine_sim::scenario::Scenario;
+use destine_sim::sumo::{find_sumo, venv_python, SumoOptions, SumoProcess};
+use serde_json::{json, Value};
+
+use crate::SumoArgs;
+
+#[derive(Debug, clap::Subcommand)]
+pub enum BenchCommand {
+    /// TraCI stepping speed: plain sumo, destine's client, SUMO's Python traci.
+    Sumo {
+        /// A scenario.toml or a .sumocfg.
+        #[arg(default_value = "scenarios/grid4/scenario.toml")]
+        scenario: PathBuf,
+        /// Steps to run for each client.
+        #[arg(long, default_value_t = 3000)]
+        steps: u64,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        sumo: SumoArgs,
+    },
+}
+
+/// A one-line description of this machine: CPU model and core count.
+pub fn machine() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|m| m.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    format!("{cpu}, {cores} cores")
+}
+
+pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
+    match cmd {
+        BenchCommand::Sumo {
+            scenario,
+            steps,
+            json,
+            sumo,
+        } => {
+            let rows = bench_sumo(&scenario, steps, &sumo)?;
+            print_rows(&rows, json, &["client", "steps_per_s", "vehicle_steps_per_s"]);
+            Ok(())
+        }
+    }
+}
+
+fn print_rows(rows: &[Value], as_json: bool, columns: &[&str]) {
+    if as_json {
+        println!("{}", json!({"machine": machine(), "rows": rows}));
+        return;
+    }
+    println!("machine: {}", machine());
+    println!("{}", columns.join(" | "));
+    for r in rows {
+        let cells: Vec<String> = columns
+            .iter()
+            .map(|c| match &r[*c] {
+                Value::Number(n) => n
+                    .as_f64()
+                    .map_or_else(|| n.to_string(), |f| format!("{f:.1}")),
+                Value::String(s) => s.clone(),
+                other => other.to_string(),
+            })
+            .collect();
+        println!("{}", cells.join(" | "));
+    }
+}
+
+fn row(client: &str, steps: u64, vehicle_steps: u64, wall_s: f64) -> Value {
+    json!({
+        "client": client,
+        "steps": steps,
+        "vehicle_steps": vehicle_steps,
+        "wall_s": wall_s,
+        "steps_per_s": steps as f64 / wall_s,
+        "vehicle_steps_per_s": vehicle_steps as f64 / wall_s,
+    })
+}
+
+fn bench_sumo(scenario: &Path, steps: u64, args: &SumoArgs) -> anyhow::Result<Vec<Value>> {
+    let scenario = Scenario::load(scenario)?;
+    let install = find_sumo(args.sumo.as_deref())?;
+    let cfg = &scenario.sumocfg;
+    let seed = args.seed.to_string();
+
+    // destine's client, subscriptions following every vehicle.
+    let mut sumo = SumoProcess::launch(&install, &SumoOptions::new(cfg, args.seed))?;
+    let t0 = Instant::now();
+    let mut vehicle_steps = 0u64;
+    for _ in 0..steps {
+        vehicle_steps += sumo.step()?.vehicles.len() as u64;
+    }
+    let destine_s = t0.elapsed().as_secs_f64();
+    sumo.close()?;
+
+    // Plain sumo, no client: the limit.
+    let end_s = steps as f64 * 0.1;
+    let t0 = Instant::now();
+    let status = Command::new(&install.binary)
+        .args(["-c"])
+        .arg(cfg)
+        .args(["--step-length", "0.1", "--seed", &seed, "--no-step-log", "true"])
+        .args(["--end", &end_s.to_string()])
+        .envs(install.home.iter().map(|h| ("SUMO_HOME", h)))
+        .output()
+        .with_context(|| format!("running {}", install.binary.display()))?;
+    let plain_s = t0.elapsed().as_secs_f64();
+    if !status.status.success() {
+        bail!(
+            "plain sumo failed: {}",
+            String::from_utf8_lossy(&status.stderr)
+        );
+    }
+
+    let mut rows = vec![
+        row("plain_sumo", steps, vehicle_steps, plain_s),
+        row("destine", steps, vehicle_steps, destine_s),
+    ];
+
+    // SUMO's own Python client doing the same.
+    let python = venv_python().context("no project .venv with Python; run `make setup`")?;
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/traci_client.py");
+    let out = Command::new(&python)
+        .arg(&script)
+        .args(["bench"])
+        .arg(&install.binary)
+        .arg(cfg)
+        .args([&seed, &steps.to_string()])
+        .envs(install.home.iter().map(|h| ("SUMO_HOME", h)))
+        .output()
+        .with_context(|| format!("running {}", python.display()))?;
+    if !out.status.success() {
+        bail!(
+            "python traci failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let v: Value = serde_json::from_slice(&out.stdout).context("python traci output")?;
+    let py_steps = v["steps"].as_u64().unwrap_or(0);
+    let py_vs = v["vehicle_steps"].as_u64().unwrap_or(0);
+    let py_s = v["wall_s"].as_f64().unwrap_or(f64::NAN);
+    rows.push(row("python_traci", py_steps, py_vs, py_s));
+    Ok(rows)
+}
