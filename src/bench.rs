@@ -150,7 +150,11 @@ fn bench_sumo(scenario: &Path, steps: u64, args: &SumoArgs) -> anyhow::Result<Ve
             String::from_utf8_lossy(&out.stderr)
         );
     }
-    let v: Value = serde_json::from_slice(&out.stdout).context("python traci output")?;
+    // traci.start prints its own chatter first; the result is the last line.
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let last = stdout.lines().last().unwrap_or_default();
+    let v: Value = serde_json::from_str(last)
+        .with_context(|| format!("python traci printed {last:?}, not a JSON result"))?;
     let py_steps = v["steps"].as_u64().unwrap_or(0);
     let py_vs = v["vehicle_steps"].as_u64().unwrap_or(0);
     let py_s = v["wall_s"].as_f64().unwrap_or(f64::NAN);

@@ -5,7 +5,7 @@ Used by destine's conformance test and by `destine bench sumo`: it starts
 sumo with the same options as destine (step length 0.1 s, seed, no step log),
 subscribes to every vehicle as it departs and steps N times.
 
-  traci_client.py dump  SUMO CFG SEED STEPS   # print step,id,x,y,angle,speed (repr)
+  traci_client.py dump  SUMO CFG SEED STEPS   # print row,step,id,x,y,angle,speed (repr)
   traci_client.py bench SUMO CFG SEED STEPS   # print {"steps": .., "vehicle_steps": .., "wall_s": ..}
 """
 import json
@@ -40,7 +40,7 @@ def main():
             for vid in sorted(results):
                 r = results[vid]
                 x, y = r[tc.VAR_POSITION]
-                out.append(f"{step},{vid},{x!r},{y!r},{r[tc.VAR_ANGLE]!r},{r[tc.VAR_SPEED]!r}")
+                out.append(f"row,{step},{vid},{x!r},{y!r},{r[tc.VAR_ANGLE]!r},{r[tc.VAR_SPEED]!r}")
     wall_s = time.perf_counter() - t0
     traci.close()
     if mode == "dump":

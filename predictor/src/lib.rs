@@ -27,3 +27,5 @@ pub mod decoder;
 pub mod goal;
 pub mod model;
 pub mod tta;
+pub mod loss;
+pub mod train;

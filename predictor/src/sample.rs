@@ -202,3 +202,71 @@ pub fn synthetic_sample(seed: u64, n_agents: usize) -> TrainSample {
         scored: vec![true; n_agents],
     }
 }
+
+/// A handful of small scenes (straight, turning, braking and mixed agents on
+/// a straight four-lane road) for overfitting checks and examples.
+pub fn motion_zoo() -> Vec<TrainSample> {
+    use crate::{AgentKind, SceneAgent, SceneLane};
+    let lanes: Vec<SceneLane> = (0..4)
+        .map(|l| SceneLane {
+            id: format!("lane{l}"),
+            centerline: vec![[-60.0, 3.5 * l as f64], [120.0, 3.5 * l as f64]],
+            width_m: 3.5,
+            is_intersection: false,
+        })
+        .collect();
+    let specs: [&[(f64, f64, f64, SyntheticMotion, f64)]; 4] = [
+        &[
+            (0.0, 0.0, 0.0, SyntheticMotion::Straight, 10.0),
+            (-20.0, 3.5, 0.0, SyntheticMotion::Straight, 14.0),
+            (25.0, 7.0, 0.0, SyntheticMotion::Straight, 6.0),
+        ],
+        &[
+            (0.0, 0.0, 0.0, SyntheticMotion::Turning, 8.0),
+            (10.0, 10.5, 0.0, SyntheticMotion::Turning, -7.0),
+            (-15.0, 3.5, 0.0, SyntheticMotion::Straight, 9.0),
+        ],
+        &[
+            (0.0, 3.5, 0.0, SyntheticMotion::Braking, 12.0),
+            (-18.0, 3.5, 0.0, SyntheticMotion::Braking, 9.0),
+            (5.0, 7.0, 0.0, SyntheticMotion::Straight, 11.0),
+        ],
+        &[
+            (0.0, 0.0, 0.0, SyntheticMotion::Turning, 6.0),
+            (20.0, 7.0, 0.0, SyntheticMotion::Braking, 10.0),
+            (-10.0, 10.5, 0.0, SyntheticMotion::Straight, 13.0),
+            (40.0, 3.5, 0.0, SyntheticMotion::Straight, 4.0),
+        ],
+    ];
+    specs
+        .iter()
+        .enumerate()
+        .map(|(si, spec)| {
+            let mut agents = Vec::new();
+            let mut future = Vec::new();
+            for (i, &(x, y, h, motion, v)) in spec.iter().enumerate() {
+                // Negative speed in the table means a right turn.
+                let sign = if v < 0.0 { -1.0 } else { 1.0 };
+                let (history, fut) = synthetic_track([x, y, h], v.abs(), motion, sign);
+                agents.push(SceneAgent {
+                    id: format!("s{si}a{i}"),
+                    kind: AgentKind::Passenger,
+                    length_m: 4.5,
+                    width_m: 1.8,
+                    history,
+                });
+                future.push(fut);
+            }
+            let n = agents.len();
+            TrainSample {
+                scene: Scene {
+                    time_s: si as f64,
+                    agents,
+                    lanes: lanes.clone(),
+                },
+                future,
+                scored: vec![true; n],
+            }
+        })
+        .collect()
+}

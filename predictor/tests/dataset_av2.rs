@@ -52,6 +52,23 @@ fn tempdir() -> tempfile::TempDir {
     }
 }
 
+/// Distance from `q` to the polyline `line: [P, 2]`, metres.
+fn distance_to_polyline_m(q: [f64; 2], line: &[[f64; 2]]) -> f64 {
+    line.windows(2)
+        .map(|w| {
+            let (a, b) = (w[0], w[1]);
+            let d = [b[0] - a[0], b[1] - a[1]];
+            let len2 = d[0] * d[0] + d[1] * d[1];
+            let t = if len2 > 0.0 {
+                (((q[0] - a[0]) * d[0] + (q[1] - a[1]) * d[1]) / len2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            (a[0] + t * d[0] - q[0]).hypot(a[1] + t * d[1] - q[1])
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
 #[test]
 fn reads_the_real_sample() {
     let files = sample_files();
@@ -169,12 +186,8 @@ fn centerlines_from_boundaries_match_the_archive() {
         assert!(archive.len() >= 2);
         let computed = scene_lane(lane, CenterlineSource::Boundaries).map(|l| l.centerline);
         let computed = computed.unwrap_or_default();
-        let fine = resample_polyline(&computed, 400);
         for q in &archive {
-            let d = fine
-                .iter()
-                .map(|p| (p[0] - q[0]).hypot(p[1] - q[1]))
-                .fold(f64::INFINITY, f64::min);
+            let d = distance_to_polyline_m(*q, &computed);
             assert!(
                 d < 0.2,
                 "lane {}: archive point {q:?} is {d} m off",
@@ -370,12 +383,8 @@ fn harvest_round_trip_gives_back_tracks_and_lanes() {
             .iter()
             .map(|p| p.xy())
             .collect();
-        let fine = resample_polyline(&lane.centerline, 500);
         for q in &orig {
-            let d = fine
-                .iter()
-                .map(|p| (p[0] - q[0]).hypot(p[1] - q[1]))
-                .fold(f64::INFINITY, f64::min);
+            let d = distance_to_polyline_m(*q, &lane.centerline);
             assert!(d < 0.05, "lane {}: {d} m", lane.id);
         }
     }
@@ -597,6 +606,62 @@ fn read_err(batch: &RecordBatch) -> (PathBuf, DatasetError) {
 }
 
 #[test]
+fn dictionary_encoded_strings_are_read() {
+    let (scenario, _) = synthetic();
+    let batch = scenario_record_batch(&scenario).unwrap_or_else(|e| panic!("{e}"));
+    let dict_type = arrow::datatypes::DataType::Dictionary(
+        Box::new(arrow::datatypes::DataType::Int32),
+        Box::new(arrow::datatypes::DataType::Utf8),
+    );
+    let object_type = batch
+        .column_by_name("object_type")
+        .map(|c| arrow::compute::cast(c, &dict_type))
+        .and_then(Result::ok);
+    let Some(object_type) = object_type else {
+        panic!("cast to dictionary failed")
+    };
+    let dir = tempdir();
+    let path = dir.path().join("scenario_dict.parquet");
+    write_batch(&path, &batch_with("object_type", Some(object_type)));
+    assert_eq!(ok(read_scenario(&path)), scenario);
+}
+
+#[test]
+fn tracks_from_agent_states_skip_invalid_steps() {
+    let states: Vec<AgentState> = (0..6)
+        .map(|i| AgentState {
+            x_m: i as f64,
+            y_m: 2.0,
+            heading_rad: 0.5,
+            speed_mps: 3.0,
+            valid: i != 2,
+        })
+        .collect();
+    let t = Av2Track::from_agent_states(
+        "v",
+        object_type_from_agent_kind(AgentKind::Bus),
+        Av2TrackCategory::ScoredTrack,
+        10,
+        13,
+        &states,
+    );
+    let steps: Vec<(usize, bool)> = t.states.iter().map(|s| (s.timestep, s.observed)).collect();
+    assert_eq!(
+        steps,
+        vec![
+            (10, true),
+            (11, true),
+            (13, false),
+            (14, false),
+            (15, false)
+        ]
+    );
+    assert!(t.state_at(12).is_none());
+    let back = t.state_at(13).map(|s| s.to_agent_state());
+    assert!(back.is_some_and(|b| (b.speed_mps - 3.0).abs() < 1e-12 && b.x_m == 3.0));
+}
+
+#[test]
 fn missing_column_is_named() {
     let (_, e) = read_err(&batch_with("heading", None));
     assert!(
@@ -737,6 +802,17 @@ fn drivable_polygons_contain_points() {
     let lane_only = DrivablePolygons::from_polygons(vec![map.lane_segments[&7].polygon_xy()]);
     assert!(lane_only.contains_point([530.0, -201.5]));
     assert!(!lane_only.contains_point([530.0, -202.0]));
+}
+
+#[test]
+fn resampling_keeps_ends_and_spacing() {
+    let line = [[0.0, 0.0], [3.0, 0.0], [3.0, 4.0]];
+    let r = resample_polyline(&line, 8);
+    assert_eq!(r.len(), 8);
+    assert_eq!(r[0], [0.0, 0.0]);
+    assert!((r[7][0] - 3.0).abs() < 1e-12 && (r[7][1] - 4.0).abs() < 1e-12);
+    // 7 m in 7 pieces: the point at 3 m is the corner.
+    assert!((r[3][0] - 3.0).abs() < 1e-12 && r[3][1].abs() < 1e-12);
 }
 
 #[test]

@@ -4,6 +4,8 @@
 //!
 //! Needs the project virtualenv (`make setup`) for sumolib.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -140,8 +142,16 @@ fn parser_agrees_with_sumolib_on_every_scenario() {
                 .get(id)
                 .unwrap_or_else(|| panic!("{name}: lane {id} missing"));
             let what = format!("{name}: lane {id}");
-            assert_eq!(ours.edge.as_str(), t["edge"].as_str().unwrap(), "{what}: edge");
-            assert_eq!(ours.index as u64, t["index"].as_u64().unwrap(), "{what}: index");
+            assert_eq!(
+                ours.edge.as_str(),
+                t["edge"].as_str().unwrap(),
+                "{what}: edge"
+            );
+            assert_eq!(
+                ours.index as u64,
+                t["index"].as_u64().unwrap(),
+                "{what}: index"
+            );
             let function = match ours.function {
                 EdgeFunction::Normal => "normal",
                 EdgeFunction::Internal => "internal",
@@ -149,15 +159,32 @@ fn parser_agrees_with_sumolib_on_every_scenario() {
                 EdgeFunction::Crossing => "crossing",
                 EdgeFunction::WalkingArea => "walkingarea",
             };
-            assert_eq!(function, t["function"].as_str().unwrap(), "{what}: function");
+            assert_eq!(
+                function,
+                t["function"].as_str().unwrap(),
+                "{what}: function"
+            );
             assert_eq!(ours.is_internal(), function == "internal");
             assert_points_close(&ours.centerline, &points_of(&t["shape"]), &what);
-            assert!((ours.width_m - f64_of(&t["width"])).abs() <= 1e-9, "{what}: width");
-            assert!((ours.speed_mps - f64_of(&t["speed"])).abs() <= 1e-9, "{what}: speed");
-            assert!((ours.length_m - f64_of(&t["length"])).abs() <= 1e-9, "{what}: length");
+            assert!(
+                (ours.width_m - f64_of(&t["width"])).abs() <= 1e-9,
+                "{what}: width"
+            );
+            assert!(
+                (ours.speed_mps - f64_of(&t["speed"])).abs() <= 1e-9,
+                "{what}: speed"
+            );
+            assert!(
+                (ours.length_m - f64_of(&t["length"])).abs() <= 1e-9,
+                "{what}: length"
+            );
             for (class, allowed) in t["allows"].as_object().unwrap() {
                 let class = VehicleClass::from_sumo_name(class).unwrap();
-                assert_eq!(ours.allows(class), allowed.as_bool().unwrap(), "{what}: allows {class}");
+                assert_eq!(
+                    ours.allows(class),
+                    allowed.as_bool().unwrap(),
+                    "{what}: allows {class}"
+                );
             }
             // sumolib links only the normal lanes through their connections.
             if function == "normal" {
@@ -173,21 +200,43 @@ fn parser_agrees_with_sumolib_on_every_scenario() {
         }
 
         let their_junctions = theirs["junctions"].as_array().unwrap();
-        assert_eq!(map.junctions().len(), their_junctions.len(), "{name}: junction count");
-        for (ours, t) in map.junctions().iter().zip(their_junctions) {
-            assert_eq!(ours.id.as_str(), t["id"].as_str().unwrap());
+        assert_eq!(
+            map.junctions().len(),
+            their_junctions.len(),
+            "{name}: junction count"
+        );
+        let our_junctions: BTreeMap<&str, _> =
+            map.junctions().iter().map(|j| (j.id.as_str(), j)).collect();
+        for t in their_junctions {
+            let id = t["id"].as_str().unwrap();
+            let ours = our_junctions
+                .get(id)
+                .unwrap_or_else(|| panic!("{name}: junction {id} missing"));
             let mut theirs = points_of(&t["shape"]);
             // SUMO closes the polygon by repeating the first point; we do not.
             if theirs.len() > 1 && theirs.first() == theirs.last() {
                 theirs.pop();
             }
-            assert_points_close(&ours.outline, &theirs, &format!("{name}: junction {}", ours.id));
+            assert_points_close(
+                &ours.outline,
+                &theirs,
+                &format!("{name}: junction {}", ours.id),
+            );
         }
 
         let location = map.location();
         let offset = points_of(&Value::Array(vec![theirs["net_offset"].clone()]))[0];
         assert_eq!(location.net_offset_m, offset, "{name}: netOffset");
-        let conv: Vec<f64> = theirs["conv_boundary"].as_array().unwrap().iter().map(f64_of).collect();
-        assert_eq!(location.conv_boundary_m.to_vec(), conv, "{name}: convBoundary");
+        let conv: Vec<f64> = theirs["conv_boundary"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(f64_of)
+            .collect();
+        assert_eq!(
+            location.conv_boundary_m.to_vec(),
+            conv,
+            "{name}: convBoundary"
+        );
     }
 }

@@ -9,7 +9,9 @@
 //!
 //! [`convert`] turns a scenario and its map into a [`crate::sample::TrainSample`]
 //! (a [`crate::Scene`] at a chosen timestep plus the realized future), and
-//! [`drivable`] builds the drivable-area query of the off-road metrics.
+//! [`drivable`] builds the drivable-area query of the off-road metrics;
+//! [`submission`] reads and writes other tools' predictions in the AV2
+//! submission layout.
 //!
 //! ```text
 //! root/<id>/scenario_<id>.parquet      read_scenario / write_scenario_parquet
@@ -20,6 +22,7 @@ pub mod convert;
 pub mod drivable;
 pub mod map;
 pub mod scenario;
+pub mod submission;
 
 use std::path::{Path, PathBuf};
 
@@ -36,6 +39,7 @@ pub use scenario::{
     read_scenario, write_scenario_parquet, Av2ObjectState, Av2ObjectType, Av2Scenario, Av2Track,
     Av2TrackCategory,
 };
+pub use submission::{read_submission, write_submission, Submission};
 
 /// Why a dataset file could not be read, written or converted. Every variant
 /// names the file (or the scenario) and the problem.

@@ -191,6 +191,34 @@ pub struct Av2Track {
 }
 
 impl Av2Track {
+    /// A track from our states: `states[i]` is timestep `first_timestep + i`;
+    /// invalid states are left out (AV2 tracks only have rows where tracked);
+    /// timesteps before `observed_until` (exclusive) are marked observed.
+    pub fn from_agent_states(
+        track_id: &str,
+        object_type: Av2ObjectType,
+        category: Av2TrackCategory,
+        first_timestep: usize,
+        observed_until: usize,
+        states: &[AgentState],
+    ) -> Self {
+        let states = states
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| s.valid)
+            .map(|(i, s)| {
+                let t = first_timestep + i;
+                Av2ObjectState::from_agent_state(t, t < observed_until, s)
+            })
+            .collect();
+        Av2Track {
+            track_id: track_id.to_owned(),
+            object_type,
+            category,
+            states,
+        }
+    }
+
     /// The state at `timestep`, if the track has one.
     pub fn state_at(&self, timestep: usize) -> Option<&Av2ObjectState> {
         self.states

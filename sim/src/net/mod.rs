@@ -69,17 +69,17 @@ pub enum NetError {
     MissingAttribute {
         path: PathBuf,
         element: &'static str,
-        id: Option<String>,
+        id: Option<Box<str>>,
         attribute: &'static str,
     },
     #[error("{path}: <{element}{}> attribute {attribute}=\"{value}\": {problem}", id_suffix(.id))]
     BadAttribute {
         path: PathBuf,
         element: &'static str,
-        id: Option<String>,
+        id: Option<Box<str>>,
         attribute: &'static str,
-        value: String,
-        problem: String,
+        value: Box<str>,
+        problem: Box<str>,
     },
     #[error("{path}: <lane> outside an <edge>: lane {id}")]
     LaneOutsideEdge { path: PathBuf, id: String },
@@ -89,7 +89,7 @@ pub enum NetError {
     NoLanes { path: PathBuf },
 }
 
-fn id_suffix(id: &Option<String>) -> String {
+fn id_suffix(id: &Option<Box<str>>) -> String {
     match id {
         Some(id) => format!(" id=\"{id}\""),
         None => String::new(),
@@ -322,7 +322,10 @@ impl RoadMap {
 
     /// Reads an uncompressed network from `reader`; `source` names it in
     /// errors.
-    pub fn from_reader(reader: impl BufRead, source: impl AsRef<Path>) -> Result<RoadMap, NetError> {
+    pub fn from_reader(
+        reader: impl BufRead,
+        source: impl AsRef<Path>,
+    ) -> Result<RoadMap, NetError> {
         let source = source.as_ref();
         parse::read(reader, source).and_then(|parsed| RoadMap::build(source, parsed))
     }
@@ -451,11 +454,7 @@ impl RoadMap {
     }
 
     /// As [`RoadMap::lanes_within`], with each lane's distance in metres.
-    pub fn lanes_within_with_distance(
-        &self,
-        point: [f64; 2],
-        radius_m: f64,
-    ) -> Vec<(&Lane, f64)> {
+    pub fn lanes_within_with_distance(&self, point: [f64; 2], radius_m: f64) -> Vec<(&Lane, f64)> {
         self.index
             .lanes_within(point, radius_m)
             .into_iter()
@@ -532,7 +531,8 @@ mod tests {
         let line = [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]];
         let left = offset_polyline(&line, 1.0);
         let right = offset_polyline(&line, -1.0);
-        let close = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).abs() < 1e-12 && (a[1] - b[1]).abs() < 1e-12;
+        let close =
+            |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).abs() < 1e-12 && (a[1] - b[1]).abs() < 1e-12;
         assert!(close(left[0], [0.0, 1.0]));
         assert!(close(left[1], [9.0, 1.0]));
         assert!(close(left[2], [9.0, 10.0]));
@@ -544,9 +544,12 @@ mod tests {
         let e = NetError::MissingAttribute {
             path: PathBuf::from("a.net.xml"),
             element: "lane",
-            id: Some("e_0".into()),
+            id: Some(Box::from("e_0")),
             attribute: "shape",
         };
-        assert_eq!(e.to_string(), "a.net.xml: <lane id=\"e_0\"> has no `shape` attribute");
+        assert_eq!(
+            e.to_string(),
+            "a.net.xml: <lane id=\"e_0\"> has no `shape` attribute"
+        );
     }
 }

@@ -33,7 +33,10 @@ pub(super) fn read_file(path: &Path) -> Result<ParsedNet, NetError> {
     };
     let file = File::open(path).map_err(io_error)?;
     let mut reader = BufReader::new(file);
-    let is_gzip = reader.fill_buf().map_err(io_error)?.starts_with(&GZIP_MAGIC);
+    let is_gzip = reader
+        .fill_buf()
+        .map_err(io_error)?
+        .starts_with(&GZIP_MAGIC);
     if is_gzip {
         read(BufReader::new(MultiGzDecoder::new(reader)), path)
     } else {
@@ -83,8 +86,8 @@ impl Attrs {
             .map(|(_, v)| v.as_str())
     }
 
-    fn id(&self) -> Option<String> {
-        self.get("id").map(str::to_owned)
+    fn id(&self) -> Option<Box<str>> {
+        self.get("id").map(Box::from)
     }
 }
 
@@ -113,11 +116,7 @@ impl<R: BufRead> Parser<'_, R> {
                     let e = e.into_owned();
                     self.element(&e, false)?;
                 }
-                Event::End(e) => {
-                    if e.local_name().as_ref() == "edge" {
-                        self.edge = None;
-                    }
-                }
+                Event::End(e) if e.local_name().as_ref() == "edge" => self.edge = None,
                 Event::Eof => break,
                 _ => {}
             }
@@ -197,7 +196,11 @@ impl<R: BufRead> Parser<'_, R> {
             None => DEFAULT_LANE_WIDTH_M,
             Some(_) => self.number(attrs, "width")?,
         };
-        for (name, value) in [("speed", speed_mps), ("length", length_m), ("width", width_m)] {
+        for (name, value) in [
+            ("speed", speed_mps),
+            ("length", length_m),
+            ("width", width_m),
+        ] {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(self.bad(attrs, name, &value.to_string(), "must be finite and >= 0"));
             }
@@ -205,19 +208,19 @@ impl<R: BufRead> Parser<'_, R> {
         let centerline = self.shape(attrs, "shape", 2)?;
         let allowed = VehicleClasses::from_permissions(attrs.get("allow"), attrs.get("disallow"))
             .map_err(|unknown| {
-                let key = if attrs.get("allow").is_some() {
-                    "allow"
-                } else {
-                    "disallow"
-                };
-                let value = attrs.get(key).unwrap_or_default();
-                self.bad(
-                    attrs,
-                    key,
-                    value,
-                    &format!("unknown vehicle class `{unknown}`"),
-                )
-            })?;
+            let key = if attrs.get("allow").is_some() {
+                "allow"
+            } else {
+                "disallow"
+            };
+            let value = attrs.get(key).unwrap_or_default();
+            self.bad(
+                attrs,
+                key,
+                value,
+                &format!("unknown vehicle class `{unknown}`"),
+            )
+        })?;
         Ok(Lane {
             id: LaneId::new(id),
             edge: edge.id.clone(),
@@ -264,7 +267,12 @@ impl<R: BufRead> Parser<'_, R> {
                 .collect();
             match parsed {
                 Some(v) if v.len() == n => Ok(v),
-                _ => Err(self.bad(attrs, key, value, &format!("expected {n} comma-separated numbers"))),
+                _ => Err(self.bad(
+                    attrs,
+                    key,
+                    value,
+                    &format!("expected {n} comma-separated numbers"),
+                )),
             }
         };
         let offset = numbers("netOffset", 2)?;
@@ -309,7 +317,10 @@ impl<R: BufRead> Parser<'_, R> {
                 attrs,
                 key,
                 value,
-                &format!("a shape needs at least {min_points} points, found {}", points.len()),
+                &format!(
+                    "a shape needs at least {min_points} points, found {}",
+                    points.len()
+                ),
             ));
         }
         Ok(points)
@@ -353,8 +364,8 @@ impl<R: BufRead> Parser<'_, R> {
             element: attrs.element,
             id: attrs.id(),
             attribute: key,
-            value: shorten(value),
-            problem: problem.to_owned(),
+            value: shorten(value).into_boxed_str(),
+            problem: Box::from(problem),
         }
     }
 

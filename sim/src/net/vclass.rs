@@ -180,7 +180,9 @@ impl VehicleClasses {
 
     /// The classes in the set, in SUMO's order.
     pub fn iter(self) -> impl Iterator<Item = VehicleClass> {
-        VehicleClass::ALL.into_iter().filter(move |c| self.contains(*c))
+        VehicleClass::ALL
+            .into_iter()
+            .filter(move |c| self.contains(*c))
     }
 
     /// True where some class other than pedestrians and wheelchairs may use
@@ -244,10 +246,7 @@ mod tests {
             Ok(VehicleClasses::all())
         );
         let bikes = VehicleClasses::from_permissions(Some("bicycle"), None);
-        assert_eq!(
-            bikes,
-            Ok(VehicleClasses::NONE.with(VehicleClass::Bicycle))
-        );
+        assert_eq!(bikes, Ok(VehicleClasses::NONE.with(VehicleClass::Bicycle)));
         let no_peds = VehicleClasses::from_permissions(None, Some("pedestrian tram"));
         assert_eq!(
             no_peds,

@@ -225,6 +225,12 @@ impl Connection {
         result
     }
 
+    /// The raw bytes of the last answer message (length prefix included),
+    /// for capturing byte fixtures.
+    pub fn last_answer(&self) -> &[u8] {
+        &self.rx
+    }
+
     /// True until the connection broke or was closed.
     pub fn is_open(&self) -> bool {
         self.stream.is_some()

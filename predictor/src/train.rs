@@ -1,0 +1,602 @@
+//! Training (paper section IV-A): AdamW (lr 5e-4, weight decay 1e-4) with
+//! cosine annealing per step, batch 32, teacher forcing with ground-truth
+//! goals for the first 3/4 of the epochs, gradient-norm clipping,
+//! checkpoints that a later run resumes from, selection of the best epoch on
+//! validation, per-epoch curves in a CSV, a progress bar with the running
+//! loss. The same seed gives the same run.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor, Var};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+
+use crate::config::PredictorConfig;
+use crate::features::{build_features, build_targets, TargetBatch};
+use crate::loss::{destine_loss, LossParts};
+use crate::model::{
+    check_same_config, read_weights_file, save_tensors_with, Destine, ModelError,
+};
+use crate::sample::TrainSample;
+
+/// File names inside the output folder.
+pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+pub const BEST_FILE: &str = "best.safetensors";
+pub const CURVES_FILE: &str = "curves.csv";
+const TRAIN_STATE_KEY: &str = "destine_train_state";
+
+/// Optimization settings; defaults are the paper's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    pub epochs: usize,
+    pub batch_size: usize,
+    pub learning_rate: f64,
+    /// Cosine annealing ends here.
+    pub min_learning_rate: f64,
+    pub weight_decay: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+    /// Gradients are scaled down to this global L2 norm.
+    pub grad_clip_norm: f64,
+    /// Share of the epochs (the first ones) trained with ground-truth goals.
+    pub teacher_forcing_frac: f64,
+    pub seed: u64,
+    /// Show a progress bar on stderr.
+    pub progress: bool,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            epochs: 80,
+            batch_size: 32,
+            learning_rate: 5e-4,
+            min_learning_rate: 0.0,
+            weight_decay: 1e-4,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            grad_clip_norm: 5.0,
+            teacher_forcing_frac: 0.75,
+            seed: 42,
+            progress: true,
+        }
+    }
+}
+
+/// Why training failed.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error("tensor op: {0}")]
+    Candle(#[from] candle_core::Error),
+    #[error("features: {0}")]
+    Predict(#[from] crate::PredictError),
+    #[error("sample {index}: {source}")]
+    Sample {
+        index: usize,
+        source: crate::sample::SampleError,
+    },
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("checkpoint {path}: {reason}")]
+    BadCheckpoint { path: PathBuf, reason: String },
+    #[error("no training samples")]
+    NoSamples,
+    #[error("loss is not finite ({0}) at step {1}")]
+    NonFiniteLoss(f64, usize),
+}
+
+/// The numbers of one epoch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpochStats {
+    /// 0-based.
+    pub epoch: usize,
+    pub train_loss: f64,
+    pub val_loss: Option<f64>,
+    pub val_min_ade_m: Option<f64>,
+    pub val_min_fde_m: Option<f64>,
+    /// Learning rate at the end of the epoch.
+    pub learning_rate: f64,
+    pub teacher_forcing: bool,
+    pub wall_s: f64,
+}
+
+/// Losses and metrics over a set of samples.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EvalStats {
+    pub loss: f64,
+    pub min_ade_m: f64,
+    pub min_fde_m: f64,
+    pub num_agents: usize,
+}
+
+/// What a training step reports.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepStats {
+    pub loss: f64,
+    pub grad_norm: f64,
+    pub learning_rate: f64,
+    pub min_fde_m: f64,
+}
+
+/// State saved in the checkpoint beside the weights and moments.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct TrainState {
+    next_epoch: usize,
+    step: usize,
+    history: Vec<EpochStats>,
+    best_epoch: Option<usize>,
+    best_score: Option<f64>,
+    train_config: TrainConfig,
+}
+
+/// AdamW (decoupled weight decay) with moments that can be saved.
+struct AdamW {
+    /// name -> (first, second) moment.
+    moments: HashMap<String, (Tensor, Tensor)>,
+}
+
+/// The model, the optimizer and the bookkeeping of a training run.
+pub struct Trainer {
+    model: Destine,
+    tc: TrainConfig,
+    opt: AdamW,
+    /// `(name, var)` sorted by name.
+    vars: Vec<(String, Var)>,
+    state: TrainState,
+    /// Optimizer steps of the whole run (for the cosine schedule).
+    total_steps: usize,
+}
+
+fn sorted_vars(model: &Destine) -> Result<Vec<(String, Var)>, TrainError> {
+    let data = model
+        .varmap()
+        .data()
+        .lock()
+        .map_err(|_| candle_core::Error::Msg("var map lock poisoned".into()))?;
+    let mut v: Vec<(String, Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(v)
+}
+
+/// Features, targets and the teacher goals for a batch of samples.
+pub fn batch_inputs(
+    cfg: &PredictorConfig,
+    batch: &[&TrainSample],
+    dev: &Device,
+) -> Result<(crate::features::FeatureBatch, TargetBatch), TrainError> {
+    let scenes: Vec<&crate::Scene> = batch.iter().map(|s| &s.scene).collect();
+    let fb = build_features(cfg, &scenes, dev)?;
+    let futures: Vec<&[crate::AgentState]> = batch
+        .iter()
+        .flat_map(|s| s.future.iter().map(|f| f.as_slice()))
+        .collect();
+    let scored: Vec<bool> = batch.iter().flat_map(|s| s.scored.iter().copied()).collect();
+    let tgt = build_targets(&fb.frames, &futures, &scored, dev)?;
+    Ok((fb, tgt))
+}
+
+impl Trainer {
+    /// A new run from a freshly initialized model (seeded by `tc.seed`).
+    pub fn new(cfg: &PredictorConfig, tc: &TrainConfig, num_train: usize) -> Result<Self, TrainError> {
+        let model = Destine::new(cfg, tc.seed, &Device::Cpu)?;
+        Self::from_model(model, tc, num_train)
+    }
+
+    /// A new run that starts from `model`'s weights.
+    pub fn from_model(model: Destine, tc: &TrainConfig, num_train: usize) -> Result<Self, TrainError> {
+        let vars = sorted_vars(&model)?;
+        let mut moments = HashMap::new();
+        for (name, var) in &vars {
+            let z = var.as_tensor().zeros_like()?;
+            moments.insert(name.clone(), (z.clone(), z));
+        }
+        let batches = num_train.div_ceil(tc.batch_size.max(1)).max(1);
+        Ok(Self {
+            model,
+            tc: tc.clone(),
+            opt: AdamW { moments },
+            vars,
+            state: TrainState {
+                next_epoch: 0,
+                step: 0,
+                history: Vec::new(),
+                best_epoch: None,
+                best_score: None,
+                train_config: tc.clone(),
+            },
+            total_steps: batches * tc.epochs.max(1),
+        })
+    }
+
+    /// Resumes from `out_dir/checkpoint.safetensors`; the checkpoint must have
+    /// been made under `cfg`. `tc.epochs` may differ (to extend a run).
+    pub fn resume(
+        out_dir: &Path,
+        cfg: &PredictorConfig,
+        tc: &TrainConfig,
+        num_train: usize,
+    ) -> Result<Self, TrainError> {
+        let path = out_dir.join(CHECKPOINT_FILE);
+        let file = read_weights_file(&path)?;
+        if let Some(found) = &file.config {
+            check_same_config(cfg, found)?;
+        }
+        let bad = |reason: String| TrainError::BadCheckpoint {
+            path: path.clone(),
+            reason,
+        };
+        let state: TrainState = match file.metadata.get(TRAIN_STATE_KEY) {
+            Some(s) => serde_json::from_str(s).map_err(|e| bad(e.to_string()))?,
+            None => return Err(bad("no training state".into())),
+        };
+        let mut model_t = HashMap::new();
+        let mut m_t = HashMap::new();
+        let mut v_t = HashMap::new();
+        for (name, t) in file.tensors {
+            if let Some(n) = name.strip_prefix("model.") {
+                model_t.insert(n.to_string(), t);
+            } else if let Some(n) = name.strip_prefix("adam_m.") {
+                m_t.insert(n.to_string(), t);
+            } else if let Some(n) = name.strip_prefix("adam_v.") {
+                v_t.insert(n.to_string(), t);
+            } else {
+                return Err(bad(format!("unexpected tensor {name}")));
+            }
+        }
+        let mut model = Destine::new(cfg, tc.seed, &Device::Cpu)?;
+        model.assign(&model_t)?;
+        let mut trainer = Self::from_model(model, tc, num_train)?;
+        for (name, var) in &trainer.vars {
+            let (Some(m), Some(v)) = (m_t.remove(name), v_t.remove(name)) else {
+                return Err(bad(format!("no optimizer moments for {name}")));
+            };
+            if m.dims() != var.dims() || v.dims() != var.dims() {
+                return Err(bad(format!("optimizer moments for {name} have the wrong shape")));
+            }
+            trainer.opt.moments.insert(name.clone(), (m, v));
+        }
+        trainer.state = TrainState {
+            train_config: tc.clone(),
+            ..state
+        };
+        Ok(trainer)
+    }
+
+    pub fn model(&self) -> &Destine {
+        &self.model
+    }
+
+    pub fn into_model(mut self) -> Result<Destine, TrainError> {
+        self.model.freeze()?;
+        Ok(self.model)
+    }
+
+    /// Per-epoch numbers so far.
+    pub fn history(&self) -> &[EpochStats] {
+        &self.state.history
+    }
+
+    /// The next epoch to run (0-based).
+    pub fn next_epoch(&self) -> usize {
+        self.state.next_epoch
+    }
+
+    /// Optimizer steps taken.
+    pub fn step_count(&self) -> usize {
+        self.state.step
+    }
+
+    /// The best epoch so far and its score (validation loss, or training
+    /// loss without validation data).
+    pub fn best(&self) -> Option<(usize, f64)> {
+        self.state.best_epoch.zip(self.state.best_score)
+    }
+
+    /// Whether `epoch` uses ground-truth goals.
+    pub fn teacher_forcing(&self, epoch: usize) -> bool {
+        (epoch as f64) < (self.tc.epochs as f64 * self.tc.teacher_forcing_frac).floor()
+    }
+
+    /// Learning rate at optimizer step `step` (cosine annealing).
+    pub fn learning_rate_at(&self, step: usize) -> f64 {
+        let frac = (step as f64 / self.total_steps.max(1) as f64).min(1.0);
+        self.tc.min_learning_rate
+            + 0.5
+                * (self.tc.learning_rate - self.tc.min_learning_rate)
+                * (1.0 + (std::f64::consts::PI * frac).cos())
+    }
+
+    /// Loss of a batch under the training network.
+    pub fn loss(&self, batch: &[&TrainSample], teacher_forcing: bool) -> Result<LossParts, TrainError> {
+        let cfg = self.model.config();
+        let (fb, tgt) = batch_inputs(cfg, batch, self.model.device())?;
+        let teacher = if teacher_forcing { Some(&tgt.goal_m) } else { None };
+        let out = self.model.net().forward(&fb, teacher)?;
+        Ok(destine_loss(cfg, &out, &tgt)?)
+    }
+
+    /// One optimizer step on a batch.
+    pub fn train_step(
+        &mut self,
+        batch: &[&TrainSample],
+        teacher_forcing: bool,
+    ) -> Result<StepStats, TrainError> {
+        let parts = self.loss(batch, teacher_forcing)?;
+        let loss = f64::from(parts.total.to_scalar::<f32>()?);
+        if !loss.is_finite() {
+            return Err(TrainError::NonFiniteLoss(loss, self.state.step));
+        }
+        let grads = parts.total.backward()?;
+        // Global gradient norm for clipping.
+        let mut sq = 0.0f64;
+        for (_, var) in &self.vars {
+            if let Some(g) = grads.get(var.as_tensor()) {
+                sq += f64::from(g.sqr()?.sum_all()?.to_scalar::<f32>()?);
+            }
+        }
+        let norm = sq.sqrt();
+        let clip = if norm > self.tc.grad_clip_norm && norm > 0.0 {
+            self.tc.grad_clip_norm / norm
+        } else {
+            1.0
+        };
+        let lr = self.learning_rate_at(self.state.step);
+        self.state.step += 1;
+        let t = self.state.step as i32;
+        let (b1, b2) = (self.tc.beta1, self.tc.beta2);
+        let scale_m = 1.0 / (1.0 - b1.powi(t));
+        let scale_v = 1.0 / (1.0 - b2.powi(t));
+        for (name, var) in &self.vars {
+            let Some(g) = grads.get(var.as_tensor()) else {
+                continue;
+            };
+            let g = (g * clip)?;
+            let Some((m, v)) = self.opt.moments.get_mut(name) else {
+                continue;
+            };
+            let next_m = ((&*m * b1)? + (&g * (1.0 - b1))?)?;
+            let next_v = ((&*v * b2)? + (g.sqr()? * (1.0 - b2))?)?;
+            let step = ((&next_m * scale_m)? / ((&next_v * scale_v)?.sqrt()? + self.tc.eps)?)?;
+            let theta = (var.as_tensor() * (1.0 - lr * self.tc.weight_decay))?;
+            var.set(&(theta - (step * lr)?)?)?;
+            *m = next_m;
+            *v = next_v;
+        }
+        Ok(StepStats {
+            loss,
+            grad_norm: norm,
+            learning_rate: lr,
+            min_fde_m: parts.sum_min_fde_m / parts.num_agents.max(1) as f64,
+        })
+    }
+
+    /// Loss and best-of-K errors over `samples`, predicted goals, inference copy.
+    pub fn evaluate(&mut self, samples: &[TrainSample]) -> Result<EvalStats, TrainError> {
+        self.model.freeze()?;
+        let cfg = self.model.config().clone();
+        let (mut loss_sum, mut ade, mut fde, mut n) = (0.0, 0.0, 0.0, 0usize);
+        for chunk in samples.chunks(self.tc.batch_size.max(1)) {
+            let refs: Vec<&TrainSample> = chunk.iter().collect();
+            let scenes: Vec<&crate::Scene> = refs.iter().map(|s| &s.scene).collect();
+            let (fb, out) = self.model.forward_scenes(&scenes)?;
+            let futures: Vec<&[crate::AgentState]> = refs
+                .iter()
+                .flat_map(|s| s.future.iter().map(|f| f.as_slice()))
+                .collect();
+            let scored: Vec<bool> = refs.iter().flat_map(|s| s.scored.iter().copied()).collect();
+            let tgt = build_targets(&fb.frames, &futures, &scored, self.model.device())?;
+            let parts = destine_loss(&cfg, &out, &tgt)?;
+            let l = f64::from(parts.total.to_scalar::<f32>()?);
+            loss_sum += l * parts.num_agents as f64;
+            ade += parts.sum_min_ade_m;
+            fde += parts.sum_min_fde_m;
+            n += parts.num_agents;
+        }
+        let d = n.max(1) as f64;
+        Ok(EvalStats {
+            loss: loss_sum / d,
+            min_ade_m: ade / d,
+            min_fde_m: fde / d,
+            num_agents: n,
+        })
+    }
+
+    /// Runs one epoch (the next one): shuffled batches, then validation,
+    /// checkpoint, best model and curves under `out_dir` (if given).
+    pub fn run_epoch(
+        &mut self,
+        train: &[TrainSample],
+        val: &[TrainSample],
+        out_dir: Option<&Path>,
+    ) -> Result<EpochStats, TrainError> {
+        if train.is_empty() {
+            return Err(TrainError::NoSamples);
+        }
+        let epoch = self.state.next_epoch;
+        let teacher = self.teacher_forcing(epoch);
+        let t0 = std::time::Instant::now();
+        let mut order: Vec<usize> = (0..train.len()).collect();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+            self.tc.seed ^ (epoch as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+        );
+        order.shuffle(&mut rng);
+        let bs = self.tc.batch_size.max(1);
+        let batches = order.len().div_ceil(bs);
+        let bar = if self.tc.progress {
+            let b = indicatif::ProgressBar::new(batches as u64);
+            if let Ok(style) = indicatif::ProgressStyle::with_template(
+                "epoch {prefix} [{bar:30}] {pos}/{len} {msg} ({eta})",
+            ) {
+                b.set_style(style);
+            }
+            b.set_prefix(format!("{}/{}", epoch + 1, self.tc.epochs));
+            b
+        } else {
+            indicatif::ProgressBar::hidden()
+        };
+        let mut loss_sum = 0.0;
+        let mut lr = self.learning_rate_at(self.state.step);
+        for (bi, idx) in order.chunks(bs).enumerate() {
+            let batch: Vec<&TrainSample> = idx.iter().map(|&i| &train[i]).collect();
+            let st = self.train_step(&batch, teacher)?;
+            loss_sum += st.loss;
+            lr = st.learning_rate;
+            bar.set_message(format!("loss {:.3}", loss_sum / (bi + 1) as f64));
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        let train_loss = loss_sum / batches.max(1) as f64;
+        let val_stats = if val.is_empty() {
+            None
+        } else {
+            Some(self.evaluate(val)?)
+        };
+        let stats = EpochStats {
+            epoch,
+            train_loss,
+            val_loss: val_stats.map(|v| v.loss),
+            val_min_ade_m: val_stats.map(|v| v.min_ade_m),
+            val_min_fde_m: val_stats.map(|v| v.min_fde_m),
+            learning_rate: lr,
+            teacher_forcing: teacher,
+            wall_s: t0.elapsed().as_secs_f64(),
+        };
+        let score = stats.val_loss.unwrap_or(train_loss);
+        let improved = self.state.best_score.is_none_or(|b| score < b);
+        if improved {
+            self.state.best_score = Some(score);
+            self.state.best_epoch = Some(epoch);
+        }
+        self.state.history.push(stats.clone());
+        self.state.next_epoch = epoch + 1;
+        if let Some(dir) = out_dir {
+            std::fs::create_dir_all(dir).map_err(|source| TrainError::Io {
+                path: dir.to_path_buf(),
+                source,
+            })?;
+            if improved {
+                self.model.freeze()?;
+                self.model.save(&dir.join(BEST_FILE))?;
+            }
+            self.save_checkpoint(dir)?;
+            write_curves(&dir.join(CURVES_FILE), &self.state.history)?;
+        }
+        Ok(stats)
+    }
+
+    /// Runs the remaining epochs; `on_epoch` sees each epoch's numbers.
+    pub fn fit(
+        &mut self,
+        train: &[TrainSample],
+        val: &[TrainSample],
+        out_dir: Option<&Path>,
+        on_epoch: &mut dyn FnMut(&EpochStats),
+    ) -> Result<(), TrainError> {
+        for (index, s) in train.iter().chain(val.iter()).enumerate() {
+            s.validate()
+                .map_err(|source| TrainError::Sample { index, source })?;
+        }
+        while self.state.next_epoch < self.tc.epochs {
+            let stats = self.run_epoch(train, val, out_dir)?;
+            on_epoch(&stats);
+        }
+        self.model.freeze()?;
+        Ok(())
+    }
+
+    /// Writes weights, optimizer moments and the training state.
+    pub fn save_checkpoint(&self, out_dir: &Path) -> Result<(), TrainError> {
+        let mut tensors = Vec::with_capacity(3 * self.vars.len());
+        for (name, var) in &self.vars {
+            tensors.push((format!("model.{name}"), var.as_tensor().detach()));
+            if let Some((m, v)) = self.opt.moments.get(name) {
+                tensors.push((format!("adam_m.{name}"), m.clone()));
+                tensors.push((format!("adam_v.{name}"), v.clone()));
+            }
+        }
+        let state = serde_json::to_string(&self.state).map_err(|e| TrainError::BadCheckpoint {
+            path: out_dir.join(CHECKPOINT_FILE),
+            reason: e.to_string(),
+        })?;
+        save_tensors_with(
+            &out_dir.join(CHECKPOINT_FILE),
+            &tensors,
+            self.model.config(),
+            &[(TRAIN_STATE_KEY.to_string(), state)],
+        )?;
+        Ok(())
+    }
+}
+
+/// Writes the per-epoch curves as CSV.
+pub fn write_curves(path: &Path, history: &[EpochStats]) -> Result<(), TrainError> {
+    let opt = |v: Option<f64>| v.map(|x| format!("{x:.6}")).unwrap_or_default();
+    let mut s = String::from(
+        "epoch,train_loss,val_loss,val_min_ade_m,val_min_fde_m,learning_rate,teacher_forcing,wall_s\n",
+    );
+    for e in history {
+        s.push_str(&format!(
+            "{},{:.6},{},{},{},{:.8},{},{:.3}\n",
+            e.epoch,
+            e.train_loss,
+            opt(e.val_loss),
+            opt(e.val_min_ade_m),
+            opt(e.val_min_fde_m),
+            e.learning_rate,
+            e.teacher_forcing,
+            e.wall_s
+        ));
+    }
+    std::fs::write(path, s).map_err(|source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// What [`train`] returns.
+#[derive(Debug)]
+pub struct TrainOutcome {
+    /// The model after the last epoch.
+    pub model: Destine,
+    pub history: Vec<EpochStats>,
+    pub best_epoch: Option<usize>,
+    /// `out_dir/best.safetensors` (config beside it).
+    pub best_path: PathBuf,
+}
+
+/// Trains a model of `cfg` on `train`, validating on `val`, writing into
+/// `out_dir`; with `resume` and a checkpoint there, continues that run.
+pub fn train(
+    cfg: &PredictorConfig,
+    tc: &TrainConfig,
+    train: &[TrainSample],
+    val: &[TrainSample],
+    out_dir: &Path,
+    resume: bool,
+    on_epoch: &mut dyn FnMut(&EpochStats),
+) -> Result<TrainOutcome, TrainError> {
+    let ckpt = out_dir.join(CHECKPOINT_FILE);
+    let mut trainer = if resume && ckpt.exists() {
+        Trainer::resume(out_dir, cfg, tc, train.len())?
+    } else {
+        Trainer::new(cfg, tc, train.len())?
+    };
+    trainer.fit(train, val, Some(out_dir), on_epoch)?;
+    let history = trainer.history().to_vec();
+    let best_epoch = trainer.best().map(|b| b.0);
+    Ok(TrainOutcome {
+        model: trainer.into_model()?,
+        history,
+        best_epoch,
+        best_path: out_dir.join(BEST_FILE),
+    })
+}
