@@ -2,6 +2,10 @@
 //! destine-predictor. Nothing else lives here.
 
 mod bench;
+mod eval;
+mod harvest_cmd;
+mod predictors;
+mod run;
 mod trace;
 
 use std::path::PathBuf;
@@ -29,6 +33,34 @@ pub struct SumoArgs {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Run one scenario closed-loop: predict every 100 ms, score, record.
+    Run {
+        /// A scenario.toml or a .sumocfg.
+        scenario: PathBuf,
+        /// destine, cv, ctrv, physics6, or none (no predictions, for timing).
+        #[arg(long, default_value = "destine")]
+        predictor: String,
+        /// DESTINE weights (.safetensors, config beside); default the shipped ones.
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        /// Simulated seconds (default: the scenario's duration_s, else 60).
+        #[arg(long)]
+        duration_s: Option<f64>,
+        /// Seconds simulated before predictions start (default: the scenario's).
+        #[arg(long)]
+        warmup_s: Option<f64>,
+        /// Predict every N steps.
+        #[arg(long, default_value_t = 1)]
+        predict_every: u64,
+        /// Write a rerun recording here.
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// Write the summary JSON here.
+        #[arg(long)]
+        summary: Option<PathBuf>,
+        #[command(flatten)]
+        sumo: SumoArgs,
+    },
     /// Write the raw observed vehicle states of a scenario to CSV (debugging).
     Trace {
         /// A scenario.toml or a .sumocfg.
@@ -42,6 +74,10 @@ enum Command {
         #[command(flatten)]
         sumo: SumoArgs,
     },
+    /// Harvest a suite's SUMO runs into an Argoverse 2 dataset.
+    Harvest(harvest_cmd::HarvestArgs),
+    /// Score a predictor (or external predictions) on AV2 scenario folders.
+    Eval(eval::EvalArgs),
     /// Measure speed.
     Bench {
         #[command(subcommand)]
@@ -52,12 +88,45 @@ enum Command {
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
+        Command::Run {
+            scenario,
+            predictor,
+            weights,
+            duration_s,
+            warmup_s,
+            predict_every,
+            record,
+            summary,
+            sumo,
+        } => {
+            let scenario = destine_sim::scenario::Scenario::load(&scenario)?;
+            let plan = run::RunPlan {
+                duration_s: duration_s.or(scenario.duration_s).unwrap_or(60.0),
+                warmup_s: warmup_s.unwrap_or(scenario.warmup_s),
+                scenario,
+                seed: sumo.seed,
+                predict_every,
+                record,
+                summary,
+                sumo: sumo.sumo,
+                progress: true,
+            };
+            let predictor = predictors::make(&predictor, weights.as_deref())?;
+            let (summary, failure) = run::run_plan(&plan, predictor.as_deref())?;
+            run::print_summary_table(&[&summary]);
+            match failure {
+                Some(e) => Err(e.context("the run was cut short (summary written with complete: false)")),
+                None => Ok(()),
+            }
+        }
         Command::Trace {
             scenario,
             steps,
             out,
             sumo,
         } => trace::run(&scenario, steps, &out, &sumo),
+        Command::Harvest(args) => harvest_cmd::run(&args),
+        Command::Eval(args) => eval::run(&args),
         Command::Bench { what } => bench::run(what),
     }
 }

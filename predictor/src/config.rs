@@ -196,7 +196,10 @@ impl PredictorConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |field: &'static str, reason: String| Err(ConfigError::Invalid { field, reason });
         if self.obs_steps != T_OBS {
-            return bad("obs_steps", format!("{} != T_OBS = {T_OBS}", self.obs_steps));
+            return bad(
+                "obs_steps",
+                format!("{} != T_OBS = {T_OBS}", self.obs_steps),
+            );
         }
         if self.pred_steps != T_PRED {
             return bad(
@@ -204,7 +207,7 @@ impl PredictorConfig {
                 format!("{} != T_PRED = {T_PRED}", self.pred_steps),
             );
         }
-        if self.hidden_dim == 0 || self.num_heads == 0 || self.hidden_dim % self.num_heads != 0 {
+        if self.hidden_dim == 0 || self.num_heads == 0 || !self.hidden_dim.is_multiple_of(self.num_heads) {
             return bad(
                 "hidden_dim",
                 format!(
@@ -213,7 +216,7 @@ impl PredictorConfig {
                 ),
             );
         }
-        if self.tta.hidden_dim == 0 || self.tta.hidden_dim % self.num_heads != 0 {
+        if self.tta.hidden_dim == 0 || !self.tta.hidden_dim.is_multiple_of(self.num_heads) {
             return bad(
                 "tta.hidden_dim",
                 format!(
@@ -317,6 +320,7 @@ impl PredictorConfig {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

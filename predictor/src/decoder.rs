@@ -90,7 +90,10 @@ impl CoarseDecoder {
             q = (q + embed.forward(&(goal / OUTPUT_UNIT_M)?)?)?;
         }
         let z = self.decoder.forward(&q, h)?;
-        let wp = self.head.forward(&z)?.reshape((a, k, self.num_waypoints, 2))?;
+        let wp = self
+            .head
+            .forward(&z)?
+            .reshape((a, k, self.num_waypoints, 2))?;
         wp * OUTPUT_UNIT_M
     }
 }

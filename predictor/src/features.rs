@@ -156,7 +156,9 @@ fn lane_vectors(scene: &Scene, max_len_m: f64) -> Vec<LaneVector> {
             if !len.is_finite() || len <= 1e-6 {
                 continue;
             }
-            let pieces = (len / max_len_m).ceil().max(1.0) as usize;
+            // The tolerance keeps the cut count stable under rigid transforms of
+            // the scene (a 400 m lane must not become 81 pieces of 4.94 m).
+            let pieces = (len / max_len_m - 1e-6).ceil().max(1.0) as usize;
             for p in 0..pieces {
                 let f0 = p as f64 / pieces as f64;
                 let f1 = (p + 1) as f64 / pieces as f64;

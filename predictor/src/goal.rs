@@ -70,13 +70,22 @@ impl DynamicGoal {
             stdev: 0.02,
         };
         Ok(Self {
-            query_init: vb.get_with_hints((1, k, c), "query_init", Init::Randn { mean: 0.0, stdev: 1.0 })?,
+            query_init: vb.get_with_hints(
+                (1, k, c),
+                "query_init",
+                Init::Randn {
+                    mean: 0.0,
+                    stdev: 1.0,
+                },
+            )?,
             cond_local: Linear::new(c, c, vb.pp("cond_local"))?,
             cond_global: Linear::with_bias(c, c, false, vb.pp("cond_global"))?,
             pos_q: vb.get_with_hints((1, k, c), "pos_q", randn)?,
             pos_h: vb.get_with_hints((1, k, c), "pos_h", randn)?,
             layers: (0..layers)
-                .map(|i| DecoderLayer::new(c, cfg.num_heads, cfg.ffn_dim, vb.pp(format!("layer{i}"))))
+                .map(|i| {
+                    DecoderLayer::new(c, cfg.num_heads, cfg.ffn_dim, vb.pp(format!("layer{i}")))
+                })
                 .collect::<Result<Vec<_>>>()?,
             ln_out: LayerNorm::new(c, vb.pp("ln_out"))?,
             filter_gen: Linear::new(c, GOAL_VALUES * d + GOAL_VALUES, vb.pp("filter_gen"))?,
@@ -90,7 +99,8 @@ impl DynamicGoal {
         let (a, k, _) = h.dims3()?;
         let d = self.filter_dim;
         // Q_0 [A, K, C]
-        let cond = (self.cond_local.forward(&enc.local)? + self.cond_global.forward(&enc.global)?)?;
+        let cond =
+            (self.cond_local.forward(&enc.local)? + self.cond_global.forward(&enc.global)?)?;
         let mut q = self.query_init.broadcast_add(&cond.unsqueeze(1)?)?;
         for layer in &self.layers {
             q = layer.forward(&q, &self.pos_q, h, &self.pos_h)?;
@@ -152,12 +162,16 @@ impl GoalPredictor {
     pub fn new(cfg: &PredictorConfig, vb: VarBuilder) -> Result<Option<Self>> {
         Ok(match cfg.goal {
             GoalVariant::None => None,
-            GoalVariant::LearnedMlp { layers } => {
-                Some(Self::Learned(LearnedGoal::new(cfg, layers, vb.pp("learned"))?))
-            }
-            GoalVariant::Dynamic { layers } => {
-                Some(Self::Dynamic(DynamicGoal::new(cfg, layers, vb.pp("dynamic"))?))
-            }
+            GoalVariant::LearnedMlp { layers } => Some(Self::Learned(LearnedGoal::new(
+                cfg,
+                layers,
+                vb.pp("learned"),
+            )?)),
+            GoalVariant::Dynamic { layers } => Some(Self::Dynamic(DynamicGoal::new(
+                cfg,
+                layers,
+                vb.pp("dynamic"),
+            )?)),
         })
     }
 

@@ -19,13 +19,13 @@ pub const T_PRED: usize = 30;
 pub const DT_S: f64 = 0.1;
 
 pub mod config;
+pub mod decoder;
 pub mod encoder;
 pub mod features;
+pub mod goal;
+pub mod loss;
+pub mod model;
 pub mod nn;
 pub mod sample;
-pub mod decoder;
-pub mod goal;
-pub mod model;
-pub mod tta;
-pub mod loss;
 pub mod train;
+pub mod tta;

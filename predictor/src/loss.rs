@@ -103,7 +103,10 @@ pub fn destine_loss(
     let b = &out.traj_scale_m;
     let nll = ((b * 2.0)?.log()? + diff.abs()?.div(b)?)?.sum(D::Minus1)?;
     let nll = nll.broadcast_mul(&step_w)?.sum(D::Minus1)?;
-    let hub = huber(&diff)?.sum(D::Minus1)?.broadcast_mul(&step_w)?.sum(D::Minus1)?;
+    let hub = huber(&diff)?
+        .sum(D::Minus1)?
+        .broadcast_mul(&step_w)?
+        .sum(D::Minus1)?;
     let traj_nll = (pick(&nll, &best_onehot)? * &agent_w)?.sum_all()?;
     let traj_huber = (pick(&hub, &best_onehot)? * &agent_w)?.sum_all()?;
     // Cross-entropy on the confidences.
@@ -139,7 +142,10 @@ pub fn destine_loss(
         let cnt = vw.sum_keepdim(1)?.clamp(1.0f32, f32::MAX)?;
         let vw = vw.broadcast_div(&cnt)?.unsqueeze(1)?;
         let d = wp.broadcast_sub(&gt.unsqueeze(1)?)?;
-        let h = huber(&d)?.sum(D::Minus1)?.broadcast_mul(&vw)?.sum(D::Minus1)?;
+        let h = huber(&d)?
+            .sum(D::Minus1)?
+            .broadcast_mul(&vw)?
+            .sum(D::Minus1)?;
         let lw = (pick(&h, &best_onehot)? * &agent_w)?.sum_all()?;
         wp_v = f64::from(lw.to_scalar::<f32>()?);
         total = (total + lw.affine(cfg.loss_waypoint_weight, 0.0)?)?;

@@ -273,11 +273,7 @@ impl Destine {
 
     /// Total number of scalar parameters.
     pub fn num_parameters(&self) -> usize {
-        self.varmap
-            .all_vars()
-            .iter()
-            .map(|v| v.elem_count())
-            .sum()
+        self.varmap.all_vars().iter().map(|v| v.elem_count()).sum()
     }
 
     /// `(name, tensor)` of every variable, sorted by name.
@@ -402,10 +398,11 @@ impl Destine {
     /// config as JSON beside them.
     pub fn save(&self, path: &Path) -> Result<(), ModelError> {
         save_tensors(path, &self.named_tensors()?, &self.cfg)?;
-        let json = serde_json::to_string_pretty(&self.cfg).map_err(|e| ModelError::BadConfigJson {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        })?;
+        let json =
+            serde_json::to_string_pretty(&self.cfg).map_err(|e| ModelError::BadConfigJson {
+                path: path.to_path_buf(),
+                reason: e.to_string(),
+            })?;
         let cpath = Self::config_path(path);
         std::fs::write(&cpath, json).map_err(|source| ModelError::Io {
             path: cpath,
@@ -478,7 +475,8 @@ impl Destine {
                     });
                 }
             }
-            let mut extra: Vec<&String> = tensors.keys().filter(|n| !data.contains_key(*n)).collect();
+            let mut extra: Vec<&String> =
+                tensors.keys().filter(|n| !data.contains_key(*n)).collect();
             extra.sort();
             if let Some(name) = extra.first() {
                 return Err(ModelError::UnexpectedTensor {
@@ -528,10 +526,12 @@ pub(crate) fn read_weights_file(path: &Path) -> Result<WeightsFile, ModelError> 
         safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| corrupt(e.to_string()))?;
     let metadata = meta.metadata().clone().unwrap_or_default();
     let config = match metadata.get(CONFIG_METADATA_KEY) {
-        Some(s) => Some(serde_json::from_str(s).map_err(|e| ModelError::BadConfigJson {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        })?),
+        Some(s) => Some(
+            serde_json::from_str(s).map_err(|e| ModelError::BadConfigJson {
+                path: path.to_path_buf(),
+                reason: e.to_string(),
+            })?,
+        ),
         None => None,
     };
     let mut tensors = HashMap::new();
@@ -567,11 +567,9 @@ pub(crate) fn save_tensors_with(
     // Write to a temporary file then rename, so a crash never leaves a
     // half-written checkpoint under the final name.
     let tmp = path.with_extension("safetensors.tmp");
-    safetensors::tensor::serialize_to_file(data, Some(meta), &tmp).map_err(|e| {
-        ModelError::Io {
-            path: tmp.clone(),
-            source: std::io::Error::other(e.to_string()),
-        }
+    safetensors::tensor::serialize_to_file(data, Some(meta), &tmp).map_err(|e| ModelError::Io {
+        path: tmp.clone(),
+        source: std::io::Error::other(e.to_string()),
     })?;
     std::fs::rename(&tmp, path).map_err(|source| ModelError::Io {
         path: path.to_path_buf(),

@@ -241,7 +241,8 @@ impl EmbedMlp {
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.l2.forward(&self.ln.forward(&self.l1.forward(x)?)?.relu()?)
+        self.l2
+            .forward(&self.ln.forward(&self.l1.forward(x)?)?.relu()?)
     }
 }
 
@@ -333,9 +334,7 @@ impl MultiHeadAttention {
             }
             let w = softmax_last(&scores)?;
             // [B, H, Lq, dh] -> [B, Lq, C]
-            w.matmul(&v)?
-                .transpose(1, 2)?
-                .reshape((b, lq, self.dim))?
+            w.matmul(&v)?.transpose(1, 2)?.reshape((b, lq, self.dim))?
         };
         self.o.forward(&out)
     }

@@ -158,7 +158,11 @@ pub fn synthetic_sample(seed: u64, n_agents: usize) -> TrainSample {
         for lane in 0..lanes_per_road {
             let dir = if lane < 2 { 1.0 } else { -1.0 };
             let y = y_road + lane as f64 * 3.5;
-            let (x0, x1) = if dir > 0.0 { (-50.0, 350.0) } else { (350.0, -50.0) };
+            let (x0, x1) = if dir > 0.0 {
+                (-50.0, 350.0)
+            } else {
+                (350.0, -50.0)
+            };
             lanes.push(SceneLane {
                 id: format!("r{road}_l{lane}"),
                 centerline: vec![[x0, y], [x1, y]],
@@ -215,7 +219,8 @@ pub fn motion_zoo() -> Vec<TrainSample> {
             is_intersection: false,
         })
         .collect();
-    let specs: [&[(f64, f64, f64, SyntheticMotion, f64)]; 4] = [
+    type Spec = (f64, f64, f64, SyntheticMotion, f64);
+    let specs: [&[Spec]; 4] = [
         &[
             (0.0, 0.0, 0.0, SyntheticMotion::Straight, 10.0),
             (-20.0, 3.5, 0.0, SyntheticMotion::Straight, 14.0),

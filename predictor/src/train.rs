@@ -16,9 +16,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::PredictorConfig;
 use crate::features::{build_features, build_targets, TargetBatch};
 use crate::loss::{destine_loss, LossParts};
-use crate::model::{
-    check_same_config, read_weights_file, save_tensors_with, Destine, ModelError,
-};
+use crate::model::{check_same_config, read_weights_file, save_tensors_with, Destine, ModelError};
 use crate::sample::TrainSample;
 
 /// File names inside the output folder.
@@ -179,20 +177,31 @@ pub fn batch_inputs(
         .iter()
         .flat_map(|s| s.future.iter().map(|f| f.as_slice()))
         .collect();
-    let scored: Vec<bool> = batch.iter().flat_map(|s| s.scored.iter().copied()).collect();
+    let scored: Vec<bool> = batch
+        .iter()
+        .flat_map(|s| s.scored.iter().copied())
+        .collect();
     let tgt = build_targets(&fb.frames, &futures, &scored, dev)?;
     Ok((fb, tgt))
 }
 
 impl Trainer {
     /// A new run from a freshly initialized model (seeded by `tc.seed`).
-    pub fn new(cfg: &PredictorConfig, tc: &TrainConfig, num_train: usize) -> Result<Self, TrainError> {
+    pub fn new(
+        cfg: &PredictorConfig,
+        tc: &TrainConfig,
+        num_train: usize,
+    ) -> Result<Self, TrainError> {
         let model = Destine::new(cfg, tc.seed, &Device::Cpu)?;
         Self::from_model(model, tc, num_train)
     }
 
     /// A new run that starts from `model`'s weights.
-    pub fn from_model(model: Destine, tc: &TrainConfig, num_train: usize) -> Result<Self, TrainError> {
+    pub fn from_model(
+        model: Destine,
+        tc: &TrainConfig,
+        num_train: usize,
+    ) -> Result<Self, TrainError> {
         let vars = sorted_vars(&model)?;
         let mut moments = HashMap::new();
         for (name, var) in &vars {
@@ -260,7 +269,9 @@ impl Trainer {
                 return Err(bad(format!("no optimizer moments for {name}")));
             };
             if m.dims() != var.dims() || v.dims() != var.dims() {
-                return Err(bad(format!("optimizer moments for {name} have the wrong shape")));
+                return Err(bad(format!(
+                    "optimizer moments for {name} have the wrong shape"
+                )));
             }
             trainer.opt.moments.insert(name.clone(), (m, v));
         }
@@ -316,10 +327,18 @@ impl Trainer {
     }
 
     /// Loss of a batch under the training network.
-    pub fn loss(&self, batch: &[&TrainSample], teacher_forcing: bool) -> Result<LossParts, TrainError> {
+    pub fn loss(
+        &self,
+        batch: &[&TrainSample],
+        teacher_forcing: bool,
+    ) -> Result<LossParts, TrainError> {
         let cfg = self.model.config();
         let (fb, tgt) = batch_inputs(cfg, batch, self.model.device())?;
-        let teacher = if teacher_forcing { Some(&tgt.goal_m) } else { None };
+        let teacher = if teacher_forcing {
+            Some(&tgt.goal_m)
+        } else {
+            None
+        };
         let out = self.model.net().forward(&fb, teacher)?;
         Ok(destine_loss(cfg, &out, &tgt)?)
     }

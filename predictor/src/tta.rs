@@ -26,7 +26,11 @@ pub fn tta_allowed(mode: TtaMode, tw: usize, t: i64, tau: i64) -> bool {
 /// 1..=30, keys the history times -(T_OBS-1)..=0 (with history only) then the
 /// future steps.
 pub fn tta_bias(mode: TtaMode, tw: usize, dev: &Device) -> Result<Tensor> {
-    let hist = if mode == TtaMode::MaskedWithHistory { T_OBS } else { 0 };
+    let hist = if mode == TtaMode::MaskedWithHistory {
+        T_OBS
+    } else {
+        0
+    };
     let lk = hist + T_PRED;
     let mut v = vec![0f32; T_PRED * lk];
     for qi in 0..T_PRED {
@@ -72,7 +76,11 @@ impl Tta {
             return Ok(None);
         }
         let ct = cfg.tta.hidden_dim;
-        let hist = if mode == TtaMode::MaskedWithHistory { T_OBS } else { 0 };
+        let hist = if mode == TtaMode::MaskedWithHistory {
+            T_OBS
+        } else {
+            0
+        };
         let layers = (0..cfg.tta.layers)
             .map(|i| {
                 let vb = vb.pp(format!("layer{i}"));
@@ -111,12 +119,20 @@ impl Tta {
     /// `raw` `[A, K, T_PRED, 4]` (mean metres, raw scale) -> aligned, same
     /// shape. `history_m` `[A, T_OBS, 2]` and `history_valid` `[A, T_OBS]`
     /// are used with history only.
-    pub fn forward(&self, raw: &Tensor, history_m: &Tensor, history_valid: &Tensor) -> Result<Tensor> {
+    pub fn forward(
+        &self,
+        raw: &Tensor,
+        history_m: &Tensor,
+        history_valid: &Tensor,
+    ) -> Result<Tensor> {
         let (a, k, t, _) = raw.dims4()?;
         let ct = self.dim;
         let mean = (raw.narrow(D::Minus1, 0, 2)? / OUTPUT_UNIT_M)?;
-        let x = Tensor::cat(&[&mean, &raw.narrow(D::Minus1, 2, 2)?], D::Minus1)?
-            .reshape((a * k, t, 4))?;
+        let x = Tensor::cat(&[&mean, &raw.narrow(D::Minus1, 2, 2)?], D::Minus1)?.reshape((
+            a * k,
+            t,
+            4,
+        ))?;
         // [A K, T, Ct]
         let mut z = self.embed.forward(&x)?;
         let with_hist = self.mode == TtaMode::MaskedWithHistory;
@@ -136,7 +152,10 @@ impl Tta {
                 .unsqueeze(1)?
                 .broadcast_as((a, k, T_OBS + T_PRED))?
                 .reshape((a * k, 1, 1, T_OBS + T_PRED))?;
-            (Some(h), vbias.broadcast_add(&self.bias.unsqueeze(0)?.unsqueeze(0)?)?)
+            (
+                Some(h),
+                vbias.broadcast_add(&self.bias.unsqueeze(0)?.unsqueeze(0)?)?,
+            )
         } else {
             (None, self.bias.unsqueeze(0)?.unsqueeze(0)?)
         };

@@ -1,6 +1,8 @@
 //! Prints predictor timings; run with
 //! `cargo test -p destine-predictor --release --test model_bench -- --ignored --nocapture`.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use destine_predictor::model::bench_predict;
 
 #[test]

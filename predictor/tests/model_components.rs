@@ -1,6 +1,8 @@
 //! Shapes of every component, the TTA mask, probabilities, and gradients of
 //! every trainable variable for every ablation variant.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use destine_predictor::config::{PredictorConfig, TtaMode};
@@ -35,7 +37,10 @@ fn component_shapes() {
     assert_eq!(fb.nbr_feat.dims(), &[a * T_OBS, m, 13]);
     assert_eq!(fb.lane_feat.dims(), &[a, cfg.max_lane_segments, 6]);
     let (_vm, vb) = vb(1);
-    let enc = Encoder::new(&cfg, vb.pp("enc")).unwrap().forward(&fb).unwrap();
+    let enc = Encoder::new(&cfg, vb.pp("enc"))
+        .unwrap()
+        .forward(&fb)
+        .unwrap();
     assert_eq!(enc.local.dims(), &[a, c]);
     assert_eq!(enc.global.dims(), &[a, c]);
     let h = Tensor::randn(0f32, 1.0, (a, k, c), &Device::Cpu).unwrap();
@@ -48,14 +53,20 @@ fn component_shapes() {
     let wp = coarse.forward(&h, Some(&g.mean_m)).unwrap();
     assert_eq!(wp.dims(), &[a, k, 3, 2]);
     let fine = FineDecoder::new(&cfg, FineCondition::Waypoints(3), vb.pp("fine")).unwrap();
-    let f = fine.forward(&h, Some(&wp.flatten_from(2).unwrap())).unwrap();
+    let f = fine
+        .forward(&h, Some(&wp.flatten_from(2).unwrap()))
+        .unwrap();
     assert_eq!(f.raw.dims(), &[a, k, T_PRED, 4]);
     assert_eq!(f.logit.dims(), &[a, k]);
     for mode in [TtaMode::NoMask, TtaMode::Masked, TtaMode::MaskedWithHistory] {
         let mut c2 = cfg.clone();
         c2.tta.mode = mode;
-        let tta = Tta::new(&c2, vb.pp(format!("tta{mode:?}"))).unwrap().unwrap();
-        let y = tta.forward(&f.raw, &fb.history_m, &fb.history_valid).unwrap();
+        let tta = Tta::new(&c2, vb.pp(format!("tta{mode:?}")))
+            .unwrap()
+            .unwrap();
+        let y = tta
+            .forward(&f.raw, &fb.history_m, &fb.history_valid)
+            .unwrap();
         assert_eq!(y.dims(), &[a, k, T_PRED, 4]);
     }
     // The whole model, with waypoint rates 0..3.
@@ -116,12 +127,24 @@ fn tta_output_depends_exactly_on_window() {
     let raw = Tensor::randn(0f32, 1.0, (1, 1, T_PRED, 4), &dev).unwrap();
     let hist = Tensor::zeros((1, T_OBS, 2), DType::F32, &dev).unwrap();
     let hv = Tensor::ones((1, T_OBS), DType::F32, &dev).unwrap();
-    let base: Vec<f32> = tta.forward(&raw, &hist, &hv).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+    let base: Vec<f32> = tta
+        .forward(&raw, &hist, &hv)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
     for s in [0usize, 7, 29] {
         let mut bump = vec![0f32; T_PRED * 4];
         bump[s * 4] = 1.0;
         let pert = (&raw + Tensor::from_vec(bump, (1, 1, T_PRED, 4), &dev).unwrap()).unwrap();
-        let out: Vec<f32> = tta.forward(&pert, &hist, &hv).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let out: Vec<f32> = tta
+            .forward(&pert, &hist, &hv)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
         for t in 0..T_PRED {
             let changed = (0..4).any(|j| (out[t * 4 + j] - base[t * 4 + j]).abs() > 1e-6);
             let expect = s <= t && t <= s + 5;
@@ -150,7 +173,11 @@ fn probabilities_sum_to_one_and_outputs_are_finite() {
             assert_eq!(m.len(), T_PRED);
             assert!(m.iter().all(|q| q[0].is_finite() && q[1].is_finite()));
         }
-        assert!(p.scales_m.iter().flatten().all(|q| q[0] > 0.0 && q[1] > 0.0));
+        assert!(p
+            .scales_m
+            .iter()
+            .flatten()
+            .all(|q| q[0] > 0.0 && q[1] > 0.0));
     }
     assert_eq!(model.name(), "destine");
     let empty = model.predict(&Default::default()).unwrap();
@@ -185,10 +212,16 @@ fn every_variable_gets_gradient_in_every_variant() {
                     .get(var.as_tensor())
                     .unwrap_or_else(|| panic!("{label} teacher={teacher}: no gradient for {name}"));
                 let v: Vec<f32> = g.flatten_all().unwrap().to_vec1().unwrap();
-                assert!(v.iter().all(|x| x.is_finite()), "{label}: {name} non-finite");
+                assert!(
+                    v.iter().all(|x| x.is_finite()),
+                    "{label}: {name} non-finite"
+                );
                 // With teacher forcing the goal means do not feed the decoders,
                 // but still get the goal loss; everything must stay non-zero.
-                assert!(v.iter().any(|x| *x != 0.0), "{label} teacher={teacher}: zero gradient for {name}");
+                assert!(
+                    v.iter().any(|x| *x != 0.0),
+                    "{label} teacher={teacher}: zero gradient for {name}"
+                );
             }
         }
         let tc = TrainConfig {
@@ -203,6 +236,9 @@ fn every_variable_gets_gradient_in_every_variant() {
         for _ in 0..4 {
             last = trainer.train_step(&batch, false).unwrap().loss;
         }
-        assert!(last.is_finite() && last < first, "{label}: loss {first} -> {last}");
+        assert!(
+            last.is_finite() && last < first,
+            "{label}: loss {first} -> {last}"
+        );
     }
 }

@@ -145,6 +145,17 @@ impl AgentTrack {
         self.states.back()
     }
 
+    /// The state at `step`, if the track still holds it (invalid states
+    /// included); `None` for steps after the newest or before the oldest.
+    pub fn state_at(&self, step: u64) -> Option<AgentState> {
+        if step > self.last_step {
+            return None;
+        }
+        let back = usize::try_from(self.last_step - step).ok()?;
+        let idx = self.states.len().checked_sub(1)?.checked_sub(back)?;
+        self.states.get(idx).copied()
+    }
+
     /// The last `n` states, oldest first, padded at the front with invalid
     /// states when the track is shorter.
     pub fn history(&self, n: usize) -> Vec<AgentState> {

@@ -134,6 +134,152 @@ impl Scenario {
     }
 }
 
+impl Scenario {
+    /// The network file the `.sumocfg` names (`<net-file value="..."/>`),
+    /// resolved relative to the `.sumocfg`.
+    pub fn net_file(&self) -> Result<PathBuf, ScenarioError> {
+        use quick_xml::events::Event;
+        let text = read(&self.sumocfg)?;
+        let mut reader = quick_xml::Reader::from_str(&text);
+        let invalid = |message: String| ScenarioError::Invalid {
+            path: self.sumocfg.clone(),
+            message,
+        };
+        loop {
+            match reader.read_event() {
+                Ok(Event::Start(e)) | Ok(Event::Empty(e)) if e.local_name().as_ref() == "net-file" => {
+                    for attr in e.attributes().flatten() {
+                        if attr.key.as_ref() == "value" {
+                            let v = attr
+                                .normalized_value(quick_xml::XmlVersion::Implicit1_0)
+                                .map_err(|err| invalid(format!("net-file value: {err}")))?;
+                            // SUMO allows a comma-separated list; the first is the network.
+                            let first = v.split(',').next().unwrap_or_default().trim();
+                            let dir = self.sumocfg.parent().unwrap_or(Path::new("."));
+                            return Ok(dir.join(first));
+                        }
+                    }
+                    return Err(invalid("<net-file> has no value attribute".into()));
+                }
+                Ok(Event::Eof) => return Err(invalid("no <net-file> element".into())),
+                Err(e) => {
+                    return Err(ScenarioError::Parse {
+                        path: self.sumocfg.clone(),
+                        message: e.to_string(),
+                    })
+                }
+                _ => {}
+            }
+        }
+    }
+}
+
+/// The fields of a suite TOML.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SuiteManifest {
+    pub name: String,
+    /// Overrides every scenario's `duration_s` when set.
+    pub duration_s: Option<f64>,
+    /// Overrides every scenario's `warmup_s` when set.
+    pub warmup_s: Option<f64>,
+    #[serde(rename = "run")]
+    pub runs: Vec<SuiteRunManifest>,
+}
+
+/// One `[[run]]` of a suite: a scenario and the seeds to run it with.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SuiteRunManifest {
+    /// Path of the scenario.toml or .sumocfg, relative to the suite file.
+    pub scenario: PathBuf,
+    pub seeds: Vec<u64>,
+    /// Optional behaviour schedule, read by the behaviour module.
+    #[serde(default)]
+    pub behaviours: Option<toml::Value>,
+}
+
+/// One run of a suite: a scenario with a seed and the suite's timing.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SuiteRun {
+    pub scenario: Scenario,
+    pub seed: u64,
+    pub duration_s: f64,
+    pub warmup_s: f64,
+    pub behaviours: Option<toml::Value>,
+}
+
+impl SuiteRun {
+    /// A stable name: `<scenario>_s<seed>`.
+    pub fn id(&self) -> String {
+        format!("{}_s{}", self.scenario.name, self.seed)
+    }
+}
+
+/// A loaded suite: every scenario x seed, in file order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Suite {
+    pub name: String,
+    pub runs: Vec<SuiteRun>,
+}
+
+impl Suite {
+    pub fn load(path: &Path) -> Result<Suite, ScenarioError> {
+        let text = read(path)?;
+        let m: SuiteManifest = toml::from_str(&text).map_err(|e| ScenarioError::Parse {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let mut runs = Vec::new();
+        for (i, r) in m.runs.iter().enumerate() {
+            let scenario = Scenario::load(&dir.join(&r.scenario)).map_err(|e| {
+                ScenarioError::Invalid {
+                    path: path.to_path_buf(),
+                    message: format!("run {}: {e}", i + 1),
+                }
+            })?;
+            let duration_s = m.duration_s.or(scenario.duration_s).ok_or_else(|| {
+                ScenarioError::Invalid {
+                    path: path.to_path_buf(),
+                    message: format!(
+                        "run {}: no duration_s in the suite or the scenario",
+                        i + 1
+                    ),
+                }
+            })?;
+            let warmup_s = m.warmup_s.unwrap_or(scenario.warmup_s);
+            if r.seeds.is_empty() {
+                return Err(ScenarioError::Invalid {
+                    path: path.to_path_buf(),
+                    message: format!("run {}: field `seeds` is empty", i + 1),
+                });
+            }
+            for &seed in &r.seeds {
+                runs.push(SuiteRun {
+                    scenario: scenario.clone(),
+                    seed,
+                    duration_s,
+                    warmup_s,
+                    behaviours: r.behaviours.clone(),
+                });
+            }
+        }
+        Ok(Suite { name: m.name, runs })
+    }
+
+    /// The runs of shard `index` of `count` (0-based): every `count`-th run,
+    /// so shards are balanced and together cover the suite exactly once.
+    pub fn shard(&self, index: usize, count: usize) -> Vec<SuiteRun> {
+        self.runs
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| count > 0 && i % count == index)
+            .map(|(_, r)| r.clone())
+            .collect()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -35,9 +35,18 @@ impl SetAttention {
 
     /// `q` `[B, 1, C]`, `keys` `[B, M, C]`, `bias` `[B, 1, 1, M]`, `any`
     /// `[B, 1, 1]` (0 zeroes the message of a row without keys). Returns `[B, 1, C]`.
-    pub fn forward(&self, q: &Tensor, keys: &Tensor, bias: &Tensor, any: &Tensor) -> Result<Tensor> {
+    pub fn forward(
+        &self,
+        q: &Tensor,
+        keys: &Tensor,
+        bias: &Tensor,
+        any: &Tensor,
+    ) -> Result<Tensor> {
         let x = self.ln_q.forward(q)?;
-        let msg = self.attn.forward(&x, keys, keys, Some(bias))?.broadcast_mul(any)?;
+        let msg = self
+            .attn
+            .forward(&x, keys, keys, Some(bias))?
+            .broadcast_mul(any)?;
         let z = (q + msg)?;
         let y = self.ln_ffn.forward(&z)?;
         &z + self.ffn.forward(&y)?
@@ -70,7 +79,9 @@ impl LocalEncoder {
             stdev: 0.02,
         };
         let temporal = (0..cfg.temporal_layers)
-            .map(|i| EncoderLayer::new(c, cfg.num_heads, cfg.ffn_dim, vb.pp(format!("temporal{i}"))))
+            .map(|i| {
+                EncoderLayer::new(c, cfg.num_heads, cfg.ffn_dim, vb.pp(format!("temporal{i}")))
+            })
             .collect::<Result<Vec<_>>>()?;
         Ok(Self {
             center_embed: EmbedMlp::new(AGENT_STEP_FEATURES, c, c, vb.pp("center_embed"))?,

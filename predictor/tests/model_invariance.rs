@@ -1,0 +1,132 @@
+//! Invariances: moving and rotating a whole scene moves every prediction by
+//! the same transform; permuting the agents permutes the predictions.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use candle_core::Device;
+use destine_predictor::config::PredictorConfig;
+use destine_predictor::model::Destine;
+use destine_predictor::sample::synthetic_sample;
+use destine_predictor::{Predictor, Scene};
+
+fn transform(scene: &Scene, theta: f64, t: [f64; 2]) -> Scene {
+    let (s, c) = theta.sin_cos();
+    let f = |p: [f64; 2]| [c * p[0] - s * p[1] + t[0], s * p[0] + c * p[1] + t[1]];
+    let mut out = scene.clone();
+    for a in &mut out.agents {
+        for st in &mut a.history {
+            let p = f([st.x_m, st.y_m]);
+            st.x_m = p[0];
+            st.y_m = p[1];
+            st.heading_rad += theta;
+        }
+    }
+    for l in &mut out.lanes {
+        for p in &mut l.centerline {
+            *p = f(*p);
+        }
+    }
+    out
+}
+
+fn max_err(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).abs().max((a[1] - b[1]).abs())
+}
+
+#[test]
+fn rigid_transform_of_scene_transforms_predictions() {
+    for preset in ["cpu", "paper"] {
+        let cfg = PredictorConfig::preset(preset).unwrap();
+        let model = Destine::new(&cfg, 9, &Device::Cpu).unwrap();
+        let mut sample = synthetic_sample(21, 12);
+        // Make some history steps invalid to exercise the masks.
+        sample.scene.agents[3].history[0].valid = false;
+        sample.scene.agents[5].history[4].valid = false;
+        let theta = 1.234_f64;
+        let shift = [4321.5, -2718.25];
+        let (s, c) = theta.sin_cos();
+        let f = |p: [f64; 2]| {
+            [
+                c * p[0] - s * p[1] + shift[0],
+                s * p[0] + c * p[1] + shift[1],
+            ]
+        };
+        let p0 = model.predict(&sample.scene).unwrap();
+        let p1 = model
+            .predict(&transform(&sample.scene, theta, shift))
+            .unwrap();
+        let mut worst = 0.0f64;
+        for (a, b) in p0.agents.iter().zip(&p1.agents) {
+            for (ma, mb) in a.modes.iter().zip(&b.modes) {
+                for (pa, pb) in ma.iter().zip(mb) {
+                    worst = worst.max(max_err(f(*pa), *pb));
+                }
+            }
+            for (ga, gb) in a.goals.iter().zip(&b.goals) {
+                worst = worst.max(max_err(f(*ga), *gb));
+            }
+            for (wa, wb) in a.waypoints.iter().zip(&b.waypoints) {
+                for (pa, pb) in wa.iter().zip(wb) {
+                    worst = worst.max(max_err(f(*pa), *pb));
+                }
+            }
+            for (qa, qb) in a.probabilities.iter().zip(&b.probabilities) {
+                assert!((qa - qb).abs() < 1e-5, "{preset}: probability {qa} vs {qb}");
+            }
+        }
+        assert!(worst < 1e-4, "{preset}: worst deviation {worst} m");
+    }
+}
+
+#[test]
+fn permuting_agents_permutes_predictions() {
+    let cfg = PredictorConfig::cpu();
+    let model = Destine::new(&cfg, 4, &Device::Cpu).unwrap();
+    let sample = synthetic_sample(8, 16);
+    let n = sample.scene.agents.len();
+    // A fixed permutation: reverse, then rotate by 5.
+    let perm: Vec<usize> = (0..n).map(|i| (n - 1 - i + 5) % n).collect();
+    let mut permuted = sample.scene.clone();
+    permuted.agents = perm
+        .iter()
+        .map(|&i| sample.scene.agents[i].clone())
+        .collect();
+    let p0 = model.predict(&sample.scene).unwrap();
+    let p1 = model.predict(&permuted).unwrap();
+    for (j, &i) in perm.iter().enumerate() {
+        let (a, b) = (&p0.agents[i], &p1.agents[j]);
+        assert_eq!(a.id, b.id);
+        for (ma, mb) in a.modes.iter().zip(&b.modes) {
+            for (pa, pb) in ma.iter().zip(mb) {
+                assert!(max_err(*pa, *pb) < 1e-4, "agent {}: {pa:?} vs {pb:?}", a.id);
+            }
+        }
+        for (qa, qb) in a.probabilities.iter().zip(&b.probabilities) {
+            assert!((qa - qb).abs() < 1e-6);
+        }
+    }
+}
+
+/// Predicting scenes together (one batch) equals predicting them one by one.
+#[test]
+fn batched_scenes_match_single_scenes() {
+    let cfg = PredictorConfig::cpu();
+    let model = Destine::new(&cfg, 2, &Device::Cpu).unwrap();
+    let a = synthetic_sample(1, 7).scene;
+    let b = synthetic_sample(2, 11).scene;
+    let both = model.predict_batch(&[&a, &b]).unwrap();
+    let pa = model.predict(&a).unwrap();
+    let pb = model.predict(&b).unwrap();
+    for (x, y) in both[0]
+        .agents
+        .iter()
+        .chain(&both[1].agents)
+        .zip(pa.agents.iter().chain(&pb.agents))
+    {
+        for (mx, my) in x.modes.iter().zip(&y.modes) {
+            for (px, py) in mx.iter().zip(my) {
+                assert!(max_err(*px, *py) < 1e-4);
+            }
+        }
+    }
+}

@@ -1,0 +1,133 @@
+//! Training: overfitting a handful of synthetic scenes, determinism for a
+//! seed, checkpoints that resume, best-epoch selection and curves.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use destine_predictor::config::PredictorConfig;
+use destine_predictor::sample::{motion_zoo, synthetic_sample};
+use destine_predictor::train::{
+    train, TrainConfig, Trainer, BEST_FILE, CHECKPOINT_FILE, CURVES_FILE,
+};
+
+#[test]
+fn overfits_straight_turning_braking_scenes() {
+    let samples = motion_zoo();
+    let batch: Vec<_> = samples.iter().collect();
+    let cfg = PredictorConfig::cpu();
+    let steps = 220;
+    let tc = TrainConfig {
+        epochs: steps,
+        batch_size: samples.len(),
+        learning_rate: 3e-3,
+        min_learning_rate: 1e-4,
+        progress: false,
+        seed: 1,
+        ..TrainConfig::default()
+    };
+    let mut trainer = Trainer::new(&cfg, &tc, samples.len()).unwrap();
+    let first = trainer.loss(&batch, false).unwrap();
+    let l0 = first.total.to_scalar::<f32>().unwrap() as f64;
+    for _ in 0..steps {
+        trainer.train_step(&batch, false).unwrap();
+    }
+    let eval = trainer.evaluate(&samples).unwrap();
+    eprintln!(
+        "loss {l0:.3} -> {:.3}, minADE {:.3} m, minFDE {:.3} m",
+        eval.loss, eval.min_ade_m, eval.min_fde_m
+    );
+    assert!(l0 > 0.0);
+    assert!(eval.loss <= 0.1 * l0, "loss {l0} -> {}", eval.loss);
+    assert!(eval.min_fde_m < 0.5, "minFDE {} m", eval.min_fde_m);
+}
+
+fn small_run_config(epochs: usize) -> TrainConfig {
+    TrainConfig {
+        epochs,
+        batch_size: 2,
+        progress: false,
+        seed: 5,
+        ..TrainConfig::default()
+    }
+}
+
+#[test]
+fn same_seed_same_run_and_resume_continues_it() {
+    let train_set: Vec<_> = (0..4).map(|i| synthetic_sample(100 + i, 6)).collect();
+    let val_set: Vec<_> = (0..2).map(|i| synthetic_sample(200 + i, 6)).collect();
+    let cfg = PredictorConfig::cpu();
+    let tc = small_run_config(4);
+    // Straight through.
+    let dir_a = tempfile::tempdir().unwrap();
+    let a = train(
+        &cfg,
+        &tc,
+        &train_set,
+        &val_set,
+        dir_a.path(),
+        false,
+        &mut |_| {},
+    )
+    .unwrap();
+    // Same again: identical.
+    let dir_b = tempfile::tempdir().unwrap();
+    let b = train(
+        &cfg,
+        &tc,
+        &train_set,
+        &val_set,
+        dir_b.path(),
+        false,
+        &mut |_| {},
+    )
+    .unwrap();
+    let losses = |h: &[destine_predictor::train::EpochStats]| -> Vec<(f64, Option<f64>)> {
+        h.iter().map(|e| (e.train_loss, e.val_loss)).collect()
+    };
+    assert_eq!(losses(&a.history), losses(&b.history));
+    assert_eq!(a.history.len(), 4);
+    // Teacher forcing for the first 3/4 of the epochs.
+    let tf: Vec<bool> = a.history.iter().map(|e| e.teacher_forcing).collect();
+    assert_eq!(tf, vec![true, true, true, false]);
+    // Interrupted after 2 epochs, then resumed.
+    let dir_c = tempfile::tempdir().unwrap();
+    let mut seen = Vec::new();
+    let mut trainer = Trainer::new(&cfg, &tc, train_set.len()).unwrap();
+    for _ in 0..2 {
+        trainer
+            .run_epoch(&train_set, &val_set, Some(dir_c.path()))
+            .unwrap();
+    }
+    drop(trainer);
+    assert!(dir_c.path().join(CHECKPOINT_FILE).exists());
+    let c = train(
+        &cfg,
+        &tc,
+        &train_set,
+        &val_set,
+        dir_c.path(),
+        true,
+        &mut |e| seen.push(e.epoch),
+    )
+    .unwrap();
+    assert_eq!(seen, vec![2, 3]);
+    assert_eq!(losses(&a.history), losses(&c.history));
+    let scene = &val_set[0].scene;
+    use destine_predictor::Predictor;
+    assert_eq!(
+        a.model.predict(scene).unwrap(),
+        c.model.predict(scene).unwrap()
+    );
+    // Best epoch, best weights and curves.
+    let best = a.best_epoch.unwrap();
+    let best_val = a.history[best].val_loss.unwrap();
+    assert!(a.history.iter().all(|e| e.val_loss.unwrap() >= best_val));
+    assert!(dir_a.path().join(BEST_FILE).exists());
+    let csv = std::fs::read_to_string(dir_a.path().join(CURVES_FILE)).unwrap();
+    assert_eq!(csv.lines().count(), 5);
+    assert!(csv.starts_with("epoch,train_loss,val_loss"));
+    // A checkpoint of another config is refused.
+    let err = Trainer::resume(dir_a.path(), &PredictorConfig::paper(), &tc, 4)
+        .err()
+        .unwrap();
+    assert!(err.to_string().contains("different config"), "{err}");
+}

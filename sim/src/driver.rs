@@ -1,0 +1,508 @@
+//! The closed loop: step SUMO, observe, predict, score matured predictions,
+//! record. [`Driver::step`] is the whole loop body, top to bottom.
+//!
+//! A prediction made at step `s` matures at step `s + T_PRED`, when the
+//! motion it forecast has been realized; it is then scored against the
+//! agent's observed states `s + 1 ..= s + T_PRED`. Steps after an agent left
+//! the simulation are masked (never scored as zero error); predictions still
+//! pending when the run ends are not scored.
+
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::time::Instant;
+
+use destine_predictor::metrics::{AgentScore, DrivableArea, MetricsAccumulator, MetricsSummary};
+use destine_predictor::{
+    AgentPrediction, AgentState, Predictor, Scene, SceneAgent, SceneLane, T_OBS, T_PRED,
+};
+use serde::{Deserialize, Serialize};
+
+use crate::net::RoadMap;
+use crate::observe::{observe, AgentTrack};
+use crate::record::{RecordError, Recorder};
+use crate::sumo::{SumoError, SumoProcess};
+use crate::traci::StepObservation;
+
+/// The behaviour tag of predictions made while no injected behaviour acts.
+pub const NO_BEHAVIOUR: &str = "none";
+
+/// Steps of history kept per agent: the observation window plus a whole
+/// prediction horizon, so a prediction's truth is still there when it matures.
+const TRACK_CAPACITY: usize = T_OBS + T_PRED + 4;
+
+#[derive(Debug, thiserror::Error)]
+pub enum DriverError {
+    #[error(transparent)]
+    Sumo(#[from] SumoError),
+    #[error(transparent)]
+    Record(#[from] RecordError),
+}
+
+/// How the loop runs.
+#[derive(Debug, Clone)]
+pub struct DriverOptions {
+    /// Predict every N steps (1 = every 100 ms).
+    pub predict_every: u64,
+    /// An agent is predicted once it has this many valid states in its
+    /// observation window (the current one included).
+    pub min_history_steps: usize,
+    /// Lanes within this radius of any predicted agent go into the scene.
+    pub lane_radius_m: f64,
+    /// No predictions before this simulation time (the network fills up).
+    pub warmup_s: f64,
+}
+
+impl Default for DriverOptions {
+    fn default() -> Self {
+        DriverOptions {
+            predict_every: 1,
+            min_history_steps: 10,
+            lane_radius_m: 50.0,
+            warmup_s: 0.0,
+        }
+    }
+}
+
+/// A prediction waiting for its horizon to be realized.
+#[derive(Debug, Clone)]
+struct Pending {
+    made_step: u64,
+    made_time_s: f64,
+    behaviour: String,
+    prediction: AgentPrediction,
+}
+
+/// One scored prediction, as logged to the recording's `scores` entity.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScoreRow {
+    pub agent: String,
+    pub made_step: u64,
+    pub made_time_s: f64,
+    pub behaviour: String,
+    pub k1: AgentScore,
+    pub k6: AgentScore,
+}
+
+/// What one step did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepReport {
+    pub step: u64,
+    pub time_s: f64,
+    pub agents: usize,
+    pub predicted: usize,
+    pub matured: usize,
+    /// SUMO has no vehicles left and none to come.
+    pub finished: bool,
+}
+
+/// The run summary (DESIGN.md's keys).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunSummary {
+    pub scenario: String,
+    pub seed: u64,
+    pub predictor: String,
+    /// False when the run was cut short.
+    pub complete: bool,
+    pub steps: u64,
+    pub sim_time_s: f64,
+    pub wall_s: f64,
+    pub agents_seen: usize,
+    pub scored: usize,
+    pub metrics: MetricsSummary,
+    pub by_behaviour: BTreeMap<String, MetricsSummary>,
+    /// Why the run was cut short.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
+
+/// The closed loop over one SUMO run.
+pub struct Driver<'a> {
+    sumo: SumoProcess,
+    map: RoadMap,
+    predictor: Option<&'a dyn Predictor>,
+    recorder: Option<Recorder>,
+    opts: DriverOptions,
+    scenario: String,
+    seed: u64,
+    started: Instant,
+    step: u64,
+    time_s: f64,
+    tracks: BTreeMap<String, AgentTrack>,
+    /// Agents that left, with the step they left at; their tracks stay
+    /// until their last prediction matured.
+    gone: BTreeMap<String, u64>,
+    pending: VecDeque<Pending>,
+    /// The behaviour acting on an agent now (absent: none).
+    behaviours: BTreeMap<String, String>,
+    overall: MetricsAccumulator,
+    by_behaviour: BTreeMap<String, MetricsAccumulator>,
+    agents_seen: BTreeSet<String>,
+    warned: BTreeSet<String>,
+    scored: usize,
+}
+
+impl std::fmt::Debug for Driver<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Driver")
+            .field("scenario", &self.scenario)
+            .field("step", &self.step)
+            .finish()
+    }
+}
+
+impl<'a> Driver<'a> {
+    /// A loop over a running SUMO. `predictor: None` runs without
+    /// predicting (for timing).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        sumo: SumoProcess,
+        map: RoadMap,
+        predictor: Option<&'a dyn Predictor>,
+        recorder: Option<Recorder>,
+        opts: DriverOptions,
+        scenario: &str,
+        seed: u64,
+    ) -> Result<Self, DriverError> {
+        if let Some(rec) = &recorder {
+            let lanes: Vec<Vec<[f64; 2]>> =
+                map.lanes().iter().map(|l| l.centerline.clone()).collect();
+            rec.log_map(&lanes, &map.drivable_polygons())?;
+        }
+        Ok(Driver {
+            sumo,
+            map,
+            predictor,
+            recorder,
+            opts,
+            scenario: scenario.to_string(),
+            seed,
+            started: Instant::now(),
+            step: 0,
+            time_s: 0.0,
+            tracks: BTreeMap::new(),
+            gone: BTreeMap::new(),
+            pending: VecDeque::new(),
+            behaviours: BTreeMap::new(),
+            overall: MetricsAccumulator::new(),
+            by_behaviour: BTreeMap::new(),
+            agents_seen: BTreeSet::new(),
+            warned: BTreeSet::new(),
+            scored: 0,
+        })
+    }
+
+    /// The running SUMO (for behaviour injections through TraCI).
+    pub fn sumo(&mut self) -> &mut SumoProcess {
+        &mut self.sumo
+    }
+
+    /// Simulation time after the last step, seconds.
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+
+    /// Tag an agent's future predictions with a behaviour (`None`: none).
+    pub fn set_behaviour(&mut self, agent: &str, behaviour: Option<&str>) {
+        match behaviour {
+            Some(b) => self.behaviours.insert(agent.to_string(), b.to_string()),
+            None => self.behaviours.remove(agent),
+        };
+    }
+
+    /// Log a line to the recording's `events` (and nowhere else).
+    pub fn event(&self, text: &str, level: &str) -> Result<(), DriverError> {
+        if let Some(rec) = &self.recorder {
+            rec.log_event(text, level)?;
+        }
+        Ok(())
+    }
+
+    /// One step of the loop: advance SUMO, observe, predict, score, record.
+    pub fn step(&mut self) -> Result<StepReport, DriverError> {
+        let obs = self.sumo.step()?;
+        self.step += 1;
+        self.time_s = obs.time_s;
+        if let Some(rec) = &self.recorder {
+            rec.set_step(self.step, self.time_s);
+        }
+        self.observe(&obs)?;
+        let predicted = if self.step % self.opts.predict_every.max(1) == 0
+            && self.time_s >= self.opts.warmup_s
+        {
+            self.predict()?
+        } else {
+            0
+        };
+        let matured = self.score_matured()?;
+        Ok(StepReport {
+            step: self.step,
+            time_s: self.time_s,
+            agents: self.tracks.len() - self.gone.len(),
+            predicted,
+            matured,
+            finished: obs.min_expected_vehicles == 0,
+        })
+    }
+
+    /// Update the tracks from one step's observation and draw the agents.
+    fn observe(&mut self, obs: &StepObservation) -> Result<(), DriverError> {
+        for id in &obs.teleporting {
+            // A teleport jumps; what was predicted across it is meaningless.
+            self.tracks.remove(id);
+            self.pending.retain(|p| p.prediction.id != *id);
+            self.event(&format!("{id}: teleported; its track restarts"), "WARN")?;
+        }
+        for (id, reason) in &obs.unreadable {
+            if self.warned.insert(format!("unreadable {id}")) {
+                self.event(&format!("{id}: not readable from SUMO: {reason}"), "WARN")?;
+            }
+        }
+        for sample in &obs.vehicles {
+            let o = match observe(sample) {
+                Ok(o) => o,
+                Err(e) => {
+                    if self.warned.insert(format!("bad {}", sample.id)) {
+                        self.event(&format!("skipped: {e}"), "WARN")?;
+                    }
+                    continue;
+                }
+            };
+            self.agents_seen.insert(o.id.clone());
+            match self.tracks.get_mut(&o.id) {
+                Some(t) => t.push(self.step, o.state),
+                None => {
+                    self.tracks
+                        .insert(o.id.clone(), AgentTrack::new(&o, self.step, TRACK_CAPACITY));
+                }
+            }
+            self.gone.remove(&o.id);
+            if let Some(rec) = &self.recorder {
+                rec.log_agent(&o.id, o.kind, &o.state, o.length_m, o.width_m)?;
+            }
+        }
+        for id in &obs.arrived {
+            if self.tracks.contains_key(id) {
+                self.gone.insert(id.clone(), self.step);
+            }
+            self.behaviours.remove(id);
+            if let Some(rec) = &self.recorder {
+                rec.clear_agent(id)?;
+            }
+        }
+        // Forget agents that left once nothing of theirs can mature any more.
+        let horizon = T_PRED as u64;
+        let done: Vec<String> = self
+            .gone
+            .iter()
+            .filter(|(_, &left)| self.step > left + horizon)
+            .map(|(id, _)| id.clone())
+            .collect();
+        for id in done {
+            self.gone.remove(&id);
+            self.tracks.remove(&id);
+        }
+        Ok(())
+    }
+
+    /// The scene of every agent present now with enough history.
+    pub fn scene(&self) -> Scene {
+        let mut agents = Vec::new();
+        for (id, t) in &self.tracks {
+            if self.gone.contains_key(id) || t.last_step != self.step {
+                continue;
+            }
+            let history = t.history(T_OBS);
+            if history.iter().filter(|s| s.valid).count() < self.opts.min_history_steps {
+                continue;
+            }
+            agents.push(SceneAgent {
+                id: id.clone(),
+                kind: t.kind,
+                length_m: t.length_m,
+                width_m: t.width_m,
+                history,
+            });
+        }
+        let mut lane_ids = BTreeSet::new();
+        let mut lanes: Vec<SceneLane> = Vec::new();
+        for a in &agents {
+            if let Some(s) = a.history.last() {
+                for lane in self.map.scene_lanes_within([s.x_m, s.y_m], self.opts.lane_radius_m) {
+                    if lane_ids.insert(lane.id.clone()) {
+                        lanes.push(lane);
+                    }
+                }
+            }
+        }
+        Scene {
+            time_s: self.time_s,
+            agents,
+            lanes,
+        }
+    }
+
+    /// Predict every agent of the scene and keep the predictions.
+    fn predict(&mut self) -> Result<usize, DriverError> {
+        let Some(predictor) = self.predictor else {
+            return Ok(0);
+        };
+        let scene = self.scene();
+        if scene.agents.is_empty() {
+            return Ok(0);
+        }
+        let prediction = match predictor.predict(&scene) {
+            Ok(p) => p,
+            Err(e) => {
+                self.event(&format!("{}: prediction failed: {e}", predictor.name()), "ERROR")?;
+                return Ok(0);
+            }
+        };
+        let mut n = 0;
+        for (agent, pred) in scene.agents.iter().zip(prediction.agents) {
+            let finite = pred
+                .modes
+                .iter()
+                .flatten()
+                .all(|p| p[0].is_finite() && p[1].is_finite());
+            if pred.id != agent.id || pred.modes.is_empty() || !finite {
+                if self.warned.insert(format!("pred {}", agent.id)) {
+                    self.event(
+                        &format!("{}: unusable prediction (non-finite or misordered); skipped", agent.id),
+                        "WARN",
+                    )?;
+                }
+                continue;
+            }
+            if let Some(rec) = &self.recorder {
+                rec.log_history(&agent.id, &agent.history)?;
+                rec.log_modes(&pred)?;
+            }
+            let behaviour = self
+                .behaviours
+                .get(&agent.id)
+                .cloned()
+                .unwrap_or_else(|| NO_BEHAVIOUR.to_string());
+            self.pending.push_back(Pending {
+                made_step: self.step,
+                made_time_s: self.time_s,
+                behaviour,
+                prediction: pred,
+            });
+            n += 1;
+        }
+        Ok(n)
+    }
+
+    /// Score every prediction whose horizon has been realized.
+    fn score_matured(&mut self) -> Result<usize, DriverError> {
+        let horizon = T_PRED as u64;
+        let mut n = 0;
+        while self
+            .pending
+            .front()
+            .is_some_and(|p| p.made_step + horizon <= self.step)
+        {
+            let Some(p) = self.pending.pop_front() else {
+                break;
+            };
+            let Some(track) = self.tracks.get(&p.prediction.id) else {
+                continue; // teleported: its track restarted
+            };
+            let truth: Vec<AgentState> = (p.made_step + 1..=p.made_step + horizon)
+                .map(|s| track.state_at(s).unwrap_or(AgentState::INVALID))
+                .collect();
+            if !truth.iter().any(|s| s.valid) {
+                continue;
+            }
+            let map = &self.map;
+            let drivable = |xy: [f64; 2]| map.is_drivable(xy);
+            let drivable: &dyn DrivableArea = &drivable;
+            let (k1, k6) = self
+                .overall
+                .add_agent_states(&p.prediction, &truth, Some(drivable));
+            self.by_behaviour
+                .entry(p.behaviour.clone())
+                .or_default()
+                .add_scores(&k1, &k6);
+            self.scored += 1;
+            n += 1;
+            if let Some(rec) = &self.recorder {
+                let row = ScoreRow {
+                    agent: p.prediction.id.clone(),
+                    made_step: p.made_step,
+                    made_time_s: p.made_time_s,
+                    behaviour: p.behaviour,
+                    k1,
+                    k6,
+                };
+                let json = serde_json::to_string(&row)
+                    .map_err(|e| RecordError::Log(format!("score row: {e}")))?;
+                rec.log_matured(&row.agent, &truth, &json)?;
+            }
+        }
+        if n > 0 {
+            if let Some(rec) = &self.recorder {
+                rec.log_metrics(&self.overall.summary())?;
+            }
+        }
+        Ok(n)
+    }
+
+    /// End the run: close SUMO (if still alive), write the summary into the
+    /// recording and flush it. `error` marks a run that was cut short.
+    pub fn finish(self, error: Option<String>) -> (RunSummary, Result<(), DriverError>) {
+        let Driver {
+            sumo,
+            predictor,
+            recorder,
+            scenario,
+            seed,
+            started,
+            step,
+            time_s,
+            overall,
+            by_behaviour,
+            agents_seen,
+            scored,
+            ..
+        } = self;
+        let close_err = if error.is_none() {
+            sumo.close().err()
+        } else {
+            drop(sumo);
+            None
+        };
+        let error = error.or_else(|| close_err.map(|e| format!("closing sumo: {e}")));
+        let summary = RunSummary {
+            scenario,
+            seed,
+            predictor: predictor.map_or_else(|| "none".to_string(), |p| p.name().to_string()),
+            complete: error.is_none(),
+            steps: step,
+            sim_time_s: time_s,
+            wall_s: started.elapsed().as_secs_f64(),
+            agents_seen: agents_seen.len(),
+            scored,
+            metrics: overall.summary(),
+            by_behaviour: by_behaviour
+                .into_iter()
+                .map(|(k, v)| (k, v.summary()))
+                .collect(),
+            error,
+        };
+        let mut result = Ok(());
+        if let Some(rec) = recorder {
+            let written = (|| -> Result<(), DriverError> {
+                if let Some(e) = &summary.error {
+                    rec.log_event(&format!("run cut short: {e}"), "ERROR")?;
+                }
+                let json = serde_json::to_string_pretty(&summary)
+                    .map_err(|e| RecordError::Log(format!("summary: {e}")))?;
+                rec.log_json_static("summary", &json)?;
+                rec.flush()?;
+                Ok(())
+            })();
+            result = written;
+        }
+        (summary, result)
+    }
+}

@@ -1,0 +1,891 @@
+//! SUMO runs -> an Argoverse 2 motion-forecasting dataset.
+//!
+//! [`harvest_suite`] runs every run of a suite (SUMO with the run's seed, for
+//! its `duration_s`), and cuts the simulated traffic after the warm-up into
+//! windows of `obs_steps` observed + `pred_steps` future steps at 10 Hz, one
+//! window starting every `stride_s` seconds (windows may overlap). Each window
+//! becomes one scenario folder of the AV2 layout:
+//!
+//! ```text
+//! out/<scenario_id>/scenario_<scenario_id>.parquet
+//! out/<scenario_id>/log_map_archive_<scenario_id>.json
+//! ```
+//!
+//! # What a window holds
+//!
+//! - **Scenario id**: `<run id>_<first step>`, e.g. `grid4_s42_0000201`: the
+//!   suite run's id (scenario name and seed) and the 1-based simulation step of
+//!   the window's timestep 0 (zero-padded to 7 digits), so ids are unique per
+//!   run and sort in time order.
+//! - **Tracks**: every vehicle seen in the window, with a row for each timestep
+//!   it was on the network (its footprint centre, heading, velocity along the
+//!   heading). `observed` is `timestep < obs_steps`.
+//! - **Categories** (AV2's codes): *scored* (2): present at every timestep of
+//!   the window and moved more than `min_scored_displacement_m` between the
+//!   first and last; *focal* (3): of the scored tracks the one with the longest
+//!   path over the window (ties: the smaller track id); *unscored* (1): any
+//!   other track present at the last observed timestep; *fragment* (0): the
+//!   rest (tracks that appear only later or leave before t = 0). A window
+//!   without a scored track is skipped (and counted).
+//! - **Metadata**: `city` is the scenario name, `map_id` a hash of it,
+//!   `slice_id` the run id; timestamps are the simulation time in ns.
+//! - **Map archive**: the lane segments whose centre line comes within
+//!   `map_radius_m` of any agent position of the window (sampled every
+//!   0.5 s), with id = the lane's index in the network file
+//!   ([`av2_lane_id`]). Boundaries are the centre line offset by half the
+//!   lane width ([`Av2LaneSegment::from_centerline`]); successors and
+//!   predecessors come from the network's connections; left / right
+//!   neighbours are the lanes of the same edge with index + 1 / - 1 (SUMO
+//!   numbers lanes from the right); `is_intersection` marks junction-internal
+//!   lanes; the lane type is `BUS` / `BIKE` for lanes only buses / bicycles
+//!   may use, else `VEHICLE`. Neighbour and successor ids may name lanes
+//!   outside the archive (as in real AV2 archives). Drivable areas are the
+//!   selected lanes' outlines and the outlines of the junctions near the
+//!   agents; pedestrian crossings are the network's `crossing` lanes near the
+//!   agents (edges = the lane's two boundaries). Lanes only pedestrians use
+//!   are not lane segments.
+//!
+//! Everything is deterministic for a seed: the same suite harvests to the
+//! same bytes.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use destine_predictor::dataset::{
+    object_type_from_agent_kind, write_scenario, Av2DrivableArea, Av2LaneSegment, Av2LaneType,
+    Av2Map, Av2PedestrianCrossing, Av2Point, Av2Scenario, Av2Track, Av2TrackCategory, DatasetError,
+};
+use destine_predictor::{AgentKind, AgentState, DT_S};
+use serde::Serialize;
+
+use crate::net::{EdgeFunction, Lane, LaneId, NetError, RoadMap, VehicleClass};
+use crate::observe::observe;
+use crate::scenario::{Suite, SuiteRun};
+use crate::sumo::{find_sumo, SumoError, SumoInstall, SumoOptions, SumoProcess};
+
+/// What went wrong harvesting. Every variant names the run or the file.
+#[derive(Debug, thiserror::Error)]
+pub enum HarvestError {
+    #[error("invalid window configuration: {0}")]
+    Config(String),
+    #[error("{0}")]
+    FindSumo(SumoError),
+    #[error("run {run}: {source}")]
+    Sumo { run: String, source: SumoError },
+    #[error("{path}: {problem}")]
+    Sumocfg { path: PathBuf, problem: String },
+    #[error("run {run}: {source}")]
+    Net { run: String, source: NetError },
+    #[error("run {run}: {source}")]
+    Dataset { run: String, source: DatasetError },
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("a harvest worker panicked")]
+    WorkerPanicked,
+}
+
+/// How windows are cut from a run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct WindowConfig {
+    /// Observed steps per window (AV2: 50).
+    pub obs_steps: usize,
+    /// Future steps per window (AV2: 60).
+    pub pred_steps: usize,
+    /// Seconds between the starts of consecutive windows.
+    pub stride_s: f64,
+    /// Lanes, junctions and crossings within this distance of an agent
+    /// position go into the map archive.
+    pub map_radius_m: f64,
+    /// A fully observed track must move more than this (first to last
+    /// position) to be scored.
+    pub min_scored_displacement_m: f64,
+}
+
+impl Default for WindowConfig {
+    /// 2 s observed + 3 s future (the predictor's T_obs + T_pred), a window
+    /// every 5 s, lanes within 50 m, scored tracks moved > 1 m.
+    fn default() -> Self {
+        WindowConfig {
+            obs_steps: destine_predictor::T_OBS,
+            pred_steps: destine_predictor::T_PRED,
+            stride_s: 5.0,
+            map_radius_m: 50.0,
+            min_scored_displacement_m: 1.0,
+        }
+    }
+}
+
+impl WindowConfig {
+    /// Argoverse 2's 5 s observed + 6 s future.
+    pub fn av2() -> Self {
+        WindowConfig {
+            obs_steps: 50,
+            pred_steps: 60,
+            ..WindowConfig::default()
+        }
+    }
+
+    /// Steps per window.
+    pub fn window_steps(&self) -> usize {
+        self.obs_steps + self.pred_steps
+    }
+
+    /// Steps between window starts (at least 1).
+    pub fn stride_steps(&self) -> usize {
+        ((self.stride_s / DT_S).round() as usize).max(1)
+    }
+
+    pub fn validate(&self) -> Result<(), HarvestError> {
+        let bad = |m: String| Err(HarvestError::Config(m));
+        if self.obs_steps == 0 || self.pred_steps == 0 {
+            return bad(format!(
+                "obs_steps ({}) and pred_steps ({}) must be positive",
+                self.obs_steps, self.pred_steps
+            ));
+        }
+        if !(self.stride_s.is_finite() && self.stride_s >= DT_S * 0.5) {
+            return bad(format!(
+                "stride_s ({}) must be at least one step ({DT_S} s)",
+                self.stride_s
+            ));
+        }
+        if !(self.map_radius_m.is_finite() && self.map_radius_m > 0.0) {
+            return bad(format!(
+                "map_radius_m ({}) must be positive",
+                self.map_radius_m
+            ));
+        }
+        if !(self.min_scored_displacement_m.is_finite() && self.min_scored_displacement_m >= 0.0) {
+            return bad(format!(
+                "min_scored_displacement_m ({}) must be >= 0",
+                self.min_scored_displacement_m
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Everything [`harvest_suite`] needs besides the suite and the output folder.
+#[derive(Debug, Clone, Default)]
+pub struct HarvestOptions {
+    pub window: WindowConfig,
+    /// The `sumo` binary; default: [`find_sumo`]'s lookup.
+    pub sumo: Option<PathBuf>,
+    /// Runs harvested in parallel (each its own SUMO); 0 or 1: one at a time.
+    pub jobs: usize,
+    /// Draw a progress bar on stderr.
+    pub progress: bool,
+}
+
+/// What one run produced.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunHarvest {
+    pub run_id: String,
+    pub scenario: String,
+    pub seed: u64,
+    pub steps: u64,
+    pub sim_time_s: f64,
+    /// Vehicle observations over the whole run (warm-up included).
+    pub vehicle_steps: u64,
+    pub windows: usize,
+    /// Windows without a scored track (or without lanes nearby), not written.
+    pub windows_skipped: usize,
+    /// Track rows written over all windows.
+    pub rows: usize,
+    /// Bytes of the files written.
+    pub bytes: u64,
+    pub wall_s: f64,
+}
+
+/// What a harvest produced, with its speed.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct HarvestSummary {
+    /// The suite's name: the split (`train`, `val`, `test`, `smoke`).
+    pub split: String,
+    pub out_dir: PathBuf,
+    pub window: WindowConfig,
+    pub runs: Vec<RunHarvest>,
+    /// Windows written per split (one entry: this suite).
+    pub windows_by_split: BTreeMap<String, usize>,
+    /// Windows written per scenario (over its seeds).
+    pub windows_by_scenario: BTreeMap<String, usize>,
+    pub windows: usize,
+    pub windows_skipped: usize,
+    pub steps: u64,
+    pub vehicle_steps: u64,
+    pub rows: usize,
+    pub bytes: u64,
+    pub wall_s: f64,
+    /// Simulation steps per wall second (all runs together).
+    pub steps_per_s: f64,
+    pub vehicle_steps_per_s: f64,
+    pub windows_per_s: f64,
+}
+
+impl HarvestSummary {
+    fn new(
+        split: &str,
+        out_dir: &Path,
+        window: &WindowConfig,
+        runs: Vec<RunHarvest>,
+        wall_s: f64,
+    ) -> Self {
+        let mut windows_by_scenario = BTreeMap::new();
+        for r in &runs {
+            *windows_by_scenario.entry(r.scenario.clone()).or_insert(0) += r.windows;
+        }
+        let windows = runs.iter().map(|r| r.windows).sum();
+        let steps = runs.iter().map(|r| r.steps).sum();
+        let vehicle_steps = runs.iter().map(|r| r.vehicle_steps).sum();
+        let per_s = |x: f64| if wall_s > 0.0 { x / wall_s } else { 0.0 };
+        HarvestSummary {
+            split: split.to_owned(),
+            out_dir: out_dir.to_owned(),
+            window: window.clone(),
+            windows_by_split: BTreeMap::from([(split.to_owned(), windows)]),
+            windows_by_scenario,
+            windows,
+            windows_skipped: runs.iter().map(|r| r.windows_skipped).sum(),
+            steps,
+            vehicle_steps,
+            rows: runs.iter().map(|r| r.rows).sum(),
+            bytes: runs.iter().map(|r| r.bytes).sum(),
+            wall_s,
+            steps_per_s: per_s(steps as f64),
+            vehicle_steps_per_s: per_s(vehicle_steps as f64),
+            windows_per_s: per_s(windows as f64),
+            runs,
+        }
+    }
+
+    /// A few human-readable lines.
+    pub fn report(&self) -> String {
+        let mut s = format!(
+            "harvested {} windows ({} skipped) from {} runs of split `{}` into {}\n",
+            self.windows,
+            self.windows_skipped,
+            self.runs.len(),
+            self.split,
+            self.out_dir.display()
+        );
+        for (scenario, n) in &self.windows_by_scenario {
+            s.push_str(&format!("  {scenario:<20} {n:>7} windows\n"));
+        }
+        s.push_str(&format!(
+            "{} steps, {} vehicle-steps, {} rows, {:.1} MB in {:.1} s: {:.0} steps/s, {:.0} vehicle-steps/s, {:.1} windows/s",
+            self.steps,
+            self.vehicle_steps,
+            self.rows,
+            self.bytes as f64 / 1e6,
+            self.wall_s,
+            self.steps_per_s,
+            self.vehicle_steps_per_s,
+            self.windows_per_s
+        ));
+        s
+    }
+}
+
+/// The AV2 lane-segment id of the lane at `index` in [`RoadMap::lanes`].
+pub fn av2_lane_id(index: usize) -> u64 {
+    index as u64
+}
+
+/// The scenario id of the window of `run` whose timestep 0 is simulation
+/// step `first_step` (1-based).
+pub fn scenario_id(run: &SuiteRun, first_step: u64) -> String {
+    let run_id: String = run
+        .id()
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '-'
+            }
+        })
+        .collect();
+    format!("{run_id}_{first_step:07}")
+}
+
+/// The network file a `.sumocfg` names (`<net-file value="..."/>`), resolved
+/// against the config's folder.
+pub fn net_file_of(sumocfg: &Path) -> Result<PathBuf, HarvestError> {
+    use quick_xml::events::Event;
+    use quick_xml::{Reader, XmlVersion};
+    let err = |problem: String| HarvestError::Sumocfg {
+        path: sumocfg.to_owned(),
+        problem,
+    };
+    let text = std::fs::read_to_string(sumocfg).map_err(|source| HarvestError::Io {
+        path: sumocfg.to_owned(),
+        source,
+    })?;
+    let mut reader = Reader::from_reader(text.as_bytes());
+    let mut buf = Vec::new();
+    loop {
+        match reader.read_event_into(&mut buf) {
+            Ok(Event::Start(e)) | Ok(Event::Empty(e)) if e.local_name().as_ref() == "net-file" => {
+                for attr in e.attributes() {
+                    let attr = attr.map_err(|e| err(format!("malformed XML: {e}")))?;
+                    let key: &str = attr.key.as_ref();
+                    if key == "value" {
+                        let value = attr
+                            .normalized_value(XmlVersion::Implicit1_0)
+                            .map_err(|e| err(format!("malformed XML: {e}")))?;
+                        let first = value.split(',').next().unwrap_or("").trim();
+                        if first.is_empty() {
+                            return Err(err("<net-file> has an empty value".to_owned()));
+                        }
+                        let dir = sumocfg.parent().unwrap_or(Path::new("."));
+                        return Ok(dir.join(first));
+                    }
+                }
+                return Err(err("<net-file> has no `value` attribute".to_owned()));
+            }
+            Ok(Event::Eof) => return Err(err("no <net-file> element".to_owned())),
+            Err(e) => return Err(err(format!("malformed XML: {e}"))),
+            _ => {}
+        }
+        buf.clear();
+    }
+}
+
+/// Harvests every run of `suite` into `out_dir` (see the module docs).
+pub fn harvest_suite(
+    suite: &Suite,
+    out_dir: &Path,
+    opts: &HarvestOptions,
+) -> Result<HarvestSummary, HarvestError> {
+    harvest_runs(&suite.name, &suite.runs, out_dir, opts)
+}
+
+/// Harvests `runs` (e.g. one shard of a suite) as split `split`.
+pub fn harvest_runs(
+    split: &str,
+    runs: &[SuiteRun],
+    out_dir: &Path,
+    opts: &HarvestOptions,
+) -> Result<HarvestSummary, HarvestError> {
+    opts.window.validate()?;
+    let install = find_sumo(opts.sumo.as_deref()).map_err(HarvestError::FindSumo)?;
+    std::fs::create_dir_all(out_dir).map_err(|source| HarvestError::Io {
+        path: out_dir.to_owned(),
+        source,
+    })?;
+    let started = Instant::now();
+    let total_steps: u64 = runs.iter().map(run_steps).sum();
+    let bar = if opts.progress {
+        let b = indicatif::ProgressBar::new(total_steps);
+        if let Ok(style) = indicatif::ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} steps ({per_sec}, eta {eta}) {msg}",
+        ) {
+            b.set_style(style);
+        }
+        b
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+
+    let jobs = opts.jobs.max(1).min(runs.len().max(1));
+    let next = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let results: Mutex<Vec<Option<Result<RunHarvest, HarvestError>>>> =
+        Mutex::new((0..runs.len()).map(|_| None).collect());
+    let windows_done = AtomicUsize::new(0);
+    let worker = || loop {
+        if failed.load(Ordering::Relaxed) {
+            break;
+        }
+        let i = next.fetch_add(1, Ordering::Relaxed);
+        let Some(run) = runs.get(i) else { break };
+        let r = harvest_run(run, &install, out_dir, &opts.window, &bar, &windows_done);
+        if r.is_err() {
+            failed.store(true, Ordering::Relaxed);
+        }
+        if let Ok(mut v) = results.lock() {
+            v[i] = Some(r);
+        }
+    };
+    let panicked = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..jobs).map(|_| s.spawn(worker)).collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().is_err())
+            .fold(false, |a, b| a || b)
+    });
+    bar.finish_and_clear();
+    if panicked {
+        return Err(HarvestError::WorkerPanicked);
+    }
+    let results = results
+        .into_inner()
+        .map_err(|_| HarvestError::WorkerPanicked)?;
+    let mut done = Vec::with_capacity(runs.len());
+    for r in results.into_iter().flatten() {
+        done.push(r?);
+    }
+    Ok(HarvestSummary::new(
+        split,
+        out_dir,
+        &opts.window,
+        done,
+        started.elapsed().as_secs_f64(),
+    ))
+}
+
+fn run_steps(run: &SuiteRun) -> u64 {
+    (run.duration_s / DT_S).round().max(0.0) as u64
+}
+
+/// One vehicle at one step.
+#[derive(Debug, Clone)]
+struct FrameAgent {
+    id: Arc<str>,
+    kind: AgentKind,
+    state: AgentState,
+}
+
+/// One simulation step.
+#[derive(Debug, Clone)]
+struct Frame {
+    time_s: f64,
+    agents: Vec<FrameAgent>,
+}
+
+fn harvest_run(
+    run: &SuiteRun,
+    install: &SumoInstall,
+    out_dir: &Path,
+    window: &WindowConfig,
+    bar: &indicatif::ProgressBar,
+    windows_done: &AtomicUsize,
+) -> Result<RunHarvest, HarvestError> {
+    let started = Instant::now();
+    let run_id = run.id();
+    let net_path = net_file_of(&run.scenario.sumocfg)?;
+    let net = RoadMap::from_file(&net_path).map_err(|source| HarvestError::Net {
+        run: run_id.clone(),
+        source,
+    })?;
+    let catalog = MapCatalog::new(&net);
+    let sumo_err = |source| HarvestError::Sumo {
+        run: run_id.clone(),
+        source,
+    };
+    let mut sumo = SumoProcess::launch(install, &SumoOptions::new(&run.scenario.sumocfg, run.seed))
+        .map_err(sumo_err)?;
+    let steps = run_steps(run);
+    let warmup_steps = (run.warmup_s / DT_S).round().max(0.0) as u64;
+    let first_start = warmup_steps + 1;
+    let w = window.window_steps();
+    let stride = window.stride_steps() as u64;
+    let mut frames: VecDeque<Frame> = VecDeque::with_capacity(w + 1);
+    let mut out = RunHarvest {
+        run_id: run_id.clone(),
+        scenario: run.scenario.name.clone(),
+        seed: run.seed,
+        steps,
+        sim_time_s: 0.0,
+        vehicle_steps: 0,
+        windows: 0,
+        windows_skipped: 0,
+        rows: 0,
+        bytes: 0,
+        wall_s: 0.0,
+    };
+    bar.set_message(run_id.clone());
+    for step in 1..=steps {
+        let obs = sumo.step().map_err(sumo_err)?;
+        out.sim_time_s = obs.time_s;
+        out.vehicle_steps += obs.vehicles.len() as u64;
+        bar.inc(1);
+        if step < first_start {
+            continue;
+        }
+        let teleporting: BTreeSet<&str> = obs.teleporting.iter().map(String::as_str).collect();
+        let agents = obs
+            .vehicles
+            .iter()
+            .filter(|v| !teleporting.contains(v.id.as_str()))
+            .filter_map(|v| observe(v).ok())
+            .map(|o| FrameAgent {
+                id: Arc::from(o.id.as_str()),
+                kind: o.kind,
+                state: o.state,
+            })
+            .collect();
+        if frames.len() == w {
+            frames.pop_front();
+        }
+        frames.push_back(Frame {
+            time_s: obs.time_s,
+            agents,
+        });
+        let Some(start) = (step + 1).checked_sub(w as u64) else {
+            continue;
+        };
+        if frames.len() < w || start < first_start || (start - first_start) % stride != 0 {
+            continue;
+        }
+        let id = scenario_id(run, start);
+        match build_window(&id, run, &frames, window, &net, &catalog) {
+            Some((scenario, map)) => {
+                let files =
+                    write_scenario(&out_dir.join(&id), &scenario, &map).map_err(|source| {
+                        HarvestError::Dataset {
+                            run: run_id.clone(),
+                            source,
+                        }
+                    })?;
+                for p in [&files.scenario_path, &files.map_path] {
+                    out.bytes += std::fs::metadata(p).map(|m| m.len()).unwrap_or(0);
+                }
+                out.rows += scenario.num_rows();
+                out.windows += 1;
+                let n = windows_done.fetch_add(1, Ordering::Relaxed) + 1;
+                bar.set_message(format!("{run_id}: {n} windows"));
+            }
+            None => out.windows_skipped += 1,
+        }
+    }
+    sumo.close().map_err(sumo_err)?;
+    out.wall_s = started.elapsed().as_secs_f64();
+    Ok(out)
+}
+
+/// A stable 64-bit FNV-1a hash (the `map_id` of a network).
+fn fnv1a(s: &str) -> u64 {
+    s.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+fn distance_m(a: &AgentState, b: &AgentState) -> f64 {
+    (a.x_m - b.x_m).hypot(a.y_m - b.y_m)
+}
+
+/// Cuts one window out of `frames` (exactly `window_steps` of them). `None`
+/// when it has no scored track or no lane nearby.
+fn build_window(
+    id: &str,
+    run: &SuiteRun,
+    frames: &VecDeque<Frame>,
+    window: &WindowConfig,
+    net: &RoadMap,
+    catalog: &MapCatalog,
+) -> Option<(Av2Scenario, Av2Map)> {
+    let w = frames.len();
+    let mut tracks: BTreeMap<Arc<str>, (AgentKind, Vec<AgentState>)> = BTreeMap::new();
+    for (t, frame) in frames.iter().enumerate() {
+        for a in &frame.agents {
+            tracks
+                .entry(a.id.clone())
+                .or_insert_with(|| (a.kind, vec![AgentState::INVALID; w]))
+                .1[t] = a.state;
+        }
+    }
+    // Categories: scored = fully observed and moved; focal = longest path.
+    let mut categories: BTreeMap<Arc<str>, Av2TrackCategory> = BTreeMap::new();
+    let mut focal: Option<(Arc<str>, f64)> = None;
+    for (id, (_, states)) in &tracks {
+        let full = states.iter().all(|s| s.valid);
+        let moved =
+            full && distance_m(&states[0], &states[w - 1]) > window.min_scored_displacement_m;
+        let category = if moved {
+            let path_m: f64 = states.windows(2).map(|p| distance_m(&p[0], &p[1])).sum();
+            if focal.as_ref().is_none_or(|(_, best)| path_m > *best) {
+                focal = Some((id.clone(), path_m));
+            }
+            Av2TrackCategory::ScoredTrack
+        } else if states[window.obs_steps - 1].valid {
+            Av2TrackCategory::UnscoredTrack
+        } else {
+            Av2TrackCategory::TrackFragment
+        };
+        categories.insert(id.clone(), category);
+    }
+    let (focal_id, _) = focal?;
+    categories.insert(focal_id.clone(), Av2TrackCategory::FocalTrack);
+
+    let av2_tracks: Vec<Av2Track> = tracks
+        .iter()
+        .map(|(id, (kind, states))| {
+            let category = categories
+                .get(id)
+                .copied()
+                .unwrap_or(Av2TrackCategory::TrackFragment);
+            Av2Track::from_agent_states(
+                id,
+                object_type_from_agent_kind(*kind),
+                category,
+                0,
+                window.obs_steps,
+                states,
+            )
+        })
+        .collect();
+
+    // Sample points for the map: every 5th step and the last one of each track.
+    let mut points = Vec::new();
+    for (_, states) in tracks.values() {
+        let valid: Vec<&AgentState> = states.iter().filter(|s| s.valid).collect();
+        for (i, s) in valid.iter().enumerate() {
+            if i % 5 == 0 || i + 1 == valid.len() {
+                points.push([s.x_m, s.y_m]);
+            }
+        }
+    }
+    let map = catalog.map_near(net, &points, window.map_radius_m);
+    if map.lane_segments.is_empty() {
+        return None;
+    }
+
+    let first = frames.front()?;
+    let last = frames.back()?;
+    let scenario = Av2Scenario {
+        scenario_id: id.to_owned(),
+        city: run.scenario.name.clone(),
+        focal_track_id: focal_id.to_string(),
+        start_timestamp_ns: (first.time_s * 1e9).round(),
+        end_timestamp_ns: (last.time_s * 1e9).round(),
+        num_timestamps: w,
+        map_id: Some(fnv1a(&run.scenario.name)),
+        slice_id: Some(run.id()),
+        tracks: av2_tracks,
+    };
+    Some((scenario, map))
+}
+
+/// Every map element of a network in AV2 form, computed once per run; a
+/// window's archive is the subset near its agents.
+struct MapCatalog {
+    /// Per network lane: its lane segment (lanes some vehicle may use, not
+    /// crossings or walking areas).
+    lane_segments: Vec<Option<Av2LaneSegment>>,
+    /// Per network lane: its drivable-area polygon (the lane outline).
+    lane_areas: Vec<Option<Vec<Av2Point>>>,
+    /// Per network lane: the crossing it is, if it is one.
+    crossings: Vec<Option<Av2PedestrianCrossing>>,
+    index_of: HashMap<LaneId, usize>,
+    /// Junctions with an outline: (centre, reach = max distance of the
+    /// outline from the centre, drivable area).
+    junctions: Vec<([f64; 2], f64, Av2DrivableArea)>,
+}
+
+fn lane_type(lane: &Lane) -> Av2LaneType {
+    let only = |c: VehicleClass| {
+        lane.allows(c) && !lane.allows(VehicleClass::Passenger) && !lane.allows(VehicleClass::Truck)
+    };
+    if only(VehicleClass::Bus) {
+        Av2LaneType::Bus
+    } else if only(VehicleClass::Bicycle) && !lane.allows(VehicleClass::Bus) {
+        Av2LaneType::Bike
+    } else {
+        Av2LaneType::Vehicle
+    }
+}
+
+fn points(line: &[[f64; 2]]) -> Vec<Av2Point> {
+    line.iter().copied().map(Av2Point::from_xy).collect()
+}
+
+impl MapCatalog {
+    fn new(net: &RoadMap) -> Self {
+        let lanes = net.lanes();
+        let index_of: HashMap<LaneId, usize> = lanes
+            .iter()
+            .enumerate()
+            .map(|(i, l)| (l.id.clone(), i))
+            .collect();
+        let is_segment = |l: &Lane| {
+            l.is_drivable()
+                && matches!(l.function, EdgeFunction::Normal | EdgeFunction::Internal)
+                && l.centerline.len() >= 2
+        };
+        let by_edge_index: HashMap<(&str, usize), usize> = lanes
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| is_segment(l))
+            .map(|(i, l)| ((l.edge.as_str(), l.index), i))
+            .collect();
+        let segment_ids = |ids: &[LaneId]| -> Vec<u64> {
+            let mut v: Vec<u64> = ids
+                .iter()
+                .filter_map(|id| index_of.get(id))
+                .filter(|&&i| is_segment(&lanes[i]))
+                .map(|&i| av2_lane_id(i))
+                .collect();
+            v.sort_unstable();
+            v.dedup();
+            v
+        };
+        let mut lane_segments = Vec::with_capacity(lanes.len());
+        let mut lane_areas = Vec::with_capacity(lanes.len());
+        let mut crossings = Vec::with_capacity(lanes.len());
+        for (i, lane) in lanes.iter().enumerate() {
+            if lane.function == EdgeFunction::Crossing && lane.centerline.len() >= 2 {
+                crossings.push(Some(Av2PedestrianCrossing {
+                    edge1: points(&lane.right_boundary()),
+                    edge2: points(&lane.left_boundary()),
+                    id: av2_lane_id(i),
+                }));
+            } else {
+                crossings.push(None);
+            }
+            if !is_segment(lane) {
+                lane_segments.push(None);
+                lane_areas.push(None);
+                continue;
+            }
+            let mut seg = Av2LaneSegment::from_centerline(
+                av2_lane_id(i),
+                &lane.centerline,
+                lane.width_m,
+                lane.is_internal(),
+                lane_type(lane),
+            );
+            let neighbour = |index: Option<usize>| {
+                index
+                    .and_then(|k| by_edge_index.get(&(lane.edge.as_str(), k)))
+                    .map(|&j| av2_lane_id(j))
+            };
+            seg.left_neighbor_id = neighbour(lane.index.checked_add(1));
+            seg.right_neighbor_id = neighbour(lane.index.checked_sub(1));
+            seg.successors = segment_ids(&lane.successors);
+            seg.predecessors = segment_ids(&lane.predecessors);
+            if !lane.is_internal() {
+                let mark = |n: Option<u64>| {
+                    if n.is_some() {
+                        "DASHED_WHITE"
+                    } else {
+                        "SOLID_WHITE"
+                    }
+                };
+                seg.left_lane_mark_type = mark(seg.left_neighbor_id).to_owned();
+                seg.right_lane_mark_type = mark(seg.right_neighbor_id).to_owned();
+            }
+            lane_segments.push(Some(seg));
+            lane_areas.push(Some(points(&lane.outline())));
+        }
+        let junction_base = lanes.len() as u64;
+        let junctions = net
+            .junctions()
+            .iter()
+            .enumerate()
+            .filter(|(_, j)| j.outline.len() >= 3)
+            .map(|(k, j)| {
+                let reach_m = j
+                    .outline
+                    .iter()
+                    .map(|p| (p[0] - j.position[0]).hypot(p[1] - j.position[1]))
+                    .fold(0.0, f64::max);
+                let area = Av2DrivableArea {
+                    area_boundary: points(&j.outline),
+                    id: junction_base + k as u64,
+                };
+                (j.position, reach_m, area)
+            })
+            .collect();
+        MapCatalog {
+            lane_segments,
+            lane_areas,
+            crossings,
+            index_of,
+            junctions,
+        }
+    }
+
+    /// The archive of the map elements within `radius_m` of any of `points`.
+    fn map_near(&self, net: &RoadMap, points: &[[f64; 2]], radius_m: f64) -> Av2Map {
+        let mut selected: BTreeSet<usize> = BTreeSet::new();
+        for p in points {
+            for (lane, _) in net.lanes_within_with_distance(*p, radius_m) {
+                if let Some(&i) = self.index_of.get(&lane.id) {
+                    selected.insert(i);
+                }
+            }
+        }
+        let mut map = Av2Map::default();
+        for &i in &selected {
+            if let Some(seg) = &self.lane_segments[i] {
+                map.insert_lane(seg.clone());
+            }
+            if let Some(area) = &self.lane_areas[i] {
+                if area.len() >= 3 {
+                    map.drivable_areas.insert(
+                        av2_lane_id(i),
+                        Av2DrivableArea {
+                            area_boundary: area.clone(),
+                            id: av2_lane_id(i),
+                        },
+                    );
+                }
+            }
+            if let Some(c) = &self.crossings[i] {
+                map.pedestrian_crossings.insert(c.id, c.clone());
+            }
+        }
+        for (centre, reach_m, area) in &self.junctions {
+            let limit = radius_m + reach_m;
+            if points
+                .iter()
+                .any(|p| (p[0] - centre[0]).hypot(p[1] - centre[1]) <= limit)
+            {
+                map.drivable_areas.insert(area.id, area.clone());
+            }
+        }
+        map
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn window_config_defaults_and_validation() {
+        let c = WindowConfig::default();
+        assert_eq!(c.window_steps(), 50);
+        assert_eq!(c.stride_steps(), 50);
+        assert_eq!(WindowConfig::av2().window_steps(), 110);
+        c.validate().unwrap();
+        let bad = WindowConfig {
+            obs_steps: 0,
+            ..WindowConfig::default()
+        };
+        assert!(bad.validate().is_err());
+        let bad = WindowConfig {
+            stride_s: 0.0,
+            ..WindowConfig::default()
+        };
+        assert!(bad.validate().is_err());
+    }
+
+    #[test]
+    fn net_file_is_read_from_the_sumocfg() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = dir.path().join("a.sumocfg");
+        std::fs::write(
+            &cfg,
+            "<configuration><input><net-file value=\"a.net.xml\"/></input></configuration>",
+        )
+        .unwrap();
+        assert_eq!(net_file_of(&cfg).unwrap(), dir.path().join("a.net.xml"));
+        std::fs::write(&cfg, "<configuration/>").unwrap();
+        let e = net_file_of(&cfg).unwrap_err().to_string();
+        assert!(e.contains("a.sumocfg") && e.contains("net-file"), "{e}");
+    }
+
+    #[test]
+    fn fnv_is_stable() {
+        assert_eq!(fnv1a(""), 0xcbf2_9ce4_8422_2325);
+        assert_ne!(fnv1a("grid4"), fnv1a("grid5"));
+    }
+}

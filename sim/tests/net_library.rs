@@ -1,0 +1,112 @@
+//! The committed scenario library is consistent: every manifest names a
+//! config that exists, every config's network reads, the suites point at real
+//! manifests, and the test suite's networks are never trained or validated on.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use destine_sim::net::RoadMap;
+use toml::Value;
+
+fn scenarios_dir() -> PathBuf {
+    let sim = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    sim.parent()
+        .map(Path::to_path_buf)
+        .unwrap_or(sim)
+        .join("scenarios")
+}
+
+fn read_toml(path: &Path) -> Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    text.parse::<toml::Table>()
+        .map(Value::Table)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// The value of `<name value="..."/>` in a .sumocfg.
+fn sumocfg_value(config: &str, name: &str) -> Option<String> {
+    let start = config.find(&format!("<{name} value=\""))? + name.len() + 9;
+    let end = config[start..].find('"')?;
+    Some(config[start..start + end].to_owned())
+}
+
+#[test]
+fn every_manifest_is_complete_and_its_files_exist() {
+    let mut count = 0;
+    for entry in std::fs::read_dir(scenarios_dir()).unwrap() {
+        let dir = entry.unwrap().path();
+        let manifest = dir.join("scenario.toml");
+        if !manifest.exists() {
+            continue;
+        }
+        count += 1;
+        let m = read_toml(&manifest);
+        let name = m["name"].as_str().unwrap();
+        assert_eq!(Some(name), dir.file_name().and_then(|n| n.to_str()));
+        assert!(!m["description"].as_str().unwrap().is_empty());
+        let duration_s = m["duration_s"].as_integer().unwrap();
+        let warmup_s = m["warmup_s"].as_integer().unwrap();
+        assert!(0 <= warmup_s && warmup_s < duration_s, "{name}");
+        assert!(m["seed"].as_integer().is_some(), "{name}: seed");
+
+        let config_path = dir.join(m["sumocfg"].as_str().unwrap());
+        let config = std::fs::read_to_string(&config_path).unwrap();
+        assert_eq!(
+            sumocfg_value(&config, "step-length").as_deref(),
+            Some("0.1")
+        );
+        assert_eq!(sumocfg_value(&config, "begin").as_deref(), Some("0"));
+        let end_s: f64 = sumocfg_value(&config, "end").unwrap().parse().unwrap();
+        assert!(
+            end_s >= duration_s as f64,
+            "{name}: demand ends before the run"
+        );
+        let net = dir.join(sumocfg_value(&config, "net-file").unwrap());
+        assert_eq!(net, dir.join(format!("{name}.net.xml")));
+        let routes = dir.join(sumocfg_value(&config, "route-files").unwrap());
+        assert_eq!(routes, dir.join(format!("{name}.rou.xml")));
+        assert!(routes.exists(), "{}", routes.display());
+        let map = RoadMap::from_file(&net).unwrap();
+        assert!(map.lanes().len() > 10, "{name}");
+    }
+    assert!(count >= 8, "only {count} scenarios");
+}
+
+#[test]
+fn suites_name_real_scenarios_and_hold_out_the_test_networks() {
+    let suites = scenarios_dir().join("suites");
+    let networks = |suite: &str| -> BTreeSet<String> {
+        let path = suites.join(format!("{suite}.toml"));
+        let s = read_toml(&path);
+        assert_eq!(s["name"].as_str(), Some(suite));
+        let duration_s = s["duration_s"].as_integer().unwrap();
+        let warmup_s = s["warmup_s"].as_integer().unwrap();
+        assert!(0 <= warmup_s && warmup_s < duration_s, "{suite}");
+        let mut names = BTreeSet::new();
+        for run in s["run"].as_array().unwrap() {
+            let manifest = suites.join(run["scenario"].as_str().unwrap());
+            assert!(manifest.exists(), "{suite}: {}", manifest.display());
+            let seeds = run["seeds"].as_array().unwrap();
+            assert!(!seeds.is_empty() && seeds.iter().all(|s| s.as_integer().is_some()));
+            names.insert(read_toml(&manifest)["name"].as_str().unwrap().to_owned());
+        }
+        names
+    };
+    let smoke = networks("smoke");
+    let train = networks("train");
+    let val = networks("val");
+    let test = networks("test");
+    assert_eq!(smoke, BTreeSet::from(["grid4".to_owned()]));
+    assert!(val.is_subset(&train), "val uses the training networks");
+    assert!(!test.is_empty());
+    assert!(
+        test.is_disjoint(&train),
+        "test networks {test:?} are in train"
+    );
+
+    // smoke must stay short enough for CI.
+    let smoke_suite = read_toml(&suites.join("smoke.toml"));
+    assert!(smoke_suite["duration_s"].as_integer().unwrap() <= 60);
+}
