@@ -20,17 +20,18 @@ $(STAMP): requirements.txt
 build: setup
 	$(CARGO) build --workspace
 
-# The main job.
+# The main job: the smoke suite closed-loop with the best predictor the
+# project has, recordings and summaries into recordings/.
+MAIN_PREDICTOR ?= physics6
 run: build
-	mkdir -p recordings
-	$(CARGO) run -- trace scenarios/grid4/scenario.toml --steps 600 --out recordings/grid4_trace.csv
+	$(CARGO) run -- suite scenarios/suites/smoke.toml --out recordings --predictor $(MAIN_PREDICTOR)
 
 # Every test of the workspace, against a real sumo.
 test: setup
 	$(CARGO) test --workspace
 
 bench: setup
-	$(CARGO) run --release -- bench sumo scenarios/grid4/scenario.toml
+	$(CARGO) run -- bench sumo scenarios/grid4/scenario.toml
 
 clean-venv:
 	rm -rf $(VENV)

@@ -2,13 +2,14 @@
 # Builds the scenario library from scratch with SUMO's own tools and fixed seeds.
 #
 #   scenarios/build.sh            # every scenario
-#   scenarios/build.sh grid4 ring # only the named ones
+#   scenarios/build.sh grid4 highway  # only the named ones
 #
 # Each scenario lands in scenarios/<name>/: <name>.net.xml, <name>.rou.xml,
-# <name>.sumocfg and scenario.toml (plus the plain .nod/.edg/.typ files a
-# network was converted from). Re-running gives byte-identical files for the
-# same SUMO version (1.28.0); the generated files are committed so that users
-# and CI need not run this. None of SUMO's own example networks (its tools/
+# <name>.sumocfg and scenario.toml (plus the plain .nod/.edg files a network
+# was converted from and the <name>.vtypes.add.xml driver profiles its demand
+# was drawn from); see scenarios/README.md. Re-running gives byte-identical
+# files for the same SUMO version (1.28.0); the generated files are committed
+# so that users and CI need not run this. None of SUMO's own example networks (its tools/
 # folder) is used: those are held out for evaluation.
 set -euo pipefail
 

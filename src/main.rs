@@ -4,8 +4,10 @@
 mod bench;
 mod eval;
 mod harvest_cmd;
+mod inspect;
 mod predictors;
 mod run;
+mod suite;
 mod trace;
 
 use std::path::PathBuf;
@@ -61,6 +63,39 @@ enum Command {
         #[command(flatten)]
         sumo: SumoArgs,
     },
+    /// Run every scenario x seed (x predictor) of a suite.
+    Suite {
+        /// The suite TOML (scenarios/suites/*.toml).
+        suite: PathBuf,
+        /// Where recordings and summaries go.
+        #[arg(long, default_value = "recordings")]
+        out: PathBuf,
+        /// One or more predictors (comma-separated or repeated).
+        #[arg(long, value_delimiter = ',', default_value = "destine")]
+        predictor: Vec<String>,
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        /// Runs at once (one sumo each).
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
+        /// Run only shard I of N (0-based), e.g. from a Slurm array index.
+        #[arg(long)]
+        shard: Option<String>,
+        #[arg(long, default_value_t = 1)]
+        predict_every: u64,
+        /// Do not write .rrd recordings (summaries only).
+        #[arg(long)]
+        no_record: bool,
+        /// The `sumo` binary.
+        #[arg(long)]
+        sumo: Option<PathBuf>,
+    },
+    /// Merge suite shard results (suite_*_shard_*.json) into one.
+    Merge {
+        files: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Write the raw observed vehicle states of a scenario to CSV (debugging).
     Trace {
         /// A scenario.toml or a .sumocfg.
@@ -76,6 +111,8 @@ enum Command {
     },
     /// Harvest a suite's SUMO runs into an Argoverse 2 dataset.
     Harvest(harvest_cmd::HarvestArgs),
+    /// Review a recording headlessly: summary, worst predictions, events.
+    Inspect(inspect::InspectArgs),
     /// Score a predictor (or external predictions) on AV2 scenario folders.
     Eval(eval::EvalArgs),
     /// Measure speed.
@@ -119,6 +156,35 @@ fn main() -> anyhow::Result<()> {
                 None => Ok(()),
             }
         }
+        Command::Suite {
+            suite,
+            out,
+            predictor,
+            weights,
+            jobs,
+            shard,
+            predict_every,
+            no_record,
+            sumo,
+        } => {
+            let opts = suite::SuiteOptions {
+                suite,
+                out,
+                predictors: predictor,
+                weights,
+                jobs,
+                shard: shard.as_deref().map(suite::parse_shard).transpose()?,
+                predict_every,
+                sumo,
+                record: !no_record,
+            };
+            suite::run_suite(&opts)?.print();
+            Ok(())
+        }
+        Command::Merge { files, out } => {
+            suite::merge(&files, &out)?.print();
+            Ok(())
+        }
         Command::Trace {
             scenario,
             steps,
@@ -126,6 +192,7 @@ fn main() -> anyhow::Result<()> {
             sumo,
         } => trace::run(&scenario, steps, &out, &sumo),
         Command::Harvest(args) => harvest_cmd::run(&args),
+        Command::Inspect(args) => inspect::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Bench { what } => bench::run(what),
     }

@@ -61,17 +61,27 @@ pub fn run_plan(
         &plan.scenario.name,
         plan.seed,
     )?;
-    if let Some(p) = predictor {
-        let info = serde_json::json!({
-            "scenario": plan.scenario.name,
-            "sumocfg": plan.scenario.sumocfg,
-            "seed": plan.seed,
-            "predictor": p.name(),
-            "duration_s": plan.duration_s,
-            "warmup_s": plan.warmup_s,
-        });
-        driver.event(&format!("run {info}"), "INFO")?;
-    }
+    let sumo_version = driver.sumo().version.clone();
+    driver.log_run_info(&serde_json::json!({
+        "scenario": plan.scenario.name,
+        "sumocfg": plan.scenario.sumocfg,
+        "seed": plan.seed,
+        "predictor": predictor.map_or("none", |p| p.name()),
+        "duration_s": plan.duration_s,
+        "warmup_s": plan.warmup_s,
+        "predict_every": plan.predict_every,
+        "sumo_version": sumo_version,
+    }))?;
+    driver.event(
+        &format!(
+            "started {} seed {} with predictor {} for {} s",
+            plan.scenario.name,
+            plan.seed,
+            predictor.map_or("none", |p| p.name()),
+            plan.duration_s
+        ),
+        "INFO",
+    )?;
     let steps = (plan.duration_s / destine_predictor::DT_S).round() as u64;
     let bar = if plan.progress {
         let b = ProgressBar::new(steps);

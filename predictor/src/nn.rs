@@ -134,11 +134,14 @@ pub fn positive_scale(x: &Tensor) -> Result<Tensor> {
 }
 
 /// `y = x W^T + b`, over any leading dimensions: `[..., in] -> [..., out]`,
-/// computed as one matrix product.
+/// computed as one matrix product against a contiguous `W^T` (candle's
+/// product with a transposed right-hand side is ~5x slower).
 #[derive(Debug, Clone)]
 pub struct Linear {
     /// `[out, in]`
     weight: Tensor,
+    /// `[in, out]` contiguous copy, cached for plain (inference) tensors.
+    weight_t: Option<Tensor>,
     /// `[out]`
     bias: Option<Tensor>,
     in_dim: usize,
@@ -172,8 +175,14 @@ impl Linear {
         } else {
             None
         };
+        let weight_t = if weight.track_op() {
+            None
+        } else {
+            Some(weight.t()?.contiguous()?)
+        };
         Ok(Self {
             weight,
+            weight_t,
             bias,
             in_dim,
             out_dim,
@@ -185,7 +194,10 @@ impl Linear {
         let dims = x.dims().to_vec();
         let rows = x.elem_count() / self.in_dim.max(1);
         let x2 = x.reshape((rows, self.in_dim))?;
-        let mut y = x2.matmul(&self.weight.t()?)?;
+        let mut y = match &self.weight_t {
+            Some(wt) => x2.matmul(wt)?,
+            None => x2.matmul(&self.weight.t()?.contiguous()?)?,
+        };
         if let Some(b) = &self.bias {
             y = y.broadcast_add(b)?;
         }
@@ -266,12 +278,100 @@ impl FeedForward {
     }
 }
 
-/// Multi-head scaled dot-product attention with input and output projections.
+/// Fused multi-head attention for inference (no backward pass): one pass
+/// over `q` `[B, Lq, H*dh]`, `kv` `[B, Lk, 2*H*dh]` (keys then values) and an
+/// additive `bias` `[Bb, Lqb, Lk]` (`Bb` 1 or B, `Lqb` 1 or Lq), parallel over B.
+/// Returns `[B, Lq, H*dh]`.
+struct FusedAttention {
+    heads: usize,
+    scale: f32,
+}
+
+impl candle_core::CustomOp3 for FusedAttention {
+    fn name(&self) -> &'static str {
+        "destine-fused-attention"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &candle_core::CpuStorage,
+        l1: &candle_core::Layout,
+        s2: &candle_core::CpuStorage,
+        l2: &candle_core::Layout,
+        s3: &candle_core::CpuStorage,
+        l3: &candle_core::Layout,
+    ) -> Result<(candle_core::CpuStorage, Shape)> {
+        use rayon::prelude::*;
+        fn slice<'a>(s: &'a candle_core::CpuStorage, l: &candle_core::Layout) -> Result<&'a [f32]> {
+            match l.contiguous_offsets() {
+                Some((a, b)) => Ok(&s.as_slice::<f32>()?[a..b]),
+                None => candle_core::bail!("fused attention needs contiguous inputs"),
+            }
+        }
+        let q = slice(s1, l1)?;
+        let kv = slice(s2, l2)?;
+        let bias = slice(s3, l3)?;
+        let (b, lq, c) = l1.shape().dims3()?;
+        let (b2, lk, c2) = l2.shape().dims3()?;
+        let (bb, lqb, lk3) = l3.shape().dims3()?;
+        if b2 != b || c2 != 2 * c || lk3 != lk || !(bb == 1 || bb == b) || !(lqb == 1 || lqb == lq)
+        {
+            candle_core::bail!(
+                "fused attention shapes: q {:?} kv {:?} bias {:?}",
+                l1.shape(),
+                l2.shape(),
+                l3.shape()
+            );
+        }
+        let h = self.heads;
+        let dh = c / h;
+        let scale = self.scale;
+        let mut out = vec![0f32; b * lq * c];
+        out.par_chunks_mut(lq * c)
+            .enumerate()
+            .for_each(|(bi, out_b)| {
+                let mut p = vec![0f32; lk];
+                let kv_b = &kv[bi * lk * 2 * c..(bi + 1) * lk * 2 * c];
+                let bias_b = &bias[(if bb == 1 { 0 } else { bi }) * lqb * lk..];
+                for i in 0..lq {
+                    let q_i = &q[(bi * lq + i) * c..(bi * lq + i + 1) * c];
+                    let bias_i = &bias_b[(if lqb == 1 { 0 } else { i }) * lk..][..lk];
+                    for hh in 0..h {
+                        let qh = &q_i[hh * dh..(hh + 1) * dh];
+                        let mut max = f32::NEG_INFINITY;
+                        for (j, pj) in p.iter_mut().enumerate() {
+                            let kj = &kv_b[j * 2 * c + hh * dh..j * 2 * c + (hh + 1) * dh];
+                            let dot: f32 = qh.iter().zip(kj).map(|(x, y)| x * y).sum();
+                            *pj = dot * scale + bias_i[j];
+                            max = max.max(*pj);
+                        }
+                        let mut sum = 0f32;
+                        for pj in p.iter_mut() {
+                            *pj = (*pj - max).exp();
+                            sum += *pj;
+                        }
+                        let inv = 1.0 / sum;
+                        let o = &mut out_b[i * c + hh * dh..i * c + (hh + 1) * dh];
+                        for (j, pj) in p.iter().enumerate() {
+                            let w = pj * inv;
+                            let vj = &kv_b[j * 2 * c + c + hh * dh..j * 2 * c + c + (hh + 1) * dh];
+                            for (od, vd) in o.iter_mut().zip(vj) {
+                                *od += w * vd;
+                            }
+                        }
+                    }
+                }
+            });
+        Ok((candle_core::CpuStorage::F32(out), Shape::from((b, lq, c))))
+    }
+}
+
+/// Multi-head scaled dot-product attention with input and output
+/// projections (keys and values from one fused projection).
 #[derive(Debug, Clone)]
 pub struct MultiHeadAttention {
     q: Linear,
-    k: Linear,
-    v: Linear,
+    kv: Linear,
     o: Linear,
     heads: usize,
     dim: usize,
@@ -281,8 +381,7 @@ impl MultiHeadAttention {
     pub fn new(dim: usize, heads: usize, vb: VarBuilder) -> Result<Self> {
         Ok(Self {
             q: Linear::new(dim, dim, vb.pp("q"))?,
-            k: Linear::new(dim, dim, vb.pp("k"))?,
-            v: Linear::new(dim, dim, vb.pp("v"))?,
+            kv: Linear::new(dim, 2 * dim, vb.pp("kv"))?,
             o: Linear::new(dim, dim, vb.pp("o"))?,
             heads,
             dim,
@@ -302,40 +401,86 @@ impl MultiHeadAttention {
     ) -> Result<Tensor> {
         let (b, lq, _) = query.dims3()?;
         let (_, lk, _) = key.dims3()?;
+        let c = self.dim;
+        let q = self.q.forward(query)?;
+        // [B, Lk, 2C]: keys then values. Self-attention style calls where
+        // key and value are the same tensor need one projection only.
+        let kv = if key.id() == value.id() {
+            self.kv.forward(key)?
+        } else {
+            let k = self.kv.forward(key)?.narrow(D::Minus1, 0, c)?;
+            let v = self.kv.forward(value)?.narrow(D::Minus1, c, c)?;
+            Tensor::cat(&[&k, &v], D::Minus1)?
+        };
+        if !(q.track_op() || kv.track_op() || bias.is_some_and(|t| t.track_op())) {
+            let bias3 = match bias {
+                Some(t) => {
+                    let dims = t.dims();
+                    let (bb, lqb) = (dims[0], dims[dims.len() - 2]);
+                    t.reshape((bb, lqb, lk))?.contiguous()?
+                }
+                None => Tensor::zeros((1, 1, lk), DType::F32, q.device())?,
+            };
+            let op = FusedAttention {
+                heads: self.heads,
+                scale: 1.0 / ((c / self.heads) as f32).sqrt(),
+            };
+            let out = q
+                .contiguous()?
+                .apply_op3_no_bwd(&kv.contiguous()?, &bias3, &op)?;
+            return self.o.forward(&out);
+        }
+        let out = self.attend_basic(&q, &kv, bias, b, lq, lk)?;
+        self.o.forward(&out)
+    }
+
+    /// The same attention from basic ops (with a backward pass).
+    fn attend_basic(
+        &self,
+        q: &Tensor,
+        kv: &Tensor,
+        bias: Option<&Tensor>,
+        b: usize,
+        lq: usize,
+        lk: usize,
+    ) -> Result<Tensor> {
         let h = self.heads;
-        let dh = self.dim / h;
+        let c = self.dim;
+        let dh = c / h;
         let scale = 1.0 / (dh as f64).sqrt();
         // [B, L, C] -> [B, H, L, dh]
         let split = |x: Tensor, l: usize| -> Result<Tensor> {
             x.reshape((b, l, h, dh))?.transpose(1, 2)?.contiguous()
         };
-        let q = (self.q.forward(query)? * scale)?;
-        let k = split(self.k.forward(key)?, lk)?;
-        let v = split(self.v.forward(value)?, lk)?;
-        let out = if lq == 1 {
-            // One query per batch row: elementwise products are far cheaper
-            // than B * H tiny matrix products.
-            let q = q.reshape((b, h, 1, dh))?;
-            // [B, H, Lk]
-            let mut scores = k.broadcast_mul(&q)?.sum(D::Minus1)?;
-            if let Some(bias) = bias {
-                let bias = bias.reshape((bias.dim(0)?, 1, lk))?;
-                scores = scores.broadcast_add(&bias)?;
-            }
-            let w = softmax_last(&scores)?.unsqueeze(D::Minus1)?;
-            // [B, H, dh]
-            v.broadcast_mul(&w)?.sum(2)?.reshape((b, 1, self.dim))?
-        } else {
-            let q = split(q, lq)?;
-            // [B, H, Lq, Lk]
-            let mut scores = q.matmul(&k.t()?)?;
-            if let Some(bias) = bias {
-                scores = scores.broadcast_add(bias)?;
-            }
-            let w = softmax_last(&scores)?;
-            // [B, H, Lq, dh] -> [B, Lq, C]
-            w.matmul(&v)?.transpose(1, 2)?.reshape((b, lq, self.dim))?
-        };
+        let k = split(kv.narrow(D::Minus1, 0, c)?, lk)?;
+        let v = split(kv.narrow(D::Minus1, c, c)?, lk)?;
+        let q = split(q.clone(), lq)?;
+        // [B, H, Lq, Lk]
+        let mut scores = (q.matmul(&k.t()?)? * scale)?;
+        if let Some(bias) = bias {
+            scores = scores.broadcast_add(bias)?;
+        }
+        let w = softmax_last(&scores)?;
+        // [B, H, Lq, dh] -> [B, Lq, C]
+        w.matmul(&v)?.transpose(1, 2)?.reshape((b, lq, c))
+    }
+
+    /// The basic-op attention even for plain tensors (to test the fused op).
+    pub fn forward_basic(
+        &self,
+        query: &Tensor,
+        key: &Tensor,
+        value: &Tensor,
+        bias: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        let (b, lq, _) = query.dims3()?;
+        let (_, lk, _) = key.dims3()?;
+        let c = self.dim;
+        let q = self.q.forward(query)?;
+        let k = self.kv.forward(key)?.narrow(D::Minus1, 0, c)?;
+        let v = self.kv.forward(value)?.narrow(D::Minus1, c, c)?;
+        let kv = Tensor::cat(&[&k, &v], D::Minus1)?;
+        let out = self.attend_basic(&q, &kv, bias, b, lq, lk)?;
         self.o.forward(&out)
     }
 }

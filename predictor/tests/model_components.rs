@@ -242,3 +242,30 @@ fn every_variable_gets_gradient_in_every_variant() {
         );
     }
 }
+
+/// The fused inference attention equals the basic-op attention, with and
+/// without masks, for one and for many queries.
+#[test]
+fn fused_attention_matches_basic_ops() {
+    use destine_predictor::nn::{MultiHeadAttention, MASK_BIAS};
+    let dev = Device::Cpu;
+    let vm = VarMap::new();
+    let _ = MultiHeadAttention::new(16, 4, SeededInit::var_builder(&vm, 3, &dev).pp("a")).unwrap();
+    let frozen = destine_predictor::nn::frozen_tensors(&vm).unwrap();
+    let attn = MultiHeadAttention::new(16, 4, VarBuilder::from_tensors(frozen, DType::F32, &dev).pp("a")).unwrap();
+    for (lq, lk) in [(1usize, 7usize), (5, 9)] {
+        let q = Tensor::randn(0f32, 1.0, (3, lq, 16), &dev).unwrap();
+        let k = Tensor::randn(0f32, 1.0, (3, lk, 16), &dev).unwrap();
+        let v = Tensor::randn(0f32, 1.0, (3, lk, 16), &dev).unwrap();
+        let mut mask = vec![0f32; 3 * lk];
+        mask[1] = MASK_BIAS as f32;
+        mask[lk + 2] = MASK_BIAS as f32;
+        let bias = Tensor::from_vec(mask, (3, 1, 1, lk), &dev).unwrap();
+        for b in [None, Some(&bias)] {
+            let fused = attn.forward(&q, &k, &v, b).unwrap();
+            let basic = attn.forward_basic(&q, &k, &v, b).unwrap();
+            let d = (fused - basic).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap();
+            assert!(d.to_scalar::<f32>().unwrap() < 1e-5);
+        }
+    }
+}

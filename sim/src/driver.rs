@@ -112,6 +112,34 @@ pub struct RunSummary {
     /// Why the run was cut short.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
+    /// The exact accumulators behind `metrics` and `by_behaviour`, for
+    /// merging runs and shards (not part of the summary JSON).
+    #[serde(skip)]
+    pub accumulators: Accumulators,
+}
+
+/// Metric accumulators of a run: overall and per behaviour.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Accumulators {
+    pub overall: MetricsAccumulator,
+    pub by_behaviour: BTreeMap<String, MetricsAccumulator>,
+}
+
+impl Accumulators {
+    pub fn merge(&mut self, other: &Accumulators) {
+        self.overall.merge(&other.overall);
+        for (k, v) in &other.by_behaviour {
+            self.by_behaviour.entry(k.clone()).or_default().merge(v);
+        }
+    }
+
+    /// `by_behaviour` as summaries.
+    pub fn by_behaviour_summary(&self) -> BTreeMap<String, MetricsSummary> {
+        self.by_behaviour
+            .iter()
+            .map(|(k, v)| (k.clone(), v.summary()))
+            .collect()
+    }
 }
 
 /// The closed loop over one SUMO run.
@@ -206,6 +234,14 @@ impl<'a> Driver<'a> {
             Some(b) => self.behaviours.insert(agent.to_string(), b.to_string()),
             None => self.behaviours.remove(agent),
         };
+    }
+
+    /// Log the static `run` info (JSON) to the recording.
+    pub fn log_run_info(&self, json: &serde_json::Value) -> Result<(), DriverError> {
+        if let Some(rec) = &self.recorder {
+            rec.log_json_static("run", &json.to_string())?;
+        }
+        Ok(())
     }
 
     /// Log a line to the recording's `events` (and nowhere else).
@@ -484,10 +520,14 @@ impl<'a> Driver<'a> {
             scored,
             metrics: overall.summary(),
             by_behaviour: by_behaviour
-                .into_iter()
-                .map(|(k, v)| (k, v.summary()))
+                .iter()
+                .map(|(k, v)| (k.clone(), v.summary()))
                 .collect(),
             error,
+            accumulators: Accumulators {
+                overall,
+                by_behaviour,
+            },
         };
         let mut result = Ok(());
         if let Some(rec) = recorder {

@@ -33,7 +33,8 @@
 //!   `map_radius_m` of any agent position of the window (sampled every
 //!   0.5 s), with id = the lane's index in the network file
 //!   ([`av2_lane_id`]). Boundaries are the centre line offset by half the
-//!   lane width ([`Av2LaneSegment::from_centerline`]); successors and
+//!   lane width ([`Av2LaneSegment::from_centerline`], stored to the
+//!   millimetre; the centre line is the network's, as it is); successors and
 //!   predecessors come from the network's connections; left / right
 //!   neighbours are the lanes of the same edge with index + 1 / - 1 (SUMO
 //!   numbers lanes from the right); `is_intersection` marks junction-internal
@@ -72,15 +73,18 @@ pub enum HarvestError {
     #[error("invalid window configuration: {0}")]
     Config(String),
     #[error("{0}")]
-    FindSumo(SumoError),
+    FindSumo(Box<SumoError>),
     #[error("run {run}: {source}")]
-    Sumo { run: String, source: SumoError },
+    Sumo { run: String, source: Box<SumoError> },
     #[error("{path}: {problem}")]
     Sumocfg { path: PathBuf, problem: String },
     #[error("run {run}: {source}")]
-    Net { run: String, source: NetError },
+    Net { run: String, source: Box<NetError> },
     #[error("run {run}: {source}")]
-    Dataset { run: String, source: DatasetError },
+    Dataset {
+        run: String,
+        source: Box<DatasetError>,
+    },
     #[error("{path}: {source}")]
     Io {
         path: PathBuf,
@@ -374,7 +378,8 @@ pub fn harvest_runs(
     opts: &HarvestOptions,
 ) -> Result<HarvestSummary, HarvestError> {
     opts.window.validate()?;
-    let install = find_sumo(opts.sumo.as_deref()).map_err(HarvestError::FindSumo)?;
+    let install =
+        find_sumo(opts.sumo.as_deref()).map_err(|e| HarvestError::FindSumo(Box::new(e)))?;
     std::fs::create_dir_all(out_dir).map_err(|source| HarvestError::Io {
         path: out_dir.to_owned(),
         source,
@@ -418,7 +423,9 @@ pub fn harvest_runs(
         handles
             .into_iter()
             .map(|h| h.join().is_err())
-            .fold(false, |a, b| a || b)
+            .filter(|panicked| *panicked)
+            .count()
+            > 0
     });
     bar.finish_and_clear();
     if panicked {
@@ -472,12 +479,12 @@ fn harvest_run(
     let net_path = net_file_of(&run.scenario.sumocfg)?;
     let net = RoadMap::from_file(&net_path).map_err(|source| HarvestError::Net {
         run: run_id.clone(),
-        source,
+        source: Box::new(source),
     })?;
     let catalog = MapCatalog::new(&net);
     let sumo_err = |source| HarvestError::Sumo {
         run: run_id.clone(),
-        source,
+        source: Box::new(source),
     };
     let mut sumo = SumoProcess::launch(install, &SumoOptions::new(&run.scenario.sumocfg, run.seed))
         .map_err(sumo_err)?;
@@ -531,7 +538,8 @@ fn harvest_run(
         let Some(start) = (step + 1).checked_sub(w as u64) else {
             continue;
         };
-        if frames.len() < w || start < first_start || (start - first_start) % stride != 0 {
+        if frames.len() < w || start < first_start || !(start - first_start).is_multiple_of(stride)
+        {
             continue;
         }
         let id = scenario_id(run, start);
@@ -541,7 +549,7 @@ fn harvest_run(
                     write_scenario(&out_dir.join(&id), &scenario, &map).map_err(|source| {
                         HarvestError::Dataset {
                             run: run_id.clone(),
-                            source,
+                            source: Box::new(source),
                         }
                     })?;
                 for p in [&files.scenario_path, &files.map_path] {
@@ -696,6 +704,22 @@ fn points(line: &[[f64; 2]]) -> Vec<Av2Point> {
     line.iter().copied().map(Av2Point::from_xy).collect()
 }
 
+/// Derived geometry (boundaries, outlines) is stored to the millimetre: the
+/// network's own shapes have centimetres, and full doubles would triple the
+/// size of the archives.
+fn round_mm(p: &mut [Av2Point]) {
+    for q in p {
+        q.x = (q.x * 1000.0).round() / 1000.0;
+        q.y = (q.y * 1000.0).round() / 1000.0;
+    }
+}
+
+fn points_mm(line: &[[f64; 2]]) -> Vec<Av2Point> {
+    let mut v = points(line);
+    round_mm(&mut v);
+    v
+}
+
 impl MapCatalog {
     fn new(net: &RoadMap) -> Self {
         let lanes = net.lanes();
@@ -732,8 +756,8 @@ impl MapCatalog {
         for (i, lane) in lanes.iter().enumerate() {
             if lane.function == EdgeFunction::Crossing && lane.centerline.len() >= 2 {
                 crossings.push(Some(Av2PedestrianCrossing {
-                    edge1: points(&lane.right_boundary()),
-                    edge2: points(&lane.left_boundary()),
+                    edge1: points_mm(&lane.right_boundary()),
+                    edge2: points_mm(&lane.left_boundary()),
                     id: av2_lane_id(i),
                 }));
             } else {
@@ -756,6 +780,8 @@ impl MapCatalog {
                     .and_then(|k| by_edge_index.get(&(lane.edge.as_str(), k)))
                     .map(|&j| av2_lane_id(j))
             };
+            round_mm(&mut seg.left_lane_boundary);
+            round_mm(&mut seg.right_lane_boundary);
             seg.left_neighbor_id = neighbour(lane.index.checked_add(1));
             seg.right_neighbor_id = neighbour(lane.index.checked_sub(1));
             seg.successors = segment_ids(&lane.successors);
@@ -772,7 +798,7 @@ impl MapCatalog {
                 seg.right_lane_mark_type = mark(seg.right_neighbor_id).to_owned();
             }
             lane_segments.push(Some(seg));
-            lane_areas.push(Some(points(&lane.outline())));
+            lane_areas.push(Some(points_mm(&lane.outline())));
         }
         let junction_base = lanes.len() as u64;
         let junctions = net
@@ -787,7 +813,7 @@ impl MapCatalog {
                     .map(|p| (p[0] - j.position[0]).hypot(p[1] - j.position[1]))
                     .fold(0.0, f64::max);
                 let area = Av2DrivableArea {
-                    area_boundary: points(&j.outline),
+                    area_boundary: points_mm(&j.outline),
                     id: junction_base + k as u64,
                 };
                 (j.position, reach_m, area)
@@ -846,6 +872,7 @@ impl MapCatalog {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -110,3 +110,24 @@ fn suites_name_real_scenarios_and_hold_out_the_test_networks() {
     let smoke_suite = read_toml(&suites.join("smoke.toml"));
     assert!(smoke_suite["duration_s"].as_integer().unwrap() <= 60);
 }
+
+#[test]
+fn the_scenario_loader_reads_every_manifest_and_suite() {
+    use destine_sim::scenario::{Scenario, Suite};
+    let dir = scenarios_dir();
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let manifest = entry.unwrap().path().join("scenario.toml");
+        if manifest.exists() {
+            let scenario =
+                Scenario::load(&manifest).unwrap_or_else(|e| panic!("{}: {e}", manifest.display()));
+            assert!(scenario.sumocfg.is_file());
+            assert!(scenario.duration_s.is_some_and(|d| d > scenario.warmup_s));
+        }
+    }
+    for suite in ["smoke", "train", "val", "test"] {
+        let path = dir.join("suites").join(format!("{suite}.toml"));
+        let loaded = Suite::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        assert_eq!(loaded.name, suite);
+        assert!(!loaded.runs.is_empty());
+    }
+}

@@ -233,6 +233,18 @@ fn lanes_convert_to_scene_lanes() {
         assert!(next.predecessors.contains(&lane.id));
     }
     assert!(map.drivable_polygons().len() > map.lanes().len());
+    // Neighbours on the same edge.
+    let right = map.lane("A0A1_0").unwrap();
+    assert_eq!(
+        map.left_neighbour(right).map(|l| l.id.as_str()),
+        Some("A0A1_1")
+    );
+    assert!(map.right_neighbour(right).is_none());
+    assert_eq!(
+        map.right_neighbour(lane).map(|l| l.id.as_str()),
+        Some("A0A1_0")
+    );
+    assert!(map.left_neighbour(lane).is_none());
 }
 
 #[test]
@@ -429,6 +441,23 @@ fn query_timing() {
     let drivable = probes.iter().filter(|p| map.is_drivable(**p)).count();
     let drivable_us = start.elapsed().as_secs_f64() * 1e6 / probes.len() as f64;
 
+    // Where agents are: on the lanes.
+    let on_road: Vec<[f64; 2]> = (0..20_000)
+        .map(|i| {
+            let lane = &map.lanes()[(i * 7919) % map.lanes().len()];
+            lane.centerline[i % lane.centerline.len()]
+        })
+        .collect();
+    let start = Instant::now();
+    let mut found_on_road = 0usize;
+    for p in &on_road {
+        found_on_road += map.lanes_within(*p, 50.0).len();
+    }
+    let on_road_us = start.elapsed().as_secs_f64() * 1e6 / on_road.len() as f64;
+    println!(
+        "grid4 on-road points: lanes_within(50 m) {on_road_us:.2} us/query ({:.1} lanes each)",
+        found_on_road as f64 / on_road.len() as f64
+    );
     println!(
         "grid4 ({} lanes): lanes_within(50 m) {within_us:.2} us/query ({:.1} lanes each), \
          nearest_lane {nearest_us:.2} us, is_drivable {drivable_us:.2} us ({:.0}% drivable); {total_m:.0}",

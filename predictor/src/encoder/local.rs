@@ -100,6 +100,9 @@ impl LocalEncoder {
 
     /// Returns h_l `[A, C]`.
     pub fn forward(&self, fb: &FeatureBatch) -> Result<Tensor> {
+        let prof = std::env::var("DESTINE_PROFILE").is_ok();
+        let mut t0 = std::time::Instant::now();
+        let mut lap = |name: &str| { if prof { eprintln!("  {name}: {:.2} ms", t0.elapsed().as_secs_f64()*1e3); } t0 = std::time::Instant::now(); };
         let a = fb.num_agents();
         let (_, t, _) = fb.agent_steps.dims3()?;
         // [A, T, C]: own motion + kind + size.
@@ -110,11 +113,14 @@ impl LocalEncoder {
         let own = own.broadcast_add(&stat)?;
         // Per-step agent-agent attention: [A * T, 1, C] over [A * T, M, C].
         let q = own.reshape((a * t, 1, c))?;
+        lap("own");
         let nbr = self.nbr_embed.forward(&fb.nbr_feat)?;
+        lap("nbr_embed");
         let steps = self
             .agent_agent
             .forward(&q, &nbr, &fb.nbr_bias, &fb.nbr_any)?
             .reshape((a, t, c))?;
+        lap("agent_agent");
         // Temporal transformer with a class token at the end: [A, T + 1, C].
         let cls = self.cls_token.broadcast_as((a, 1, c))?;
         let mut x = Tensor::cat(&[&steps, &cls], 1)?.broadcast_add(&self.temporal_pos)?;
@@ -123,11 +129,13 @@ impl LocalEncoder {
         }
         // [A, 1, C]
         let cls_out = self.temporal_ln.forward(&x.narrow(1, t, 1)?)?;
+        lap("temporal");
         // Agent-lane attention.
         let lanes = self.lane_embed.forward(&fb.lane_feat)?;
         let h = self
             .agent_lane
             .forward(&cls_out, &lanes, &fb.lane_bias, &fb.lane_any)?;
+        lap("lanes");
         h.reshape((a, c))
     }
 }

@@ -398,6 +398,23 @@ impl RoadMap {
         &self.junctions
     }
 
+    /// The lane to the left of `lane` on the same edge (index + 1), seen in
+    /// driving direction.
+    pub fn left_neighbour(&self, lane: &Lane) -> Option<&Lane> {
+        self.lane_on_edge(&lane.edge, lane.index.checked_add(1)?)
+    }
+
+    /// The lane to the right of `lane` on the same edge (index - 1).
+    pub fn right_neighbour(&self, lane: &Lane) -> Option<&Lane> {
+        self.lane_on_edge(&lane.edge, lane.index.checked_sub(1)?)
+    }
+
+    /// Lane `index` of `edge`, by SUMO's `<edge>_<index>` naming.
+    fn lane_on_edge(&self, edge: &EdgeId, index: usize) -> Option<&Lane> {
+        self.lane(&format!("{edge}_{index}"))
+            .filter(|l| l.edge == *edge && l.index == index)
+    }
+
     /// The drivable area as polygons: each drivable lane's outline, then
     /// every junction outline with three points or more. (Round joins at a
     /// lane's inner vertices are not drawn; [`RoadMap::is_drivable`]

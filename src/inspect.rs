@@ -1,0 +1,186 @@
+//! `destine inspect F.rrd [--json] [--png DIR]`: headless review of a
+//! recording, from the recording alone (see `destine_sim::rrd_read`).
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use destine_predictor::metrics::{KMetrics, MetricsSummary};
+use destine_sim::rrd_read::{self, InspectReport};
+
+#[derive(Debug, clap::Args)]
+pub struct InspectArgs {
+    /// The .rrd recording.
+    pub recording: PathBuf,
+    /// Print the report as JSON (the run summary's keys, plus `worst` and `events`).
+    #[arg(long)]
+    pub json: bool,
+    /// Render the worst predictions to PNG files in this folder.
+    #[arg(long)]
+    pub png: Option<PathBuf>,
+}
+
+pub fn run(args: &InspectArgs) -> anyhow::Result<()> {
+    let contents = rrd_read::read_recording(&args.recording)?;
+    let report = rrd_read::inspect_contents(&contents);
+    let pngs = match &args.png {
+        Some(dir) => rrd_read::render_worst_pngs(&contents, &report, dir)?,
+        None => Vec::new(),
+    };
+    if args.json {
+        let json = serde_json::to_string_pretty(&report).context("the report as JSON")?;
+        println!("{json}");
+    } else {
+        print_report(&report);
+    }
+    for p in &pngs {
+        eprintln!("wrote {}", p.display());
+    }
+    Ok(())
+}
+
+fn opt<T: std::fmt::Display>(v: Option<T>) -> String {
+    v.map_or_else(|| "-".to_owned(), |v| v.to_string())
+}
+
+fn num(v: Option<f64>, decimals: usize) -> String {
+    v.map_or_else(|| "-".to_owned(), |v| format!("{v:.decimals$}"))
+}
+
+fn metrics_row(label: &str, m: &KMetrics) -> String {
+    format!(
+        "  {label:<18} {:>6} {:>7} {:>7} {:>6} {:>7} {:>7} {:>7} {:>7} {:>6} {:>6}",
+        m.count,
+        num(m.min_ade_m, 3),
+        num(m.min_fde_m, 3),
+        num(m.miss_rate, 3),
+        num(m.brier_min_fde_m, 3),
+        num(m.min_de_1s_m, 3),
+        num(m.min_de_2s_m, 3),
+        num(m.min_de_3s_m, 3),
+        num(m.hor_pct, 1),
+        num(m.sor_pct, 1),
+    )
+}
+
+fn metrics_table(
+    title: &str,
+    overall: &MetricsSummary,
+    by_behaviour: &std::collections::BTreeMap<String, MetricsSummary>,
+) {
+    println!("{title}");
+    println!(
+        "  {:<18} {:>6} {:>7} {:>7} {:>6} {:>7} {:>7} {:>7} {:>7} {:>6} {:>6}",
+        "", "count", "minADE", "minFDE", "miss", "brier", "DE@1s", "DE@2s", "DE@3s", "HOR%", "SOR%"
+    );
+    println!("{}", metrics_row("all K=1", &overall.k1));
+    println!("{}", metrics_row("all K=6", &overall.k6));
+    for (b, m) in by_behaviour {
+        println!("{}", metrics_row(&format!("{b} K=1"), &m.k1));
+        println!("{}", metrics_row(&format!("{b} K=6"), &m.k6));
+    }
+}
+
+fn print_report(r: &InspectReport) {
+    println!("recording   {}", r.file);
+    println!(
+        "scenario    {}   seed {}   predictor {}",
+        opt(r.scenario.as_deref()),
+        opt(r.seed),
+        opt(r.predictor.as_deref())
+    );
+    let range = r.sim_time_range_s.map_or_else(
+        || "-".to_owned(),
+        |t| format!("{:.1} .. {:.1} s", t.min, t.max),
+    );
+    println!(
+        "duration    {:.1} s simulated ({range}), {} steps, wall {}",
+        r.sim_time_s,
+        r.steps,
+        r.wall_s
+            .map_or_else(|| "-".to_owned(), |w| format!("{w:.1} s"))
+    );
+    println!(
+        "agents      {} seen, {} predictions scored{}",
+        r.agents_seen,
+        r.scored,
+        if r.unreadable_scores > 0 {
+            format!(" ({} unreadable score rows skipped)", r.unreadable_scores)
+        } else {
+            String::new()
+        }
+    );
+    println!(
+        "complete    {}{}",
+        if r.complete { "yes" } else { "no" },
+        if r.truncated {
+            "  (the file is truncated: read as far as it is whole)"
+        } else {
+            ""
+        }
+    );
+    println!();
+    metrics_table(
+        "metrics (recomputed from the recording's scores)",
+        &r.metrics,
+        &r.by_behaviour,
+    );
+    match (&r.recorded_summary, r.summary_check.matches) {
+        (Some(s), Some(matches)) => {
+            println!();
+            let metrics: Option<MetricsSummary> = s
+                .get("metrics")
+                .and_then(|m| serde_json::from_value(m.clone()).ok());
+            let by: Option<std::collections::BTreeMap<String, MetricsSummary>> = s
+                .get("by_behaviour")
+                .and_then(|m| serde_json::from_value(m.clone()).ok());
+            match metrics {
+                Some(m) => metrics_table(
+                    "metrics (as the run wrote them into `summary`)",
+                    &m,
+                    &by.unwrap_or_default(),
+                ),
+                None => println!("summary (unreadable metrics): {s}"),
+            }
+            if matches {
+                println!("  -> the recomputed metrics match the summary");
+            } else {
+                println!("  -> MISMATCH between the recording's scores and its summary:");
+                for m in &r.summary_check.mismatches {
+                    println!("     {m}  (summary vs recomputed)");
+                }
+            }
+        }
+        _ => println!("\n(no `summary` in the recording: the run did not finish)"),
+    }
+    println!();
+    println!("worst {} predictions by K=6 minFDE", r.worst.len());
+    println!(
+        "  {:>3} {:<20} {:>8} {:>6} {:<12} {:>9} {:>9} {:>9} {:>6}",
+        "#", "agent", "made_s", "step", "behaviour", "minFDE@6", "minADE@6", "minFDE@1", "p_best"
+    );
+    for (i, w) in r.worst.iter().enumerate() {
+        println!(
+            "  {:>3} {:<20} {:>8.1} {:>6} {:<12} {:>9.3} {:>9} {:>9} {:>6}",
+            i + 1,
+            w.agent,
+            w.made_time_s,
+            w.made_step,
+            w.behaviour,
+            w.k6_min_fde_m,
+            num(w.k6_min_ade_m, 3),
+            num(w.k1_min_fde_m, 3),
+            num(w.k6_p_best, 2),
+        );
+    }
+    println!();
+    println!("events ({})", r.events.len());
+    for e in &r.events {
+        println!(
+            "  {:>8} {:<5} {}",
+            e.sim_time_s
+                .map_or_else(|| "-".to_owned(), |t| format!("{t:.1} s")),
+            e.level,
+            e.text
+        );
+    }
+}

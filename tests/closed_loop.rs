@@ -1,0 +1,312 @@
+//! The closed loop end to end: the `destine` binary against a real sumo,
+//! recordings read back from the file, faults, determinism, suites.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn destine(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_destine"))
+        .args(args)
+        .current_dir(root())
+        .output()
+        .expect("running destine")
+}
+
+fn grid4() -> String {
+    root()
+        .join("scenarios/grid4/scenario.toml")
+        .display()
+        .to_string()
+}
+
+fn read_json(p: &Path) -> Value {
+    let text = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    serde_json::from_str(&text).unwrap()
+}
+
+fn ok(out: &Output) {
+    assert!(
+        out.status.success(),
+        "destine failed:\nstdout: {}\nstderr: {}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+const SUMMARY_KEYS: [&str; 11] = [
+    "scenario",
+    "seed",
+    "predictor",
+    "complete",
+    "steps",
+    "sim_time_s",
+    "wall_s",
+    "agents_seen",
+    "scored",
+    "metrics",
+    "by_behaviour",
+];
+const METRIC_KEYS: [&str; 9] = [
+    "min_ade_m",
+    "min_fde_m",
+    "miss_rate",
+    "brier_min_fde_m",
+    "min_de_1s_m",
+    "min_de_2s_m",
+    "min_de_3s_m",
+    "hor_pct",
+    "sor_pct",
+];
+
+fn check_summary_shape(s: &Value) {
+    let keys: BTreeSet<&str> = s.as_object().unwrap().keys().map(String::as_str).collect();
+    for k in SUMMARY_KEYS {
+        assert!(keys.contains(k), "summary lacks {k}: {s}");
+    }
+    for k in ["k1", "k6"] {
+        for m in METRIC_KEYS {
+            assert!(
+                s["metrics"][k].get(m).is_some(),
+                "summary lacks metrics.{k}.{m}"
+            );
+        }
+    }
+}
+
+#[test]
+fn run_records_and_inspect_reproduces_the_summary() {
+    let dir = tempfile::tempdir().unwrap();
+    let rrd = dir.path().join("grid4_cv.rrd");
+    let summary = dir.path().join("grid4_cv.json");
+    let out = destine(&[
+        "run",
+        &grid4(),
+        "--predictor",
+        "cv",
+        "--duration-s",
+        "40",
+        "--warmup-s",
+        "10",
+        "--record",
+        rrd.to_str().unwrap(),
+        "--summary",
+        summary.to_str().unwrap(),
+    ]);
+    ok(&out);
+    let s = read_json(&summary);
+    check_summary_shape(&s);
+    assert_eq!(s["complete"], true);
+    assert_eq!(s["steps"], 400);
+    assert_eq!(s["predictor"], "cv");
+    let scored = s["scored"].as_u64().unwrap();
+    assert!(scored > 1000, "scored {scored}");
+    let fde = s["metrics"]["k1"]["min_fde_m"].as_f64().unwrap();
+    assert!(fde.is_finite() && fde > 0.0);
+    assert_eq!(s["by_behaviour"]["none"]["k1"]["count"].as_u64(), Some(scored));
+
+    // The recording, read back from the file.
+    let contents = destine_sim::rrd_read::read_recording(&rrd).unwrap();
+    assert!(!contents.truncated);
+    for e in ["map/lanes", "map/drivable", "metrics/k6/min_fde_m", "scores", "events"] {
+        assert!(contents.entities.contains_key(e), "no {e} entity");
+    }
+    let a = contents.agents.iter().next().expect("some agent");
+    assert!(contents.entities.contains_key(&format!("agents/{a}")));
+    assert!(contents
+        .entities
+        .keys()
+        .any(|e| e.starts_with("agents/") && e.ends_with("/modes")));
+    assert_eq!(contents.scores.len() as u64, scored);
+
+    // inspect recomputes the metrics from the recording alone.
+    let out = destine(&["inspect", rrd.to_str().unwrap(), "--json"]);
+    ok(&out);
+    let report: Value = serde_json::from_slice(&out.stdout).expect("inspect --json");
+    assert_eq!(report["scored"].as_u64(), Some(scored));
+    for k in ["k1", "k6"] {
+        for m in METRIC_KEYS {
+            let (a, b) = (&report["metrics"][k][m], &s["metrics"][k][m]);
+            match (a.as_f64(), b.as_f64()) {
+                (Some(x), Some(y)) => assert!((x - y).abs() <= 1e-9 * y.abs().max(1.0), "{k}.{m}: {x} vs {y}"),
+                _ => assert_eq!(a, b, "{k}.{m}"),
+            }
+        }
+    }
+    assert_eq!(report["complete"], true);
+    assert!(!report["worst"].as_array().unwrap().is_empty());
+}
+
+/// The pids of `pid`'s children named `name`.
+fn children_named(pid: u32, name: &str) -> Vec<u32> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(child) = entry.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{child}/stat")) else {
+            continue;
+        };
+        // pid (comm) state ppid ...
+        let Some(close) = stat.rfind(')') else { continue };
+        let comm = &stat[stat.find('(').map_or(0, |i| i + 1)..close];
+        let ppid: Option<u32> = stat[close + 1..]
+            .split_whitespace()
+            .nth(1)
+            .and_then(|p| p.parse().ok());
+        if ppid == Some(pid) && comm == name {
+            out.push(child);
+        }
+    }
+    out
+}
+
+#[test]
+fn killed_sumo_leaves_a_valid_recording_and_an_incomplete_summary() {
+    let dir = tempfile::tempdir().unwrap();
+    let rrd = dir.path().join("killed.rrd");
+    let summary = dir.path().join("killed.json");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_destine"))
+        .args([
+            "run",
+            &grid4(),
+            "--predictor",
+            "cv",
+            "--duration-s",
+            "300",
+            "--warmup-s",
+            "5",
+            "--record",
+            rrd.to_str().unwrap(),
+            "--summary",
+            summary.to_str().unwrap(),
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Let it run a while, then kill its sumo.
+    let start = Instant::now();
+    let sumo_pid = loop {
+        if let Some(p) = children_named(child.id(), "sumo").first() {
+            break *p;
+        }
+        assert!(start.elapsed() < Duration::from_secs(30), "no sumo child");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    std::thread::sleep(Duration::from_secs(3));
+    assert!(Command::new("kill")
+        .args(["-9", &sumo_pid.to_string()])
+        .status()
+        .unwrap()
+        .success());
+    let out = child.wait_with_output().unwrap();
+    assert!(!out.status.success(), "a killed run must fail");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("signal 9"), "the error names the cause: {stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+
+    let s = read_json(&summary);
+    check_summary_shape(&s);
+    assert_eq!(s["complete"], false);
+    let steps = s["steps"].as_u64().unwrap();
+    assert!(steps > 50 && steps < 3000, "steps {steps}");
+    let scored = s["scored"].as_u64().unwrap();
+    assert!(scored > 0, "what was scored before the kill is kept");
+
+    let contents = destine_sim::rrd_read::read_recording(&rrd).unwrap();
+    assert!(contents.entities.contains_key("map/lanes"));
+    assert_eq!(contents.scores.len() as u64, scored);
+    assert!(contents
+        .events
+        .iter()
+        .any(|e| e.text.contains("cut short")), "the fault is in the events");
+    let report = destine_sim::rrd_read::inspect(&rrd).unwrap();
+    assert!(!report.complete);
+}
+
+fn without_wall(mut v: Value) -> Value {
+    v.as_object_mut().unwrap().remove("wall_s");
+    v
+}
+
+#[test]
+fn same_scenario_seed_and_predictor_give_the_same_summary() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut summaries = Vec::new();
+    for i in 0..2 {
+        let p = dir.path().join(format!("s{i}.json"));
+        ok(&destine(&[
+            "run",
+            &grid4(),
+            "--predictor",
+            "physics6",
+            "--duration-s",
+            "30",
+            "--warmup-s",
+            "10",
+            "--seed",
+            "7",
+            "--summary",
+            p.to_str().unwrap(),
+        ]));
+        summaries.push(without_wall(read_json(&p)));
+    }
+    assert_eq!(summaries[0], summaries[1]);
+    assert!(summaries[0]["scored"].as_u64().unwrap() > 0);
+}
+
+#[test]
+fn suite_shards_merge_to_the_whole_suite() {
+    let dir = tempfile::tempdir().unwrap();
+    let suite = dir.path().join("mini.toml");
+    std::fs::write(
+        &suite,
+        format!(
+            "name = \"mini\"\nduration_s = 25\nwarmup_s = 10\n[[run]]\nscenario = \"{}\"\nseeds = [1, 2, 3]\n",
+            grid4()
+        ),
+    )
+    .unwrap();
+    let whole = dir.path().join("whole");
+    let shards = dir.path().join("shards");
+    let s = suite.to_str().unwrap();
+    ok(&destine(&[
+        "suite", s, "--out", whole.to_str().unwrap(), "--predictor", "cv", "--jobs", "2", "--no-record",
+    ]));
+    for i in 0..2 {
+        ok(&destine(&[
+            "suite",
+            s,
+            "--out",
+            shards.to_str().unwrap(),
+            "--predictor",
+            "cv",
+            "--shard",
+            &format!("{i}/2"),
+            "--no-record",
+        ]));
+    }
+    let merged = dir.path().join("merged.json");
+    ok(&destine(&[
+        "merge",
+        shards.join("suite_mini_shard_0_of_2.json").to_str().unwrap(),
+        shards.join("suite_mini_shard_1_of_2.json").to_str().unwrap(),
+        "--out",
+        merged.to_str().unwrap(),
+    ]));
+    let a = read_json(&whole.join("suite_mini.json"));
+    let b = read_json(&merged);
+    assert_eq!(a["runs"].as_array().unwrap().len(), 3);
+    assert_eq!(a["by_predictor"], b["by_predictor"]);
+    // And a shard alone holds only its runs.
+    let s0 = read_json(&shards.join("suite_mini_shard_0_of_2.json"));
+    assert_eq!(s0["runs"].as_array().unwrap().len(), 2);
+}
