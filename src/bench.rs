@@ -53,7 +53,11 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
             sumo,
         } => {
             let rows = bench_sumo(&scenario, steps, &sumo)?;
-            print_rows(&rows, json, &["client", "steps_per_s", "vehicle_steps_per_s"]);
+            print_rows(
+                &rows,
+                json,
+                &["client", "steps_per_s", "vehicle_steps_per_s"],
+            );
             Ok(())
         }
     }
@@ -114,7 +118,14 @@ fn bench_sumo(scenario: &Path, steps: u64, args: &SumoArgs) -> anyhow::Result<Ve
     let status = Command::new(&install.binary)
         .args(["-c"])
         .arg(cfg)
-        .args(["--step-length", "0.1", "--seed", &seed, "--no-step-log", "true"])
+        .args([
+            "--step-length",
+            "0.1",
+            "--seed",
+            &seed,
+            "--no-step-log",
+            "true",
+        ])
         .args(["--end", &end_s.to_string()])
         .envs(install.home.iter().map(|h| ("SUMO_HOME", h)))
         .output()

@@ -148,6 +148,9 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     })
 }
 
+/// Reads one metric of a K's summary.
+type MetricGetter = fn(&KMetrics) -> Option<f64>;
+
 fn cell(v: Option<f64>) -> String {
     match v {
         Some(v) => format!("{v:>10.3}"),
@@ -157,7 +160,7 @@ fn cell(v: Option<f64>) -> String {
 
 /// The metrics as a two-column table (K = 1, K = 6).
 pub fn table(r: &EvalReport) -> String {
-    let rows: [(&str, fn(&KMetrics) -> Option<f64>); 9] = [
+    let rows: [(&str, MetricGetter); 9] = [
         ("minADE (m)", |m| m.min_ade_m),
         ("minFDE (m)", |m| m.min_fde_m),
         ("miss rate", |m| m.miss_rate),

@@ -7,6 +7,24 @@ use anyhow::Context;
 use destine_predictor::metrics::{KMetrics, MetricsSummary};
 use destine_sim::rrd_read::{self, InspectReport};
 
+/// Appends one formatted line to a `String`.
+macro_rules! out {
+    ($s:expr, $($arg:tt)*) => {{
+        $s.push_str(&format!($($arg)*));
+        $s.push('\n');
+    }};
+}
+
+/// Writes to stdout; a closed pipe (`| head`) is not an error.
+fn emit(text: &str) -> anyhow::Result<()> {
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        r => r.context("writing to stdout"),
+    }
+}
+
 #[derive(Debug, clap::Args)]
 pub struct InspectArgs {
     /// The .rrd recording.
@@ -28,9 +46,9 @@ pub fn run(args: &InspectArgs) -> anyhow::Result<()> {
     };
     if args.json {
         let json = serde_json::to_string_pretty(&report).context("the report as JSON")?;
-        println!("{json}");
+        emit(&format!("{json}\n"))?;
     } else {
-        print_report(&report);
+        emit(&render_report(&report))?;
     }
     for p in &pngs {
         eprintln!("wrote {}", p.display());
@@ -63,26 +81,41 @@ fn metrics_row(label: &str, m: &KMetrics) -> String {
 }
 
 fn metrics_table(
+    s: &mut String,
     title: &str,
     overall: &MetricsSummary,
     by_behaviour: &std::collections::BTreeMap<String, MetricsSummary>,
 ) {
-    println!("{title}");
-    println!(
+    out!(s, "{title}");
+    out!(
+        s,
         "  {:<18} {:>6} {:>7} {:>7} {:>6} {:>7} {:>7} {:>7} {:>7} {:>6} {:>6}",
-        "", "count", "minADE", "minFDE", "miss", "brier", "DE@1s", "DE@2s", "DE@3s", "HOR%", "SOR%"
+        "",
+        "count",
+        "minADE",
+        "minFDE",
+        "miss",
+        "brier",
+        "DE@1s",
+        "DE@2s",
+        "DE@3s",
+        "HOR%",
+        "SOR%"
     );
-    println!("{}", metrics_row("all K=1", &overall.k1));
-    println!("{}", metrics_row("all K=6", &overall.k6));
+    out!(s, "{}", metrics_row("all K=1", &overall.k1));
+    out!(s, "{}", metrics_row("all K=6", &overall.k6));
     for (b, m) in by_behaviour {
-        println!("{}", metrics_row(&format!("{b} K=1"), &m.k1));
-        println!("{}", metrics_row(&format!("{b} K=6"), &m.k6));
+        out!(s, "{}", metrics_row(&format!("{b} K=1"), &m.k1));
+        out!(s, "{}", metrics_row(&format!("{b} K=6"), &m.k6));
     }
 }
 
-fn print_report(r: &InspectReport) {
-    println!("recording   {}", r.file);
-    println!(
+fn render_report(r: &InspectReport) -> String {
+    let mut s = String::new();
+    let s = &mut s;
+    out!(s, "recording   {}", r.file);
+    out!(
+        s,
         "scenario    {}   seed {}   predictor {}",
         opt(r.scenario.as_deref()),
         opt(r.seed),
@@ -92,14 +125,16 @@ fn print_report(r: &InspectReport) {
         || "-".to_owned(),
         |t| format!("{:.1} .. {:.1} s", t.min, t.max),
     );
-    println!(
+    out!(
+        s,
         "duration    {:.1} s simulated ({range}), {} steps, wall {}",
         r.sim_time_s,
         r.steps,
         r.wall_s
             .map_or_else(|| "-".to_owned(), |w| format!("{w:.1} s"))
     );
-    println!(
+    out!(
+        s,
         "agents      {} seen, {} predictions scored{}",
         r.agents_seen,
         r.scored,
@@ -109,7 +144,8 @@ fn print_report(r: &InspectReport) {
             String::new()
         }
     );
-    println!(
+    out!(
+        s,
         "complete    {}{}",
         if r.complete { "yes" } else { "no" },
         if r.truncated {
@@ -118,48 +154,66 @@ fn print_report(r: &InspectReport) {
             ""
         }
     );
-    println!();
+    s.push('\n');
     metrics_table(
+        s,
         "metrics (recomputed from the recording's scores)",
         &r.metrics,
         &r.by_behaviour,
     );
     match (&r.recorded_summary, r.summary_check.matches) {
-        (Some(s), Some(matches)) => {
-            println!();
-            let metrics: Option<MetricsSummary> = s
+        (Some(summary), Some(matches)) => {
+            s.push('\n');
+            let metrics: Option<MetricsSummary> = summary
                 .get("metrics")
                 .and_then(|m| serde_json::from_value(m.clone()).ok());
-            let by: Option<std::collections::BTreeMap<String, MetricsSummary>> = s
+            let by: Option<std::collections::BTreeMap<String, MetricsSummary>> = summary
                 .get("by_behaviour")
                 .and_then(|m| serde_json::from_value(m.clone()).ok());
             match metrics {
                 Some(m) => metrics_table(
+                    s,
                     "metrics (as the run wrote them into `summary`)",
                     &m,
                     &by.unwrap_or_default(),
                 ),
-                None => println!("summary (unreadable metrics): {s}"),
+                None => out!(s, "summary (unreadable metrics): {summary}"),
             }
             if matches {
-                println!("  -> the recomputed metrics match the summary");
+                out!(s, "  -> the recomputed metrics match the summary");
             } else {
-                println!("  -> MISMATCH between the recording's scores and its summary:");
+                out!(
+                    s,
+                    "  -> MISMATCH between the recording's scores and its summary:"
+                );
                 for m in &r.summary_check.mismatches {
-                    println!("     {m}  (summary vs recomputed)");
+                    out!(s, "     {m}  (summary vs recomputed)");
                 }
             }
         }
-        _ => println!("\n(no `summary` in the recording: the run did not finish)"),
+        _ => out!(
+            s,
+            "\n(no `summary` in the recording: the run did not finish)"
+        ),
     }
-    println!();
-    println!("worst {} predictions by K=6 minFDE", r.worst.len());
-    println!(
+    s.push('\n');
+    out!(s, "worst {} predictions by K=6 minFDE", r.worst.len());
+    out!(
+        s,
         "  {:>3} {:<20} {:>8} {:>6} {:<12} {:>9} {:>9} {:>9} {:>6}",
-        "#", "agent", "made_s", "step", "behaviour", "minFDE@6", "minADE@6", "minFDE@1", "p_best"
+        "#",
+        "agent",
+        "made_s",
+        "step",
+        "behaviour",
+        "minFDE@6",
+        "minADE@6",
+        "minFDE@1",
+        "p_best"
     );
     for (i, w) in r.worst.iter().enumerate() {
-        println!(
+        out!(
+            s,
             "  {:>3} {:<20} {:>8.1} {:>6} {:<12} {:>9.3} {:>9} {:>9} {:>6}",
             i + 1,
             w.agent,
@@ -172,10 +226,11 @@ fn print_report(r: &InspectReport) {
             num(w.k6_p_best, 2),
         );
     }
-    println!();
-    println!("events ({})", r.events.len());
+    s.push('\n');
+    out!(s, "events ({})", r.events.len());
     for e in &r.events {
-        println!(
+        out!(
+            s,
             "  {:>8} {:<5} {}",
             e.sim_time_s
                 .map_or_else(|| "-".to_owned(), |t| format!("{t:.1} s")),
@@ -183,4 +238,5 @@ fn print_report(r: &InspectReport) {
             e.text
         );
     }
+    std::mem::take(s)
 }

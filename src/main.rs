@@ -60,6 +60,9 @@ enum Command {
         /// Write the summary JSON here.
         #[arg(long)]
         summary: Option<PathBuf>,
+        /// Inject behaviours: a TOML file of `[[behaviours]]` tables.
+        #[arg(long)]
+        behaviours: Option<PathBuf>,
         #[command(flatten)]
         sumo: SumoArgs,
     },
@@ -134,9 +137,14 @@ fn main() -> anyhow::Result<()> {
             predict_every,
             record,
             summary,
+            behaviours,
             sumo,
         } => {
             let scenario = destine_sim::scenario::Scenario::load(&scenario)?;
+            let behaviours = match behaviours {
+                Some(p) => run::read_schedule(&p)?,
+                None => Vec::new(),
+            };
             let plan = run::RunPlan {
                 duration_s: duration_s.or(scenario.duration_s).unwrap_or(60.0),
                 warmup_s: warmup_s.unwrap_or(scenario.warmup_s),
@@ -147,12 +155,15 @@ fn main() -> anyhow::Result<()> {
                 summary,
                 sumo: sumo.sumo,
                 progress: true,
+                behaviours,
             };
             let predictor = predictors::make(&predictor, weights.as_deref())?;
             let (summary, failure) = run::run_plan(&plan, predictor.as_deref())?;
             run::print_summary_table(&[&summary]);
             match failure {
-                Some(e) => Err(e.context("the run was cut short (summary written with complete: false)")),
+                Some(e) => {
+                    Err(e.context("the run was cut short (summary written with complete: false)"))
+                }
                 None => Ok(()),
             }
         }

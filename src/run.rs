@@ -23,6 +23,8 @@ pub struct RunPlan {
     pub summary: Option<PathBuf>,
     pub sumo: Option<PathBuf>,
     pub progress: bool,
+    /// Behaviours to inject.
+    pub behaviours: Vec<destine_sim::behaviour::BehaviourSpec>,
 }
 
 /// Run one scenario. The summary is written (and returned) also when the run
@@ -61,6 +63,7 @@ pub fn run_plan(
         &plan.scenario.name,
         plan.seed,
     )?;
+    driver.set_schedule(plan.behaviours.clone());
     let sumo_version = driver.sumo().version.clone();
     driver.log_run_info(&serde_json::json!({
         "scenario": plan.scenario.name,
@@ -70,6 +73,7 @@ pub fn run_plan(
         "duration_s": plan.duration_s,
         "warmup_s": plan.warmup_s,
         "predict_every": plan.predict_every,
+        "behaviours": plan.behaviours.len(),
         "sumo_version": sumo_version,
     }))?;
     driver.event(
@@ -86,10 +90,8 @@ pub fn run_plan(
     let bar = if plan.progress {
         let b = ProgressBar::new(steps);
         b.set_style(
-            ProgressStyle::with_template(
-                "{prefix} [{bar:30}] {pos}/{len} steps {msg} ({eta})",
-            )
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} steps {msg} ({eta})")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
         );
         b.set_prefix(plan.scenario.name.clone());
         b
@@ -144,8 +146,19 @@ fn fmt_opt(v: Option<f64>) -> String {
 pub fn print_summary_table(rows: &[&RunSummary]) {
     println!(
         "{:<18} {:>5} {:<9} {:>4} {:>6} {:>7} | {:>7} {:>7} {:>6} | {:>7} {:>7} {:>6} {:>6}",
-        "scenario", "seed", "predictor", "ok", "agents", "scored", "ADE@1", "FDE@1", "MR@1",
-        "ADE@6", "FDE@6", "MR@6", "HOR%"
+        "scenario",
+        "seed",
+        "predictor",
+        "ok",
+        "agents",
+        "scored",
+        "ADE@1",
+        "FDE@1",
+        "MR@1",
+        "ADE@6",
+        "FDE@6",
+        "MR@6",
+        "HOR%"
     );
     for s in rows {
         let (m1, m6) = (&s.metrics.k1, &s.metrics.k6);
@@ -166,4 +179,15 @@ pub fn print_summary_table(rows: &[&RunSummary]) {
             fmt_opt(m1.hor_pct),
         );
     }
+}
+
+/// Read a behaviour schedule: a TOML file with `[[behaviours]]` tables.
+pub fn read_schedule(path: &Path) -> anyhow::Result<Vec<destine_sim::behaviour::BehaviourSpec>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let v: toml::Value = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
+    let list = v
+        .get("behaviours")
+        .with_context(|| format!("{}: no [[behaviours]] tables", path.display()))?;
+    destine_sim::behaviour::parse_schedule(list).with_context(|| format!("{}", path.display()))
 }

@@ -107,8 +107,14 @@ pub fn parse_shard(s: &str) -> anyhow::Result<[usize; 2]> {
     let (i, n) = s
         .split_once('/')
         .with_context(|| format!("--shard {s}: expected I/N, e.g. 0/4"))?;
-    let i: usize = i.trim().parse().with_context(|| format!("--shard {s}: bad I"))?;
-    let n: usize = n.trim().parse().with_context(|| format!("--shard {s}: bad N"))?;
+    let i: usize = i
+        .trim()
+        .parse()
+        .with_context(|| format!("--shard {s}: bad I"))?;
+    let n: usize = n
+        .trim()
+        .parse()
+        .with_context(|| format!("--shard {s}: bad N"))?;
     if n == 0 || i >= n {
         bail!("--shard {s}: need 0 <= I < N");
     }
@@ -137,11 +143,19 @@ pub fn run_suite(opts: &SuiteOptions) -> anyhow::Result<SuiteResult> {
     };
     let mut predictors: Vec<(String, Option<Box<dyn Predictor>>)> = Vec::new();
     for name in &opts.predictors {
-        predictors.push((name.clone(), crate::predictors::make(name, opts.weights.as_deref())?));
+        predictors.push((
+            name.clone(),
+            crate::predictors::make(name, opts.weights.as_deref())?,
+        ));
     }
     // Every (run, predictor) pair is one job.
     let mut jobs = Vec::new();
     for r in &runs {
+        let behaviours = match &r.behaviours {
+            Some(v) => destine_sim::behaviour::parse_schedule(v)
+                .with_context(|| format!("{}: run {}", opts.suite.display(), r.id()))?,
+            None => Vec::new(),
+        };
         for (pi, (name, _)) in predictors.iter().enumerate() {
             let id = format!("{}_{}", r.id(), name);
             let plan = RunPlan {
@@ -154,6 +168,7 @@ pub fn run_suite(opts: &SuiteOptions) -> anyhow::Result<SuiteResult> {
                 summary: Some(opts.out.join(format!("{id}.json"))),
                 sumo: opts.sumo.clone(),
                 progress: false,
+                behaviours: behaviours.clone(),
             };
             jobs.push((id, pi, plan));
         }
@@ -213,7 +228,12 @@ pub fn run_suite(opts: &SuiteOptions) -> anyhow::Result<SuiteResult> {
     let failures = failures.into_inner().unwrap_or_default();
     if !failures.is_empty() {
         result.print();
-        bail!("{} of {} runs failed:\n{}", failures.len(), jobs.len(), failures.join("\n"));
+        bail!(
+            "{} of {} runs failed:\n{}",
+            failures.len(),
+            jobs.len(),
+            failures.join("\n")
+        );
     }
     Ok(result)
 }
@@ -223,7 +243,8 @@ pub fn merge(files: &[PathBuf], out: &Path) -> anyhow::Result<SuiteResult> {
     let mut runs = Vec::new();
     let mut name = String::new();
     for f in files {
-        let text = std::fs::read_to_string(f).with_context(|| format!("reading {}", f.display()))?;
+        let text =
+            std::fs::read_to_string(f).with_context(|| format!("reading {}", f.display()))?;
         let r: SuiteResult = serde_json::from_str(&text)
             .with_context(|| format!("{}: not a destine suite result", f.display()))?;
         if name.is_empty() {
@@ -235,7 +256,10 @@ pub fn merge(files: &[PathBuf], out: &Path) -> anyhow::Result<SuiteResult> {
     runs.sort_by(|a, b| a.id.cmp(&b.id));
     runs.dedup_by(|a, b| a.id == b.id);
     if runs.len() != before {
-        bail!("the shards overlap: {} runs appear twice", before - runs.len());
+        bail!(
+            "the shards overlap: {} runs appear twice",
+            before - runs.len()
+        );
     }
     let result = SuiteResult::new(&name, None, runs);
     write_json(out, &result)?;

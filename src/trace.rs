@@ -27,8 +27,8 @@ pub fn run(scenario: &Path, steps: u64, out: &Path, args: &SumoArgs) -> anyhow::
     let scenario = Scenario::load(scenario)?;
     let install = find_sumo(args.sumo.as_deref())?;
     let mut sumo = SumoProcess::launch(&install, &SumoOptions::new(&scenario.sumocfg, args.seed))?;
-    let mut csv = csv::Writer::from_path(out)
-        .with_context(|| format!("cannot write {}", out.display()))?;
+    let mut csv =
+        csv::Writer::from_path(out).with_context(|| format!("cannot write {}", out.display()))?;
     csv.write_record(HEADER)?;
     let mut rows = 0u64;
     for step in 1..=steps {

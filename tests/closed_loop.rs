@@ -110,12 +110,21 @@ fn run_records_and_inspect_reproduces_the_summary() {
     assert!(scored > 1000, "scored {scored}");
     let fde = s["metrics"]["k1"]["min_fde_m"].as_f64().unwrap();
     assert!(fde.is_finite() && fde > 0.0);
-    assert_eq!(s["by_behaviour"]["none"]["k1"]["count"].as_u64(), Some(scored));
+    assert_eq!(
+        s["by_behaviour"]["none"]["k1"]["count"].as_u64(),
+        Some(scored)
+    );
 
     // The recording, read back from the file.
     let contents = destine_sim::rrd_read::read_recording(&rrd).unwrap();
     assert!(!contents.truncated);
-    for e in ["map/lanes", "map/drivable", "metrics/k6/min_fde_m", "scores", "events"] {
+    for e in [
+        "map/lanes",
+        "map/drivable",
+        "metrics/k6/min_fde_m",
+        "scores",
+        "events",
+    ] {
         assert!(contents.entities.contains_key(e), "no {e} entity");
     }
     let a = contents.agents.iter().next().expect("some agent");
@@ -135,7 +144,10 @@ fn run_records_and_inspect_reproduces_the_summary() {
         for m in METRIC_KEYS {
             let (a, b) = (&report["metrics"][k][m], &s["metrics"][k][m]);
             match (a.as_f64(), b.as_f64()) {
-                (Some(x), Some(y)) => assert!((x - y).abs() <= 1e-9 * y.abs().max(1.0), "{k}.{m}: {x} vs {y}"),
+                (Some(x), Some(y)) => assert!(
+                    (x - y).abs() <= 1e-9 * y.abs().max(1.0),
+                    "{k}.{m}: {x} vs {y}"
+                ),
                 _ => assert_eq!(a, b, "{k}.{m}"),
             }
         }
@@ -155,7 +167,9 @@ fn children_named(pid: u32, name: &str) -> Vec<u32> {
             continue;
         };
         // pid (comm) state ppid ...
-        let Some(close) = stat.rfind(')') else { continue };
+        let Some(close) = stat.rfind(')') else {
+            continue;
+        };
         let comm = &stat[stat.find('(').map_or(0, |i| i + 1)..close];
         let ppid: Option<u32> = stat[close + 1..]
             .split_whitespace()
@@ -210,7 +224,10 @@ fn killed_sumo_leaves_a_valid_recording_and_an_incomplete_summary() {
     let out = child.wait_with_output().unwrap();
     assert!(!out.status.success(), "a killed run must fail");
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("signal 9"), "the error names the cause: {stderr}");
+    assert!(
+        stderr.contains("signal 9"),
+        "the error names the cause: {stderr}"
+    );
     assert!(!stderr.contains("panicked"), "{stderr}");
 
     let s = read_json(&summary);
@@ -224,10 +241,10 @@ fn killed_sumo_leaves_a_valid_recording_and_an_incomplete_summary() {
     let contents = destine_sim::rrd_read::read_recording(&rrd).unwrap();
     assert!(contents.entities.contains_key("map/lanes"));
     assert_eq!(contents.scores.len() as u64, scored);
-    assert!(contents
-        .events
-        .iter()
-        .any(|e| e.text.contains("cut short")), "the fault is in the events");
+    assert!(
+        contents.events.iter().any(|e| e.text.contains("cut short")),
+        "the fault is in the events"
+    );
     let report = destine_sim::rrd_read::inspect(&rrd).unwrap();
     assert!(!report.complete);
 }
@@ -279,7 +296,15 @@ fn suite_shards_merge_to_the_whole_suite() {
     let shards = dir.path().join("shards");
     let s = suite.to_str().unwrap();
     ok(&destine(&[
-        "suite", s, "--out", whole.to_str().unwrap(), "--predictor", "cv", "--jobs", "2", "--no-record",
+        "suite",
+        s,
+        "--out",
+        whole.to_str().unwrap(),
+        "--predictor",
+        "cv",
+        "--jobs",
+        "2",
+        "--no-record",
     ]));
     for i in 0..2 {
         ok(&destine(&[
@@ -297,8 +322,14 @@ fn suite_shards_merge_to_the_whole_suite() {
     let merged = dir.path().join("merged.json");
     ok(&destine(&[
         "merge",
-        shards.join("suite_mini_shard_0_of_2.json").to_str().unwrap(),
-        shards.join("suite_mini_shard_1_of_2.json").to_str().unwrap(),
+        shards
+            .join("suite_mini_shard_0_of_2.json")
+            .to_str()
+            .unwrap(),
+        shards
+            .join("suite_mini_shard_1_of_2.json")
+            .to_str()
+            .unwrap(),
         "--out",
         merged.to_str().unwrap(),
     ]));

@@ -1,5 +1,6 @@
 //! `destine eval` on the real Argoverse 2 sample (../shared/data/av2-sample)
 //! and on a freshly harvested dataset, through the binary.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -46,6 +46,8 @@ pub struct TtaConfig {
     pub window_steps: usize,
     /// Embedding width of the TTA tokens.
     pub hidden_dim: usize,
+    /// Attention heads of the TTA layers.
+    pub num_heads: usize,
 }
 
 /// Every hyperparameter of the DESTINE model and its loss.
@@ -136,6 +138,7 @@ impl PredictorConfig {
                 layers: 1,
                 window_steps: 20,
                 hidden_dim: 64,
+                num_heads: 8,
             },
             loss_goal_weight: 1.0,
             loss_waypoint_weight: 1.0,
@@ -163,7 +166,8 @@ impl PredictorConfig {
                 mode: TtaMode::Masked,
                 layers: 1,
                 window_steps: 20,
-                hidden_dim: 32,
+                hidden_dim: 16,
+                num_heads: 1,
             },
             ..Self::paper()
         }
@@ -207,7 +211,10 @@ impl PredictorConfig {
                 format!("{} != T_PRED = {T_PRED}", self.pred_steps),
             );
         }
-        if self.hidden_dim == 0 || self.num_heads == 0 || !self.hidden_dim.is_multiple_of(self.num_heads) {
+        if self.hidden_dim == 0
+            || self.num_heads == 0
+            || !self.hidden_dim.is_multiple_of(self.num_heads)
+        {
             return bad(
                 "hidden_dim",
                 format!(
@@ -216,12 +223,15 @@ impl PredictorConfig {
                 ),
             );
         }
-        if self.tta.hidden_dim == 0 || !self.tta.hidden_dim.is_multiple_of(self.num_heads) {
+        if self.tta.num_heads == 0
+            || self.tta.hidden_dim == 0
+            || !self.tta.hidden_dim.is_multiple_of(self.tta.num_heads)
+        {
             return bad(
                 "tta.hidden_dim",
                 format!(
-                    "{} must be a positive multiple of num_heads = {}",
-                    self.tta.hidden_dim, self.num_heads
+                    "{} must be a positive multiple of tta.num_heads = {}",
+                    self.tta.hidden_dim, self.tta.num_heads
                 ),
             );
         }

@@ -171,11 +171,7 @@ impl DestineNet {
         fb: &FeatureBatch,
         teacher_goal_m: Option<&Tensor>,
     ) -> candle_core::Result<ModelOutput> {
-        let prof = std::env::var("DESTINE_PROFILE").is_ok();
-        let mut t0 = std::time::Instant::now();
-        let mut lap = |name: &str| { if prof { eprintln!(" {name}: {:.2} ms", t0.elapsed().as_secs_f64()*1e3); } t0 = std::time::Instant::now(); };
         let enc = self.encoder.forward(fb)?;
-        lap("encoder");
         // h [A, K, C]
         let h = self.intention.forward(&enc)?;
         let (a, k, _) = h.dims3()?;
@@ -189,7 +185,6 @@ impl DestineNet {
             (None, Some(g)) => Some(g.mean_m.clone()),
             (_, None) => None,
         };
-        lap("intention+goal");
         let waypoints_m = match &self.coarse {
             Some(c) => Some(c.forward(&h, goal_in.as_ref())?),
             None => None,
@@ -199,14 +194,11 @@ impl DestineNet {
             (None, Some(g)) => Some(g.clone()),
             (None, None) => None,
         };
-        lap("coarse");
         let fine = self.fine.forward(&h, cond.as_ref())?;
-        lap("fine");
         let raw = match &self.tta {
             Some(t) => t.forward(&fine.raw, &fb.history_m, &fb.history_valid)?,
             None => fine.raw,
         };
-        lap("tta");
         let traj_m = raw.narrow(D::Minus1, 0, 2)?;
         let traj_scale_m = positive_scale(&raw.narrow(D::Minus1, 2, 2)?)?;
         let logits = match &goal {

@@ -189,6 +189,20 @@ impl Linear {
         })
     }
 
+    /// `x W[start..start + len]^T` without bias: `[..., in] -> [..., len]`
+    /// (the projection of a position embedding, for `W (x + p) = W x + W p`).
+    pub fn forward_rows_no_bias(&self, x: &Tensor, start: usize, len: usize) -> Result<Tensor> {
+        let dims = x.dims().to_vec();
+        let rows = x.elem_count() / self.in_dim.max(1);
+        let x2 = x.reshape((rows, self.in_dim))?;
+        let w = self.weight.narrow(0, start, len)?.t()?.contiguous()?;
+        let mut out_dims = dims;
+        if let Some(last) = out_dims.last_mut() {
+            *last = len;
+        }
+        x2.matmul(&w)?.reshape(out_dims)
+    }
+
     /// `[..., in] -> [..., out]`
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let dims = x.dims().to_vec();
@@ -258,6 +272,28 @@ impl EmbedMlp {
     }
 }
 
+/// A key embedding: Linear -> LayerNorm -> ReLU, `[..., in] -> [..., out]`.
+/// Used where an attention's key/value projection follows directly, so a
+/// second linear layer would only multiply into that projection.
+#[derive(Debug, Clone)]
+pub struct KeyEmbed {
+    l1: Linear,
+    ln: LayerNorm,
+}
+
+impl KeyEmbed {
+    pub fn new(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            l1: Linear::new(in_dim, out_dim, vb.pp("l1"))?,
+            ln: LayerNorm::new(out_dim, vb.pp("ln"))?,
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.ln.forward(&self.l1.forward(x)?)?.relu()
+    }
+}
+
 /// The transformer feed-forward: Linear -> ReLU -> Linear. `[..., C] -> [..., C]`
 #[derive(Debug, Clone)]
 pub struct FeedForward {
@@ -275,6 +311,37 @@ impl FeedForward {
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         self.l2.forward(&self.l1.forward(x)?.relu()?)
+    }
+}
+
+/// Biases at or below this mark a masked key (see [`MASK_BIAS`]).
+const SKIP_BIAS: f32 = -1e8;
+
+/// `sum(a * b)` in 8 independent lanes (so that it vectorizes).
+#[inline]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0f32; 8];
+    let ca = a.chunks_exact(8);
+    let cb = b.chunks_exact(8);
+    let tail: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (xa, xb) in ca.zip(cb) {
+        for l in 0..8 {
+            acc[l] += xa[l] * xb[l];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// `o += w * v`
+#[inline]
+fn axpy(w: f32, v: &[f32], o: &mut [f32]) {
+    for (od, vd) in o.iter_mut().zip(v) {
+        *od += w * vd;
     }
 }
 
@@ -340,24 +407,42 @@ impl candle_core::CustomOp3 for FusedAttention {
                         let qh = &q_i[hh * dh..(hh + 1) * dh];
                         let mut max = f32::NEG_INFINITY;
                         for (j, pj) in p.iter_mut().enumerate() {
+                            if bias_i[j] <= SKIP_BIAS {
+                                // Masked key: weight exactly 0 after the softmax.
+                                *pj = f32::NEG_INFINITY;
+                                continue;
+                            }
                             let kj = &kv_b[j * 2 * c + hh * dh..j * 2 * c + (hh + 1) * dh];
-                            let dot: f32 = qh.iter().zip(kj).map(|(x, y)| x * y).sum();
-                            *pj = dot * scale + bias_i[j];
+                            *pj = dot(qh, kj) * scale + bias_i[j];
                             max = max.max(*pj);
+                        }
+                        let o = &mut out_b[i * c + hh * dh..i * c + (hh + 1) * dh];
+                        if max == f32::NEG_INFINITY {
+                            // Every key masked: uniform weights, as the
+                            // basic-op softmax over equal biases gives.
+                            let w = 1.0 / lk as f32;
+                            for j in 0..lk {
+                                let vj = &kv_b[j * 2 * c + c + hh * dh..][..dh];
+                                axpy(w, vj, o);
+                            }
+                            continue;
                         }
                         let mut sum = 0f32;
                         for pj in p.iter_mut() {
-                            *pj = (*pj - max).exp();
+                            *pj = if *pj == f32::NEG_INFINITY {
+                                0.0
+                            } else {
+                                (*pj - max).exp()
+                            };
                             sum += *pj;
                         }
                         let inv = 1.0 / sum;
-                        let o = &mut out_b[i * c + hh * dh..i * c + (hh + 1) * dh];
                         for (j, pj) in p.iter().enumerate() {
-                            let w = pj * inv;
-                            let vj = &kv_b[j * 2 * c + c + hh * dh..j * 2 * c + c + (hh + 1) * dh];
-                            for (od, vd) in o.iter_mut().zip(vj) {
-                                *od += w * vd;
+                            if *pj == 0.0 {
+                                continue;
                             }
+                            let vj = &kv_b[j * 2 * c + c + hh * dh..][..dh];
+                            axpy(pj * inv, vj, o);
                         }
                     }
                 }
@@ -399,12 +484,9 @@ impl MultiHeadAttention {
         value: &Tensor,
         bias: Option<&Tensor>,
     ) -> Result<Tensor> {
-        let (b, lq, _) = query.dims3()?;
-        let (_, lk, _) = key.dims3()?;
         let c = self.dim;
         let q = self.q.forward(query)?;
-        // [B, Lk, 2C]: keys then values. Self-attention style calls where
-        // key and value are the same tensor need one projection only.
+        // [B, Lk, 2C]: keys then values.
         let kv = if key.id() == value.id() {
             self.kv.forward(key)?
         } else {
@@ -412,6 +494,40 @@ impl MultiHeadAttention {
             let v = self.kv.forward(value)?.narrow(D::Minus1, c, c)?;
             Tensor::cat(&[&k, &v], D::Minus1)?
         };
+        self.attend(&q, &kv, bias)
+    }
+
+    /// Attention with position embeddings added to queries and keys but not
+    /// to values (paper eqs. 1 and 2): queries `query + q_pos` `[B, Lq, C]`,
+    /// keys `mem + k_pos`, values `mem` `[B, Lk, C]`; the positions broadcast
+    /// over B. Projects `mem` once: `W_k (m + p) = W_k m + W_k p`.
+    /// Returns `[B, Lq, C]`.
+    pub fn forward_pos(
+        &self,
+        query: &Tensor,
+        q_pos: Option<&Tensor>,
+        mem: &Tensor,
+        k_pos: Option<&Tensor>,
+        bias: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        let c = self.dim;
+        let mut q = self.q.forward(query)?;
+        if let Some(p) = q_pos {
+            q = q.broadcast_add(&self.q.forward_rows_no_bias(p, 0, c)?)?;
+        }
+        let mut kv = self.kv.forward(mem)?;
+        if let Some(p) = k_pos {
+            let pk = self.kv.forward_rows_no_bias(p, 0, c)?;
+            let pk = Tensor::cat(&[&pk, &pk.zeros_like()?], D::Minus1)?;
+            kv = kv.broadcast_add(&pk)?;
+        }
+        self.attend(&q, &kv, bias)
+    }
+
+    /// Projected queries `[B, Lq, C]` and keys/values `[B, Lk, 2C]` -> output.
+    fn attend(&self, q: &Tensor, kv: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+        let (b, lq, c) = q.dims3()?;
+        let (_, lk, _) = kv.dims3()?;
         if !(q.track_op() || kv.track_op() || bias.is_some_and(|t| t.track_op())) {
             let bias3 = match bias {
                 Some(t) => {
@@ -430,7 +546,7 @@ impl MultiHeadAttention {
                 .apply_op3_no_bwd(&kv.contiguous()?, &bias3, &op)?;
             return self.o.forward(&out);
         }
-        let out = self.attend_basic(&q, &kv, bias, b, lq, lk)?;
+        let out = self.attend_basic(q, kv, bias, b, lq, lk)?;
         self.o.forward(&out)
     }
 
@@ -519,11 +635,14 @@ impl DecoderLayer {
         mem_pos: &Tensor,
     ) -> Result<Tensor> {
         let x = self.ln_self.forward(q)?;
-        let xp = x.broadcast_add(q_pos)?;
-        let q = (q + self.self_attn.forward(&xp, &xp, &x, None)?)?;
-        let x = self.ln_cross.forward(&q)?.broadcast_add(q_pos)?;
-        let mp = mem.broadcast_add(mem_pos)?;
-        let q = (&q + self.cross_attn.forward(&x, &mp, mem, None)?)?;
+        let q = (q + self
+            .self_attn
+            .forward_pos(&x, Some(q_pos), &x, Some(q_pos), None)?)?;
+        let x = self.ln_cross.forward(&q)?;
+        let q = (&q
+            + self
+                .cross_attn
+                .forward_pos(&x, Some(q_pos), mem, Some(mem_pos), None)?)?;
         let x = self.ln_ffn.forward(&q)?;
         &q + self.ffn.forward(&x)?
     }

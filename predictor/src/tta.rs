@@ -9,7 +9,7 @@ use candle_nn::{Init, VarBuilder};
 
 use crate::config::{PredictorConfig, TtaMode};
 use crate::goal::OUTPUT_UNIT_M;
-use crate::nn::{FeedForward, LayerNorm, Linear, MultiHeadAttention, MASK_BIAS};
+use crate::nn::{LayerNorm, Linear, MultiHeadAttention, MASK_BIAS};
 use crate::{T_OBS, T_PRED};
 
 /// Whether future step `t` (1-based) may attend to the token at time `tau`
@@ -45,12 +45,11 @@ pub fn tta_bias(mode: TtaMode, tw: usize, dev: &Device) -> Result<Tensor> {
     Tensor::from_vec(v, (T_PRED, lk), dev)
 }
 
+/// One TTA layer: exactly eq. (2), masked attention with a residual (no MLP).
 #[derive(Debug, Clone)]
 struct TtaLayer {
     ln: LayerNorm,
     attn: MultiHeadAttention,
-    ln_ffn: LayerNorm,
-    ffn: FeedForward,
 }
 
 /// The TTA module.
@@ -86,9 +85,7 @@ impl Tta {
                 let vb = vb.pp(format!("layer{i}"));
                 Ok(TtaLayer {
                     ln: LayerNorm::new(ct, vb.pp("ln"))?,
-                    attn: MultiHeadAttention::new(ct, cfg.num_heads, vb.pp("attn"))?,
-                    ln_ffn: LayerNorm::new(ct, vb.pp("ln_ffn"))?,
-                    ffn: FeedForward::new(ct, 2 * ct, vb.pp("ffn"))?,
+                    attn: MultiHeadAttention::new(ct, cfg.tta.num_heads, vb.pp("attn"))?,
                 })
             })
             .collect::<Result<Vec<_>>>()?;
@@ -162,17 +159,25 @@ impl Tta {
         let pos_fut = self.pos.narrow(1, self.pos.dim(1)? - T_PRED, T_PRED)?;
         for layer in &self.layers {
             let y = layer.ln.forward(&z)?;
-            let q = y.broadcast_add(&pos_fut)?;
-            let (keys, values) = match &hist_tok {
+            // Queries and keys get P_t, values are the unshifted tokens.
+            let msg = match &hist_tok {
                 Some(h) => {
-                    let v = Tensor::cat(&[h, &y], 1)?;
-                    (v.broadcast_add(&self.pos)?, v)
+                    let mem = Tensor::cat(&[h, &y], 1)?;
+                    layer.attn.forward_pos(
+                        &y,
+                        Some(&pos_fut),
+                        &mem,
+                        Some(&self.pos),
+                        Some(&bias),
+                    )?
                 }
-                None => (q.clone(), y.clone()),
+                None => {
+                    layer
+                        .attn
+                        .forward_pos(&y, Some(&pos_fut), &y, Some(&pos_fut), Some(&bias))?
+                }
             };
-            z = (z + layer.attn.forward(&q, &keys, &values, Some(&bias))?)?;
-            let y = layer.ln_ffn.forward(&z)?;
-            z = (&z + layer.ffn.forward(&y)?)?;
+            z = (z + msg)?;
         }
         let delta = self.out.forward(&z)?.reshape((a, k, t, 4))?;
         let dmean = (delta.narrow(D::Minus1, 0, 2)? * OUTPUT_UNIT_M)?;

@@ -252,7 +252,12 @@ fn fused_attention_matches_basic_ops() {
     let vm = VarMap::new();
     let _ = MultiHeadAttention::new(16, 4, SeededInit::var_builder(&vm, 3, &dev).pp("a")).unwrap();
     let frozen = destine_predictor::nn::frozen_tensors(&vm).unwrap();
-    let attn = MultiHeadAttention::new(16, 4, VarBuilder::from_tensors(frozen, DType::F32, &dev).pp("a")).unwrap();
+    let attn = MultiHeadAttention::new(
+        16,
+        4,
+        VarBuilder::from_tensors(frozen, DType::F32, &dev).pp("a"),
+    )
+    .unwrap();
     for (lq, lk) in [(1usize, 7usize), (5, 9)] {
         let q = Tensor::randn(0f32, 1.0, (3, lq, 16), &dev).unwrap();
         let k = Tensor::randn(0f32, 1.0, (3, lk, 16), &dev).unwrap();
@@ -264,7 +269,14 @@ fn fused_attention_matches_basic_ops() {
         for b in [None, Some(&bias)] {
             let fused = attn.forward(&q, &k, &v, b).unwrap();
             let basic = attn.forward_basic(&q, &k, &v, b).unwrap();
-            let d = (fused - basic).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap();
+            let d = (fused - basic)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .max(0)
+                .unwrap();
             assert!(d.to_scalar::<f32>().unwrap() < 1e-5);
         }
     }

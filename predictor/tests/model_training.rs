@@ -14,11 +14,17 @@ fn overfits_straight_turning_braking_scenes() {
     let samples = motion_zoo();
     let batch: Vec<_> = samples.iter().collect();
     let cfg = PredictorConfig::cpu();
-    let steps = 220;
+    let steps: usize = std::env::var("OVERFIT_STEPS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(300);
     let tc = TrainConfig {
         epochs: steps,
         batch_size: samples.len(),
-        learning_rate: 3e-3,
+        learning_rate: std::env::var("OVERFIT_LR")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(3e-3),
         min_learning_rate: 1e-4,
         progress: false,
         seed: 1,

@@ -23,12 +23,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for _ in 0..200 {
         let obs = sumo.step()?;
         if !kept && obs.vehicles.len() >= 3 && obs.departed.is_empty() {
-            std::fs::write(out.join("step_with_subscriptions.bin"), sumo.conn.last_answer())?;
+            std::fs::write(
+                out.join("step_with_subscriptions.bin"),
+                sumo.conn.last_answer(),
+            )?;
             kept = true;
         }
     }
     // A get answer and an error status.
-    let id = sumo.conn.vehicle().id_list()?.into_iter().next().ok_or("no vehicle")?;
+    let id = sumo
+        .conn
+        .vehicle()
+        .id_list()?
+        .into_iter()
+        .next()
+        .ok_or("no vehicle")?;
     sumo.conn.vehicle().speed_mps(&id)?;
     std::fs::write(out.join("get_speed.bin"), sumo.conn.last_answer())?;
     std::fs::write(out.join("get_speed.id"), &id)?;

@@ -16,6 +16,7 @@ use destine_predictor::{
 };
 use serde::{Deserialize, Serialize};
 
+use crate::behaviour::{BehaviourEngine, BehaviourError, BehaviourSpec};
 use crate::net::RoadMap;
 use crate::observe::{observe, AgentTrack};
 use crate::record::{RecordError, Recorder};
@@ -35,6 +36,8 @@ pub enum DriverError {
     Sumo(#[from] SumoError),
     #[error(transparent)]
     Record(#[from] RecordError),
+    #[error(transparent)]
+    Behaviour(#[from] BehaviourError),
 }
 
 /// How the loop runs.
@@ -112,10 +115,59 @@ pub struct RunSummary {
     /// Why the run was cut short.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
+    /// Per injected behaviour: seconds until the agent's predictions again
+    /// had K = 6 minFDE under 2 m (absent when nothing was injected).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub recovery: BTreeMap<String, RecoveryStats>,
     /// The exact accumulators behind `metrics` and `by_behaviour`, for
     /// merging runs and shards (not part of the summary JSON).
     #[serde(skip)]
     pub accumulators: Accumulators,
+}
+
+/// The recovery latency of one behaviour's injections.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct RecoveryStats {
+    pub injections: usize,
+    /// Injections after which a prediction of the agent had minFDE < 2 m.
+    pub recovered: usize,
+    pub mean_s: Option<f64>,
+    pub p50_s: Option<f64>,
+    pub p90_s: Option<f64>,
+    pub max_s: Option<f64>,
+    /// Every latency, seconds, sorted.
+    pub latencies_s: Vec<f64>,
+}
+
+impl RecoveryStats {
+    fn from_latencies(injections: usize, mut l: Vec<f64>) -> Self {
+        l.sort_by(f64::total_cmp);
+        let q = |p: f64| -> Option<f64> {
+            if l.is_empty() {
+                return None;
+            }
+            let i = ((l.len() - 1) as f64 * p).round() as usize;
+            l.get(i).copied()
+        };
+        RecoveryStats {
+            injections,
+            recovered: l.len(),
+            mean_s: (!l.is_empty()).then(|| l.iter().sum::<f64>() / l.len() as f64),
+            p50_s: q(0.5),
+            p90_s: q(0.9),
+            max_s: l.last().copied(),
+            latencies_s: l,
+        }
+    }
+}
+
+/// One injection being watched for recovery.
+#[derive(Debug, Clone)]
+struct Watch {
+    agent: String,
+    behaviour: String,
+    started_s: f64,
+    latency_s: Option<f64>,
 }
 
 /// Metric accumulators of a run: overall and per behaviour.
@@ -161,6 +213,9 @@ pub struct Driver<'a> {
     pending: VecDeque<Pending>,
     /// The behaviour acting on an agent now (absent: none).
     behaviours: BTreeMap<String, String>,
+    engine: BehaviourEngine,
+    /// Injections seen so far, for the recovery latency.
+    watches: Vec<Watch>,
     overall: MetricsAccumulator,
     by_behaviour: BTreeMap<String, MetricsAccumulator>,
     agents_seen: BTreeSet<String>,
@@ -210,6 +265,8 @@ impl<'a> Driver<'a> {
             gone: BTreeMap::new(),
             pending: VecDeque::new(),
             behaviours: BTreeMap::new(),
+            engine: BehaviourEngine::default(),
+            watches: Vec::new(),
             overall: MetricsAccumulator::new(),
             by_behaviour: BTreeMap::new(),
             agents_seen: BTreeSet::new(),
@@ -228,12 +285,9 @@ impl<'a> Driver<'a> {
         self.time_s
     }
 
-    /// Tag an agent's future predictions with a behaviour (`None`: none).
-    pub fn set_behaviour(&mut self, agent: &str, behaviour: Option<&str>) {
-        match behaviour {
-            Some(b) => self.behaviours.insert(agent.to_string(), b.to_string()),
-            None => self.behaviours.remove(agent),
-        };
+    /// Inject these behaviours during the run.
+    pub fn set_schedule(&mut self, schedule: Vec<BehaviourSpec>) {
+        self.engine = BehaviourEngine::new(schedule);
     }
 
     /// Log the static `run` info (JSON) to the recording.
@@ -261,6 +315,7 @@ impl<'a> Driver<'a> {
             rec.set_step(self.step, self.time_s);
         }
         self.observe(&obs)?;
+        self.inject(&obs)?;
         let predicted = if self.step % self.opts.predict_every.max(1) == 0
             && self.time_s >= self.opts.warmup_s
         {
@@ -339,6 +394,53 @@ impl<'a> Driver<'a> {
         Ok(())
     }
 
+    /// Advance the behaviour schedule and tag the agents it acts on.
+    fn inject(&mut self, obs: &StepObservation) -> Result<(), DriverError> {
+        if self.engine.is_idle() {
+            return Ok(());
+        }
+        let events = match self
+            .engine
+            .update(self.time_s, &obs.vehicles, &mut self.sumo.conn)
+        {
+            Ok(ev) => ev,
+            Err(BehaviourError::Traci(e)) if e.is_fatal() => {
+                return Err(DriverError::Sumo(self.sumo.explain(e)))
+            }
+            Err(e) => return Err(e.into()),
+        };
+        for e in &events {
+            let who = if e.vehicle.is_empty() {
+                String::new()
+            } else {
+                format!("{}: ", e.vehicle)
+            };
+            self.event(&format!("{who}{}", e.text), "INFO")?;
+        }
+        for inj in &self.engine.injections()[self.watches.len()..] {
+            self.watches.push(Watch {
+                agent: inj.vehicle.clone(),
+                behaviour: inj.name().to_string(),
+                started_s: inj.started_s,
+                latency_s: None,
+            });
+        }
+        self.behaviours = self
+            .engine
+            .acting()
+            .map(|(a, b)| (a.to_string(), b.to_string()))
+            .collect();
+        // A prediction whose horizon an injection falls into is tagged too.
+        for p in self.pending.iter_mut() {
+            if p.behaviour == NO_BEHAVIOUR {
+                if let Some(b) = self.behaviours.get(&p.prediction.id) {
+                    p.behaviour = b.clone();
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// The scene of every agent present now with enough history.
     pub fn scene(&self) -> Scene {
         let mut agents = Vec::new();
@@ -362,7 +464,10 @@ impl<'a> Driver<'a> {
         let mut lanes: Vec<SceneLane> = Vec::new();
         for a in &agents {
             if let Some(s) = a.history.last() {
-                for lane in self.map.scene_lanes_within([s.x_m, s.y_m], self.opts.lane_radius_m) {
+                for lane in self
+                    .map
+                    .scene_lanes_within([s.x_m, s.y_m], self.opts.lane_radius_m)
+                {
                     if lane_ids.insert(lane.id.clone()) {
                         lanes.push(lane);
                     }
@@ -388,7 +493,10 @@ impl<'a> Driver<'a> {
         let prediction = match predictor.predict(&scene) {
             Ok(p) => p,
             Err(e) => {
-                self.event(&format!("{}: prediction failed: {e}", predictor.name()), "ERROR")?;
+                self.event(
+                    &format!("{}: prediction failed: {e}", predictor.name()),
+                    "ERROR",
+                )?;
                 return Ok(0);
             }
         };
@@ -402,7 +510,10 @@ impl<'a> Driver<'a> {
             if pred.id != agent.id || pred.modes.is_empty() || !finite {
                 if self.warned.insert(format!("pred {}", agent.id)) {
                     self.event(
-                        &format!("{}: unusable prediction (non-finite or misordered); skipped", agent.id),
+                        &format!(
+                            "{}: unusable prediction (non-finite or misordered); skipped",
+                            agent.id
+                        ),
                         "WARN",
                     )?;
                 }
@@ -461,6 +572,15 @@ impl<'a> Driver<'a> {
                 .add_scores(&k1, &k6);
             self.scored += 1;
             n += 1;
+            if k6.min_fde_m.get().is_some_and(|f| f < 2.0) {
+                for w in self.watches.iter_mut().filter(|w| {
+                    w.latency_s.is_none()
+                        && w.agent == p.prediction.id
+                        && p.made_time_s >= w.started_s
+                }) {
+                    w.latency_s = Some(p.made_time_s - w.started_s);
+                }
+            }
             if let Some(rec) = &self.recorder {
                 let row = ScoreRow {
                     agent: p.prediction.id.clone(),
@@ -499,8 +619,19 @@ impl<'a> Driver<'a> {
             by_behaviour,
             agents_seen,
             scored,
+            watches,
             ..
         } = self;
+        let mut by_name: BTreeMap<String, (usize, Vec<f64>)> = BTreeMap::new();
+        for w in watches {
+            let e = by_name.entry(w.behaviour).or_default();
+            e.0 += 1;
+            e.1.extend(w.latency_s);
+        }
+        let recovery = by_name
+            .into_iter()
+            .map(|(k, (n, l))| (k, RecoveryStats::from_latencies(n, l)))
+            .collect();
         let close_err = if error.is_none() {
             sumo.close().err()
         } else {
@@ -524,6 +655,7 @@ impl<'a> Driver<'a> {
                 .map(|(k, v)| (k.clone(), v.summary()))
                 .collect(),
             error,
+            recovery,
             accumulators: Accumulators {
                 overall,
                 by_behaviour,

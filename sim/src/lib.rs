@@ -1,12 +1,13 @@
 //! destine-sim: everything in destine that knows about SUMO — the TraCI
 //! client, the `sumo` process, road networks and observation of vehicles.
 
+pub mod behaviour;
+pub mod driver;
 pub mod harvest;
 pub mod net;
 pub mod observe;
+pub mod record;
+pub mod rrd_read;
 pub mod scenario;
 pub mod sumo;
 pub mod traci;
-pub mod driver;
-pub mod record;
-pub mod rrd_read;

@@ -116,7 +116,9 @@ impl AgentTrack {
     /// teleport, an unreadable sample) are filled with invalid states.
     pub fn push(&mut self, step: u64, state: AgentState) {
         let gap = step.saturating_sub(self.last_step).saturating_sub(1);
-        let gap = usize::try_from(gap).unwrap_or(usize::MAX).min(self.capacity);
+        let gap = usize::try_from(gap)
+            .unwrap_or(usize::MAX)
+            .min(self.capacity);
         for _ in 0..gap {
             self.push_raw(AgentState::INVALID);
         }

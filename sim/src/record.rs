@@ -53,12 +53,7 @@ fn f32x2(p: [f64; 2]) -> [f32; 2] {
 pub fn box_corners(state: &AgentState, length_m: f64, width_m: f64) -> Vec<[f32; 2]> {
     let (s, c) = state.heading_rad.sin_cos();
     let (hl, hw) = (length_m / 2.0, width_m / 2.0);
-    let corner = |l: f64, w: f64| {
-        f32x2([
-            state.x_m + l * c - w * s,
-            state.y_m + l * s + w * c,
-        ])
-    };
+    let corner = |l: f64, w: f64| f32x2([state.x_m + l * c - w * s, state.y_m + l * s + w * c]);
     let pts = vec![
         corner(hl, hw),
         corner(hl, -hw),
@@ -110,7 +105,10 @@ impl Recorder {
     /// Static JSON text under `path` (`run`, `summary`).
     pub fn log_json_static(&self, path: &str, json: &str) -> Result<(), RecordError> {
         self.rec
-            .log_static(path, &TextDocument::new(json).with_media_type("text/markdown"))
+            .log_static(
+                path,
+                &TextDocument::new(json).with_media_type("text/markdown"),
+            )
             .map_err(log_err)
     }
 

@@ -34,22 +34,18 @@ pub const WORST_COUNT: usize = 10;
 /// Why a recording could not be read. Every variant names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum RrdReadError {
-    #[error("{path}: {source}")]
-    Io {
-        path: String,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error("{path}: {error}")]
+    Io { path: String, error: std::io::Error },
     #[error("{path}: not a rerun recording: {message}")]
     NotRrd { path: String, message: String },
     #[error("{path}: {message}")]
     Render { path: String, message: String },
 }
 
-fn io_err(path: &Path, source: std::io::Error) -> RrdReadError {
+fn io_err(path: &Path, error: std::io::Error) -> RrdReadError {
     RrdReadError::Io {
         path: path.display().to_string(),
-        source,
+        error,
     }
 }
 
@@ -226,7 +222,7 @@ fn row_times(chunk: &Chunk) -> Vec<RowTime> {
     (0..chunk.num_rows())
         .map(|i| RowTime {
             step: step.and_then(|c| c.times_raw().get(i).copied()),
-            sim_time_s: sim.and_then(|c| c.times_raw().get(i).map(|&ns| ns as f64 * 1e-9)),
+            sim_time_s: sim.and_then(|c| c.times_raw().get(i).map(|&ns| ns as f64 / 1e9)),
             row_id: row_ids.get(i).copied().unwrap_or(RowId::ZERO),
         })
         .collect()
@@ -660,8 +656,40 @@ pub struct InspectReport {
     /// The worst predictions by K = 6 minFDE, worst first.
     pub worst: Vec<WorstCase>,
     pub events: Vec<Event>,
-    /// Entity paths in the recording.
-    pub entities: usize,
+    /// The recording's entities, grouped by kind: paths with the agent id
+    /// replaced by `*` (`agents/*/modes`), each with how many there are and
+    /// what was logged to them.
+    pub entities: BTreeMap<String, EntityGroup>,
+}
+
+/// Entities of one kind (see [`InspectReport::entities`]).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct EntityGroup {
+    pub count: usize,
+    pub archetypes: BTreeSet<String>,
+    pub components: BTreeSet<String>,
+}
+
+/// `agents/<id>/rest` -> `agents/*/rest`; other paths unchanged.
+pub fn entity_kind(path: &str) -> String {
+    match path.strip_prefix("agents/") {
+        Some(rest) => match rest.split_once('/') {
+            Some((_, tail)) => format!("agents/*/{tail}"),
+            None => "agents/*".to_owned(),
+        },
+        None => path.to_owned(),
+    }
+}
+
+fn group_entities(entities: &BTreeMap<String, EntityInfo>) -> BTreeMap<String, EntityGroup> {
+    let mut out: BTreeMap<String, EntityGroup> = BTreeMap::new();
+    for (path, info) in entities {
+        let g = out.entry(entity_kind(path)).or_default();
+        g.count += 1;
+        g.archetypes.extend(info.archetypes.iter().cloned());
+        g.components.extend(info.components.iter().cloned());
+    }
+    out
 }
 
 fn json_str(v: Option<&serde_json::Value>, key: &str) -> Option<String> {
@@ -850,7 +878,7 @@ pub fn inspect_contents(contents: &RecordingContents) -> InspectReport {
             .collect(),
         worst,
         events,
-        entities: contents.entities.len(),
+        entities: group_entities(&contents.entities),
     }
 }
 
@@ -1379,4 +1407,13 @@ pub fn render_case_png(
         );
     }
     pm.save_png(out).map_err(|e| render_err(e.to_string()))
+}
+
+/// The data chunks of a recording in file order: entity path, rows, static.
+pub fn chunk_order(path: &Path) -> Result<Vec<(String, usize, bool)>, RrdReadError> {
+    let mut out = Vec::new();
+    for_each_chunk(path, |c| {
+        out.push((entity_string(c.entity_path()), c.num_rows(), c.is_static()));
+    })?;
+    Ok(out)
 }

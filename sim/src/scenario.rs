@@ -147,7 +147,9 @@ impl Scenario {
         };
         loop {
             match reader.read_event() {
-                Ok(Event::Start(e)) | Ok(Event::Empty(e)) if e.local_name().as_ref() == "net-file" => {
+                Ok(Event::Start(e)) | Ok(Event::Empty(e))
+                    if e.local_name().as_ref() == "net-file" =>
+                {
                     for attr in e.attributes().flatten() {
                         if attr.key.as_ref() == "value" {
                             let v = attr
@@ -233,21 +235,21 @@ impl Suite {
         let dir = path.parent().unwrap_or(Path::new("."));
         let mut runs = Vec::new();
         for (i, r) in m.runs.iter().enumerate() {
-            let scenario = Scenario::load(&dir.join(&r.scenario)).map_err(|e| {
-                ScenarioError::Invalid {
+            let scenario =
+                Scenario::load(&dir.join(&r.scenario)).map_err(|e| ScenarioError::Invalid {
                     path: path.to_path_buf(),
                     message: format!("run {}: {e}", i + 1),
-                }
-            })?;
-            let duration_s = m.duration_s.or(scenario.duration_s).ok_or_else(|| {
-                ScenarioError::Invalid {
-                    path: path.to_path_buf(),
-                    message: format!(
-                        "run {}: no duration_s in the suite or the scenario",
-                        i + 1
-                    ),
-                }
-            })?;
+                })?;
+            let duration_s =
+                m.duration_s
+                    .or(scenario.duration_s)
+                    .ok_or_else(|| ScenarioError::Invalid {
+                        path: path.to_path_buf(),
+                        message: format!(
+                            "run {}: no duration_s in the suite or the scenario",
+                            i + 1
+                        ),
+                    })?;
             let warmup_s = m.warmup_s.unwrap_or(scenario.warmup_s);
             if r.seeds.is_empty() {
                 return Err(ScenarioError::Invalid {
@@ -288,8 +290,11 @@ mod tests {
     fn manifest_errors_name_the_file_and_field() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("scenario.toml");
-        std::fs::write(&p, "name = \"x\"\nsumocfg = \"missing.sumocfg\"\nduration_s = 10\n")
-            .unwrap();
+        std::fs::write(
+            &p,
+            "name = \"x\"\nsumocfg = \"missing.sumocfg\"\nduration_s = 10\n",
+        )
+        .unwrap();
         let e = Scenario::load(&p).unwrap_err().to_string();
         assert!(e.contains("scenario.toml") && e.contains("sumocfg"), "{e}");
         std::fs::write(&p, "name = 3").unwrap();

@@ -14,7 +14,9 @@ use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4, TcpListener};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 
-use crate::traci::{ConnectOptions, Connection, FatalError, StepObservation, TraciError, VehicleFollower};
+use crate::traci::{
+    ConnectOptions, Connection, FatalError, StepObservation, TraciError, VehicleFollower,
+};
 
 /// The command that installs SUMO for this project.
 pub const INSTALL_HINT: &str =
@@ -169,7 +171,8 @@ pub fn find_sumo(explicit: Option<&Path>) -> Result<SumoInstall, SumoError> {
 
 /// Ask the OS for a free TCP port on loopback.
 pub fn free_port() -> Result<u16, SumoError> {
-    let l = TcpListener::bind(SocketAddrV4::new(Ipv4Addr::LOCALHOST, 0)).map_err(SumoError::Port)?;
+    let l =
+        TcpListener::bind(SocketAddrV4::new(Ipv4Addr::LOCALHOST, 0)).map_err(SumoError::Port)?;
     Ok(l.local_addr().map_err(SumoError::Port)?.port())
 }
 
@@ -281,17 +284,15 @@ impl SumoProcess {
         })?;
         let addr = SocketAddr::V4(SocketAddrV4::new(Ipv4Addr::LOCALHOST, port));
         let mut exited = None;
-        let connected = Connection::connect_with(addr, &opts.connect, || {
-            match child.try_wait() {
-                Ok(Some(status)) => {
-                    exited = Some(describe(status));
-                    Err(FatalError::Closed {
-                        context: "sumo exited while we connected".into(),
-                    }
-                    .into())
+        let connected = Connection::connect_with(addr, &opts.connect, || match child.try_wait() {
+            Ok(Some(status)) => {
+                exited = Some(describe(status));
+                Err(FatalError::Closed {
+                    context: "sumo exited while we connected".into(),
                 }
-                _ => Ok(()),
+                .into())
             }
+            _ => Ok(()),
         });
         let conn = match (connected, exited) {
             (Ok(conn), _) => conn,

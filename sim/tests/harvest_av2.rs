@@ -1,5 +1,6 @@
 //! `destine harvest` end to end against a real SUMO: a tiny suite on the grid
 //! is harvested, then read back with the dataset reader and with pyarrow.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
 

@@ -366,6 +366,30 @@ fn inspect_recomputes_the_summary() {
     assert_eq!(w0.matured_step, Some(w0.made_step as i64 + T_PRED as i64));
     assert!((w0.made_time_s - w0.made_step as f64 * DT).abs() < 1e-9);
 
+    for (kind, count) in [
+        ("run", 1),
+        ("summary", 1),
+        ("map/lanes", 1),
+        ("map/drivable", 1),
+        ("agents/*", 3),
+        ("agents/*/history", 3),
+        ("agents/*/modes", 3),
+        ("agents/*/goals", 3),
+        ("agents/*/realized", 3),
+        ("scores", 1),
+        ("events", 1),
+        ("metrics/k6/min_fde_m", 1),
+    ] {
+        assert_eq!(r.entities.get(kind).map(|g| g.count), Some(count), "{kind}");
+    }
+    assert!(r.entities["agents/*/modes"]
+        .components
+        .contains("LineStrips2D:strips"));
+    assert_eq!(
+        r.metrics_last["metrics/k6/min_fde_m"],
+        w.overall.k6.min_fde_m.unwrap()
+    );
+
     assert_eq!(r.events.len(), 2);
     assert_eq!(r.events[0].level, "WARN");
     assert!((r.events[0].sim_time_s.unwrap() - 0.5).abs() < 1e-9);
@@ -519,5 +543,26 @@ fn worst_cases_render_to_png() {
     }
     if let Ok(keep) = std::env::var("RRD_READ_KEEP_PNG") {
         std::fs::copy(&files[0], keep).unwrap();
+    }
+}
+
+/// Debugging aid: `RRD_READ_DUMP=F.rrd cargo test -p destine-sim --test
+/// rrd_read_roundtrip dump -- --ignored --nocapture` prints what F holds.
+#[test]
+#[ignore]
+fn dump() {
+    let Ok(path) = std::env::var("RRD_READ_DUMP") else {
+        return;
+    };
+    let c = rrd_read::read_recording(Path::new(&path)).unwrap();
+    println!("{:?}", c.stream);
+    for (e, info) in &c.entities {
+        println!("{e}: {info:?}");
+    }
+    let order = rrd_read::chunk_order(Path::new(&path)).unwrap();
+    for (i, (e, rows, is_static)) in order.iter().enumerate() {
+        if *is_static || i < 5 || e == "scores" {
+            println!("chunk {i}: {e} rows {rows} static {is_static}");
+        }
     }
 }

@@ -67,7 +67,11 @@ fn fixture_get_and_error_status() {
     let bytes = fixture("error_status.bin");
     let mut r = Response::from_body(body(&bytes));
     let e = r
-        .get_answer(tc::CMD_GET_VEHICLE_VARIABLE, tc::VAR_SPEED, "no_such_vehicle")
+        .get_answer(
+            tc::CMD_GET_VEHICLE_VARIABLE,
+            tc::VAR_SPEED,
+            "no_such_vehicle",
+        )
         .unwrap_err();
     assert!(matches!(e, TraciError::Command { .. }), "{e}");
     assert!(e.to_string().contains("no_such_vehicle"));
@@ -85,7 +89,10 @@ fn fixture_subscribe_request_matches_our_encoder() {
         &destine_sim::traci::subscription::VEHICLE_VARS,
     )
     .unwrap();
-    assert_eq!(w.finish_message().unwrap(), fixture("subscribe_request.bin"));
+    assert_eq!(
+        w.finish_message().unwrap(),
+        fixture("subscribe_request.bin")
+    );
 }
 
 /// Decode a whole answer the way the client does, ignoring the result.

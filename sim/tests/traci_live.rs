@@ -28,7 +28,11 @@ fn six_hundred_steps_observe_every_vehicle() {
     let mut max_seen = 0usize;
     for step in 1..=600u64 {
         let obs = sumo.step().unwrap();
-        assert!((obs.time_s - step as f64 * 0.1).abs() < 1e-9, "time {}", obs.time_s);
+        assert!(
+            (obs.time_s - step as f64 * 0.1).abs() < 1e-9,
+            "time {}",
+            obs.time_s
+        );
         for id in &obs.departed {
             in_network.insert(id.clone());
         }
@@ -69,7 +73,10 @@ fn slow_down_reaches_its_target_speed() {
     }
     let v = *speeds.last().unwrap();
     assert!((v - 2.0).abs() < 0.1, "speed after 2 s: {v} ({speeds:?})");
-    assert!(speeds.windows(2).all(|w| w[1] <= w[0] + 1e-9), "not braking: {speeds:?}");
+    assert!(
+        speeds.windows(2).all(|w| w[1] <= w[0] + 1e-9),
+        "not braking: {speeds:?}"
+    );
     sumo.close().unwrap();
 }
 
@@ -119,7 +126,11 @@ fn change_lane_changes_lanes() {
 fn unknown_vehicle_is_recoverable() {
     let mut sumo = launch("grid4", 42);
     sumo.step().unwrap();
-    let err = sumo.conn.vehicle().speed_mps("no_such_vehicle").unwrap_err();
+    let err = sumo
+        .conn
+        .vehicle()
+        .speed_mps("no_such_vehicle")
+        .unwrap_err();
     match &err {
         TraciError::Command { object, .. } => assert_eq!(object, "no_such_vehicle"),
         other => panic!("expected a command error, got {other}"),

@@ -9,7 +9,9 @@ use crate::config::PredictorConfig;
 use crate::features::{
     FeatureBatch, AGENT_STEP_FEATURES, LANE_FEATURES, NEIGHBOR_FEATURES, SIZE_FEATURES,
 };
-use crate::nn::{EmbedMlp, EncoderLayer, FeedForward, LayerNorm, Linear, MultiHeadAttention};
+use crate::nn::{
+    EmbedMlp, EncoderLayer, FeedForward, KeyEmbed, LayerNorm, Linear, MultiHeadAttention,
+};
 use crate::{AgentKind, T_OBS};
 
 /// One query attending over a padded set of keys, with residual and MLP:
@@ -59,7 +61,7 @@ pub struct LocalEncoder {
     /// `[kinds, C]`
     kind_embed: Tensor,
     size_embed: Linear,
-    nbr_embed: EmbedMlp,
+    nbr_embed: KeyEmbed,
     agent_agent: SetAttention,
     /// `[1, 1, C]`
     cls_token: Tensor,
@@ -67,7 +69,7 @@ pub struct LocalEncoder {
     temporal_pos: Tensor,
     temporal: Vec<EncoderLayer>,
     temporal_ln: LayerNorm,
-    lane_embed: EmbedMlp,
+    lane_embed: KeyEmbed,
     agent_lane: SetAttention,
 }
 
@@ -87,22 +89,19 @@ impl LocalEncoder {
             center_embed: EmbedMlp::new(AGENT_STEP_FEATURES, c, c, vb.pp("center_embed"))?,
             kind_embed: vb.get_with_hints((AgentKind::ALL.len(), c), "kind_embed", randn)?,
             size_embed: Linear::new(SIZE_FEATURES, c, vb.pp("size_embed"))?,
-            nbr_embed: EmbedMlp::new(NEIGHBOR_FEATURES, c, c, vb.pp("nbr_embed"))?,
+            nbr_embed: KeyEmbed::new(NEIGHBOR_FEATURES, c, vb.pp("nbr_embed"))?,
             agent_agent: SetAttention::new(cfg, vb.pp("agent_agent"))?,
             cls_token: vb.get_with_hints((1, 1, c), "cls_token", randn)?,
             temporal_pos: vb.get_with_hints((1, T_OBS + 1, c), "temporal_pos", randn)?,
             temporal,
             temporal_ln: LayerNorm::new(c, vb.pp("temporal_ln"))?,
-            lane_embed: EmbedMlp::new(LANE_FEATURES, c, c, vb.pp("lane_embed"))?,
+            lane_embed: KeyEmbed::new(LANE_FEATURES, c, vb.pp("lane_embed"))?,
             agent_lane: SetAttention::new(cfg, vb.pp("agent_lane"))?,
         })
     }
 
     /// Returns h_l `[A, C]`.
     pub fn forward(&self, fb: &FeatureBatch) -> Result<Tensor> {
-        let prof = std::env::var("DESTINE_PROFILE").is_ok();
-        let mut t0 = std::time::Instant::now();
-        let mut lap = |name: &str| { if prof { eprintln!("  {name}: {:.2} ms", t0.elapsed().as_secs_f64()*1e3); } t0 = std::time::Instant::now(); };
         let a = fb.num_agents();
         let (_, t, _) = fb.agent_steps.dims3()?;
         // [A, T, C]: own motion + kind + size.
@@ -113,14 +112,11 @@ impl LocalEncoder {
         let own = own.broadcast_add(&stat)?;
         // Per-step agent-agent attention: [A * T, 1, C] over [A * T, M, C].
         let q = own.reshape((a * t, 1, c))?;
-        lap("own");
         let nbr = self.nbr_embed.forward(&fb.nbr_feat)?;
-        lap("nbr_embed");
         let steps = self
             .agent_agent
             .forward(&q, &nbr, &fb.nbr_bias, &fb.nbr_any)?
             .reshape((a, t, c))?;
-        lap("agent_agent");
         // Temporal transformer with a class token at the end: [A, T + 1, C].
         let cls = self.cls_token.broadcast_as((a, 1, c))?;
         let mut x = Tensor::cat(&[&steps, &cls], 1)?.broadcast_add(&self.temporal_pos)?;
@@ -129,13 +125,11 @@ impl LocalEncoder {
         }
         // [A, 1, C]
         let cls_out = self.temporal_ln.forward(&x.narrow(1, t, 1)?)?;
-        lap("temporal");
         // Agent-lane attention.
         let lanes = self.lane_embed.forward(&fb.lane_feat)?;
         let h = self
             .agent_lane
             .forward(&cls_out, &lanes, &fb.lane_bias, &fb.lane_any)?;
-        lap("lanes");
         h.reshape((a, c))
     }
 }

@@ -750,7 +750,9 @@ mod tests {
             lane: 2,
         });
         round_trip(Value::Polygon(vec![(0.0, 0.0), (1.0, 2.0)]));
-        round_trip(Value::Polygon((0..300).map(|i| (f64::from(i), 0.5)).collect()));
+        round_trip(Value::Polygon(
+            (0..300).map(|i| (f64::from(i), 0.5)).collect(),
+        ));
         round_trip(Value::Color {
             r: 1,
             g: 2,

@@ -315,7 +315,9 @@ impl<'a> Response<'a> {
         let (id, mut c) = self.command(ctx)?;
         let got_var = c.u8().map_err(decode_fatal(ctx))?;
         let got_object = c.string().map_err(decode_fatal(ctx))?;
-        if id != command_id.wrapping_add(tc::RESPONSE_OFFSET) || got_var != var || got_object != object
+        if id != command_id.wrapping_add(tc::RESPONSE_OFFSET)
+            || got_var != var
+            || got_object != object
         {
             return Err(FatalError::Protocol(format!(
                 "asked 0x{command_id:02x}/0x{var:02x} of '{object}', got an answer 0x{id:02x}/0x{got_var:02x} of '{got_object}'"

@@ -98,3 +98,9 @@ pub fn command_name(id: u8) -> &'static str {
         _ => "command",
     }
 }
+
+// Lane and edge domains.
+pub const CMD_GET_LANE_VARIABLE: u8 = 0xa3;
+pub const CMD_GET_EDGE_VARIABLE: u8 = 0xaa;
+pub const VAR_MAXSPEED: u8 = 0x41;
+pub const VAR_ROUTE_INDEX: u8 = 0x69;

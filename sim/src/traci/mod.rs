@@ -26,3 +26,39 @@ impl Connection {
         simulation::Simulation::new(self)
     }
 }
+
+impl Connection {
+    /// The speed limit of a lane, m/s.
+    pub fn lane_max_speed(&mut self, lane_id: &str) -> error::Result<f64> {
+        let v = self.get(
+            constants::CMD_GET_LANE_VARIABLE,
+            constants::VAR_MAXSPEED,
+            lane_id,
+        )?;
+        v.as_f64()
+            .ok_or_else(|| vehicle::wrong_type("lane max speed", lane_id, &v))
+    }
+
+    /// The number of lanes of an edge.
+    pub fn edge_lane_count(&mut self, edge_id: &str) -> error::Result<i32> {
+        let v = self.get(
+            constants::CMD_GET_EDGE_VARIABLE,
+            constants::VAR_LANE_INDEX,
+            edge_id,
+        )?;
+        v.as_i32()
+            .ok_or_else(|| vehicle::wrong_type("edge lane count", edge_id, &v))
+    }
+
+    /// Every edge id of the network (internal ones included).
+    pub fn edge_ids(&mut self) -> error::Result<Vec<String>> {
+        match self.get(
+            constants::CMD_GET_EDGE_VARIABLE,
+            constants::TRACI_ID_LIST,
+            "",
+        )? {
+            Value::StringList(l) => Ok(l),
+            other => Err(vehicle::wrong_type("edge id list", "", &other)),
+        }
+    }
+}

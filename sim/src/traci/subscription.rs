@@ -143,8 +143,7 @@ impl VehicleFollower {
                         read_simulation(result, &mut obs)?
                     }
                     id if id
-                        == tc::CMD_SUBSCRIBE_VEHICLE_VARIABLE
-                            .wrapping_add(tc::RESPONSE_OFFSET) =>
+                        == tc::CMD_SUBSCRIBE_VEHICLE_VARIABLE.wrapping_add(tc::RESPONSE_OFFSET) =>
                     {
                         push_vehicle(result, &mut obs)?
                     }
@@ -321,7 +320,10 @@ fn push_vehicle(result: SubscriptionResult, obs: &mut StepObservation) -> Result
     if seen != VEHICLE_VARS.len() {
         obs.unreadable.push((
             s.id,
-            format!("{seen} of {} subscribed variables came back", VEHICLE_VARS.len()),
+            format!(
+                "{seen} of {} subscribed variables came back",
+                VEHICLE_VARS.len()
+            ),
         ));
         return Ok(());
     }

@@ -22,10 +22,12 @@ pub fn sumo_install() -> SumoInstall {
 }
 
 pub fn scenario(name: &str) -> Scenario {
-    let p = repo_root().join("scenarios").join(name).join("scenario.toml");
-    Scenario::load(&p).unwrap_or_else(|e| {
-        panic!("{e}; build the scenarios with `scenarios/build.sh`")
-    })
+    let p = repo_root()
+        .join("scenarios")
+        .join(name)
+        .join("scenario.toml");
+    Scenario::load(&p)
+        .unwrap_or_else(|e| panic!("{e}; build the scenarios with `scenarios/build.sh`"))
 }
 
 pub fn launch(name: &str, seed: u64) -> SumoProcess {

@@ -1,0 +1,698 @@
+//! Out-of-distribution intentions, injected through TraCI set-commands.
+//!
+//! A [`BehaviourSpec`] says what to do ([`BehaviourKind`], with its
+//! parameters), when (`start_s`), and to whom ([`Targets`]: ids, a class, or a
+//! seeded random share of the vehicles present at `start_s`). The
+//! [`BehaviourEngine`] turns each chosen vehicle into an [`Injection`], a small
+//! state machine that issues commands step by step until it is done; while it
+//! runs, the driver tags the vehicle's predictions with the behaviour's name.
+//!
+//! In a suite, a run's schedule is a list of `[[run.behaviours]]` tables:
+//!
+//! ```toml
+//! [[run.behaviours]]
+//! kind = "sudden_stop"   # see BehaviourKind for every kind and parameter
+//! start_s = 40
+//! share = 0.1            # or: ids = ["veh1"], or: class = "passenger"
+//! seed = 1
+//! decel_mps2 = 7.0
+//! hold_s = 5.0
+//! ```
+
+use std::collections::BTreeSet;
+
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::traci::{Connection, TraciError, VehicleSample};
+
+/// SUMO's default speed mode (all checks on).
+pub const SPEED_MODE_DEFAULT: i32 = 31;
+/// Keep safe speed, acceleration and deceleration limits; ignore right of
+/// way and red lights (bits 3 and 4 cleared).
+pub const SPEED_MODE_RUN_RED: i32 = 7;
+/// Ignore every limit but physics: the speed set is the speed driven.
+pub const SPEED_MODE_RAW: i32 = 0;
+/// SUMO's default lane-change mode.
+pub const LANE_CHANGE_MODE_DEFAULT: i32 = 0b0110_0101_0101;
+/// Lane changes only when asked, ignoring safety gaps to other vehicles'
+/// speed (still no overlap).
+pub const LANE_CHANGE_MODE_FORCED: i32 = 0b0000_0000_0000;
+
+/// What a behaviour does, with its parameters (SI units).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum BehaviourKind {
+    /// Brake at `decel_mps2` to a standstill and wait `hold_s`.
+    SuddenStop {
+        #[serde(default = "d_decel")]
+        decel_mps2: f64,
+        #[serde(default = "d_hold")]
+        hold_s: f64,
+    },
+    /// Stop as soon as the vehicle is inside a junction and stay `hold_s`.
+    JunctionStall {
+        #[serde(default = "d_hold")]
+        hold_s: f64,
+    },
+    /// Turn back: reroute to the edge the vehicle came from.
+    UTurn,
+    /// Reroute to a seeded random edge off the current route.
+    Reroute,
+    /// Change lanes `changes` times, one every `interval_s`.
+    LaneWeaving {
+        #[serde(default = "d_changes")]
+        changes: u32,
+        #[serde(default = "d_interval")]
+        interval_s: f64,
+    },
+    /// Drive at `factor` x the current lane's limit for `duration_s`,
+    /// ignoring the limit.
+    Speeding {
+        #[serde(default = "d_factor")]
+        factor: f64,
+        #[serde(default = "d_duration")]
+        duration_s: f64,
+    },
+    /// Ignore red lights and right of way for `duration_s`.
+    RedLightRunning {
+        #[serde(default = "d_duration")]
+        duration_s: f64,
+    },
+    /// Accelerate by `delta_mps` within `ramp_s`, then hold it `hold_s`.
+    SuddenAcceleration {
+        #[serde(default = "d_delta")]
+        delta_mps: f64,
+        #[serde(default = "d_ramp")]
+        ramp_s: f64,
+        #[serde(default = "d_hold")]
+        hold_s: f64,
+    },
+    /// Cut across every lane to the rightmost one at once (a late exit).
+    LateExit,
+    /// Stop-and-go: `cycles` times brake to 0 over `stop_s`, wait `wait_s`,
+    /// then drive on for `go_s`.
+    Hesitation {
+        #[serde(default = "d_cycles")]
+        cycles: u32,
+        #[serde(default = "d_stop")]
+        stop_s: f64,
+        #[serde(default = "d_wait")]
+        wait_s: f64,
+        #[serde(default = "d_go")]
+        go_s: f64,
+    },
+}
+
+fn d_decel() -> f64 {
+    7.0
+}
+fn d_hold() -> f64 {
+    5.0
+}
+fn d_changes() -> u32 {
+    4
+}
+fn d_interval() -> f64 {
+    3.0
+}
+fn d_factor() -> f64 {
+    1.6
+}
+fn d_duration() -> f64 {
+    20.0
+}
+fn d_delta() -> f64 {
+    6.0
+}
+fn d_ramp() -> f64 {
+    1.5
+}
+fn d_cycles() -> u32 {
+    3
+}
+fn d_stop() -> f64 {
+    1.5
+}
+fn d_wait() -> f64 {
+    2.0
+}
+fn d_go() -> f64 {
+    3.0
+}
+
+impl BehaviourKind {
+    /// The snake_case name, used as the `by_behaviour` key.
+    pub fn name(&self) -> &'static str {
+        match self {
+            BehaviourKind::SuddenStop { .. } => "sudden_stop",
+            BehaviourKind::JunctionStall { .. } => "junction_stall",
+            BehaviourKind::UTurn => "u_turn",
+            BehaviourKind::Reroute => "reroute",
+            BehaviourKind::LaneWeaving { .. } => "lane_weaving",
+            BehaviourKind::Speeding { .. } => "speeding",
+            BehaviourKind::RedLightRunning { .. } => "red_light_running",
+            BehaviourKind::SuddenAcceleration { .. } => "sudden_acceleration",
+            BehaviourKind::LateExit => "late_exit",
+            BehaviourKind::Hesitation { .. } => "hesitation",
+        }
+    }
+}
+
+/// Who a behaviour applies to (the vehicles present at `start_s`).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Targets {
+    /// These vehicles (if present).
+    #[serde(default)]
+    pub ids: Vec<String>,
+    /// Every vehicle of this SUMO class (`passenger`, `truck`, ...).
+    #[serde(default)]
+    pub class: Option<String>,
+    /// A seeded random share (0..1] of the candidates (after `class`).
+    #[serde(default)]
+    pub share: Option<f64>,
+    /// At most this many vehicles.
+    #[serde(default)]
+    pub max: Option<usize>,
+    /// Seed of the random choice.
+    #[serde(default)]
+    pub seed: u64,
+}
+
+/// One scheduled behaviour.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BehaviourSpec {
+    #[serde(flatten)]
+    pub kind: BehaviourKind,
+    /// Simulation time of the injection, seconds.
+    pub start_s: f64,
+    #[serde(flatten)]
+    pub targets: Targets,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum BehaviourError {
+    #[error("behaviour schedule: {0}")]
+    Schedule(String),
+    #[error(transparent)]
+    Traci(#[from] TraciError),
+}
+
+/// Parse a run's `behaviours` value (an array of tables) into specs.
+pub fn parse_schedule(value: &toml::Value) -> Result<Vec<BehaviourSpec>, BehaviourError> {
+    let specs: Vec<BehaviourSpec> = value
+        .clone()
+        .try_into()
+        .map_err(|e: toml::de::Error| BehaviourError::Schedule(e.to_string()))?;
+    let tables = value.as_array().map(Vec::as_slice).unwrap_or_default();
+    for (i, (s, table)) in specs.iter().zip(tables).enumerate() {
+        // `flatten` cannot deny unknown fields: check the keys by hand, so a
+        // typo is an error rather than a silent default.
+        let known =
+            toml::Value::try_from(s).map_err(|e| BehaviourError::Schedule(e.to_string()))?;
+        let known: BTreeSet<&str> = known
+            .as_table()
+            .map(|t| t.keys().map(String::as_str).collect())
+            .unwrap_or_default();
+        if let Some(t) = table.as_table() {
+            for key in t.keys() {
+                let target_key = ["ids", "class", "share", "max", "seed"].contains(&key.as_str());
+                if !known.contains(key.as_str()) && !target_key {
+                    return Err(BehaviourError::Schedule(format!(
+                        "behaviour {} ({}): unknown field `{key}`",
+                        i + 1,
+                        s.kind.name()
+                    )));
+                }
+            }
+        }
+        if !(s.start_s.is_finite() && s.start_s >= 0.0) {
+            return Err(BehaviourError::Schedule(format!(
+                "behaviour {} ({}): start_s {} must be >= 0",
+                i + 1,
+                s.kind.name(),
+                s.start_s
+            )));
+        }
+        if let Some(share) = s.targets.share {
+            if !(share > 0.0 && share <= 1.0) {
+                return Err(BehaviourError::Schedule(format!(
+                    "behaviour {} ({}): share {share} must be in (0, 1]",
+                    i + 1,
+                    s.kind.name()
+                )));
+            }
+        }
+    }
+    Ok(specs)
+}
+
+/// The phase of one injection.
+#[derive(Debug, Clone, PartialEq)]
+enum Phase {
+    /// Waiting for a trigger (junction stall: for the junction).
+    Armed,
+    /// Doing it until this time.
+    Until(f64),
+    /// Hesitation: cycle `n`, in sub-phase `stage` (0 braking, 1 waiting,
+    /// 2 going) until `t`.
+    Cycle {
+        n: u32,
+        stage: u8,
+        t: f64,
+    },
+    /// Weaving: `left` changes to go, next one at `t`.
+    Weave {
+        left: u32,
+        t: f64,
+    },
+    Done,
+}
+
+/// One behaviour acting on one vehicle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Injection {
+    pub vehicle: String,
+    pub kind: BehaviourKind,
+    pub started_s: f64,
+    phase: Phase,
+}
+
+impl Injection {
+    pub fn name(&self) -> &'static str {
+        self.kind.name()
+    }
+
+    pub fn is_done(&self) -> bool {
+        self.phase == Phase::Done
+    }
+}
+
+/// Something the engine did, for the recording's `events`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BehaviourEvent {
+    pub vehicle: String,
+    pub behaviour: &'static str,
+    pub time_s: f64,
+    pub text: String,
+}
+
+/// Runs a schedule of behaviours against a SUMO connection.
+#[derive(Debug, Default)]
+pub struct BehaviourEngine {
+    pending: Vec<BehaviourSpec>,
+    active: Vec<Injection>,
+}
+
+/// Choose the targets of `spec` among the `present` vehicles (sorted by id).
+pub fn choose_targets(spec: &BehaviourSpec, present: &[&VehicleSample]) -> Vec<String> {
+    let t = &spec.targets;
+    let mut candidates: Vec<&str> = present
+        .iter()
+        .filter(|v| t.class.as_deref().is_none_or(|c| v.vehicle_class == c))
+        .filter(|v| t.ids.is_empty() || t.ids.contains(&v.id))
+        .map(|v| v.id.as_str())
+        .collect();
+    candidates.sort_unstable();
+    if let Some(share) = t.share {
+        let mut rng = ChaCha8Rng::seed_from_u64(t.seed);
+        candidates.shuffle(&mut rng);
+        let n = ((candidates.len() as f64) * share).ceil() as usize;
+        candidates.truncate(n.max(1).min(candidates.len()));
+        candidates.sort_unstable();
+    }
+    if let Some(max) = t.max {
+        candidates.truncate(max);
+    }
+    candidates.into_iter().map(str::to_string).collect()
+}
+
+impl BehaviourEngine {
+    pub fn new(schedule: Vec<BehaviourSpec>) -> Self {
+        let mut pending = schedule;
+        pending.sort_by(|a, b| a.start_s.total_cmp(&b.start_s));
+        BehaviourEngine {
+            pending,
+            active: Vec::new(),
+        }
+    }
+
+    /// True when nothing is scheduled or acting.
+    pub fn is_idle(&self) -> bool {
+        self.pending.is_empty() && self.active.is_empty()
+    }
+
+    /// The behaviour acting on each vehicle now.
+    pub fn acting(&self) -> impl Iterator<Item = (&str, &'static str)> {
+        self.active
+            .iter()
+            .filter(|i| !i.is_done())
+            .map(|i| (i.vehicle.as_str(), i.name()))
+    }
+
+    /// Every injection so far (done ones included).
+    pub fn injections(&self) -> &[Injection] {
+        &self.active
+    }
+
+    /// Start due behaviours and advance the active ones, after the step that
+    /// reached `time_s` observed `vehicles` (sorted by id). Vehicles that left
+    /// end their injection. SUMO refusing a command for one vehicle ends that
+    /// injection with an event; a fatal error stops the run.
+    pub fn update(
+        &mut self,
+        time_s: f64,
+        vehicles: &[VehicleSample],
+        conn: &mut Connection,
+    ) -> Result<Vec<BehaviourEvent>, BehaviourError> {
+        let mut events = Vec::new();
+        let present: Vec<&VehicleSample> = vehicles.iter().collect();
+        while self.pending.first().is_some_and(|s| s.start_s <= time_s) {
+            let spec = self.pending.remove(0);
+            let busy: BTreeSet<&str> = self
+                .active
+                .iter()
+                .filter(|i| !i.is_done())
+                .map(|i| i.vehicle.as_str())
+                .collect();
+            let free: Vec<&VehicleSample> = present
+                .iter()
+                .copied()
+                .filter(|v| !busy.contains(v.id.as_str()))
+                .collect();
+            let chosen = choose_targets(&spec, &free);
+            if chosen.is_empty() {
+                events.push(BehaviourEvent {
+                    vehicle: String::new(),
+                    behaviour: spec.kind.name(),
+                    time_s,
+                    text: format!("{}: no vehicle to apply it to", spec.kind.name()),
+                });
+            }
+            for vehicle in chosen {
+                self.active.push(Injection {
+                    vehicle,
+                    kind: spec.kind.clone(),
+                    started_s: time_s,
+                    phase: Phase::Armed,
+                });
+            }
+        }
+        for inj in self.active.iter_mut().filter(|i| !i.is_done()) {
+            let Some(v) = present.iter().find(|v| v.id == inj.vehicle) else {
+                inj.phase = Phase::Done;
+                events.push(event(inj, time_s, "vehicle left; behaviour ended".into()));
+                continue;
+            };
+            match advance(inj, v, time_s, conn) {
+                Ok(Some(text)) => events.push(event(inj, time_s, text)),
+                Ok(None) => {}
+                Err(TraciError::Command { message, .. }) => {
+                    inj.phase = Phase::Done;
+                    events.push(event(
+                        inj,
+                        time_s,
+                        format!("SUMO refused: {message}; ended"),
+                    ));
+                }
+                Err(e) => return Err(e.into()),
+            }
+        }
+        Ok(events)
+    }
+}
+
+fn event(inj: &Injection, time_s: f64, text: String) -> BehaviourEvent {
+    BehaviourEvent {
+        vehicle: inj.vehicle.clone(),
+        behaviour: inj.name(),
+        time_s,
+        text,
+    }
+}
+
+/// The edge the vehicle came from, if its route has one before the current.
+fn previous_edge(
+    conn: &mut Connection,
+    id: &str,
+    road: &str,
+) -> Result<Option<String>, TraciError> {
+    let route = conn.vehicle().route(id)?;
+    let idx = route.iter().position(|e| e == road);
+    Ok(idx.and_then(|i| i.checked_sub(1)).map(|i| route[i].clone()))
+}
+
+/// One step of one injection; returns an event text when something started
+/// or ended.
+fn advance(
+    inj: &mut Injection,
+    v: &VehicleSample,
+    t: f64,
+    conn: &mut Connection,
+) -> Result<Option<String>, TraciError> {
+    let id = inj.vehicle.clone();
+    let mut veh = conn.vehicle();
+    let on_internal = v.road_id.starts_with(':');
+    match (&inj.kind, inj.phase.clone()) {
+        (BehaviourKind::SuddenStop { decel_mps2, hold_s }, Phase::Armed) => {
+            let brake_s = (v.speed_mps / decel_mps2.max(0.1)).max(0.1);
+            veh.set_speed_mode(&id, SPEED_MODE_RAW)?;
+            veh.slow_down(&id, 0.0, brake_s)?;
+            inj.phase = Phase::Until(t + brake_s + hold_s);
+            Ok(Some(format!(
+                "sudden_stop: braking from {:.1} m/s at {decel_mps2} m/s2, holding {hold_s} s",
+                v.speed_mps
+            )))
+        }
+        (BehaviourKind::SuddenStop { .. }, Phase::Until(end)) if t < end => {
+            veh.set_speed(&id, 0.0)?;
+            Ok(None)
+        }
+        (BehaviourKind::JunctionStall { hold_s }, Phase::Armed) => {
+            if on_internal {
+                veh.set_speed_mode(&id, SPEED_MODE_RAW)?;
+                veh.set_speed(&id, 0.0)?;
+                inj.phase = Phase::Until(t + hold_s);
+                Ok(Some(format!(
+                    "junction_stall: stopped on {} for {hold_s} s",
+                    v.lane_id
+                )))
+            } else {
+                Ok(None)
+            }
+        }
+        (BehaviourKind::JunctionStall { .. }, Phase::Until(end)) if t < end => {
+            veh.set_speed(&id, 0.0)?;
+            Ok(None)
+        }
+        (BehaviourKind::UTurn, Phase::Armed) => {
+            if on_internal {
+                return Ok(None); // wait until on a normal edge
+            }
+            let Some(back) = previous_edge(conn, &id, &v.road_id)? else {
+                inj.phase = Phase::Done;
+                return Ok(Some("u_turn: no edge behind this vehicle; skipped".into()));
+            };
+            conn.vehicle().change_target(&id, &back)?;
+            inj.phase = Phase::Until(t + 60.0);
+            Ok(Some(format!("u_turn: from {} back to {back}", v.road_id)))
+        }
+        (BehaviourKind::UTurn, Phase::Until(end)) if t < end => {
+            if v.road_id.starts_with(':') {
+                return Ok(None);
+            }
+            let route = conn.vehicle().route(&id)?;
+            if route.last() == Some(&v.road_id) {
+                inj.phase = Phase::Done;
+                return Ok(Some(format!("u_turn: back on {}", v.road_id)));
+            }
+            Ok(None)
+        }
+        (BehaviourKind::Reroute, Phase::Armed) => {
+            if on_internal {
+                return Ok(None);
+            }
+            let route = veh.route(&id)?;
+            // Seeded by the vehicle id and time: deterministic per run.
+            let seed = id
+                .bytes()
+                .fold(t.to_bits(), |h, b| h.rotate_left(5) ^ u64::from(b));
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let mut edges: Vec<String> = conn
+                .edge_ids()?
+                .into_iter()
+                .filter(|e| !e.starts_with(':') && !route.contains(e))
+                .collect();
+            edges.shuffle(&mut rng);
+            for e in edges.iter().take(20) {
+                if conn.vehicle().change_target(&id, e).is_ok() {
+                    inj.phase = Phase::Until(t + 30.0);
+                    return Ok(Some(format!("reroute: new destination {e}")));
+                }
+            }
+            inj.phase = Phase::Done;
+            Ok(Some(
+                "reroute: no reachable new destination; skipped".into(),
+            ))
+        }
+        (BehaviourKind::LaneWeaving { changes, .. }, Phase::Armed) => {
+            veh.set_lane_change_mode(&id, LANE_CHANGE_MODE_FORCED)?;
+            inj.phase = Phase::Weave { left: *changes, t };
+            Ok(Some(format!("lane_weaving: {changes} forced lane changes")))
+        }
+        (BehaviourKind::LaneWeaving { interval_s, .. }, Phase::Weave { left, t: next }) => {
+            if left == 0 {
+                veh.set_lane_change_mode(&id, LANE_CHANGE_MODE_DEFAULT)?;
+                inj.phase = Phase::Done;
+                return Ok(Some("lane_weaving: done".into()));
+            }
+            if t >= next && !on_internal {
+                let lane_index = veh.lane_index(&id)?;
+                let lanes = conn.edge_lane_count(&v.road_id)?;
+                if lanes < 2 {
+                    inj.phase = Phase::Weave { left, t: t + 0.5 };
+                    return Ok(None);
+                }
+                let target = if lane_index + 1 < lanes {
+                    lane_index + 1
+                } else {
+                    lane_index - 1
+                };
+                let target = i8::try_from(target).unwrap_or(0);
+                conn.vehicle().change_lane(&id, target, *interval_s)?;
+                inj.phase = Phase::Weave {
+                    left: left - 1,
+                    t: t + interval_s,
+                };
+            }
+            Ok(None)
+        }
+        (BehaviourKind::Speeding { factor, duration_s }, Phase::Armed) => {
+            veh.set_speed_mode(&id, SPEED_MODE_RAW)?;
+            inj.phase = Phase::Until(t + duration_s);
+            Ok(Some(format!(
+                "speeding: {factor} x the limit for {duration_s} s"
+            )))
+        }
+        (BehaviourKind::Speeding { factor, .. }, Phase::Until(end)) if t < end => {
+            let limit = conn.lane_max_speed(&v.lane_id)?;
+            conn.vehicle().set_speed(&id, limit * factor)?;
+            Ok(None)
+        }
+        (BehaviourKind::RedLightRunning { duration_s }, Phase::Armed) => {
+            veh.set_speed_mode(&id, SPEED_MODE_RUN_RED)?;
+            inj.phase = Phase::Until(t + duration_s);
+            Ok(Some(format!(
+                "red_light_running: ignoring signals for {duration_s} s"
+            )))
+        }
+        (
+            BehaviourKind::SuddenAcceleration {
+                delta_mps,
+                ramp_s,
+                hold_s,
+            },
+            Phase::Armed,
+        ) => {
+            veh.set_speed_mode(&id, SPEED_MODE_RAW)?;
+            let target = v.speed_mps + delta_mps;
+            veh.slow_down(&id, target, *ramp_s)?;
+            inj.phase = Phase::Until(t + ramp_s + hold_s);
+            Ok(Some(format!(
+                "sudden_acceleration: {:.1} -> {target:.1} m/s in {ramp_s} s",
+                v.speed_mps
+            )))
+        }
+        (BehaviourKind::LateExit, Phase::Armed) => {
+            if on_internal {
+                return Ok(None);
+            }
+            let lane_index = veh.lane_index(&id)?;
+            if lane_index == 0 {
+                // Already on the exit side: pick the far side first.
+                let lanes = conn.edge_lane_count(&v.road_id)?;
+                if lanes < 2 {
+                    inj.phase = Phase::Done;
+                    return Ok(Some("late_exit: single-lane road; skipped".into()));
+                }
+            }
+            conn.vehicle()
+                .set_lane_change_mode(&id, LANE_CHANGE_MODE_FORCED)?;
+            conn.vehicle().change_lane(&id, 0, 10.0)?;
+            inj.phase = Phase::Until(t + 10.0);
+            Ok(Some(format!(
+                "late_exit: cutting from lane {lane_index} to lane 0"
+            )))
+        }
+        (BehaviourKind::Hesitation { cycles, stop_s, .. }, Phase::Armed) => {
+            veh.set_speed_mode(&id, SPEED_MODE_RAW)?;
+            veh.slow_down(&id, 0.0, *stop_s)?;
+            inj.phase = Phase::Cycle {
+                n: 0,
+                stage: 0,
+                t: t + stop_s,
+            };
+            Ok(Some(format!("hesitation: {cycles} stop-and-go cycles")))
+        }
+        (
+            BehaviourKind::Hesitation {
+                cycles,
+                stop_s,
+                wait_s,
+                go_s,
+            },
+            Phase::Cycle { n, stage, t: until },
+        ) => {
+            if t < until {
+                if stage == 1 {
+                    veh.set_speed(&id, 0.0)?;
+                }
+                return Ok(None);
+            }
+            match stage {
+                0 => {
+                    veh.set_speed(&id, 0.0)?;
+                    inj.phase = Phase::Cycle {
+                        n,
+                        stage: 1,
+                        t: t + wait_s,
+                    };
+                }
+                1 => {
+                    veh.set_speed(&id, -1.0)?;
+                    inj.phase = Phase::Cycle {
+                        n,
+                        stage: 2,
+                        t: t + go_s,
+                    };
+                }
+                _ if n + 1 < *cycles => {
+                    veh.slow_down(&id, 0.0, *stop_s)?;
+                    inj.phase = Phase::Cycle {
+                        n: n + 1,
+                        stage: 0,
+                        t: t + stop_s,
+                    };
+                }
+                _ => {
+                    veh.set_speed_mode(&id, SPEED_MODE_DEFAULT)?;
+                    inj.phase = Phase::Done;
+                    return Ok(Some("hesitation: done".into()));
+                }
+            }
+            Ok(None)
+        }
+        (_, Phase::Until(_)) => {
+            // Time is up: hand control back to SUMO.
+            let mut veh = conn.vehicle();
+            veh.set_speed(&id, -1.0)?;
+            veh.set_speed_mode(&id, SPEED_MODE_DEFAULT)?;
+            veh.set_lane_change_mode(&id, LANE_CHANGE_MODE_DEFAULT)?;
+            inj.phase = Phase::Done;
+            Ok(Some(format!("{}: ended, control back to SUMO", inj.name())))
+        }
+        _ => Ok(None),
+    }
+}
