@@ -27,6 +27,40 @@ pub enum BenchCommand {
         #[command(flatten)]
         sumo: SumoArgs,
     },
+    /// DESTINE prediction time per scene, both presets, 8..256 agents.
+    Predictor {
+        /// Presets to time.
+        #[arg(long, value_delimiter = ',', default_value = "cpu,paper")]
+        preset: Vec<String>,
+        /// Agent counts.
+        #[arg(long, value_delimiter = ',', default_value = "8,32,64,128,256")]
+        agents: Vec<usize>,
+        /// Timed runs per point (the median is reported).
+        #[arg(long, default_value_t = 5)]
+        runs: usize,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Closed-loop real-time factor for predictor none, cv and destine.
+    Loop {
+        #[arg(default_value = "scenarios/grid4/scenario.toml")]
+        scenario: PathBuf,
+        /// Predictors to compare, side by side.
+        #[arg(long, value_delimiter = ',', default_value = "none,cv,destine")]
+        predictor: Vec<String>,
+        /// Untimed seconds first (the network fills up).
+        #[arg(long, default_value_t = 90.0)]
+        warmup_s: f64,
+        /// Timed simulated seconds.
+        #[arg(long, default_value_t = 30.0)]
+        seconds: f64,
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        sumo: SumoArgs,
+    },
 }
 
 /// A one-line description of this machine: CPU model and core count.
@@ -57,6 +91,51 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
                 &rows,
                 json,
                 &["client", "steps_per_s", "vehicle_steps_per_s"],
+            );
+            Ok(())
+        }
+        BenchCommand::Predictor {
+            preset,
+            agents,
+            runs,
+            json,
+        } => {
+            let mut rows = Vec::new();
+            for p in &preset {
+                for &n in &agents {
+                    let ms = destine_predictor::model::bench_predict(p, n, runs)?;
+                    rows.push(json!({"preset": p, "agents": n, "ms_per_scene": ms}));
+                    if !json {
+                        eprintln!("{p} {n} agents: {ms:.2} ms");
+                    }
+                }
+            }
+            print_rows(&rows, json, &["preset", "agents", "ms_per_scene"]);
+            Ok(())
+        }
+        BenchCommand::Loop {
+            scenario,
+            predictor,
+            warmup_s,
+            seconds,
+            weights,
+            json,
+            sumo,
+        } => {
+            let mut rows = Vec::new();
+            for name in &predictor {
+                let p = crate::predictors::make(name, weights.as_deref())?;
+                let (rtf, agents) = bench_loop(&scenario, p.as_deref(), warmup_s, seconds, &sumo)?;
+                rows.push(json!({
+                    "predictor": name,
+                    "real_time_factor": rtf,
+                    "mean_agents": agents,
+                }));
+            }
+            print_rows(
+                &rows,
+                json,
+                &["predictor", "real_time_factor", "mean_agents"],
             );
             Ok(())
         }
@@ -171,4 +250,38 @@ fn bench_sumo(scenario: &Path, steps: u64, args: &SumoArgs) -> anyhow::Result<Ve
     let py_s = v["wall_s"].as_f64().unwrap_or(f64::NAN);
     rows.push(row("python_traci", py_steps, py_vs, py_s));
     Ok(rows)
+}
+
+/// Simulated seconds per wall second over `seconds` after `warmup_s`
+/// (untimed, no predictions), and the mean number of agents then.
+fn bench_loop(
+    scenario: &Path,
+    predictor: Option<&dyn destine_predictor::Predictor>,
+    warmup_s: f64,
+    seconds: f64,
+    args: &SumoArgs,
+) -> anyhow::Result<(f64, f64)> {
+    use destine_sim::driver::{Driver, DriverOptions};
+    let scenario = Scenario::load(scenario)?;
+    let install = find_sumo(args.sumo.as_deref())?;
+    let map = destine_sim::net::RoadMap::from_file(scenario.net_file()?)?;
+    let sumo = SumoProcess::launch(&install, &SumoOptions::new(&scenario.sumocfg, args.seed))?;
+    let opts = DriverOptions {
+        warmup_s,
+        ..DriverOptions::default()
+    };
+    let mut driver = Driver::new(sumo, map, predictor, None, opts, &scenario.name, args.seed)?;
+    while driver.time_s() + 1e-9 < warmup_s {
+        driver.step()?;
+    }
+    let steps = (seconds / destine_predictor::DT_S).round() as u64;
+    let t0 = Instant::now();
+    let mut agents = 0usize;
+    for _ in 0..steps {
+        agents += driver.step()?.agents;
+    }
+    let wall_s = t0.elapsed().as_secs_f64();
+    let (_, closed) = driver.finish(None);
+    closed?;
+    Ok((seconds / wall_s, agents as f64 / steps.max(1) as f64))
 }

@@ -460,16 +460,17 @@ impl<'a> Driver<'a> {
                 history,
             });
         }
+        // Lanes near any agent, each once, in first-seen order.
         let mut lane_ids = BTreeSet::new();
         let mut lanes: Vec<SceneLane> = Vec::new();
         for a in &agents {
             if let Some(s) = a.history.last() {
-                for lane in self
+                for (lane, _) in self
                     .map
-                    .scene_lanes_within([s.x_m, s.y_m], self.opts.lane_radius_m)
+                    .lanes_within_with_distance([s.x_m, s.y_m], self.opts.lane_radius_m)
                 {
-                    if lane_ids.insert(lane.id.clone()) {
-                        lanes.push(lane);
+                    if lane_ids.insert(lane.id.as_str()) {
+                        lanes.push(lane.to_scene_lane());
                     }
                 }
             }
