@@ -9,6 +9,7 @@ mod predictors;
 mod run;
 mod suite;
 mod trace;
+mod train_cmd;
 
 use std::path::PathBuf;
 
@@ -99,6 +100,8 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Train DESTINE on AV2-layout folders (checkpoints, resume, curves).
+    Train(train_cmd::TrainArgs),
     /// Write the raw observed vehicle states of a scenario to CSV (debugging).
     Trace {
         /// A scenario.toml or a .sumocfg.
@@ -196,6 +199,7 @@ fn main() -> anyhow::Result<()> {
             suite::merge(&files, &out)?.print();
             Ok(())
         }
+        Command::Train(args) => train_cmd::run(&args),
         Command::Trace {
             scenario,
             steps,

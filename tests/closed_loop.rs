@@ -115,6 +115,24 @@ fn run_records_and_inspect_reproduces_the_summary() {
         Some(scored)
     );
 
+    // The viewer's own tooling (rerun-sdk 0.36.3, the crate's version) accepts it.
+    let python = destine_sim::sumo::venv_python()
+        .expect("the project .venv is missing: run `make setup`");
+    let rerun = python.with_file_name("rerun");
+    assert!(rerun.is_file(), "{} missing: run `make setup`", rerun.display());
+    let verify = Command::new(&rerun)
+        .args(["rrd", "verify"])
+        .arg(&rrd)
+        .env("RERUN_TELEMETRY_ENABLED", "false")
+        .output()
+        .unwrap();
+    assert!(
+        verify.status.success(),
+        "rerun rrd verify failed: {}{}",
+        String::from_utf8_lossy(&verify.stdout),
+        String::from_utf8_lossy(&verify.stderr)
+    );
+
     // The recording, read back from the file.
     let contents = destine_sim::rrd_read::read_recording(&rrd).unwrap();
     assert!(!contents.truncated);

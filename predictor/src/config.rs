@@ -166,7 +166,7 @@ impl PredictorConfig {
                 mode: TtaMode::Masked,
                 layers: 1,
                 window_steps: 20,
-                hidden_dim: 32,
+                hidden_dim: 16,
                 num_heads: 1,
             },
             ..Self::paper()

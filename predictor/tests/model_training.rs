@@ -26,6 +26,7 @@ fn overfits_straight_turning_braking_scenes() {
             .and_then(|s| s.parse().ok())
             .unwrap_or(3e-3),
         min_learning_rate: 1e-4,
+        grad_clip_norm: std::env::var("OVERFIT_CLIP").ok().and_then(|s| s.parse().ok()).unwrap_or(5.0),
         progress: false,
         seed: 1,
         ..TrainConfig::default()

@@ -302,6 +302,25 @@ impl Recorder {
             .map_err(log_err)
     }
 
+    /// Scalars at index `at` of a sequence timeline `timeline` (training
+    /// curves: `epoch`), each `(entity path, value)`.
+    pub fn log_scalars_at(
+        &self,
+        timeline: &'static str,
+        at: i64,
+        values: &[(&str, f64)],
+    ) -> Result<(), RecordError> {
+        self.rec.set_time_sequence(timeline, at);
+        for (path, v) in values {
+            if v.is_finite() {
+                self.rec
+                    .log(path.to_string(), &Scalars::single(*v))
+                    .map_err(log_err)?;
+            }
+        }
+        Ok(())
+    }
+
     /// Write everything buffered to the file.
     pub fn flush(&self) -> Result<(), RecordError> {
         self.rec.flush_blocking().map_err(log_err)

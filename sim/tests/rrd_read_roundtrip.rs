@@ -545,24 +545,3 @@ fn worst_cases_render_to_png() {
         std::fs::copy(&files[0], keep).unwrap();
     }
 }
-
-/// Debugging aid: `RRD_READ_DUMP=F.rrd cargo test -p destine-sim --test
-/// rrd_read_roundtrip dump -- --ignored --nocapture` prints what F holds.
-#[test]
-#[ignore]
-fn dump() {
-    let Ok(path) = std::env::var("RRD_READ_DUMP") else {
-        return;
-    };
-    let c = rrd_read::read_recording(Path::new(&path)).unwrap();
-    println!("{:?}", c.stream);
-    for (e, info) in &c.entities {
-        println!("{e}: {info:?}");
-    }
-    let order = rrd_read::chunk_order(Path::new(&path)).unwrap();
-    for (i, (e, rows, is_static)) in order.iter().enumerate() {
-        if *is_static || i < 5 || e == "scores" {
-            println!("chunk {i}: {e} rows {rows} static {is_static}");
-        }
-    }
-}

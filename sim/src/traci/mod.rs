@@ -8,6 +8,7 @@ pub mod constants;
 pub mod error;
 pub mod simulation;
 pub mod subscription;
+pub mod trafficlight;
 pub mod vehicle;
 
 pub use codec::Value;

@@ -1,0 +1,108 @@
+//! `destine train`: fit DESTINE on harvested (or real) Argoverse 2 folders.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use destine_predictor::config::PredictorConfig;
+use destine_predictor::dataset::{find_scenario_dirs, load_sample};
+use destine_predictor::sample::TrainSample;
+use destine_predictor::train::{train, write_curves, TrainConfig};
+use destine_sim::record::Recorder;
+
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    /// Training data: a folder of AV2-layout scenario folders.
+    #[arg(long)]
+    pub train: PathBuf,
+    /// Validation data, same layout.
+    #[arg(long)]
+    pub val: PathBuf,
+    /// Model size preset: cpu or paper.
+    #[arg(long, default_value = "cpu")]
+    pub preset: String,
+    #[arg(long, default_value_t = 20)]
+    pub epochs: usize,
+    #[arg(long, default_value_t = 32)]
+    pub batch_size: usize,
+    #[arg(long, default_value_t = 42)]
+    pub seed: u64,
+    /// Where checkpoints, the best weights and the curves go.
+    #[arg(long, default_value = "runs/train")]
+    pub out: PathBuf,
+    /// Continue from the checkpoint in --out.
+    #[arg(long)]
+    pub resume: bool,
+}
+
+fn load_all(root: &Path) -> anyhow::Result<Vec<TrainSample>> {
+    let dirs = find_scenario_dirs(root)?;
+    if dirs.is_empty() {
+        bail!("{}: no scenario folders (scenario_<id>.parquet + log_map_archive_<id>.json)", root.display());
+    }
+    dirs.iter()
+        .map(|d| load_sample(d).with_context(|| format!("loading {}", d.display())))
+        .collect()
+}
+
+pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
+    let cfg = PredictorConfig::preset(&args.preset)?;
+    let tc = TrainConfig {
+        epochs: args.epochs,
+        batch_size: args.batch_size,
+        seed: args.seed,
+        ..TrainConfig::default()
+    };
+    let train_set = load_all(&args.train)?;
+    let val_set = load_all(&args.val)?;
+    eprintln!(
+        "training {} preset on {} samples, validating on {}; output in {}",
+        args.preset,
+        train_set.len(),
+        val_set.len(),
+        args.out.display()
+    );
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let rec = Recorder::create(&args.out.join("curves.rrd"), "destine training")?;
+    let mut log_err = None;
+    let outcome = train(
+        &cfg,
+        &tc,
+        &train_set,
+        &val_set,
+        &args.out,
+        args.resume,
+        &mut |e| {
+            let values = [
+                ("train/loss", e.train_loss),
+                ("val/loss", e.val_loss.unwrap_or(f64::NAN)),
+                ("val/min_ade_m", e.val_min_ade_m.unwrap_or(f64::NAN)),
+                ("val/min_fde_m", e.val_min_fde_m.unwrap_or(f64::NAN)),
+                ("train/learning_rate", e.learning_rate),
+            ];
+            if let Err(err) = rec.log_scalars_at("epoch", e.epoch as i64, &values) {
+                log_err.get_or_insert(err);
+            }
+            eprintln!(
+                "epoch {:>3}: train loss {:.4}, val loss {}, val minFDE {} m ({:.0} s)",
+                e.epoch,
+                e.train_loss,
+                e.val_loss.map_or("-".into(), |v| format!("{v:.4}")),
+                e.val_min_fde_m.map_or("-".into(), |v| format!("{v:.3}")),
+                e.wall_s
+            );
+        },
+    )?;
+    rec.flush()?;
+    if let Some(e) = log_err {
+        return Err(e.into());
+    }
+    write_curves(&args.out.join("curves.csv"), &outcome.history)?;
+    println!(
+        "best epoch {:?}; weights {} (config beside it); curves in {}",
+        outcome.best_epoch,
+        outcome.best_path.display(),
+        args.out.join("curves.csv").display()
+    );
+    Ok(())
+}
