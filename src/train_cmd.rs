@@ -37,7 +37,10 @@ pub struct TrainArgs {
 fn load_all(root: &Path) -> anyhow::Result<Vec<TrainSample>> {
     let dirs = find_scenario_dirs(root)?;
     if dirs.is_empty() {
-        bail!("{}: no scenario folders (scenario_<id>.parquet + log_map_archive_<id>.json)", root.display());
+        bail!(
+            "{}: no scenario folders (scenario_<id>.parquet + log_map_archive_<id>.json)",
+            root.display()
+        );
     }
     dirs.iter()
         .map(|d| load_sample(d).with_context(|| format!("loading {}", d.display())))

@@ -1,5 +1,6 @@
 //! The closed loop end to end: the `destine` binary against a real sumo,
 //! recordings read back from the file, faults, determinism, suites.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -116,10 +117,14 @@ fn run_records_and_inspect_reproduces_the_summary() {
     );
 
     // The viewer's own tooling (rerun-sdk 0.36.3, the crate's version) accepts it.
-    let python = destine_sim::sumo::venv_python()
-        .expect("the project .venv is missing: run `make setup`");
+    let python =
+        destine_sim::sumo::venv_python().expect("the project .venv is missing: run `make setup`");
     let rerun = python.with_file_name("rerun");
-    assert!(rerun.is_file(), "{} missing: run `make setup`", rerun.display());
+    assert!(
+        rerun.is_file(),
+        "{} missing: run `make setup`",
+        rerun.display()
+    );
     let verify = Command::new(&rerun)
         .args(["rrd", "verify"])
         .arg(&rrd)
@@ -205,7 +210,7 @@ fn killed_sumo_leaves_a_valid_recording_and_an_incomplete_summary() {
     let dir = tempfile::tempdir().unwrap();
     let rrd = dir.path().join("killed.rrd");
     let summary = dir.path().join("killed.json");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_destine"))
+    let child = Command::new(env!("CARGO_BIN_EXE_destine"))
         .args([
             "run",
             &grid4(),

@@ -3,6 +3,12 @@
 //! waypoint rate (the last one, at 3 s, is the refined goal); the fine
 //! decoder takes [h, waypoints] and predicts 30 points at 10 Hz with
 //! per-point Laplace scales and a confidence per mode.
+//!
+//! Coarse to fine is made explicit in the output parameterization: the
+//! waypoints are predicted as offsets from the straight line to the goal,
+//! and the 10 Hz points as offsets from the piecewise-linear path through the
+//! waypoints (or from the line to the goal without a coarse decoder), so that
+//! each stage refines the previous one.
 
 use candle_core::{Result, Tensor, D};
 use candle_nn::{Init, VarBuilder};
@@ -61,6 +67,8 @@ pub struct CoarseDecoder {
     decoder: ModeDecoder,
     head: EmbedMlp,
     num_waypoints: usize,
+    /// `[1, 1, W, 1]` time of each waypoint as a fraction of 3 s.
+    fractions: Tensor,
 }
 
 impl CoarseDecoder {
@@ -78,11 +86,20 @@ impl CoarseDecoder {
             decoder: ModeDecoder::new(cfg, vb.pp("decoder"))?,
             head: EmbedMlp::new(c, c, w * 2, vb.pp("head"))?,
             num_waypoints: w,
+            fractions: Tensor::from_vec(
+                cfg.waypoint_steps()
+                    .iter()
+                    .map(|s| *s as f32 / T_PRED as f32)
+                    .collect::<Vec<_>>(),
+                (1, 1, w, 1),
+                vb.device(),
+            )?,
         })
     }
 
     /// `h` `[A, K, C]`, `goal_m` `[A, K, 2]` (agent frame) -> waypoints
-    /// `[A, K, W, 2]`, metres, agent frame.
+    /// `[A, K, W, 2]`, metres, agent frame: offsets from the straight line
+    /// from the origin to the goal.
     pub fn forward(&self, h: &Tensor, goal_m: Option<&Tensor>) -> Result<Tensor> {
         let (a, k, _) = h.dims3()?;
         let mut q = self.query_proj.forward(h)?;
@@ -94,7 +111,11 @@ impl CoarseDecoder {
             .head
             .forward(&z)?
             .reshape((a, k, self.num_waypoints, 2))?;
-        wp * OUTPUT_UNIT_M
+        let wp = (wp * OUTPUT_UNIT_M)?;
+        match goal_m {
+            Some(goal) => wp + self.fractions.broadcast_mul(&goal.unsqueeze(2)?)?,
+            None => Ok(wp),
+        }
     }
 }
 
@@ -151,8 +172,14 @@ impl FineDecoder {
     }
 
     /// `h` `[A, K, C]`, `cond_m` `[A, K, X]` (goal or flattened waypoints,
-    /// metres) -> trajectories.
-    pub fn forward(&self, h: &Tensor, cond_m: Option<&Tensor>) -> Result<FineOutput> {
+    /// metres), `anchor_m` `[A, K, T_PRED, 2]` the path the 10 Hz points are
+    /// offsets from (see [`anchor_path`]) -> trajectories.
+    pub fn forward(
+        &self,
+        h: &Tensor,
+        cond_m: Option<&Tensor>,
+        anchor_m: Option<&Tensor>,
+    ) -> Result<FineOutput> {
         let (a, k, _) = h.dims3()?;
         let mut q = self.query_proj.forward(h)?;
         if let (Some(embed), Some(cond)) = (&self.cond_embed, cond_m) {
@@ -160,9 +187,90 @@ impl FineDecoder {
         }
         let z = self.decoder.forward(&q, h)?;
         let raw = self.head.forward(&z)?.reshape((a, k, T_PRED, 4))?;
-        let mean = (raw.narrow(D::Minus1, 0, 2)? * OUTPUT_UNIT_M)?;
+        let mut mean = (raw.narrow(D::Minus1, 0, 2)? * OUTPUT_UNIT_M)?;
+        if let Some(anchor) = anchor_m {
+            mean = (mean + anchor)?;
+        }
         let raw = Tensor::cat(&[&mean, &raw.narrow(D::Minus1, 2, 2)?], D::Minus1)?;
         let logit = self.conf.forward(&z)?.squeeze(D::Minus1)?;
         Ok(FineOutput { raw, logit })
+    }
+}
+
+/// `[T_PRED, W]` weights of the piecewise-linear path from the origin (step
+/// 0) through waypoints at `steps` (1-based, increasing, the last at T_PRED).
+pub fn waypoint_interpolation(steps: &[usize]) -> Vec<f32> {
+    let w = steps.len();
+    let mut m = vec![0f32; T_PRED * w];
+    for t in 1..=T_PRED {
+        let row = &mut m[(t - 1) * w..t * w];
+        let mut prev_step = 0usize;
+        for (j, &s) in steps.iter().enumerate() {
+            if t <= s {
+                let alpha = (t - prev_step) as f32 / (s - prev_step).max(1) as f32;
+                row[j] = alpha;
+                if j > 0 {
+                    row[j - 1] = 1.0 - alpha;
+                }
+                break;
+            }
+            prev_step = s;
+            if j + 1 == w {
+                row[j] = 1.0;
+            }
+        }
+    }
+    m
+}
+
+/// The path the fine decoder refines, `[A, K, T_PRED, 2]`: through the
+/// waypoints `[A, K, W, 2]` at `steps` if given, else the straight line to
+/// the goal `[A, K, 2]`, else none.
+pub fn anchor_path(
+    waypoints_m: Option<&Tensor>,
+    steps: &[usize],
+    goal_m: Option<&Tensor>,
+) -> Result<Option<Tensor>> {
+    match (waypoints_m, goal_m) {
+        (Some(wp), _) => {
+            let (a, k, w, _) = wp.dims4()?;
+            // [W, T] so that [A K 2, W] x [W, T] is one matrix product.
+            let m = Tensor::from_vec(waypoint_interpolation(steps), (T_PRED, w), wp.device())?
+                .t()?
+                .contiguous()?;
+            let x = wp
+                .permute((0, 1, 3, 2))?
+                .contiguous()?
+                .reshape((a * k * 2, w))?;
+            let path = x.matmul(&m)?.reshape((a, k, 2, T_PRED))?;
+            Ok(Some(path.permute((0, 1, 3, 2))?.contiguous()?))
+        }
+        (None, Some(goal)) => {
+            let frac: Vec<f32> = (1..=T_PRED).map(|t| t as f32 / T_PRED as f32).collect();
+            let frac = Tensor::from_vec(frac, (1, 1, T_PRED, 1), goal.device())?;
+            Ok(Some(frac.broadcast_mul(&goal.unsqueeze(2)?)?))
+        }
+        (None, None) => Ok(None),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn interpolation_passes_through_waypoints() {
+        let steps = [10, 20, 30];
+        let m = waypoint_interpolation(&steps);
+        let row = |t: usize| &m[(t - 1) * 3..t * 3];
+        assert_eq!(row(10), &[1.0, 0.0, 0.0]);
+        assert_eq!(row(5), &[0.5, 0.0, 0.0]);
+        assert_eq!(row(15), &[0.5, 0.5, 0.0]);
+        assert_eq!(row(30), &[0.0, 0.0, 1.0]);
+        let m3 = waypoint_interpolation(&[3, 7, 10, 13, 17, 20, 23, 27, 30]);
+        for t in 1..=T_PRED {
+            let s: f32 = m3[(t - 1) * 9..t * 9].iter().sum();
+            assert!(t < 3 || (s - 1.0).abs() < 1e-6, "t={t} sum={s}");
+        }
     }
 }

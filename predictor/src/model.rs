@@ -10,7 +10,7 @@ use candle_core::{DType, Device, Tensor, D};
 use candle_nn::{Init, VarBuilder, VarMap};
 
 use crate::config::{ConfigError, PredictorConfig};
-use crate::decoder::{CoarseDecoder, FineCondition, FineDecoder};
+use crate::decoder::{anchor_path, CoarseDecoder, FineCondition, FineDecoder};
 use crate::encoder::{Encoder, Encoding};
 use crate::features::{build_features, FeatureBatch};
 use crate::goal::{GoalOutput, GoalPredictor};
@@ -137,6 +137,8 @@ pub struct DestineNet {
     coarse: Option<CoarseDecoder>,
     fine: FineDecoder,
     tta: Option<Tta>,
+    /// Future steps (1-based) of the waypoints.
+    waypoint_steps: Vec<usize>,
 }
 
 impl DestineNet {
@@ -160,6 +162,7 @@ impl DestineNet {
             coarse,
             fine: FineDecoder::new(cfg, cond, vb.pp("fine"))?,
             tta: Tta::new(cfg, vb.pp("tta"))?,
+            waypoint_steps: cfg.waypoint_steps(),
         })
     }
 
@@ -194,7 +197,8 @@ impl DestineNet {
             (None, Some(g)) => Some(g.clone()),
             (None, None) => None,
         };
-        let fine = self.fine.forward(&h, cond.as_ref())?;
+        let anchor = anchor_path(waypoints_m.as_ref(), &self.waypoint_steps, goal_in.as_ref())?;
+        let fine = self.fine.forward(&h, cond.as_ref(), anchor.as_ref())?;
         let raw = match &self.tta {
             Some(t) => t.forward(&fine.raw, &fb.history_m, &fb.history_valid)?,
             None => fine.raw,

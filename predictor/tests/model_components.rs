@@ -54,7 +54,7 @@ fn component_shapes() {
     assert_eq!(wp.dims(), &[a, k, 3, 2]);
     let fine = FineDecoder::new(&cfg, FineCondition::Waypoints(3), vb.pp("fine")).unwrap();
     let f = fine
-        .forward(&h, Some(&wp.flatten_from(2).unwrap()))
+        .forward(&h, Some(&wp.flatten_from(2).unwrap()), None)
         .unwrap();
     assert_eq!(f.raw.dims(), &[a, k, T_PRED, 4]);
     assert_eq!(f.logit.dims(), &[a, k]);

@@ -14,19 +14,12 @@ fn overfits_straight_turning_braking_scenes() {
     let samples = motion_zoo();
     let batch: Vec<_> = samples.iter().collect();
     let cfg = PredictorConfig::cpu();
-    let steps: usize = std::env::var("OVERFIT_STEPS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(300);
+    let steps = 300;
     let tc = TrainConfig {
         epochs: steps,
         batch_size: samples.len(),
-        learning_rate: std::env::var("OVERFIT_LR")
-            .ok()
-            .and_then(|s| s.parse().ok())
-            .unwrap_or(3e-3),
+        learning_rate: 3e-3,
         min_learning_rate: 1e-4,
-        grad_clip_norm: std::env::var("OVERFIT_CLIP").ok().and_then(|s| s.parse().ok()).unwrap_or(5.0),
         progress: false,
         seed: 1,
         ..TrainConfig::default()

@@ -35,11 +35,17 @@ pub const SPEED_MODE_DEFAULT: i32 = 31;
 pub const SPEED_MODE_RUN_RED: i32 = 7;
 /// Ignore every limit but physics: the speed set is the speed driven.
 pub const SPEED_MODE_RAW: i32 = 0;
+/// All of SUMO's default checks (safe speed, acceleration, deceleration,
+/// right of way, red lights) but the speed limit (bit 6 set: exceed it).
+pub const SPEED_MODE_IGNORE_LIMIT: i32 = 0b101_1111;
+/// Keep a safe speed, the deceleration limit, right of way and red lights;
+/// ignore the acceleration limit and the speed limit.
+pub const SPEED_MODE_IGNORE_ACCEL_AND_LIMIT: i32 = 0b101_1101;
 /// SUMO's default lane-change mode.
 pub const LANE_CHANGE_MODE_DEFAULT: i32 = 0b0110_0101_0101;
 /// Lane changes only when asked, ignoring safety gaps to other vehicles'
-/// speed (still no overlap).
-pub const LANE_CHANGE_MODE_FORCED: i32 = 0b0000_0000_0000;
+/// speed (bits 8-9 = 1: avoid immediate collisions, so still no overlap).
+pub const LANE_CHANGE_MODE_FORCED: i32 = 0b0001_0000_0000;
 
 /// What a behaviour does, with its parameters (SI units).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -57,7 +63,9 @@ pub enum BehaviourKind {
         #[serde(default = "d_hold")]
         hold_s: f64,
     },
-    /// Turn back: reroute to the edge the vehicle came from.
+    /// Turn back at the next junction: reroute to the opposite direction of
+    /// the edge the vehicle came from (or of its current edge), so it drives
+    /// back the way it came.
     UTurn,
     /// Reroute to a seeded random edge off the current route.
     Reroute,
@@ -69,7 +77,8 @@ pub enum BehaviourKind {
         interval_s: f64,
     },
     /// Drive at `factor` x the current lane's limit for `duration_s`,
-    /// ignoring the limit.
+    /// ignoring the limit (with the car's own acceleration, still keeping a
+    /// safe gap and stopping at red lights).
     Speeding {
         #[serde(default = "d_factor")]
         factor: f64,
@@ -81,7 +90,9 @@ pub enum BehaviourKind {
         #[serde(default = "d_duration")]
         duration_s: f64,
     },
-    /// Accelerate by `delta_mps` within `ramp_s`, then hold it `hold_s`.
+    /// Accelerate by `delta_mps` within `ramp_s` (beyond the car's
+    /// acceleration limit and the speed limit, but not into its leader), then
+    /// hold that speed `hold_s`.
     SuddenAcceleration {
         #[serde(default = "d_delta")]
         delta_mps: f64,
@@ -256,6 +267,18 @@ enum Phase {
     Armed,
     /// Doing it until this time.
     Until(f64),
+    /// Sudden stop: braking until `stop_s`, then standing until `until`.
+    Brake {
+        stop_s: f64,
+        until: f64,
+    },
+    /// Sudden acceleration: ramping until `ramp_end`, then holding `speed`
+    /// until `until`.
+    Ramp {
+        ramp_end: f64,
+        speed: f64,
+        until: f64,
+    },
     /// Hesitation: cycle `n`, in sub-phase `stage` (0 braking, 1 waiting,
     /// 2 going) until `t`.
     Cycle {
@@ -444,6 +467,40 @@ fn previous_edge(
     Ok(idx.and_then(|i| i.checked_sub(1)).map(|i| route[i].clone()))
 }
 
+/// TraCI edge variables: the junctions an edge starts and ends at.
+const VAR_FROM_JUNCTION: u8 = 0x7b;
+const VAR_TO_JUNCTION: u8 = 0x7c;
+
+fn edge_junction(conn: &mut Connection, var: u8, edge: &str) -> Result<String, TraciError> {
+    match conn.get(crate::traci::constants::CMD_GET_EDGE_VARIABLE, var, edge)? {
+        crate::traci::Value::String(s) => Ok(s),
+        other => Err(TraciError::Fatal(crate::traci::FatalError::Protocol(
+            format!("junction of edge '{edge}' came as {}", other.type_name()),
+        ))),
+    }
+}
+
+/// The edge in the opposite direction of `edge` (from its end junction to
+/// its start), if the network has one.
+fn opposite_edge(conn: &mut Connection, edge: &str) -> Result<Option<String>, TraciError> {
+    if edge.starts_with(':') {
+        return Ok(None);
+    }
+    let from = edge_junction(conn, VAR_FROM_JUNCTION, edge)?;
+    let to = edge_junction(conn, VAR_TO_JUNCTION, edge)?;
+    for e in conn.edge_ids()? {
+        if e.starts_with(':') || e == edge {
+            continue;
+        }
+        if edge_junction(conn, VAR_FROM_JUNCTION, &e)? == to
+            && edge_junction(conn, VAR_TO_JUNCTION, &e)? == from
+        {
+            return Ok(Some(e));
+        }
+    }
+    Ok(None)
+}
+
 /// One step of one injection; returns an event text when something started
 /// or ended.
 fn advance(
@@ -460,11 +517,24 @@ fn advance(
             let brake_s = (v.speed_mps / decel_mps2.max(0.1)).max(0.1);
             veh.set_speed_mode(&id, SPEED_MODE_RAW)?;
             veh.slow_down(&id, 0.0, brake_s)?;
-            inj.phase = Phase::Until(t + brake_s + hold_s);
+            // slowDown brakes linearly at decel; setSpeed(0) before the end
+            // would stop the car at once.
+            inj.phase = Phase::Brake {
+                stop_s: t + brake_s,
+                until: t + brake_s + hold_s,
+            };
             Ok(Some(format!(
                 "sudden_stop: braking from {:.1} m/s at {decel_mps2} m/s2, holding {hold_s} s",
                 v.speed_mps
             )))
+        }
+        (BehaviourKind::SuddenStop { .. }, Phase::Brake { stop_s, until }) => {
+            if t + 1e-9 >= stop_s {
+                // Braked: hold the standstill (setSpeed persists).
+                veh.set_speed(&id, 0.0)?;
+                inj.phase = Phase::Until(until);
+            }
+            Ok(None)
         }
         (BehaviourKind::SuddenStop { .. }, Phase::Until(end)) if t < end => {
             veh.set_speed(&id, 0.0)?;
@@ -491,13 +561,31 @@ fn advance(
             if on_internal {
                 return Ok(None); // wait until on a normal edge
             }
-            let Some(back) = previous_edge(conn, &id, &v.road_id)? else {
-                inj.phase = Phase::Done;
-                return Ok(Some("u_turn: no edge behind this vehicle; skipped".into()));
-            };
-            conn.vehicle().change_target(&id, &back)?;
-            inj.phase = Phase::Until(t + 60.0);
-            Ok(Some(format!("u_turn: from {} back to {back}", v.road_id)))
+            // Back the way it came: the opposite of the edge it came from,
+            // else the opposite of the current edge, else (no opposite
+            // direction) around to the edge it came from.
+            let prev = previous_edge(conn, &id, &v.road_id)?;
+            let mut targets = Vec::new();
+            if let Some(p) = &prev {
+                targets.extend(opposite_edge(conn, p)?);
+            }
+            targets.extend(opposite_edge(conn, &v.road_id)?);
+            targets.extend(prev);
+            for back in targets {
+                match conn.vehicle().change_target(&id, &back) {
+                    Ok(()) => {
+                        inj.phase = Phase::Until(t + 60.0);
+                        return Ok(Some(format!("u_turn: from {} back to {back}", v.road_id)));
+                    }
+                    Err(TraciError::Command { .. }) => {} // unreachable: next
+                    Err(e) => return Err(e),
+                }
+            }
+            inj.phase = Phase::Done;
+            Ok(Some(format!(
+                "u_turn: no way back from {}; skipped",
+                v.road_id
+            )))
         }
         (BehaviourKind::UTurn, Phase::Until(end)) if t < end => {
             if v.road_id.starts_with(':') {
@@ -544,6 +632,9 @@ fn advance(
         }
         (BehaviourKind::LaneWeaving { interval_s, .. }, Phase::Weave { left, t: next }) => {
             if left == 0 {
+                if t < next {
+                    return Ok(None); // the last change's interval
+                }
                 veh.set_lane_change_mode(&id, LANE_CHANGE_MODE_DEFAULT)?;
                 inj.phase = Phase::Done;
                 return Ok(Some("lane_weaving: done".into()));
@@ -570,7 +661,7 @@ fn advance(
             Ok(None)
         }
         (BehaviourKind::Speeding { factor, duration_s }, Phase::Armed) => {
-            veh.set_speed_mode(&id, SPEED_MODE_RAW)?;
+            veh.set_speed_mode(&id, SPEED_MODE_IGNORE_LIMIT)?;
             inj.phase = Phase::Until(t + duration_s);
             Ok(Some(format!(
                 "speeding: {factor} x the limit for {duration_s} s"
@@ -596,14 +687,34 @@ fn advance(
             },
             Phase::Armed,
         ) => {
-            veh.set_speed_mode(&id, SPEED_MODE_RAW)?;
+            veh.set_speed_mode(&id, SPEED_MODE_IGNORE_ACCEL_AND_LIMIT)?;
             let target = v.speed_mps + delta_mps;
             veh.slow_down(&id, target, *ramp_s)?;
-            inj.phase = Phase::Until(t + ramp_s + hold_s);
+            inj.phase = Phase::Ramp {
+                ramp_end: t + ramp_s,
+                speed: target,
+                until: t + ramp_s + hold_s,
+            };
             Ok(Some(format!(
                 "sudden_acceleration: {:.1} -> {target:.1} m/s in {ramp_s} s",
                 v.speed_mps
             )))
+        }
+        (
+            BehaviourKind::SuddenAcceleration { .. },
+            Phase::Ramp {
+                ramp_end,
+                speed,
+                until,
+            },
+        ) => {
+            if t + 1e-9 >= ramp_end {
+                // The slowDown ramp is over: hold the speed (setSpeed
+                // persists; SUMO alone would fall back to its own speed).
+                veh.set_speed(&id, speed)?;
+                inj.phase = Phase::Until(until);
+            }
+            Ok(None)
         }
         (BehaviourKind::LateExit, Phase::Armed) => {
             if on_internal {
@@ -661,7 +772,10 @@ fn advance(
                     };
                 }
                 1 => {
+                    // Drive on under SUMO's own rules (the raw mode would
+                    // also ignore red lights and right of way).
                     veh.set_speed(&id, -1.0)?;
+                    veh.set_speed_mode(&id, SPEED_MODE_DEFAULT)?;
                     inj.phase = Phase::Cycle {
                         n,
                         stage: 2,
@@ -669,6 +783,7 @@ fn advance(
                     };
                 }
                 _ if n + 1 < *cycles => {
+                    veh.set_speed_mode(&id, SPEED_MODE_RAW)?;
                     veh.slow_down(&id, 0.0, *stop_s)?;
                     inj.phase = Phase::Cycle {
                         n: n + 1,

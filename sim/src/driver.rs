@@ -316,7 +316,7 @@ impl<'a> Driver<'a> {
         }
         self.observe(&obs)?;
         self.inject(&obs)?;
-        let predicted = if self.step % self.opts.predict_every.max(1) == 0
+        let predicted = if self.step.is_multiple_of(self.opts.predict_every.max(1))
             && self.time_s >= self.opts.warmup_s
         {
             self.predict()?

@@ -3,6 +3,7 @@
 //! back from the observed states. Vehicles are chosen by the engine among
 //! candidates that suit the behaviour (fixed SUMO seeds, fixed choice seeds),
 //! so every run is the same.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
 
@@ -118,7 +119,10 @@ fn inject(
         }
     }
     for e in &events {
-        eprintln!("[{:.1}] {} {}: {}", e.time_s, e.vehicle, e.behaviour, e.text);
+        eprintln!(
+            "[{:.1}] {} {}: {}",
+            e.time_s, e.vehicle, e.behaviour, e.text
+        );
     }
     Injected {
         vehicle,
@@ -232,7 +236,11 @@ fn sudden_stop_brakes_at_decel_to_standstill_and_holds() {
         .iter()
         .filter(|s| s.t >= stop.t && s.t <= stop.t + hold - 0.2)
         .collect();
-    assert!(held.len() >= 45, "only {} samples after the stop", held.len());
+    assert!(
+        held.len() >= 45,
+        "only {} samples after the stop",
+        held.len()
+    );
     assert!(
         held.iter().all(|s| s.v.speed_mps < STOPPED_MPS),
         "moved while holding: {:?}",
@@ -381,7 +389,10 @@ fn u_turn_drives_back_on_the_road_it_came_from() {
         turned > 150.0,
         "heading on {back} differs by only {turned:.0} deg from the one on {prev}"
     );
-    assert!(texts.iter().any(|t| t.starts_with("u_turn: back on")), "{texts:?}");
+    assert!(
+        texts.iter().any(|t| t.starts_with("u_turn: back on")),
+        "{texts:?}"
+    );
 }
 
 #[test]
@@ -414,7 +425,10 @@ fn reroute_changes_the_destination_and_drives_off_the_old_route() {
     let old = &routes[&inj.vehicle];
     let new_last = new_last.expect("a route after the injection");
     assert_ne!(Some(&new_last), old.last(), "destination unchanged");
-    assert!(!old.contains(&new_last), "new destination {new_last} was on the old route");
+    assert!(
+        !old.contains(&new_last),
+        "new destination {new_last} was on the old route"
+    );
     // Read back from the states: it drives on edges the old route did not have.
     let off: Vec<&str> = inj
         .trace
@@ -438,7 +452,9 @@ fn lane_changes(trace: &[Sample]) -> usize {
     trace
         .windows(2)
         .filter(|w| {
-            on_normal_edge(&w[0].v) && w[0].v.road_id == w[1].v.road_id && w[0].v.lane_id != w[1].v.lane_id
+            on_normal_edge(&w[0].v)
+                && w[0].v.road_id == w[1].v.road_id
+                && w[0].v.lane_id != w[1].v.lane_id
         })
         .count()
 }
@@ -475,7 +491,10 @@ fn lane_weaving_changes_lanes_at_least_n_times() {
     // Without the behaviour the same vehicle would not weave like this:
     // the changes come at the asked interval, not all at once.
     let texts = inj.event_texts();
-    assert!(texts[0].starts_with("lane_weaving: 4 forced lane changes"), "{texts:?}");
+    assert!(
+        texts[0].starts_with("lane_weaving: 4 forced lane changes"),
+        "{texts:?}"
+    );
 }
 
 #[test]
@@ -486,7 +505,12 @@ fn speeding_exceeds_the_limit_by_more_than_20_percent() {
     // with a free lane ahead.
     let mut cands = Vec::new();
     for v in moving(&obs, 8.0) {
-        let factor = f64_var(&mut sumo.conn, tc::CMD_GET_VEHICLE_VARIABLE, VAR_SPEED_FACTOR, &v.id);
+        let factor = f64_var(
+            &mut sumo.conn,
+            tc::CMD_GET_VEHICLE_VARIABLE,
+            VAR_SPEED_FACTOR,
+            &v.id,
+        );
         if factor <= 1.0
             && lane_left_m(&mut sumo.conn, &v) > 150.0
             && free_ahead(&mut sumo.conn, &obs, &v, 80.0)

@@ -1,6 +1,7 @@
 //! Codec tests on top of the unit round trips: byte fixtures captured from a
 //! real sumo (`cargo run -p destine-sim --example capture_fixtures`) and
 //! random or truncated input, which must never panic the decoder.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use destine_sim::traci::codec::{split_message, Reader, Value, Writer};
 use destine_sim::traci::constants as tc;

@@ -2,6 +2,7 @@
 //! the last bit, what SUMO's own Python `traci` reads for the same scenario
 //! and seed. The test runs the Python client (tools/traci_client.py) from the
 //! project .venv.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
 

@@ -1,5 +1,6 @@
 //! The TraCI client against a real sumo: handshake, stepping with
 //! subscriptions, set-commands that act, recoverable and fatal errors.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
 

@@ -9,6 +9,19 @@ use super::error::{FatalError, Result, TraciError};
 const GET: u8 = tc::CMD_GET_VEHICLE_VARIABLE;
 const SET: u8 = tc::CMD_SET_VEHICLE_VARIABLE;
 
+/// Where `moveToXY` puts a vehicle: `(x_m, y_m)` with `angle_deg` (SUMO
+/// convention), mapped onto `edge_id`/`lane_index` where possible;
+/// `keep_route` is SUMO's bitset (1: stay on the route, 2: any lane, ...).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MoveToXy {
+    pub edge_id: String,
+    pub lane_index: i32,
+    pub x_m: f64,
+    pub y_m: f64,
+    pub angle_deg: f64,
+    pub keep_route: i8,
+}
+
 /// Vehicle commands on one connection: `conn.vehicle().speed("v0")`.
 #[derive(Debug)]
 pub struct Vehicle<'a> {
@@ -160,26 +173,15 @@ impl<'a> Vehicle<'a> {
             .set(SET, tc::VAR_ROUTE, id, &Value::StringList(edges.to_vec()))
     }
 
-    /// Move the vehicle to `(x_m, y_m)` with `angle_deg` (SUMO convention),
-    /// mapping it onto `edge_id`/`lane_index` where possible; `keep_route`
-    /// is SUMO's bitset (1: stay on the route, 2: any lane, ...).
-    pub fn move_to_xy(
-        &mut self,
-        id: &str,
-        edge_id: &str,
-        lane_index: i32,
-        x_m: f64,
-        y_m: f64,
-        angle_deg: f64,
-        keep_route: i8,
-    ) -> Result<()> {
+    /// Move the vehicle to a position (see [`MoveToXy`]).
+    pub fn move_to_xy(&mut self, id: &str, m: &MoveToXy) -> Result<()> {
         let v = Value::Compound(vec![
-            Value::String(edge_id.to_string()),
-            Value::Int(lane_index),
-            Value::Double(x_m),
-            Value::Double(y_m),
-            Value::Double(angle_deg),
-            Value::Byte(keep_route),
+            Value::String(m.edge_id.clone()),
+            Value::Int(m.lane_index),
+            Value::Double(m.x_m),
+            Value::Double(m.y_m),
+            Value::Double(m.angle_deg),
+            Value::Byte(m.keep_route),
         ]);
         self.conn.set(SET, tc::MOVE_TO_XY, id, &v)
     }

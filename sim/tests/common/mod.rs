@@ -1,5 +1,6 @@
 //! Helpers shared by the integration tests: a real sumo, the committed
 //! scenarios. A missing SUMO fails the test with the install command.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 #![allow(dead_code)]
 
 use std::path::PathBuf;
