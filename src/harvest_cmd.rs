@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Context};
+use anyhow::Context;
 use destine_sim::harvest::{harvest_runs, HarvestOptions, WindowConfig};
 use destine_sim::scenario::Suite;
 
@@ -43,30 +43,12 @@ pub struct HarvestArgs {
     pub quiet: bool,
 }
 
-fn parse_shard(s: &str) -> anyhow::Result<(usize, usize)> {
-    let (i, n) = s
-        .split_once('/')
-        .with_context(|| format!("--shard {s}: expected I/N, e.g. 0/4"))?;
-    let i: usize = i
-        .trim()
-        .parse()
-        .with_context(|| format!("--shard {s}: bad index"))?;
-    let n: usize = n
-        .trim()
-        .parse()
-        .with_context(|| format!("--shard {s}: bad count"))?;
-    if n == 0 || i >= n {
-        bail!("--shard {s}: need 0 <= I < N");
-    }
-    Ok((i, n))
-}
-
 /// `destine harvest`.
 pub fn run(args: &HarvestArgs) -> anyhow::Result<()> {
     let suite = Suite::load(&args.suite)?;
     let runs = match &args.shard {
         Some(s) => {
-            let (i, n) = parse_shard(s)?;
+            let [i, n] = crate::suite::parse_shard(s)?;
             suite.shard(i, n)
         }
         None => suite.runs.clone(),

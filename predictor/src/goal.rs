@@ -154,7 +154,7 @@ impl LearnedGoal {
 #[derive(Debug, Clone)]
 pub enum GoalPredictor {
     Learned(LearnedGoal),
-    Dynamic(DynamicGoal),
+    Dynamic(Box<DynamicGoal>),
 }
 
 impl GoalPredictor {
@@ -167,11 +167,10 @@ impl GoalPredictor {
                 layers,
                 vb.pp("learned"),
             )?)),
-            GoalVariant::Dynamic { layers } => Some(Self::Dynamic(DynamicGoal::new(
-                cfg,
-                layers,
-                vb.pp("dynamic"),
-            )?)),
+            GoalVariant::Dynamic { layers } => {
+                let g = DynamicGoal::new(cfg, layers, vb.pp("dynamic"))?;
+                Some(Self::Dynamic(Box::new(g)))
+            }
         })
     }
 

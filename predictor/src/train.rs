@@ -619,3 +619,30 @@ pub fn train(
         best_path: out_dir.join(BEST_FILE),
     })
 }
+
+/// Training throughput: samples (scenes) per second over `steps` optimizer
+/// steps on batches of `batch_size` synthetic scenes of `n_agents` agents
+/// each (see [`crate::sample::synthetic_sample`]), after one warm-up step.
+pub fn bench_train(
+    preset: &str,
+    batch_size: usize,
+    n_agents: usize,
+    steps: usize,
+) -> Result<f64, TrainError> {
+    let cfg = PredictorConfig::preset(preset).map_err(ModelError::from)?;
+    let samples: Vec<TrainSample> = (0..batch_size.max(1))
+        .map(|i| crate::sample::synthetic_sample(1000 + i as u64, n_agents))
+        .collect();
+    let batch: Vec<&TrainSample> = samples.iter().collect();
+    let tc = TrainConfig {
+        progress: false,
+        ..TrainConfig::default()
+    };
+    let mut trainer = Trainer::new(&cfg, &tc, samples.len())?;
+    trainer.train_step(&batch, false)?;
+    let t0 = std::time::Instant::now();
+    for _ in 0..steps.max(1) {
+        trainer.train_step(&batch, false)?;
+    }
+    Ok((steps.max(1) * batch.len()) as f64 / t0.elapsed().as_secs_f64())
+}

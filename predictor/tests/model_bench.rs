@@ -4,6 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use destine_predictor::model::bench_predict;
+use destine_predictor::train::bench_train;
 
 #[test]
 #[ignore = "timing, not a check; run explicitly with --release"]
@@ -13,6 +14,15 @@ fn print_predict_timings() {
             let ms = bench_predict(preset, n, 5).unwrap();
             println!("preset={preset} agents={n} ms_per_scene={ms:.2}");
         }
+    }
+}
+
+#[test]
+#[ignore = "timing, not a check; run explicitly with --release"]
+fn print_train_throughput() {
+    for preset in ["cpu", "paper"] {
+        let sps = bench_train(preset, 8, 16, 3).unwrap();
+        println!("preset={preset} batch=8 agents=16 train_samples_per_s={sps:.2}");
     }
 }
 

@@ -38,9 +38,6 @@ pub const SPEED_MODE_RAW: i32 = 0;
 /// All of SUMO's default checks (safe speed, acceleration, deceleration,
 /// right of way, red lights) but the speed limit (bit 6 set: exceed it).
 pub const SPEED_MODE_IGNORE_LIMIT: i32 = 0b101_1111;
-/// Keep a safe speed, the deceleration limit, right of way and red lights;
-/// ignore the acceleration limit and the speed limit.
-pub const SPEED_MODE_IGNORE_ACCEL_AND_LIMIT: i32 = 0b101_1101;
 /// SUMO's default lane-change mode.
 pub const LANE_CHANGE_MODE_DEFAULT: i32 = 0b0110_0101_0101;
 /// Lane changes only when asked, ignoring safety gaps to other vehicles'
@@ -101,7 +98,9 @@ pub enum BehaviourKind {
         #[serde(default = "d_hold")]
         hold_s: f64,
     },
-    /// Cut across every lane to the rightmost one at once (a late exit).
+    /// Cut across every lane to the rightmost one at once, forced, and take
+    /// the exit to the right at the next junction (a late exit: on a
+    /// motorway the off-ramp) where the route went on elsewhere.
     LateExit,
     /// Stop-and-go: `cycles` times brake to 0 over `stop_s`, wait `wait_s`,
     /// then drive on for `go_s`.
@@ -278,6 +277,8 @@ enum Phase {
         ramp_end: f64,
         speed: f64,
         until: f64,
+        /// The vehicle's own acceleration limit, restored after the ramp.
+        accel_mps2: f64,
     },
     /// Hesitation: cycle `n`, in sub-phase `stage` (0 braking, 1 waiting,
     /// 2 going) until `t`.
@@ -465,6 +466,111 @@ fn previous_edge(
     let route = conn.vehicle().route(id)?;
     let idx = route.iter().position(|e| e == road);
     Ok(idx.and_then(|i| i.checked_sub(1)).map(|i| route[i].clone()))
+}
+
+/// TraCI vehicle variable: the acceleration limit (m/s2).
+const VAR_ACCEL: u8 = 0x46;
+
+fn vehicle_accel(conn: &mut Connection, id: &str) -> Result<f64, TraciError> {
+    let v = conn.get(
+        crate::traci::constants::CMD_GET_VEHICLE_VARIABLE,
+        VAR_ACCEL,
+        id,
+    )?;
+    v.as_f64().ok_or_else(|| {
+        TraciError::Fatal(crate::traci::FatalError::Protocol(format!(
+            "acceleration of '{id}' came as {}",
+            v.type_name()
+        )))
+    })
+}
+
+/// Set one vehicle's acceleration limit (SUMO gives it its own type copy).
+fn set_vehicle_accel(conn: &mut Connection, id: &str, accel_mps2: f64) -> Result<(), TraciError> {
+    conn.set(
+        crate::traci::constants::CMD_SET_VEHICLE_VARIABLE,
+        VAR_ACCEL,
+        id,
+        &crate::traci::Value::Double(accel_mps2),
+    )
+}
+
+/// TraCI lane variable: the centre line.
+const VAR_SHAPE: u8 = 0x4e;
+
+/// Heading (radians, counter-clockwise from +x) of a lane's first or last
+/// segment.
+fn lane_heading(
+    conn: &mut Connection,
+    lane: &str,
+    at_end: bool,
+) -> Result<Option<f64>, TraciError> {
+    let v = conn.get(
+        crate::traci::constants::CMD_GET_LANE_VARIABLE,
+        VAR_SHAPE,
+        lane,
+    )?;
+    let crate::traci::Value::Polygon(p) = v else {
+        return Ok(None);
+    };
+    let seg = if at_end {
+        p.len().checked_sub(2).map(|i| (p[i], p[i + 1]))
+    } else {
+        (p.len() >= 2).then(|| (p[0], p[1]))
+    };
+    Ok(seg.map(|((x0, y0), (x1, y1))| (y1 - y0).atan2(x1 - x0)))
+}
+
+/// The exit to the right at the end of `road`: of the edges leaving its end
+/// junction (not the way back), the one turning most to the right, if it
+/// turns further right than the vehicle's next route edge by 10 degrees.
+fn right_exit(conn: &mut Connection, id: &str, road: &str) -> Result<Option<String>, TraciError> {
+    let route = conn.vehicle().route(id)?;
+    let Some(next) = route
+        .iter()
+        .position(|e| e == road)
+        .and_then(|i| route.get(i + 1))
+        .cloned()
+    else {
+        return Ok(None);
+    };
+    let Some(heading_in) = lane_heading(conn, &format!("{road}_0"), true)? else {
+        return Ok(None);
+    };
+    let from = edge_junction(conn, VAR_FROM_JUNCTION, road)?;
+    let end = edge_junction(conn, VAR_TO_JUNCTION, road)?;
+    // Signed turn, degrees in (-180, 180]: negative is to the right.
+    let turn = |conn: &mut Connection, e: &str| -> Result<Option<f64>, TraciError> {
+        let out = lane_heading(conn, &format!("{e}_0"), false)?;
+        Ok(out.map(|h| {
+            let d = (h - heading_in).to_degrees().rem_euclid(360.0);
+            if d > 180.0 {
+                d - 360.0
+            } else {
+                d
+            }
+        }))
+    };
+    let Some(next_turn) = turn(conn, &next)? else {
+        return Ok(None);
+    };
+    let mut best: Option<(f64, String)> = None;
+    for e in conn.edge_ids()? {
+        if e.starts_with(':') || e == next || e == road {
+            continue;
+        }
+        if edge_junction(conn, VAR_FROM_JUNCTION, &e)? != end
+            || edge_junction(conn, VAR_TO_JUNCTION, &e)? == from
+        {
+            continue;
+        }
+        if let Some(a) = turn(conn, &e)? {
+            if a < next_turn - 10.0 && a > -150.0 && best.as_ref().is_none_or(|(b, _)| a < *b) {
+                best = Some((a, e));
+            }
+        }
+    }
+    Ok(best.map(|(_, e)| e))
 }
 
 /// TraCI edge variables: the junctions an edge starts and ends at.
@@ -687,13 +793,21 @@ fn advance(
             },
             Phase::Armed,
         ) => {
-            veh.set_speed_mode(&id, SPEED_MODE_IGNORE_ACCEL_AND_LIMIT)?;
+            // Raise the car's acceleration limit for the ramp rather than
+            // switch off the safe-speed check (which alone bounds the
+            // acceleration): it accelerates hard but not into its leader.
+            let accel_mps2 = vehicle_accel(conn, &id)?;
+            let ramp_accel = delta_mps / ramp_s.max(0.1);
+            set_vehicle_accel(conn, &id, accel_mps2.max(1.2 * ramp_accel))?;
+            let mut veh = conn.vehicle();
+            veh.set_speed_mode(&id, SPEED_MODE_IGNORE_LIMIT)?;
             let target = v.speed_mps + delta_mps;
             veh.slow_down(&id, target, *ramp_s)?;
             inj.phase = Phase::Ramp {
                 ramp_end: t + ramp_s,
                 speed: target,
                 until: t + ramp_s + hold_s,
+                accel_mps2,
             };
             Ok(Some(format!(
                 "sudden_acceleration: {:.1} -> {target:.1} m/s in {ramp_s} s",
@@ -706,12 +820,14 @@ fn advance(
                 ramp_end,
                 speed,
                 until,
+                accel_mps2,
             },
         ) => {
             if t + 1e-9 >= ramp_end {
                 // The slowDown ramp is over: hold the speed (setSpeed
                 // persists; SUMO alone would fall back to its own speed).
                 veh.set_speed(&id, speed)?;
+                set_vehicle_accel(conn, &id, accel_mps2)?;
                 inj.phase = Phase::Until(until);
             }
             Ok(None)
@@ -729,12 +845,25 @@ fn advance(
                     return Ok(Some("late_exit: single-lane road; skipped".into()));
                 }
             }
+            // Take the exit on the right at the next junction (a ramp), if
+            // the route went on elsewhere.
+            let exit = match right_exit(conn, &id, &v.road_id)? {
+                Some(e) => match conn.vehicle().change_target(&id, &e) {
+                    Ok(()) => Some(e),
+                    Err(TraciError::Command { .. }) => None,
+                    Err(e) => return Err(e),
+                },
+                None => None,
+            };
             conn.vehicle()
                 .set_lane_change_mode(&id, LANE_CHANGE_MODE_FORCED)?;
             conn.vehicle().change_lane(&id, 0, 10.0)?;
             inj.phase = Phase::Until(t + 10.0);
+            let onto = exit
+                .map(|e| format!(", exiting onto {e}"))
+                .unwrap_or_default();
             Ok(Some(format!(
-                "late_exit: cutting from lane {lane_index} to lane 0"
+                "late_exit: cutting from lane {lane_index} to lane 0{onto}"
             )))
         }
         (BehaviourKind::Hesitation { cycles, stop_s, .. }, Phase::Armed) => {
@@ -799,7 +928,7 @@ fn advance(
             }
             Ok(None)
         }
-        (_, Phase::Until(_)) => {
+        (_, Phase::Until(end)) if t >= end => {
             // Time is up: hand control back to SUMO.
             let mut veh = conn.vehicle();
             veh.set_speed(&id, -1.0)?;

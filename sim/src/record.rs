@@ -54,14 +54,13 @@ pub fn box_corners(state: &AgentState, length_m: f64, width_m: f64) -> Vec<[f32;
     let (s, c) = state.heading_rad.sin_cos();
     let (hl, hw) = (length_m / 2.0, width_m / 2.0);
     let corner = |l: f64, w: f64| f32x2([state.x_m + l * c - w * s, state.y_m + l * s + w * c]);
-    let pts = vec![
+    vec![
         corner(hl, hw),
         corner(hl, -hw),
         corner(-hl, -hw),
         corner(-hl, hw),
         corner(hl, hw),
-    ];
-    pts
+    ]
 }
 
 /// A recording being written to an `.rrd` file.
@@ -175,21 +174,34 @@ impl Recorder {
             .map_err(log_err)
     }
 
-    /// The valid part of an agent's observed history.
-    pub fn log_history(&self, id: &str, history: &[AgentState]) -> Result<(), RecordError> {
-        let pts: Vec<[f32; 2]> = history
+    /// The valid states of a track as one line strip under `agents/<id>/<child>`.
+    fn log_track(
+        &self,
+        id: &str,
+        child: &str,
+        states: &[AgentState],
+        rgb: [u8; 3],
+        radius_m: f32,
+    ) -> Result<(), RecordError> {
+        let pts: Vec<[f32; 2]> = states
             .iter()
             .filter(|s| s.valid)
             .map(|s| f32x2([s.x_m, s.y_m]))
             .collect();
+        let [r, g, b] = rgb;
         self.rec
             .log(
-                format!("{}/history", agent_path(id)),
+                format!("{}/{child}", agent_path(id)),
                 &LineStrips2D::new([pts])
-                    .with_colors([Color::from_rgb(120, 120, 120)])
-                    .with_radii([0.1]),
+                    .with_colors([Color::from_rgb(r, g, b)])
+                    .with_radii([radius_m]),
             )
             .map_err(log_err)
+    }
+
+    /// The valid part of an agent's observed history.
+    pub fn log_history(&self, id: &str, history: &[AgentState]) -> Result<(), RecordError> {
+        self.log_track(id, "history", history, [120, 120, 120], 0.1)
     }
 
     /// All K modes of one agent in one entity, opacity by probability, and
@@ -238,19 +250,7 @@ impl Recorder {
         realized: &[AgentState],
         score_json: &str,
     ) -> Result<(), RecordError> {
-        let pts: Vec<[f32; 2]> = realized
-            .iter()
-            .filter(|s| s.valid)
-            .map(|s| f32x2([s.x_m, s.y_m]))
-            .collect();
-        self.rec
-            .log(
-                format!("{}/realized", agent_path(id)),
-                &LineStrips2D::new([pts])
-                    .with_colors([Color::from_rgb(40, 220, 120)])
-                    .with_radii([0.12]),
-            )
-            .map_err(log_err)?;
+        self.log_track(id, "realized", realized, [40, 220, 120], 0.12)?;
         self.rec
             .log("scores", &TextLog::new(score_json).with_level("INFO"))
             .map_err(log_err)

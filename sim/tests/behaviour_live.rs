@@ -17,7 +17,7 @@ use destine_sim::traci::{Connection, StepObservation, VehicleSample};
 
 const VAR_LANEPOSITION: u8 = 0x56;
 const VAR_SPEED_FACTOR: u8 = 0x5e;
-/// Mirror of `VehicleSample` speeds: below this a vehicle stands still.
+/// Below this speed (m/s) a vehicle stands still.
 const STOPPED_MPS: f64 = 0.1;
 
 /// Step until the simulation time reaches `t_s`; the last observation.
@@ -247,11 +247,11 @@ fn sudden_stop_brakes_at_decel_to_standstill_and_holds() {
         held.iter().map(|s| s.v.speed_mps).collect::<Vec<_>>()
     );
     assert!(inj.event_texts()[0].starts_with("sudden_stop: braking from"));
-    // Control back to SUMO afterwards: it drives on.
-    let after = inj.trace.iter().filter(|s| s.t > stop.t + hold + 1.5);
+    // Then control goes back to SUMO.
     assert!(
-        after.into_iter().any(|s| s.v.speed_mps > 1.0)
-            || inj.event_texts().iter().any(|t| t.contains("ended")),
+        inj.event_texts()
+            .iter()
+            .any(|t| t == "sudden_stop: ended, control back to SUMO"),
         "never released: {:?}",
         inj.event_texts()
     );
@@ -488,8 +488,6 @@ fn lane_weaving_changes_lanes_at_least_n_times() {
             .map(|s| s.v.lane_id.as_str())
             .collect::<Vec<_>>()
     );
-    // Without the behaviour the same vehicle would not weave like this:
-    // the changes come at the asked interval, not all at once.
     let texts = inj.event_texts();
     assert!(
         texts[0].starts_with("lane_weaving: 4 forced lane changes"),
@@ -542,4 +540,287 @@ fn speeding_exceeds_the_limit_by_more_than_20_percent() {
         .map(|w| (w[1].v.speed_mps - w[0].v.speed_mps) / (w[1].t - w[0].t))
         .fold(0.0, f64::max);
     assert!(max_accel < 5.0, "accelerated at {max_accel:.1} m/s2");
+}
+
+#[test]
+fn red_light_running_enters_the_junction_on_red_without_stopping() {
+    let mut sumo = launch("grid4", 42);
+    let mut obs = run_until(&mut sumo, 30.0);
+    // Moving vehicles with a red ahead that lasts until well after they
+    // would reach the stop line (so they would have to stop for it).
+    let mut cands = Vec::new();
+    for _ in 0..300 {
+        for v in moving(&obs, 7.0) {
+            let next = sumo.conn.vehicle_next_tls(&v.id).expect("next tls");
+            let Some(tls) = next.first() else { continue };
+            if !tls.is_red() || !(20.0..60.0).contains(&tls.distance_m) {
+                continue;
+            }
+            let switch = sumo
+                .conn
+                .tls_next_switch_s(&tls.tls_id)
+                .expect("next switch");
+            if switch - obs.time_s > tls.distance_m / v.speed_mps + 3.0 {
+                cands.push(v);
+            }
+        }
+        if !cands.is_empty() {
+            break;
+        }
+        obs = sumo.step().expect("step");
+    }
+    let mut last_tls = Vec::new();
+    let mut at_entry = None;
+    let kind = BehaviourKind::RedLightRunning { duration_s: 20.0 };
+    let inj = inject(
+        &mut sumo,
+        &obs,
+        kind,
+        &ids(&cands),
+        7,
+        10.0,
+        |conn, t, v| {
+            if at_entry.is_some() {
+                return;
+            }
+            if v.road_id.starts_with(':') {
+                at_entry = Some((t, last_tls.clone()));
+            } else {
+                // The signals ahead, and the state string of the nearest.
+                let next = conn.vehicle_next_tls(&v.id).expect("next tls");
+                let state = match next.first() {
+                    Some(n) => conn.tls_state(&n.tls_id).expect("tls state"),
+                    None => String::new(),
+                };
+                last_tls = vec![(next, state)];
+            }
+        },
+    );
+    let (t_in, tls) = at_entry.unwrap_or_else(|| {
+        panic!(
+            "{} never entered the junction: {:?}",
+            inj.vehicle,
+            inj.speeds()
+        )
+    });
+    let before: Vec<f64> = inj
+        .trace
+        .iter()
+        .filter(|s| s.t < t_in)
+        .map(|s| s.v.speed_mps)
+        .collect();
+    let min = before.iter().copied().fold(f64::INFINITY, f64::min);
+    assert!(
+        min > 2.0,
+        "{} slowed to {min:.1} m/s before the junction",
+        inj.vehicle
+    );
+    // The link it took was red the step before it entered: in the vehicle's
+    // view of the signal and in the signal's own state string.
+    let (next, state) = tls.first().expect("observed before the junction");
+    let link = next.first().expect("a signal ahead before the junction");
+    assert!(
+        link.is_red() && link.distance_m < 5.0,
+        "entered on {link:?}, not on a red stop line"
+    );
+    let index = usize::try_from(link.link_index).expect("index");
+    assert!(
+        matches!(state.chars().nth(index), Some('r' | 'R')),
+        "link {index} of {} in state {state} was not red",
+        link.tls_id
+    );
+    assert!(inj.event_texts()[0].starts_with("red_light_running: ignoring signals"));
+}
+
+#[test]
+fn sudden_acceleration_ramps_hard_by_about_delta() {
+    let mut sumo = launch("arterial", 42);
+    let obs = run_until(&mut sumo, 40.0);
+    let mut cands = Vec::new();
+    for v in moving(&obs, 6.0) {
+        if v.speed_mps < 16.0
+            && lane_left_m(&mut sumo.conn, &v) > 150.0
+            && free_ahead(&mut sumo.conn, &obs, &v, 100.0)
+        {
+            cands.push(v);
+        }
+    }
+    let (delta, ramp, hold) = (6.0, 1.5, 3.0);
+    let kind = BehaviourKind::SuddenAcceleration {
+        delta_mps: delta,
+        ramp_s: ramp,
+        hold_s: hold,
+    };
+    let inj = inject(
+        &mut sumo,
+        &obs,
+        kind,
+        &ids(&cands),
+        8,
+        ramp + hold,
+        |_, _, _| {},
+    );
+    let v0 = inj.trace[0].v.speed_mps;
+    let ramp_samples: Vec<&Sample> = inj
+        .trace
+        .iter()
+        .filter(|s| s.t <= inj.start_s + ramp + 1e-6)
+        .collect();
+    let accel = ramp_samples
+        .windows(2)
+        .map(|w| (w[1].v.speed_mps - w[0].v.speed_mps) / (w[1].t - w[0].t))
+        .fold(0.0, f64::max);
+    assert!(
+        accel > 2.5,
+        "{}: at most {accel:.2} m/s2 in the ramp",
+        inj.vehicle
+    );
+    let at_ramp_end = ramp_samples.last().expect("samples").v.speed_mps;
+    assert!(
+        (at_ramp_end - v0 - delta).abs() < 1.0,
+        "{v0:.1} -> {at_ramp_end:.1} m/s, asked +{delta}"
+    );
+    // Held there (not back to its own speed at once).
+    let held = inj
+        .trace
+        .iter()
+        .filter(|s| s.t > inj.start_s + ramp + 0.5 && s.t < inj.start_s + ramp + hold - 0.2)
+        .map(|s| s.v.speed_mps)
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        held > v0 + delta - 1.0,
+        "fell back to {held:.1} m/s while holding"
+    );
+}
+
+#[test]
+fn late_exit_cuts_from_lane_2_to_lane_0_within_10_s() {
+    let mut sumo = launch("arterial", 42);
+    let obs = run_until(&mut sumo, 40.0);
+    let mut cands = Vec::new();
+    for v in moving(&obs, 5.0) {
+        if lane_index(&v) == Some(2) && lane_left_m(&mut sumo.conn, &v) > 150.0 {
+            cands.push(v);
+        }
+    }
+    let inj = inject(
+        &mut sumo,
+        &obs,
+        BehaviourKind::LateExit,
+        &ids(&cands),
+        10,
+        10.0,
+        |_, _, _| {},
+    );
+    let start = &inj.trace[0].v;
+    assert_eq!(lane_index(start), Some(2));
+    let reached = inj
+        .trace
+        .iter()
+        .find(|s| s.v.road_id == start.road_id && lane_index(&s.v) == Some(0));
+    let Some(reached) = reached else {
+        panic!(
+            "{} did not reach lane 0 of {} within 10 s: {:?}",
+            inj.vehicle,
+            start.road_id,
+            inj.trace
+                .iter()
+                .step_by(5)
+                .map(|s| s.v.lane_id.as_str())
+                .collect::<Vec<_>>()
+        );
+    };
+    assert!(reached.t - inj.start_s <= 10.0);
+    // Across every lane, lane 1 included.
+    assert!(inj.trace.iter().any(|s| lane_index(&s.v) == Some(1)));
+    assert!(inj.event_texts()[0].starts_with("late_exit: cutting from lane 2 to lane 0"));
+}
+
+#[test]
+fn hesitation_stops_and_goes_repeatedly() {
+    let mut sumo = launch("arterial", 42);
+    let obs = run_until(&mut sumo, 40.0);
+    let mut cands = Vec::new();
+    for v in moving(&obs, 8.0) {
+        if lane_left_m(&mut sumo.conn, &v) > 200.0 {
+            cands.push(v);
+        }
+    }
+    let kind = BehaviourKind::Hesitation {
+        cycles: 3,
+        stop_s: 1.5,
+        wait_s: 2.0,
+        go_s: 3.0,
+    };
+    let inj = inject(&mut sumo, &obs, kind, &ids(&cands), 9, 20.0, |_, _, _| {});
+    // Count stop (< 0.1 m/s) then go (> 2 m/s) cycles.
+    let (mut cycles, mut stopped) = (0, false);
+    for s in &inj.trace {
+        if s.v.speed_mps < STOPPED_MPS {
+            stopped = true;
+        } else if stopped && s.v.speed_mps > 2.0 {
+            cycles += 1;
+            stopped = false;
+        }
+    }
+    assert!(
+        cycles >= 2,
+        "{}: {cycles} stop-and-go cycles: {:?}",
+        inj.vehicle,
+        inj.trace
+            .iter()
+            .step_by(5)
+            .map(|s| (s.v.speed_mps * 10.0).round() / 10.0)
+            .collect::<Vec<_>>()
+    );
+    assert!(inj.event_texts().iter().any(|t| t == "hesitation: done"));
+}
+
+#[test]
+fn late_exit_takes_the_off_ramp_of_the_motorway() {
+    let mut sumo = launch("highway", 42);
+    let mut obs = run_until(&mut sumo, 60.0);
+    // Through traffic in the left lane, close to the diverge.
+    let mut cands = Vec::new();
+    for _ in 0..300 {
+        for v in moving(&obs, 10.0) {
+            if v.road_id != "main_mid" || lane_index(&v) != Some(2) {
+                continue;
+            }
+            let route = sumo.conn.vehicle().route(&v.id).expect("route");
+            let left = lane_left_m(&mut sumo.conn, &v);
+            if route.iter().any(|e| e == "main_out") && (250.0..450.0).contains(&left) {
+                cands.push(v);
+            }
+        }
+        if !cands.is_empty() {
+            break;
+        }
+        obs = sumo.step().expect("step");
+    }
+    let inj = inject(
+        &mut sumo,
+        &obs,
+        BehaviourKind::LateExit,
+        &ids(&cands),
+        11,
+        25.0,
+        |_, _, _| {},
+    );
+    assert!(
+        inj.trace.iter().any(|s| s.v.road_id == "ramp_off"),
+        "{} did not take the ramp: {:?}",
+        inj.vehicle,
+        inj.trace
+            .iter()
+            .step_by(10)
+            .map(|s| s.v.lane_id.as_str())
+            .collect::<Vec<_>>()
+    );
+    assert!(inj.trace.iter().all(|s| s.v.road_id != "main_out"));
+    assert!(
+        inj.event_texts()[0].ends_with("to lane 0, exiting onto ramp_off"),
+        "{:?}",
+        inj.event_texts()
+    );
 }
