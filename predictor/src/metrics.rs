@@ -46,8 +46,15 @@ pub const DE_STEP_INDICES: [usize; 3] = [9, 19, 29];
 /// step to compare, a masked horizon, no drivable area) must not be averaged.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct MetricResult {
+    /// JSON writes a NaN as `null`; reading takes `null` back as NaN, so
+    /// undefined results round-trip.
+    #[serde(deserialize_with = "nan_from_null")]
     pub value: f64,
     pub valid: bool,
+}
+
+fn nan_from_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 impl MetricResult {

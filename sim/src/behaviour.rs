@@ -521,19 +521,25 @@ fn lane_heading(
     Ok(seg.map(|((x0, y0), (x1, y1))| (y1 - y0).atan2(x1 - x0)))
 }
 
-/// The exit to the right at the end of `road`: of the edges leaving its end
-/// junction (not the way back), the one turning most to the right, if it
-/// turns further right than the vehicle's next route edge by 10 degrees.
+/// The exit to the right at one of the next three junctions of the
+/// vehicle's route (a motorway diverge may come after an added ramp edge).
 fn right_exit(conn: &mut Connection, id: &str, road: &str) -> Result<Option<String>, TraciError> {
     let route = conn.vehicle().route(id)?;
-    let Some(next) = route
-        .iter()
-        .position(|e| e == road)
-        .and_then(|i| route.get(i + 1))
-        .cloned()
-    else {
+    let Some(here) = route.iter().position(|e| e == road) else {
         return Ok(None);
     };
+    for w in route[here..].windows(2).take(3) {
+        if let Some(e) = exit_at(conn, &w[0], &w[1])? {
+            return Ok(Some(e));
+        }
+    }
+    Ok(None)
+}
+
+/// The exit to the right at the end of `road`: of the edges leaving its end
+/// junction (not the way back), the one turning most to the right, if it
+/// turns further right than the route's `next` edge by 10 degrees.
+fn exit_at(conn: &mut Connection, road: &str, next: &str) -> Result<Option<String>, TraciError> {
     let Some(heading_in) = lane_heading(conn, &format!("{road}_0"), true)? else {
         return Ok(None);
     };
@@ -551,7 +557,7 @@ fn right_exit(conn: &mut Connection, id: &str, road: &str) -> Result<Option<Stri
             }
         }))
     };
-    let Some(next_turn) = turn(conn, &next)? else {
+    let Some(next_turn) = turn(conn, next)? else {
         return Ok(None);
     };
     let mut best: Option<(f64, String)> = None;

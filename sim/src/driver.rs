@@ -679,3 +679,39 @@ impl<'a> Driver<'a> {
         (summary, result)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use destine_predictor::metrics::{score_agent, MetricInput};
+
+    #[test]
+    fn score_rows_with_undefined_metrics_round_trip_through_json() {
+        let pred = AgentPrediction {
+            id: "a".into(),
+            modes: vec![vec![[0.0, 0.0]; T_PRED]],
+            scales_m: vec![],
+            probabilities: vec![1.0],
+            goals: vec![],
+            waypoints: vec![],
+        };
+        // Only the first 5 steps realized: minDE@1s..3s are undefined.
+        let truth: Vec<[f64; 2]> = vec![[1.0, 0.0]; T_PRED];
+        let valid: Vec<bool> = (0..T_PRED).map(|i| i < 5).collect();
+        let s = score_agent(&MetricInput::new(&pred, &truth, &valid, 1, None));
+        assert!(s.min_de_m[2].get().is_none());
+        let row = ScoreRow {
+            agent: "a".into(),
+            made_step: 3,
+            made_time_s: 0.3,
+            behaviour: NO_BEHAVIOUR.into(),
+            k1: s,
+            k6: s,
+        };
+        let json = serde_json::to_string(&row).unwrap();
+        let back: ScoreRow = serde_json::from_str(&json).unwrap();
+        assert_eq!(back.agent, "a");
+        assert_eq!(back.k1.min_fde_m, row.k1.min_fde_m);
+        assert!(back.k1.min_de_m[2].value.is_nan() && !back.k1.min_de_m[2].valid);
+    }
+}
