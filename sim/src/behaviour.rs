@@ -498,8 +498,9 @@ fn set_vehicle_accel(conn: &mut Connection, id: &str, accel_mps2: f64) -> Result
 /// TraCI lane variable: the centre line.
 const VAR_SHAPE: u8 = 0x4e;
 
-/// Heading (radians, counter-clockwise from +x) of a lane's first or last
-/// segment.
+/// Heading (radians, counter-clockwise from +x) of a lane's last segment
+/// (`at_end`), else of the chord from its start to its end (a ramp bends
+/// away from the main road only gradually).
 fn lane_heading(
     conn: &mut Connection,
     lane: &str,
@@ -516,7 +517,10 @@ fn lane_heading(
     let seg = if at_end {
         p.len().checked_sub(2).map(|i| (p[i], p[i + 1]))
     } else {
-        (p.len() >= 2).then(|| (p[0], p[1]))
+        p.first()
+            .zip(p.last())
+            .filter(|_| p.len() >= 2)
+            .map(|(a, b)| (*a, *b))
     };
     Ok(seg.map(|((x0, y0), (x1, y1))| (y1 - y0).atan2(x1 - x0)))
 }
