@@ -125,11 +125,16 @@ pub struct RunSummary {
     pub accumulators: Accumulators,
 }
 
-/// The recovery latency of one behaviour's injections.
+/// The recovery latency of one behaviour's injections: from the injection
+/// to the first prediction of the agent with K = 6 minFDE under 2 m that
+/// follows one at or over 2 m (a behaviour whose manoeuvre comes later, such
+/// as a U-turn at the next junction, is timed through the manoeuvre).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct RecoveryStats {
     pub injections: usize,
-    /// Injections after which a prediction of the agent had minFDE < 2 m.
+    /// Injections after which some prediction of the agent missed (>= 2 m).
+    pub perturbed: usize,
+    /// Perturbed injections whose agent's predictions came back under 2 m.
     pub recovered: usize,
     pub mean_s: Option<f64>,
     pub p50_s: Option<f64>,
@@ -140,7 +145,7 @@ pub struct RecoveryStats {
 }
 
 impl RecoveryStats {
-    fn from_latencies(injections: usize, mut l: Vec<f64>) -> Self {
+    fn from_latencies(injections: usize, perturbed: usize, mut l: Vec<f64>) -> Self {
         l.sort_by(f64::total_cmp);
         let q = |p: f64| -> Option<f64> {
             if l.is_empty() {
@@ -151,6 +156,7 @@ impl RecoveryStats {
         };
         RecoveryStats {
             injections,
+            perturbed,
             recovered: l.len(),
             mean_s: (!l.is_empty()).then(|| l.iter().sum::<f64>() / l.len() as f64),
             p50_s: q(0.5),
@@ -167,6 +173,8 @@ struct Watch {
     agent: String,
     behaviour: String,
     started_s: f64,
+    /// A prediction made after the injection missed.
+    perturbed: bool,
     latency_s: Option<f64>,
 }
 
@@ -422,6 +430,7 @@ impl<'a> Driver<'a> {
                 agent: inj.vehicle.clone(),
                 behaviour: inj.name().to_string(),
                 started_s: inj.started_s,
+                perturbed: false,
                 latency_s: None,
             });
         }
@@ -573,13 +582,17 @@ impl<'a> Driver<'a> {
                 .add_scores(&k1, &k6);
             self.scored += 1;
             n += 1;
-            if k6.min_fde_m.get().is_some_and(|f| f < 2.0) {
+            if let Some(fde) = k6.min_fde_m.get() {
                 for w in self.watches.iter_mut().filter(|w| {
                     w.latency_s.is_none()
                         && w.agent == p.prediction.id
                         && p.made_time_s >= w.started_s
                 }) {
-                    w.latency_s = Some(p.made_time_s - w.started_s);
+                    if fde >= destine_predictor::metrics::MISS_THRESHOLD_M {
+                        w.perturbed = true;
+                    } else if w.perturbed {
+                        w.latency_s = Some(p.made_time_s - w.started_s);
+                    }
                 }
             }
             if let Some(rec) = &self.recorder {
@@ -623,15 +636,16 @@ impl<'a> Driver<'a> {
             watches,
             ..
         } = self;
-        let mut by_name: BTreeMap<String, (usize, Vec<f64>)> = BTreeMap::new();
+        let mut by_name: BTreeMap<String, (usize, usize, Vec<f64>)> = BTreeMap::new();
         for w in watches {
             let e = by_name.entry(w.behaviour).or_default();
             e.0 += 1;
-            e.1.extend(w.latency_s);
+            e.1 += usize::from(w.perturbed);
+            e.2.extend(w.latency_s);
         }
         let recovery = by_name
             .into_iter()
-            .map(|(k, (n, l))| (k, RecoveryStats::from_latencies(n, l)))
+            .map(|(k, (n, p, l))| (k, RecoveryStats::from_latencies(n, p, l)))
             .collect();
         let close_err = if error.is_none() {
             sumo.close().err()
