@@ -167,7 +167,7 @@ impl FineDecoder {
             query_proj: Linear::new(c, c, vb.pp("query_proj"))?,
             decoder: ModeDecoder::new(cfg, vb.pp("decoder"))?,
             head: EmbedMlp::new(c, c, T_PRED * 4, vb.pp("head"))?,
-            conf: EmbedMlp::new(c, c, 1, vb.pp("conf"))?,
+            conf: EmbedMlp::with_out_bias(c, c, 1, false, vb.pp("conf"))?,
         })
     }
 

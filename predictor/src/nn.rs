@@ -259,10 +259,22 @@ pub struct EmbedMlp {
 
 impl EmbedMlp {
     pub fn new(in_dim: usize, hidden: usize, out_dim: usize, vb: VarBuilder) -> Result<Self> {
+        Self::with_out_bias(in_dim, hidden, out_dim, true, vb)
+    }
+
+    /// `out_bias = false` drops the output bias (for a score that enters a
+    /// softmax over modes, where a shared bias cancels).
+    pub fn with_out_bias(
+        in_dim: usize,
+        hidden: usize,
+        out_dim: usize,
+        out_bias: bool,
+        vb: VarBuilder,
+    ) -> Result<Self> {
         Ok(Self {
             l1: Linear::new(in_dim, hidden, vb.pp("l1"))?,
             ln: LayerNorm::new(hidden, vb.pp("ln"))?,
-            l2: Linear::new(hidden, out_dim, vb.pp("l2"))?,
+            l2: Linear::with_bias(hidden, out_dim, out_bias, vb.pp("l2"))?,
         })
     }
 
@@ -464,12 +476,24 @@ pub struct MultiHeadAttention {
 
 impl MultiHeadAttention {
     pub fn new(dim: usize, heads: usize, vb: VarBuilder) -> Result<Self> {
+        Self::with_dims(dim, dim, dim, heads, vb)
+    }
+
+    /// Inputs of width `in_dim`, attention over `inner_dim` (split into
+    /// `heads`), output of width `out_dim`.
+    pub fn with_dims(
+        in_dim: usize,
+        inner_dim: usize,
+        out_dim: usize,
+        heads: usize,
+        vb: VarBuilder,
+    ) -> Result<Self> {
         Ok(Self {
-            q: Linear::new(dim, dim, vb.pp("q"))?,
-            kv: Linear::new(dim, 2 * dim, vb.pp("kv"))?,
-            o: Linear::new(dim, dim, vb.pp("o"))?,
+            q: Linear::new(in_dim, inner_dim, vb.pp("q"))?,
+            kv: Linear::new(in_dim, 2 * inner_dim, vb.pp("kv"))?,
+            o: Linear::new(inner_dim, out_dim, vb.pp("o"))?,
             heads,
-            dim,
+            dim: inner_dim,
         })
     }
 

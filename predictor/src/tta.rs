@@ -9,7 +9,7 @@ use candle_nn::{Init, VarBuilder};
 
 use crate::config::{PredictorConfig, TtaMode};
 use crate::goal::OUTPUT_UNIT_M;
-use crate::nn::{LayerNorm, Linear, MultiHeadAttention, MASK_BIAS};
+use crate::nn::{MultiHeadAttention, MASK_BIAS};
 use crate::{T_OBS, T_PRED};
 
 /// Whether future step `t` (1-based) may attend to the token at time `tau`
@@ -45,26 +45,18 @@ pub fn tta_bias(mode: TtaMode, tw: usize, dev: &Device) -> Result<Tensor> {
     Tensor::from_vec(v, (T_PRED, lk), dev)
 }
 
-/// One TTA layer: exactly eq. (2), masked attention with a residual (no MLP).
-#[derive(Debug, Clone)]
-struct TtaLayer {
-    ln: LayerNorm,
-    attn: MultiHeadAttention,
-}
-
-/// The TTA module.
+/// The TTA module: `layers` applications of eq. (2) to the 4-dim tokens
+/// (mean x, y in units of 10 m, raw scale x, y) of every step:
+/// `Y' = Y + P_t`, `Y <- Y + S(Y' W_q (Y' W_k)^T / sqrt(d) + M) Y W_v W_o`.
 #[derive(Debug, Clone)]
 pub struct Tta {
     mode: TtaMode,
     window: usize,
-    embed: Linear,
-    /// `[1, T_hist + T_PRED, Ct]` temporal position embedding P_t.
+    /// `[1, T_hist + T_PRED, 4]` temporal position embedding P_t.
     pos: Tensor,
-    layers: Vec<TtaLayer>,
-    out: Linear,
+    layers: Vec<MultiHeadAttention>,
     /// `[T_PRED, Lk]` additive mask.
     bias: Tensor,
-    dim: usize,
 }
 
 impl Tta {
@@ -82,19 +74,20 @@ impl Tta {
         };
         let layers = (0..cfg.tta.layers)
             .map(|i| {
-                let vb = vb.pp(format!("layer{i}"));
-                Ok(TtaLayer {
-                    ln: LayerNorm::new(ct, vb.pp("ln"))?,
-                    attn: MultiHeadAttention::new(ct, cfg.tta.num_heads, vb.pp("attn"))?,
-                })
+                MultiHeadAttention::with_dims(
+                    4,
+                    ct,
+                    4,
+                    cfg.tta.num_heads,
+                    vb.pp(format!("layer{i}")),
+                )
             })
             .collect::<Result<Vec<_>>>()?;
         Ok(Some(Self {
             mode,
             window: cfg.tta.window_steps,
-            embed: Linear::new(4, ct, vb.pp("embed"))?,
             pos: vb.get_with_hints(
-                (1, hist + T_PRED, ct),
+                (1, hist + T_PRED, 4),
                 "pos",
                 Init::Randn {
                     mean: 0.0,
@@ -102,9 +95,7 @@ impl Tta {
                 },
             )?,
             layers,
-            out: Linear::new(ct, 4, vb.pp("out"))?,
             bias: tta_bias(mode, cfg.tta.window_steps, vb.device())?,
-            dim: ct,
         }))
     }
 
@@ -123,25 +114,20 @@ impl Tta {
         history_valid: &Tensor,
     ) -> Result<Tensor> {
         let (a, k, t, _) = raw.dims4()?;
-        let ct = self.dim;
         let mean = (raw.narrow(D::Minus1, 0, 2)? / OUTPUT_UNIT_M)?;
-        let x = Tensor::cat(&[&mean, &raw.narrow(D::Minus1, 2, 2)?], D::Minus1)?.reshape((
+        // [A K, T, 4]
+        let mut y = Tensor::cat(&[&mean, &raw.narrow(D::Minus1, 2, 2)?], D::Minus1)?.reshape((
             a * k,
             t,
             4,
         ))?;
-        // [A K, T, Ct]
-        let mut z = self.embed.forward(&x)?;
-        let with_hist = self.mode == TtaMode::MaskedWithHistory;
-        let (hist_tok, bias) = if with_hist {
-            // History tokens [x, y, 0, 0], keys only: [A K, T_OBS, Ct].
+        let (hist_tok, bias) = if self.mode == TtaMode::MaskedWithHistory {
+            // History tokens [x, y, 0, 0], keys and values only: [A K, T_OBS, 4].
             let zeros = Tensor::zeros((a, T_OBS, 2), raw.dtype(), raw.device())?;
-            let h = Tensor::cat(&[&(history_m / OUTPUT_UNIT_M)?, &zeros], D::Minus1)?;
-            let h = self.embed.forward(&h)?;
-            let h = h
+            let h = Tensor::cat(&[&(history_m / OUTPUT_UNIT_M)?, &zeros], D::Minus1)?
                 .unsqueeze(1)?
-                .broadcast_as((a, k, T_OBS, ct))?
-                .reshape((a * k, T_OBS, ct))?;
+                .broadcast_as((a, k, T_OBS, 4))?
+                .reshape((a * k, T_OBS, 4))?;
             // Key validity [A K, 1, 1, T_OBS + T_PRED].
             let ones = Tensor::ones((a, T_PRED), raw.dtype(), raw.device())?;
             let valid = Tensor::cat(&[history_valid, &ones], 1)?;
@@ -157,31 +143,19 @@ impl Tta {
             (None, self.bias.unsqueeze(0)?.unsqueeze(0)?)
         };
         let pos_fut = self.pos.narrow(1, self.pos.dim(1)? - T_PRED, T_PRED)?;
-        for layer in &self.layers {
-            let y = layer.ln.forward(&z)?;
-            // Queries and keys get P_t, values are the unshifted tokens.
-            let msg = match &hist_tok {
+        for attn in &self.layers {
+            // Queries and keys get P_t; values are the unshifted tokens.
+            let delta = match &hist_tok {
                 Some(h) => {
                     let mem = Tensor::cat(&[h, &y], 1)?;
-                    layer.attn.forward_pos(
-                        &y,
-                        Some(&pos_fut),
-                        &mem,
-                        Some(&self.pos),
-                        Some(&bias),
-                    )?
+                    attn.forward_pos(&y, Some(&pos_fut), &mem, Some(&self.pos), Some(&bias))?
                 }
-                None => {
-                    layer
-                        .attn
-                        .forward_pos(&y, Some(&pos_fut), &y, Some(&pos_fut), Some(&bias))?
-                }
+                None => attn.forward_pos(&y, Some(&pos_fut), &y, Some(&pos_fut), Some(&bias))?,
             };
-            z = (z + msg)?;
+            y = (y + delta)?;
         }
-        let delta = self.out.forward(&z)?.reshape((a, k, t, 4))?;
-        let dmean = (delta.narrow(D::Minus1, 0, 2)? * OUTPUT_UNIT_M)?;
-        let delta = Tensor::cat(&[&dmean, &delta.narrow(D::Minus1, 2, 2)?], D::Minus1)?;
-        raw + delta
+        let y = y.reshape((a, k, t, 4))?;
+        let mean = (y.narrow(D::Minus1, 0, 2)? * OUTPUT_UNIT_M)?;
+        Tensor::cat(&[&mean, &y.narrow(D::Minus1, 2, 2)?], D::Minus1)
     }
 }

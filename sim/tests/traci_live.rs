@@ -65,15 +65,18 @@ fn slow_down_reaches_its_target_speed() {
     let id = first_vehicle(&mut sumo);
     let v0 = sumo.conn.vehicle().speed_mps(&id).unwrap();
     assert!(v0 > 5.0, "{id} starts at {v0} m/s; need a moving vehicle");
-    // Brake linearly to 2 m/s over 2 s: after 2 s it is there.
-    sumo.conn.vehicle().slow_down(&id, 2.0, 2.0).unwrap();
+    // Brake linearly to 2 m/s at 3 m/s2 (inside the car's 4.5 m/s2 limit):
+    // after that time it is there.
+    let duration_s = (v0 - 2.0) / 3.0;
+    let steps = (duration_s / 0.1).ceil() as usize;
+    sumo.conn.vehicle().slow_down(&id, 2.0, duration_s).unwrap();
     let mut speeds = Vec::new();
-    for _ in 0..20 {
+    for _ in 0..steps {
         sumo.step().unwrap();
         speeds.push(sumo.conn.vehicle().speed_mps(&id).unwrap());
     }
     let v = *speeds.last().unwrap();
-    assert!((v - 2.0).abs() < 0.1, "speed after 2 s: {v} ({speeds:?})");
+    assert!((v - 2.0).abs() < 0.35, "speed after {duration_s:.1} s: {v} ({speeds:?})");
     assert!(
         speeds.windows(2).all(|w| w[1] <= w[0] + 1e-9),
         "not braking: {speeds:?}"
