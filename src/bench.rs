@@ -110,7 +110,16 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
                     }
                 }
             }
-            print_rows(&rows, json, &["preset", "agents", "ms_per_scene"]);
+            // Training throughput: batches of 8 scenes of 16 agents.
+            for p in &preset {
+                let sps = destine_predictor::train::bench_train(p, 8, 16, runs.max(2))?;
+                rows.push(json!({"preset": p, "agents": 16, "train_samples_per_s": sps}));
+            }
+            print_rows(
+                &rows,
+                json,
+                &["preset", "agents", "ms_per_scene", "train_samples_per_s"],
+            );
             Ok(())
         }
         BenchCommand::Loop {
@@ -157,6 +166,7 @@ fn print_rows(rows: &[Value], as_json: bool, columns: &[&str]) {
                     .as_f64()
                     .map_or_else(|| n.to_string(), |f| format!("{f:.1}")),
                 Value::String(s) => s.clone(),
+                Value::Null => "-".into(),
                 other => other.to_string(),
             })
             .collect();

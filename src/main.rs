@@ -129,6 +129,12 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
+    // candle's thread pool spin-waits on every small op; with sumo on the
+    // other core, one compute thread is faster (measured in `bench loop`).
+    // An explicit RAYON_NUM_THREADS still wins.
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
     match run_cli(Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

@@ -76,7 +76,10 @@ fn slow_down_reaches_its_target_speed() {
         speeds.push(sumo.conn.vehicle().speed_mps(&id).unwrap());
     }
     let v = *speeds.last().unwrap();
-    assert!((v - 2.0).abs() < 0.35, "speed after {duration_s:.1} s: {v} ({speeds:?})");
+    assert!(
+        (v - 2.0).abs() < 0.35,
+        "speed after {duration_s:.1} s: {v} ({speeds:?})"
+    );
     assert!(
         speeds.windows(2).all(|w| w[1] <= w[0] + 1e-9),
         "not braking: {speeds:?}"
