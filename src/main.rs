@@ -40,7 +40,8 @@ enum Command {
     Run {
         /// A scenario.toml or a .sumocfg.
         scenario: PathBuf,
-        /// destine, cv, ctrv, physics6, or none (no predictions, for timing).
+        /// destine, cv, ctrv, physics6, none (no predictions, for timing), or
+        /// destine:PATH (DESTINE with the weights at PATH).
         #[arg(long, default_value = "destine")]
         predictor: String,
         /// DESTINE weights (.safetensors, config beside); default the shipped ones.
@@ -74,7 +75,9 @@ enum Command {
         /// Where recordings and summaries go.
         #[arg(long, default_value = "recordings")]
         out: PathBuf,
-        /// One or more predictors (comma-separated or repeated).
+        /// One or more predictors (comma-separated or repeated): destine, cv,
+        /// ctrv, physics6, none, or destine:PATH for DESTINE weights at PATH
+        /// (an ablation variant; named destine:<file stem> in the tables).
         #[arg(long, value_delimiter = ',', default_value = "destine")]
         predictor: Vec<String>,
         #[arg(long)]

@@ -15,15 +15,50 @@ pub fn default_weights() -> PathBuf {
 
 /// The names `--predictor` takes.
 pub fn names() -> Vec<&'static str> {
-    let mut v = vec!["destine", "none"];
+    let mut v = vec!["destine", "destine:PATH", "none"];
     v.extend(BASELINE_NAMES.iter().copied());
     v
 }
 
+/// A predictor under another name, so that several DESTINE variants
+/// (`destine:PATH`) stay apart in suite tables.
+struct Labelled {
+    label: String,
+    inner: Box<dyn Predictor>,
+}
+
+impl Predictor for Labelled {
+    fn name(&self) -> &str {
+        &self.label
+    }
+
+    fn predict(
+        &self,
+        scene: &destine_predictor::Scene,
+    ) -> Result<destine_predictor::Prediction, destine_predictor::PredictError> {
+        self.inner.predict(scene)
+    }
+}
+
 /// Build the predictor `name`; `None` for `none` (run without predicting).
 /// `destine` loads `weights`, else the shipped weights, else runs with
-/// random weights and says so on stderr.
+/// random weights and says so on stderr. `destine:PATH` loads the weights
+/// at PATH (an ablation variant: its config sits beside it) and is named
+/// `destine:<file stem>` in summaries.
 pub fn make(name: &str, weights: Option<&Path>) -> anyhow::Result<Option<Box<dyn Predictor>>> {
+    if let Some(path) = name.strip_prefix("destine:") {
+        let path = Path::new(path);
+        let model = Destine::load(path, &candle_core::Device::Cpu)
+            .with_context(|| format!("loading DESTINE weights {}", path.display()))?;
+        let stem = path
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or("weights");
+        return Ok(Some(Box::new(Labelled {
+            label: format!("destine:{stem}"),
+            inner: Box::new(model),
+        })));
+    }
     match name {
         "none" => Ok(None),
         "destine" => {

@@ -102,6 +102,21 @@ impl SuiteResult {
     }
 }
 
+/// `label` with every character but letters, digits, `.`, `_` and `-`
+/// replaced by `-`, for file names (`destine:ablation_a` -> `destine-ablation_a`).
+fn file_safe(label: &str) -> String {
+    label
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') {
+                c
+            } else {
+                '-'
+            }
+        })
+        .collect()
+}
+
 /// Parse `I/N` (0-based I).
 pub fn parse_shard(s: &str) -> anyhow::Result<[usize; 2]> {
     let (i, n) = s
@@ -157,7 +172,11 @@ pub fn run_suite(opts: &SuiteOptions) -> anyhow::Result<SuiteResult> {
             None => Vec::new(),
         };
         for (pi, (name, _)) in predictors.iter().enumerate() {
-            let id = format!("{}_{}", r.id(), name);
+            let label = predictors[pi]
+                .1
+                .as_deref()
+                .map_or_else(|| name.clone(), |p| p.name().to_string());
+            let id = format!("{}_{}", r.id(), file_safe(&label));
             let plan = RunPlan {
                 scenario: r.scenario.clone(),
                 seed: r.seed,

@@ -364,3 +364,69 @@ fn suite_shards_merge_to_the_whole_suite() {
     let s0 = read_json(&shards.join("suite_mini_shard_0_of_2.json"));
     assert_eq!(s0["runs"].as_array().unwrap().len(), 2);
 }
+
+#[test]
+fn suite_sets_destine_variants_side_by_side_with_a_baseline() {
+    use destine_predictor::config::PredictorConfig;
+    use destine_predictor::model::Destine;
+    let dir = tempfile::tempdir().unwrap();
+    // Two variants of the paper's goal ablation, as weights files with their
+    // configs beside them (random weights: this checks the wiring).
+    let base = PredictorConfig::cpu();
+    let variants = base.ablation_variants();
+    let learned = variants
+        .iter()
+        .find(|(name, _)| name.starts_with("goal=learned"))
+        .expect("a learned-goal variant")
+        .1
+        .clone();
+    let dynamic = dir.path().join("dynamic_goal.safetensors");
+    let learned_path = dir.path().join("learned_goal.safetensors");
+    Destine::new(&base, 1, &candle_core::Device::Cpu)
+        .unwrap()
+        .save(&dynamic)
+        .unwrap();
+    Destine::new(&learned, 1, &candle_core::Device::Cpu)
+        .unwrap()
+        .save(&learned_path)
+        .unwrap();
+    let suite = dir.path().join("mini.toml");
+    std::fs::write(
+        &suite,
+        format!(
+            "name = \"mini\"\nduration_s = 16\nwarmup_s = 10\n[[run]]\nscenario = \"{}\"\nseeds = [5]\n",
+            grid4()
+        ),
+    )
+    .unwrap();
+    let out = dir.path().join("out");
+    let predictors = format!(
+        "cv,destine:{},destine:{}",
+        dynamic.display(),
+        learned_path.display()
+    );
+    ok(&destine(&[
+        "suite",
+        suite.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--predictor",
+        &predictors,
+        "--no-record",
+    ]));
+    let r = read_json(&out.join("suite_mini.json"));
+    let names: BTreeSet<&str> = r["by_predictor"]
+        .as_object()
+        .unwrap()
+        .keys()
+        .map(String::as_str)
+        .collect();
+    assert_eq!(
+        names,
+        BTreeSet::from(["cv", "destine:dynamic_goal", "destine:learned_goal"])
+    );
+    for n in &names {
+        assert!(r["by_predictor"][n]["scored"].as_u64().unwrap() > 0, "{n}");
+    }
+    assert!(out.join("grid4_s5_destine-learned_goal.json").is_file());
+}
