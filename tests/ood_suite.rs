@@ -40,7 +40,7 @@ fn ood_suite_scores_every_behaviour_and_cv_suffers_under_them() {
         .current_dir(root())
         .arg("suite")
         .arg(&manifest)
-        .args(["--predictor", "cv", "--no-record", "--jobs", "2", "--out"])
+        .args(["--predictor", "cv", "--jobs", "2", "--out"])
         .arg(dir.path())
         .output()
         .expect("running destine");
@@ -109,4 +109,18 @@ fn ood_suite_scores_every_behaviour_and_cv_suffers_under_them() {
         .flat_map(|m| m.keys().cloned())
         .collect();
     assert_eq!(with_recovery, behaviours, "recovery entries");
+    // Every scheduled behaviour's injection is in the recordings' events.
+    let mut in_events = BTreeSet::new();
+    for r in runs {
+        let rrd = PathBuf::from(r["recording"].as_str().expect("a recording"));
+        let contents = destine_sim::rrd_read::read_recording(&rrd).unwrap();
+        for e in &contents.events {
+            for b in &behaviours {
+                if e.text.contains(&format!("{b}:")) {
+                    in_events.insert(b.clone());
+                }
+            }
+        }
+    }
+    assert_eq!(in_events, behaviours, "behaviours found in the events");
 }
