@@ -276,3 +276,27 @@ pub(crate) fn write_atomically(
     }
     std::fs::rename(&tmp, path).map_err(|e| DatasetError::io(path, e))
 }
+
+/// Write one record batch as a SNAPPY-compressed parquet file, atomically.
+pub(crate) fn write_parquet(
+    path: &Path,
+    batch: &arrow::array::RecordBatch,
+) -> Result<(), DatasetError> {
+    use parquet::arrow::ArrowWriter;
+    use parquet::basic::Compression;
+    use parquet::file::properties::WriterProperties;
+    write_atomically(path, |file| {
+        let props = WriterProperties::builder()
+            .set_compression(Compression::SNAPPY)
+            .build();
+        let parquet_err = |source| DatasetError::ParquetWrite {
+            path: path.to_owned(),
+            source,
+        };
+        let mut writer =
+            ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(parquet_err)?;
+        writer.write(batch).map_err(parquet_err)?;
+        writer.close().map_err(parquet_err)?;
+        Ok(())
+    })
+}

@@ -36,12 +36,9 @@ use arrow::array::{
 };
 use arrow::datatypes::{DataType, Field, Schema};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-use parquet::arrow::ArrowWriter;
-use parquet::basic::Compression;
-use parquet::file::properties::WriterProperties;
 use serde::{Deserialize, Serialize};
 
-use super::{write_atomically, DatasetError};
+use super::{write_parquet, DatasetError};
 use crate::scene::AgentState;
 
 /// AV2's object types (the `object_type` column).
@@ -752,18 +749,5 @@ pub fn write_scenario_parquet(path: &Path, scenario: &Av2Scenario) -> Result<(),
         });
     }
     let batch = scenario_record_batch(scenario).map_err(arrow_err(path))?;
-    write_atomically(path, |file| {
-        let props = WriterProperties::builder()
-            .set_compression(Compression::SNAPPY)
-            .build();
-        let parquet_err = |source| DatasetError::ParquetWrite {
-            path: path.to_owned(),
-            source,
-        };
-        let mut writer =
-            ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(parquet_err)?;
-        writer.write(&batch).map_err(parquet_err)?;
-        writer.close().map_err(parquet_err)?;
-        Ok(())
-    })
+    write_parquet(path, &batch)
 }

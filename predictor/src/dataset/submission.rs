@@ -29,11 +29,8 @@ use std::sync::Arc;
 use arrow::array::{Array, ArrayRef, Float64Array, ListArray, RecordBatch, StringArray};
 use arrow::datatypes::{DataType, Field, Schema};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-use parquet::arrow::ArrowWriter;
-use parquet::basic::Compression;
-use parquet::file::properties::WriterProperties;
 
-use super::{write_atomically, DatasetError};
+use super::{write_parquet, DatasetError};
 use crate::scene::{AgentPrediction, Prediction};
 
 /// `scenario_id -> track_id -> prediction`, sorted.
@@ -259,18 +256,5 @@ pub fn write_submission(
             source,
         }
     })?;
-    write_atomically(path, |file| {
-        let props = WriterProperties::builder()
-            .set_compression(Compression::SNAPPY)
-            .build();
-        let parquet_err = |source| DatasetError::ParquetWrite {
-            path: path.to_owned(),
-            source,
-        };
-        let mut writer =
-            ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(parquet_err)?;
-        writer.write(&batch).map_err(parquet_err)?;
-        writer.close().map_err(parquet_err)?;
-        Ok(())
-    })
+    write_parquet(path, &batch)
 }
