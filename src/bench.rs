@@ -41,6 +41,19 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// One transformer block (batch 64, seq 30, width 128, 8 heads, FFN 512)
+    /// in candle and, side by side, in PyTorch: forward and training step.
+    Block {
+        /// Timed runs (the median is reported).
+        #[arg(long, default_value_t = 20)]
+        runs: usize,
+        /// A Python with torch for the PyTorch side (skipped, and said so,
+        /// when it has none). Threads on both sides: RAYON_NUM_THREADS (1 by default).
+        #[arg(long, default_value = ".venv/bin/python")]
+        torch_python: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
     /// Closed-loop real-time factor for predictor none, cv and destine.
     Loop {
         #[arg(default_value = "scenarios/grid4/scenario.toml")]
@@ -122,6 +135,25 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
             );
             Ok(())
         }
+        BenchCommand::Block {
+            runs,
+            torch_python,
+            json,
+        } => {
+            let rows = bench_block(runs, &torch_python)?;
+            print_rows(
+                &rows,
+                json,
+                &[
+                    "impl",
+                    "forward_ms",
+                    "train_step_ms",
+                    "forward_gflops",
+                    "train_gflops",
+                ],
+            );
+            Ok(())
+        }
         BenchCommand::Loop {
             scenario,
             predictor,
@@ -149,6 +181,65 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+/// The block in candle, then in PyTorch through `bench/torch_block.py`.
+/// GFLOP/s count the forward's multiply-adds, and 3x that for a training step.
+fn bench_block(runs: usize, torch_python: &Path) -> anyhow::Result<Vec<Value>> {
+    use destine_predictor::block_bench::{bench_block, BlockShape};
+    let shape = BlockShape::default();
+    let threads: usize = std::env::var("RAYON_NUM_THREADS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1);
+    let flops = shape.forward_flops();
+    let row = |name: String, fwd_ms: f64, train_ms: f64| {
+        json!({
+            "impl": name,
+            "forward_ms": fwd_ms,
+            "train_step_ms": train_ms,
+            "forward_gflops": flops / fwd_ms * 1e-6,
+            "train_gflops": 3.0 * flops / train_ms * 1e-6,
+        })
+    };
+    eprintln!("{}; {threads} thread(s)", machine());
+    let (fwd, train) = bench_block(shape, runs)?;
+    let mut rows = vec![row(format!("candle {threads}t"), fwd, train)];
+    let out = Command::new(torch_python)
+        .arg("bench/torch_block.py")
+        .args(
+            [
+                shape.batch,
+                shape.seq,
+                shape.dim,
+                shape.heads,
+                shape.ffn_dim,
+                runs,
+                threads,
+            ]
+            .map(|v| v.to_string()),
+        )
+        .output();
+    match out {
+        Ok(o) if o.status.success() => {
+            let v: Value =
+                serde_json::from_slice(&o.stdout).context("bench/torch_block.py output")?;
+            let name = format!("torch {} {threads}t", v["torch"].as_str().unwrap_or("?"));
+            let f = v["forward_ms"].as_f64().unwrap_or(f64::NAN);
+            let t = v["train_step_ms"].as_f64().unwrap_or(f64::NAN);
+            rows.push(row(name, f, t));
+        }
+        Ok(o) => eprintln!(
+            "PyTorch side skipped: {} failed: {}",
+            torch_python.display(),
+            String::from_utf8_lossy(&o.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
+        ),
+        Err(e) => eprintln!("PyTorch side skipped: {}: {e}", torch_python.display()),
+    }
+    Ok(rows)
 }
 
 fn print_rows(rows: &[Value], as_json: bool, columns: &[&str]) {

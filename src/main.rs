@@ -131,6 +131,12 @@ enum Command {
     },
 }
 
+/// candle allocates a fresh buffer for every op; glibc's allocator returns
+/// large ones to the kernel and page-faults them back in (~15% of a training
+/// step). mimalloc keeps them.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> std::process::ExitCode {
     // candle's thread pool spin-waits on every small op; with sumo on the
     // other core, one compute thread is faster (measured in `bench loop`).

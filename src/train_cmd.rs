@@ -32,10 +32,34 @@ pub struct TrainArgs {
     /// Continue from the checkpoint in --out.
     #[arg(long)]
     pub resume: bool,
+    /// A module variant of the preset: traj, goal, goal+wp, full (paper
+    /// Table III), learned-goal (Table IV), or an ablation name such as
+    /// goal=learned4, wp=2hz, tta=nomask1.
+    #[arg(long, default_value = "full")]
+    pub variant: String,
+    /// Train on at most this many samples, evenly spaced over the folder's
+    /// sorted order (for ablations at a size that fits the machine).
+    #[arg(long)]
+    pub limit: Option<usize>,
 }
 
-fn load_all(root: &Path) -> anyhow::Result<Vec<TrainSample>> {
-    let dirs = find_scenario_dirs(root)?;
+/// At most `limit` items, evenly spaced: item i is kept when
+/// `i * limit mod len < limit`, which holds for exactly `limit` of them.
+fn evenly_spaced<T>(items: Vec<T>, limit: Option<usize>) -> Vec<T> {
+    let len = items.len();
+    match limit {
+        Some(n) if n < len => items
+            .into_iter()
+            .enumerate()
+            .filter(|(i, _)| i * n % len < n)
+            .map(|(_, t)| t)
+            .collect(),
+        _ => items,
+    }
+}
+
+fn load_all(root: &Path, limit: Option<usize>) -> anyhow::Result<Vec<TrainSample>> {
+    let dirs = evenly_spaced(find_scenario_dirs(root)?, limit);
     if dirs.is_empty() {
         bail!(
             "{}: no scenario folders (scenario_<id>.parquet + log_map_archive_<id>.json)",
@@ -48,18 +72,19 @@ fn load_all(root: &Path) -> anyhow::Result<Vec<TrainSample>> {
 }
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
-    let cfg = PredictorConfig::preset(&args.preset)?;
+    let cfg = PredictorConfig::preset(&args.preset)?.module_variant(&args.variant)?;
     let tc = TrainConfig {
         epochs: args.epochs,
         batch_size: args.batch_size,
         seed: args.seed,
         ..TrainConfig::default()
     };
-    let train_set = load_all(&args.train)?;
-    let val_set = load_all(&args.val)?;
+    let train_set = load_all(&args.train, args.limit)?;
+    let val_set = load_all(&args.val, None)?;
     eprintln!(
-        "training {} preset on {} samples, validating on {}; output in {}",
+        "training {} preset ({} variant) on {} samples, validating on {}; output in {}",
         args.preset,
+        args.variant,
         train_set.len(),
         val_set.len(),
         args.out.display()
@@ -108,4 +133,21 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         args.out.join("curves.csv").display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::evenly_spaced;
+
+    #[test]
+    fn evenly_spaced_keeps_exactly_the_limit() {
+        let v: Vec<usize> = (0..10).collect();
+        assert_eq!(evenly_spaced(v.clone(), Some(3)), vec![0, 4, 7]);
+        assert_eq!(evenly_spaced(v.clone(), Some(0)), Vec::<usize>::new());
+        assert_eq!(evenly_spaced(v.clone(), None), v);
+        assert_eq!(evenly_spaced(v.clone(), Some(20)), v);
+        for n in 1..10 {
+            assert_eq!(evenly_spaced(v.clone(), Some(n)).len(), n);
+        }
+    }
 }

@@ -100,6 +100,8 @@ pub struct PredictorConfig {
 pub enum ConfigError {
     #[error("unknown preset {0:?} (expected paper or cpu)")]
     UnknownPreset(String),
+    #[error("unknown variant {0:?} (expected traj, goal, goal+wp, full, learned-goal or an ablation name such as goal=learned4, wp=2hz, tta=nomask1)")]
+    UnknownVariant(String),
     #[error("invalid config field {field}: {reason}")]
     Invalid { field: &'static str, reason: String },
 }
@@ -281,6 +283,39 @@ impl PredictorConfig {
         Ok(())
     }
 
+    /// The module ablation of the paper's Table III, stacked on this config
+    /// (`traj`: trajectory only, no goal, no waypoints, no TTA; `goal`: +
+    /// dynamic goal; `goal+wp`: + 1 Hz waypoints; `full`: + TTA, this config
+    /// itself), and Table IV's `learned-goal` (`full` with a learned 2-layer
+    /// MLP goal instead of the dynamic one). Any name of
+    /// [`Self::ablation_variants`] is accepted too.
+    pub fn module_variant(&self, name: &str) -> Result<Self, ConfigError> {
+        let mut c = self.clone();
+        match name {
+            "full" => {}
+            "traj" | "goal" | "goal+wp" => {
+                c.tta.mode = TtaMode::Off;
+                if name != "goal+wp" {
+                    c.waypoint_rate_hz = 0;
+                }
+                if name == "traj" {
+                    c.goal = GoalVariant::None;
+                }
+            }
+            "learned-goal" => c.goal = GoalVariant::LearnedMlp { layers: 2 },
+            other => {
+                return self
+                    .ablation_variants()
+                    .into_iter()
+                    .find(|(n, _)| n == other)
+                    .map(|(_, v)| v)
+                    .ok_or_else(|| ConfigError::UnknownVariant(other.to_string()))
+            }
+        }
+        c.validate()?;
+        Ok(c)
+    }
+
     /// Every ablation variant of the paper's tables III-VI, applied to `self`,
     /// with a short label (`goal=dynamic4`, `wp=2hz`, `tta=masked_hist1`, ...).
     pub fn ablation_variants(&self) -> Vec<(String, PredictorConfig)> {
@@ -352,5 +387,24 @@ mod tests {
         c.goal = GoalVariant::Dynamic { layers: 3 };
         assert!(c.validate().is_err());
         assert!(PredictorConfig::preset("gpu").is_err());
+        let cpu = PredictorConfig::cpu();
+        let traj = cpu.module_variant("traj").unwrap();
+        assert_eq!(
+            (traj.goal, traj.waypoint_rate_hz, traj.tta.mode),
+            (GoalVariant::None, 0, TtaMode::Off)
+        );
+        let wp = cpu.module_variant("goal+wp").unwrap();
+        assert_eq!(
+            (wp.goal, wp.waypoint_rate_hz),
+            (cpu.goal, cpu.waypoint_rate_hz)
+        );
+        assert_eq!(wp.tta.mode, TtaMode::Off);
+        assert_eq!(cpu.module_variant("full").unwrap(), cpu);
+        assert_eq!(
+            cpu.module_variant("learned-goal").unwrap().goal,
+            GoalVariant::LearnedMlp { layers: 2 }
+        );
+        assert_eq!(cpu.module_variant("wp=2hz").unwrap().waypoint_rate_hz, 2);
+        assert!(cpu.module_variant("everything").is_err());
     }
 }

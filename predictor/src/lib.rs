@@ -18,10 +18,12 @@ pub const T_PRED: usize = 30;
 /// Seconds between steps.
 pub const DT_S: f64 = 0.1;
 
+pub mod block_bench;
 pub mod config;
 pub mod decoder;
 pub mod encoder;
 pub mod features;
+pub mod fused;
 pub mod goal;
 pub mod loss;
 pub mod model;

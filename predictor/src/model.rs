@@ -95,7 +95,7 @@ impl IntentionEmbedding {
         let dev = enc.local.device();
         let eye = Tensor::eye(self.num_modes, DType::F32, dev)?.unsqueeze(0)?;
         // I [1, K, C]
-        let intent = self.onehot.forward(&eye)?.broadcast_add(&self.pos)?;
+        let intent = crate::fused::broadcast_add(&self.onehot.forward(&eye)?, &self.pos)?;
         let agent =
             (self.proj_local.forward(&enc.local)? + self.proj_global.forward(&enc.global)?)?;
         let h = self
@@ -626,17 +626,10 @@ pub fn bench_predict(preset: &str, n_agents: usize, runs: usize) -> Result<f64, 
     let cfg = PredictorConfig::preset(preset)?;
     let model = Destine::new(&cfg, 0, &Device::Cpu)?;
     let sample = crate::sample::synthetic_sample(7, n_agents);
-    let predict = |m: &Destine| {
-        m.predict(&sample.scene)
+    crate::block_bench::median_ms(runs, || {
+        model
+            .predict(&sample.scene)
+            .map(|_| ())
             .map_err(|e| ModelError::Candle(candle_core::Error::Msg(e.to_string())))
-    };
-    predict(&model)?;
-    let mut times = Vec::with_capacity(runs.max(1));
-    for _ in 0..runs.max(1) {
-        let t0 = std::time::Instant::now();
-        predict(&model)?;
-        times.push(t0.elapsed().as_secs_f64() * 1e3);
-    }
-    times.sort_by(f64::total_cmp);
-    Ok(times[times.len() / 2])
+    })
 }

@@ -213,7 +213,7 @@ impl Linear {
             None => x2.matmul(&self.weight.t()?.contiguous()?)?,
         };
         if let Some(b) = &self.bias {
-            y = y.broadcast_add(b)?;
+            y = crate::fused::broadcast_add(&y, b)?;
         }
         let mut out_dims = dims;
         if let Some(last) = out_dims.last_mut() {
@@ -238,13 +238,18 @@ impl LayerNorm {
         })
     }
 
-    /// `[..., C] -> [..., C]`
+    /// `[..., C] -> [..., C]`, one fused kernel with a backward pass.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        if x.track_op() || self.weight.track_op() {
-            candle_nn::ops::layer_norm_slow(x, &self.weight, &self.bias, 1e-5)
-        } else {
-            candle_nn::ops::layer_norm(&x.contiguous()?, &self.weight, &self.bias, 1e-5)
-        }
+        x.contiguous()?.apply_op3(
+            &self.weight,
+            &self.bias,
+            crate::fused::FusedLayerNorm { eps: 1e-5 },
+        )
+    }
+
+    /// The same from candle's basic ops (to test the fused kernel).
+    pub fn forward_basic(&self, x: &Tensor) -> Result<Tensor> {
+        candle_nn::ops::layer_norm_slow(x, &self.weight, &self.bias, 1e-5)
     }
 }
 
@@ -326,143 +331,6 @@ impl FeedForward {
     }
 }
 
-/// Biases at or below this mark a masked key (see [`MASK_BIAS`]).
-const SKIP_BIAS: f32 = -1e8;
-
-/// `sum(a * b)` in 8 independent lanes (so that it vectorizes).
-#[inline]
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0f32; 8];
-    let ca = a.chunks_exact(8);
-    let cb = b.chunks_exact(8);
-    let tail: f32 = ca
-        .remainder()
-        .iter()
-        .zip(cb.remainder())
-        .map(|(x, y)| x * y)
-        .sum();
-    for (xa, xb) in ca.zip(cb) {
-        for l in 0..8 {
-            acc[l] += xa[l] * xb[l];
-        }
-    }
-    acc.iter().sum::<f32>() + tail
-}
-
-/// `o += w * v`
-#[inline]
-fn axpy(w: f32, v: &[f32], o: &mut [f32]) {
-    for (od, vd) in o.iter_mut().zip(v) {
-        *od += w * vd;
-    }
-}
-
-/// Fused multi-head attention for inference (no backward pass): one pass
-/// over `q` `[B, Lq, H*dh]`, `kv` `[B, Lk, 2*H*dh]` (keys then values) and an
-/// additive `bias` `[Bb, Lqb, Lk]` (`Bb` 1 or B, `Lqb` 1 or Lq), parallel over B.
-/// Returns `[B, Lq, H*dh]`.
-struct FusedAttention {
-    heads: usize,
-    scale: f32,
-}
-
-impl candle_core::CustomOp3 for FusedAttention {
-    fn name(&self) -> &'static str {
-        "destine-fused-attention"
-    }
-
-    fn cpu_fwd(
-        &self,
-        s1: &candle_core::CpuStorage,
-        l1: &candle_core::Layout,
-        s2: &candle_core::CpuStorage,
-        l2: &candle_core::Layout,
-        s3: &candle_core::CpuStorage,
-        l3: &candle_core::Layout,
-    ) -> Result<(candle_core::CpuStorage, Shape)> {
-        use rayon::prelude::*;
-        fn slice<'a>(s: &'a candle_core::CpuStorage, l: &candle_core::Layout) -> Result<&'a [f32]> {
-            match l.contiguous_offsets() {
-                Some((a, b)) => Ok(&s.as_slice::<f32>()?[a..b]),
-                None => candle_core::bail!("fused attention needs contiguous inputs"),
-            }
-        }
-        let q = slice(s1, l1)?;
-        let kv = slice(s2, l2)?;
-        let bias = slice(s3, l3)?;
-        let (b, lq, c) = l1.shape().dims3()?;
-        let (b2, lk, c2) = l2.shape().dims3()?;
-        let (bb, lqb, lk3) = l3.shape().dims3()?;
-        if b2 != b || c2 != 2 * c || lk3 != lk || !(bb == 1 || bb == b) || !(lqb == 1 || lqb == lq)
-        {
-            candle_core::bail!(
-                "fused attention shapes: q {:?} kv {:?} bias {:?}",
-                l1.shape(),
-                l2.shape(),
-                l3.shape()
-            );
-        }
-        let h = self.heads;
-        let dh = c / h;
-        let scale = self.scale;
-        let mut out = vec![0f32; b * lq * c];
-        out.par_chunks_mut(lq * c)
-            .enumerate()
-            .for_each(|(bi, out_b)| {
-                let mut p = vec![0f32; lk];
-                let kv_b = &kv[bi * lk * 2 * c..(bi + 1) * lk * 2 * c];
-                let bias_b = &bias[(if bb == 1 { 0 } else { bi }) * lqb * lk..];
-                for i in 0..lq {
-                    let q_i = &q[(bi * lq + i) * c..(bi * lq + i + 1) * c];
-                    let bias_i = &bias_b[(if lqb == 1 { 0 } else { i }) * lk..][..lk];
-                    for hh in 0..h {
-                        let qh = &q_i[hh * dh..(hh + 1) * dh];
-                        let mut max = f32::NEG_INFINITY;
-                        for (j, pj) in p.iter_mut().enumerate() {
-                            if bias_i[j] <= SKIP_BIAS {
-                                // Masked key: weight exactly 0 after the softmax.
-                                *pj = f32::NEG_INFINITY;
-                                continue;
-                            }
-                            let kj = &kv_b[j * 2 * c + hh * dh..j * 2 * c + (hh + 1) * dh];
-                            *pj = dot(qh, kj) * scale + bias_i[j];
-                            max = max.max(*pj);
-                        }
-                        let o = &mut out_b[i * c + hh * dh..i * c + (hh + 1) * dh];
-                        if max == f32::NEG_INFINITY {
-                            // Every key masked: uniform weights, as the
-                            // basic-op softmax over equal biases gives.
-                            let w = 1.0 / lk as f32;
-                            for j in 0..lk {
-                                let vj = &kv_b[j * 2 * c + c + hh * dh..][..dh];
-                                axpy(w, vj, o);
-                            }
-                            continue;
-                        }
-                        let mut sum = 0f32;
-                        for pj in p.iter_mut() {
-                            *pj = if *pj == f32::NEG_INFINITY {
-                                0.0
-                            } else {
-                                (*pj - max).exp()
-                            };
-                            sum += *pj;
-                        }
-                        let inv = 1.0 / sum;
-                        for (j, pj) in p.iter().enumerate() {
-                            if *pj == 0.0 {
-                                continue;
-                            }
-                            let vj = &kv_b[j * 2 * c + c + hh * dh..][..dh];
-                            axpy(pj * inv, vj, o);
-                        }
-                    }
-                }
-            });
-        Ok((candle_core::CpuStorage::F32(out), Shape::from((b, lq, c))))
-    }
-}
-
 /// Multi-head scaled dot-product attention with input and output
 /// projections (keys and values from one fused projection).
 #[derive(Debug, Clone)]
@@ -537,13 +405,13 @@ impl MultiHeadAttention {
         let c = self.dim;
         let mut q = self.q.forward(query)?;
         if let Some(p) = q_pos {
-            q = q.broadcast_add(&self.q.forward_rows_no_bias(p, 0, c)?)?;
+            q = crate::fused::broadcast_add(&q, &self.q.forward_rows_no_bias(p, 0, c)?)?;
         }
         let mut kv = self.kv.forward(mem)?;
         if let Some(p) = k_pos {
             let pk = self.kv.forward_rows_no_bias(p, 0, c)?;
             let pk = Tensor::cat(&[&pk, &pk.zeros_like()?], D::Minus1)?;
-            kv = kv.broadcast_add(&pk)?;
+            kv = crate::fused::broadcast_add(&kv, &pk)?;
         }
         self.attend(&q, &kv, bias)
     }
@@ -552,7 +420,7 @@ impl MultiHeadAttention {
     fn attend(&self, q: &Tensor, kv: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
         let (b, lq, c) = q.dims3()?;
         let (_, lk, _) = kv.dims3()?;
-        if !(q.track_op() || kv.track_op() || bias.is_some_and(|t| t.track_op())) {
+        if !bias.is_some_and(|t| t.track_op()) {
             let bias3 = match bias {
                 Some(t) => {
                     let dims = t.dims();
@@ -561,13 +429,11 @@ impl MultiHeadAttention {
                 }
                 None => Tensor::zeros((1, 1, lk), DType::F32, q.device())?,
             };
-            let op = FusedAttention {
+            let op = crate::fused::FusedAttention {
                 heads: self.heads,
                 scale: 1.0 / ((c / self.heads) as f32).sqrt(),
             };
-            let out = q
-                .contiguous()?
-                .apply_op3_no_bwd(&kv.contiguous()?, &bias3, &op)?;
+            let out = q.contiguous()?.apply_op3(&kv.contiguous()?, &bias3, op)?;
             return self.o.forward(&out);
         }
         let out = self.attend_basic(q, kv, bias, b, lq, lk)?;

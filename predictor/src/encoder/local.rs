@@ -9,6 +9,7 @@ use crate::config::PredictorConfig;
 use crate::features::{
     FeatureBatch, AGENT_STEP_FEATURES, LANE_FEATURES, NEIGHBOR_FEATURES, SIZE_FEATURES,
 };
+use crate::fused::broadcast_add;
 use crate::nn::{
     EmbedMlp, EncoderLayer, FeedForward, KeyEmbed, LayerNorm, Linear, MultiHeadAttention,
 };
@@ -119,7 +120,7 @@ impl LocalEncoder {
             .reshape((a, t, c))?;
         // Temporal transformer with a class token at the end: [A, T + 1, C].
         let cls = self.cls_token.broadcast_as((a, 1, c))?;
-        let mut x = Tensor::cat(&[&steps, &cls], 1)?.broadcast_add(&self.temporal_pos)?;
+        let mut x = broadcast_add(&Tensor::cat(&[&steps, &cls], 1)?, &self.temporal_pos)?;
         for layer in &self.temporal {
             x = layer.forward(&x, Some(&fb.step_bias))?;
         }

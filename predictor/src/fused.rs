@@ -1,0 +1,520 @@
+//! Fused CPU kernels with their own backward passes: multi-head attention and
+//! layer normalization. Each replaces a dozen candle ops (and as many
+//! allocations) by one pass over contiguous f32 data, in training and in
+//! inference alike; [`crate::nn`] keeps the basic-op versions to test them.
+
+use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
+use rayon::prelude::*;
+
+/// Biases at or below this mark a masked key (see [`crate::nn::MASK_BIAS`]).
+const SKIP_BIAS: f32 = -1e8;
+
+/// The contiguous f32 data of an argument.
+fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&s.as_slice::<f32>()?[a..b]),
+        None => candle_core::bail!("fused kernels need contiguous inputs"),
+    }
+}
+
+/// `sum(a * b)` in 8 independent lanes (so that it vectorizes).
+#[inline]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0f32; 8];
+    let ca = a.chunks_exact(8);
+    let cb = b.chunks_exact(8);
+    let tail: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (xa, xb) in ca.zip(cb) {
+        for l in 0..8 {
+            acc[l] += xa[l] * xb[l];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// `o += w * v`
+#[inline]
+fn axpy(w: f32, v: &[f32], o: &mut [f32]) {
+    for (od, vd) in o.iter_mut().zip(v) {
+        *od += w * vd;
+    }
+}
+
+/// Attention sizes, checked once: q `[B, Lq, C]`, kv `[B, Lk, 2C]` (keys then
+/// values), bias `[Bb, Lqb, Lk]` with `Bb` 1 or B and `Lqb` 1 or Lq.
+#[derive(Debug, Clone, Copy)]
+struct AttnDims {
+    b: usize,
+    lq: usize,
+    lk: usize,
+    c: usize,
+    heads: usize,
+    bias_b: usize,
+    bias_q: usize,
+}
+
+impl AttnDims {
+    fn new(q: &Shape, kv: &Shape, bias: &Shape, heads: usize) -> Result<Self> {
+        let (b, lq, c) = q.dims3()?;
+        let (b2, lk, c2) = kv.dims3()?;
+        let (bb, lqb, lk3) = bias.dims3()?;
+        if b2 != b
+            || c2 != 2 * c
+            || lk3 != lk
+            || !(bb == 1 || bb == b)
+            || !(lqb == 1 || lqb == lq)
+            || heads == 0
+            || c % heads != 0
+        {
+            candle_core::bail!(
+                "fused attention shapes: q {q:?} kv {kv:?} bias {bias:?}, {heads} heads"
+            );
+        }
+        Ok(Self {
+            b,
+            lq,
+            lk,
+            c,
+            heads,
+            bias_b: bb,
+            bias_q: lqb,
+        })
+    }
+
+    fn bias_row<'a>(&self, bias: &'a [f32], bi: usize, i: usize) -> &'a [f32] {
+        let bb = if self.bias_b == 1 { 0 } else { bi };
+        let ii = if self.bias_q == 1 { 0 } else { i };
+        &bias[(bb * self.bias_q + ii) * self.lk..][..self.lk]
+    }
+}
+
+/// Softmax weights `p` `[Lk]` of query head `qh` over the keys of `kv_b`
+/// (masked keys get exactly 0; a row with every key masked gets uniform
+/// weights, as a softmax over equal biases does).
+fn attention_weights(
+    d: &AttnDims,
+    qh: &[f32],
+    kv_b: &[f32],
+    bias_i: &[f32],
+    hh: usize,
+    scale: f32,
+    p: &mut [f32],
+) {
+    let dh = d.c / d.heads;
+    let mut max = f32::NEG_INFINITY;
+    for (j, pj) in p.iter_mut().enumerate() {
+        if bias_i[j] <= SKIP_BIAS {
+            *pj = f32::NEG_INFINITY;
+            continue;
+        }
+        let kj = &kv_b[j * 2 * d.c + hh * dh..][..dh];
+        *pj = dot(qh, kj) * scale + bias_i[j];
+        max = max.max(*pj);
+    }
+    if max == f32::NEG_INFINITY {
+        p.fill(1.0 / d.lk as f32);
+        return;
+    }
+    let mut sum = 0f32;
+    for pj in p.iter_mut() {
+        *pj = if *pj == f32::NEG_INFINITY {
+            0.0
+        } else {
+            (*pj - max).exp()
+        };
+        sum += *pj;
+    }
+    let inv = 1.0 / sum;
+    p.iter_mut().for_each(|pj| *pj *= inv);
+}
+
+/// Fused multi-head attention: `softmax(q k^T / sqrt(dh) + bias) v` per head
+/// over q `[B, Lq, H*dh]`, kv `[B, Lk, 2*H*dh]` (keys then values) and an
+/// additive bias `[Bb, Lqb, Lk]` (not differentiated: a mask). Returns
+/// `[B, Lq, H*dh]`; parallel over B. The backward pass recomputes the
+/// weights instead of storing them.
+pub struct FusedAttention {
+    pub heads: usize,
+    pub scale: f32,
+}
+
+impl CustomOp3 for FusedAttention {
+    fn name(&self) -> &'static str {
+        "destine-fused-attention"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (q, kv, bias) = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
+        let d = AttnDims::new(l1.shape(), l2.shape(), l3.shape(), self.heads)?;
+        let (lq, lk, c) = (d.lq, d.lk, d.c);
+        let dh = c / d.heads;
+        let mut out = vec![0f32; d.b * lq * c];
+        out.par_chunks_mut(lq * c)
+            .enumerate()
+            .for_each(|(bi, out_b)| {
+                let mut p = vec![0f32; lk];
+                let kv_b = &kv[bi * lk * 2 * c..][..lk * 2 * c];
+                for i in 0..lq {
+                    let q_i = &q[(bi * lq + i) * c..][..c];
+                    let bias_i = d.bias_row(bias, bi, i);
+                    for hh in 0..d.heads {
+                        let qh = &q_i[hh * dh..][..dh];
+                        attention_weights(&d, qh, kv_b, bias_i, hh, self.scale, &mut p);
+                        let o = &mut out_b[i * c + hh * dh..][..dh];
+                        for (j, &pj) in p.iter().enumerate() {
+                            if pj != 0.0 {
+                                axpy(pj, &kv_b[j * 2 * c + c + hh * dh..][..dh], o);
+                            }
+                        }
+                    }
+                }
+            });
+        Ok((CpuStorage::F32(out), Shape::from((d.b, lq, c))))
+    }
+
+    fn bwd(
+        &self,
+        q: &Tensor,
+        kv: &Tensor,
+        bias: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let d = AttnDims::new(q.shape(), kv.shape(), bias.shape(), self.heads)?;
+        let op = FusedAttentionBwd {
+            dims: d,
+            scale: self.scale,
+            bias: bias.flatten_all()?.to_vec1::<f32>()?,
+        };
+        let flat = q.apply_op3_no_bwd(kv, &grad.contiguous()?, &op)?;
+        let nq = d.b * d.lq * d.c;
+        let dq = flat.narrow(0, 0, nq)?.reshape((d.b, d.lq, d.c))?;
+        let dkv = flat
+            .narrow(0, nq, d.b * d.lk * 2 * d.c)?
+            .reshape((d.b, d.lk, 2 * d.c))?;
+        Ok((Some(dq), Some(dkv), None))
+    }
+}
+
+/// The attention's backward pass over (q, kv, grad of the output): returns
+/// `[B*Lq*C + B*Lk*2C]`, the gradients of q then of kv, flattened.
+struct FusedAttentionBwd {
+    dims: AttnDims,
+    scale: f32,
+    bias: Vec<f32>,
+}
+
+impl CustomOp3 for FusedAttentionBwd {
+    fn name(&self) -> &'static str {
+        "destine-fused-attention-bwd"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (q, kv, g) = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
+        let d = self.dims;
+        let (lq, lk, c) = (d.lq, d.lk, d.c);
+        let dh = c / d.heads;
+        if q.len() != d.b * lq * c || kv.len() != d.b * lk * 2 * c || g.len() != q.len() {
+            candle_core::bail!("fused attention backward: sizes changed");
+        }
+        let mut dq = vec![0f32; d.b * lq * c];
+        let mut dkv = vec![0f32; d.b * lk * 2 * c];
+        dq.par_chunks_mut(lq * c)
+            .zip(dkv.par_chunks_mut(lk * 2 * c))
+            .enumerate()
+            .for_each(|(bi, (dq_b, dkv_b))| {
+                let mut p = vec![0f32; lk];
+                let mut dp = vec![0f32; lk];
+                let kv_b = &kv[bi * lk * 2 * c..][..lk * 2 * c];
+                for i in 0..lq {
+                    let q_i = &q[(bi * lq + i) * c..][..c];
+                    let g_i = &g[(bi * lq + i) * c..][..c];
+                    let bias_i = d.bias_row(&self.bias, bi, i);
+                    for hh in 0..d.heads {
+                        let qh = &q_i[hh * dh..][..dh];
+                        let gh = &g_i[hh * dh..][..dh];
+                        attention_weights(&d, qh, kv_b, bias_i, hh, self.scale, &mut p);
+                        // dv_j += p_j g; dp_j = g . v_j; D = sum_j p_j dp_j.
+                        let mut dsum = 0f32;
+                        for j in 0..lk {
+                            if p[j] == 0.0 {
+                                dp[j] = 0.0;
+                                continue;
+                            }
+                            let vo = j * 2 * c + c + hh * dh;
+                            axpy(p[j], gh, &mut dkv_b[vo..vo + dh]);
+                            dp[j] = dot(gh, &kv_b[vo..vo + dh]);
+                            dsum += p[j] * dp[j];
+                        }
+                        // ds_j = p_j (dp_j - D); dq += scale ds_j k_j; dk_j += scale ds_j q.
+                        let dqh = &mut dq_b[i * c + hh * dh..][..dh];
+                        for j in 0..lk {
+                            if p[j] == 0.0 {
+                                continue;
+                            }
+                            let ds = p[j] * (dp[j] - dsum) * self.scale;
+                            let ko = j * 2 * c + hh * dh;
+                            axpy(ds, &kv_b[ko..ko + dh], dqh);
+                            axpy(ds, qh, &mut dkv_b[ko..ko + dh]);
+                        }
+                    }
+                }
+            });
+        dq.extend_from_slice(&dkv);
+        let n = dq.len();
+        Ok((CpuStorage::F32(dq), Shape::from(n)))
+    }
+}
+
+/// Layer normalization over the last dimension, `y = (x - mean) / sqrt(var +
+/// eps) * w + b` for x `[R, C]` (any leading dimensions) and w, b `[C]`.
+pub struct FusedLayerNorm {
+    pub eps: f32,
+}
+
+/// Mean and reciprocal standard deviation of one row.
+#[inline]
+fn moments(row: &[f32], eps: f32) -> (f32, f32) {
+    let n = row.len().max(1) as f32;
+    let mean = row.iter().sum::<f32>() / n;
+    let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+    (mean, 1.0 / (var + eps).sqrt())
+}
+
+/// Rows per parallel task in the layer-norm kernels.
+const LN_ROWS: usize = 64;
+
+impl CustomOp3 for FusedLayerNorm {
+    fn name(&self) -> &'static str {
+        "destine-fused-layer-norm"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (x, w, b) = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
+        let c = w.len();
+        if c == 0 || b.len() != c || l1.shape().dims().last() != Some(&c) {
+            candle_core::bail!("fused layer norm shapes: x {:?} w [{c}]", l1.shape());
+        }
+        let mut y = vec![0f32; x.len()];
+        y.par_chunks_mut(c * LN_ROWS)
+            .zip(x.par_chunks(c * LN_ROWS))
+            .for_each(|(yc, xc)| {
+                for (yr, xr) in yc.chunks_exact_mut(c).zip(xc.chunks_exact(c)) {
+                    let (mean, rstd) = moments(xr, self.eps);
+                    for j in 0..c {
+                        yr[j] = (xr[j] - mean) * rstd * w[j] + b[j];
+                    }
+                }
+            });
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let c = w.elem_count();
+        let flat =
+            x.apply_op3_no_bwd(w, &grad.contiguous()?, &FusedLayerNormBwd { eps: self.eps })?;
+        let n = x.elem_count();
+        let dx = flat.narrow(0, 0, n)?.reshape(x.shape())?;
+        let dw = flat.narrow(0, n, c)?;
+        let db = flat.narrow(0, n + c, c)?;
+        Ok((Some(dx), Some(dw), Some(db)))
+    }
+}
+
+/// The layer norm's backward pass over (x, w, grad of y): returns
+/// `[R*C + 2C]`, the gradients of x, w and b, flattened.
+struct FusedLayerNormBwd {
+    eps: f32,
+}
+
+impl CustomOp3 for FusedLayerNormBwd {
+    fn name(&self) -> &'static str {
+        "destine-fused-layer-norm-bwd"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (x, w, g) = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
+        let c = w.len();
+        if c == 0 || g.len() != x.len() || x.len() % c != 0 {
+            candle_core::bail!("fused layer norm backward shapes: x {:?}", l1.shape());
+        }
+        let mut dx = vec![0f32; x.len()];
+        // Partial sums per fixed chunk of rows, added in order: the same
+        // result whatever the thread count.
+        let partials: Vec<(Vec<f32>, Vec<f32>)> = dx
+            .par_chunks_mut(c * LN_ROWS)
+            .zip(x.par_chunks(c * LN_ROWS).zip(g.par_chunks(c * LN_ROWS)))
+            .map(|(dxc, (xc, gc))| {
+                let mut dw = vec![0f32; c];
+                let mut db = vec![0f32; c];
+                let mut xhat = vec![0f32; c];
+                for ((dxr, xr), gr) in dxc
+                    .chunks_exact_mut(c)
+                    .zip(xc.chunks_exact(c))
+                    .zip(gc.chunks_exact(c))
+                {
+                    let (mean, rstd) = moments(xr, self.eps);
+                    let (mut mg, mut mgx) = (0f32, 0f32);
+                    for j in 0..c {
+                        xhat[j] = (xr[j] - mean) * rstd;
+                        let gw = gr[j] * w[j];
+                        mg += gw;
+                        mgx += gw * xhat[j];
+                        dw[j] += gr[j] * xhat[j];
+                        db[j] += gr[j];
+                    }
+                    mg /= c as f32;
+                    mgx /= c as f32;
+                    for j in 0..c {
+                        dxr[j] = rstd * (gr[j] * w[j] - mg - xhat[j] * mgx);
+                    }
+                }
+                (dw, db)
+            })
+            .collect();
+        let mut dw = vec![0f32; c];
+        let mut db = vec![0f32; c];
+        for (pw, pb) in &partials {
+            dw.iter_mut().zip(pw).for_each(|(a, b)| *a += b);
+            db.iter_mut().zip(pb).for_each(|(a, b)| *a += b);
+        }
+        dx.extend_from_slice(&dw);
+        dx.extend_from_slice(&db);
+        let n = dx.len();
+        Ok((CpuStorage::F32(dx), Shape::from(n)))
+    }
+}
+
+/// `x + p` where `p` repeats over the leading dimensions of `x`: x viewed as
+/// `[R, P]` with `P = p.elem_count()`, the trailing elements of x matching p
+/// (a bias `[N]` over `[..., N]`, a position table `[1, L, C]` over
+/// `[B, L, C]`). Its backward pass sums the rows of the gradient in one pass
+/// (candle's reduction over a leading dimension is ~20x slower).
+struct AddRows;
+
+impl candle_core::CustomOp2 for AddRows {
+    fn name(&self) -> &'static str {
+        "destine-add-rows"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (x, p) = (slice(s1, l1)?, slice(s2, l2)?);
+        if p.is_empty() || x.len() % p.len() != 0 {
+            candle_core::bail!("add rows: x {:?} p {:?}", l1.shape(), l2.shape());
+        }
+        let mut y = x.to_vec();
+        for row in y.chunks_exact_mut(p.len()) {
+            row.iter_mut().zip(p).for_each(|(a, b)| *a += b);
+        }
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        _x: &Tensor,
+        p: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let dp = grad
+            .contiguous()?
+            .apply_op1_no_bwd(&SumRows {
+                width: p.elem_count(),
+            })?
+            .reshape(p.shape())?;
+        Ok((Some(grad.clone()), Some(dp)))
+    }
+}
+
+/// Sums the rows of x viewed as `[R, width]`: returns `[width]`.
+struct SumRows {
+    width: usize,
+}
+
+impl candle_core::CustomOp1 for SumRows {
+    fn name(&self) -> &'static str {
+        "destine-sum-rows"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = slice(s, l)?;
+        let w = self.width;
+        if w == 0 || x.len() % w != 0 {
+            candle_core::bail!("sum rows: {:?} by {w}", l.shape());
+        }
+        let mut acc = vec![0f32; w];
+        for row in x.chunks_exact(w) {
+            acc.iter_mut().zip(row).for_each(|(a, b)| *a += b);
+        }
+        Ok((CpuStorage::F32(acc), Shape::from(w)))
+    }
+}
+
+/// `x + p`, broadcast as candle does; through [`AddRows`] when p repeats
+/// over leading dimensions only (x `[..., *p.dims()]`, p may carry leading
+/// 1s), the common case of biases and position tables.
+pub fn broadcast_add(x: &Tensor, p: &Tensor) -> Result<Tensor> {
+    let pd: Vec<usize> = p.dims().iter().copied().skip_while(|&d| d == 1).collect();
+    let xd = x.dims();
+    let repeats_rows = !pd.is_empty()
+        && pd.len() <= xd.len()
+        && xd[xd.len() - pd.len()..] == pd[..]
+        && x.dtype() == candle_core::DType::F32
+        && p.dtype() == candle_core::DType::F32
+        && x.device().is_cpu();
+    if repeats_rows {
+        x.contiguous()?.apply_op2(&p.contiguous()?, AddRows)
+    } else {
+        x.broadcast_add(p)
+    }
+}

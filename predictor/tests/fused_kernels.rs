@@ -1,0 +1,129 @@
+//! The fused attention and layer-norm kernels against candle's basic ops:
+//! same outputs and same gradients (for inputs and weights), with masked
+//! keys and a row whose keys are all masked.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use candle_core::{Device, Tensor, Var};
+use candle_nn::VarMap;
+use destine_predictor::nn::{LayerNorm, MultiHeadAttention, SeededInit, MASK_BIAS};
+
+fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
+    (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
+}
+
+fn max_abs(a: &Tensor) -> f32 {
+    a.abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
+}
+
+/// Gradients of `sum(out * r)` with respect to `vars`, computed through `f`.
+fn grads(out: &Tensor, r: &Tensor, vars: &[&Tensor]) -> Vec<Tensor> {
+    let loss = (out * r).unwrap().sum_all().unwrap();
+    let g = loss.backward().unwrap();
+    vars.iter()
+        .map(|v| g.get(v).expect("a gradient").clone())
+        .collect()
+}
+
+#[test]
+fn fused_attention_gradients_match_basic_ops() {
+    let dev = Device::Cpu;
+    let vm = VarMap::new();
+    let attn = MultiHeadAttention::new(16, 4, SeededInit::var_builder(&vm, 5, &dev)).unwrap();
+    let weights: Vec<Var> = vm.all_vars();
+    for (lq, lk, bias_q) in [(1usize, 7usize, 1usize), (5, 9, 5)] {
+        let q = Var::randn(0f32, 1.0, (3, lq, 16), &dev).unwrap();
+        let kv_in = Var::randn(0f32, 1.0, (3, lk, 16), &dev).unwrap();
+        let r = Tensor::randn(0f32, 1.0, (3, lq, 16), &dev).unwrap();
+        // Batch 0: two keys masked; batch 1: every key masked (for the first
+        // query row when the mask is per query); batch 2: none.
+        let mut mask = vec![0f32; 3 * bias_q * lk];
+        mask[1] = MASK_BIAS as f32;
+        mask[3] = MASK_BIAS as f32;
+        for j in 0..lk {
+            mask[bias_q * lk + j] = MASK_BIAS as f32;
+        }
+        let bias = Tensor::from_vec(mask, (3, 1, bias_q, lk), &dev).unwrap();
+        for b in [None, Some(&bias)] {
+            let fused = attn.forward(&q, &kv_in, &kv_in, b).unwrap();
+            let basic = attn.forward_basic(&q, &kv_in, &kv_in, b).unwrap();
+            assert!(max_abs_diff(&fused, &basic) < 1e-5);
+            let mut wrt: Vec<&Tensor> = weights.iter().map(|v| v.as_tensor()).collect();
+            wrt.push(q.as_tensor());
+            wrt.push(kv_in.as_tensor());
+            let gf = grads(&fused, &r, &wrt);
+            let gb = grads(&basic, &r, &wrt);
+            for (i, (a, e)) in gf.iter().zip(&gb).enumerate() {
+                let tol = 1e-4 * (1.0 + max_abs(e));
+                assert!(
+                    max_abs_diff(a, e) < tol,
+                    "gradient {i} (lq {lq}, lk {lk}, mask {}): {} off",
+                    b.is_some(),
+                    max_abs_diff(a, e)
+                );
+                assert!(max_abs(a) > 0.0, "gradient {i} is zero");
+            }
+        }
+    }
+}
+
+#[test]
+fn fused_layer_norm_matches_basic_ops() {
+    let dev = Device::Cpu;
+    let vm = VarMap::new();
+    let ln = LayerNorm::new(24, SeededInit::var_builder(&vm, 9, &dev)).unwrap();
+    // Non-trivial gain and bias, so that their gradients are tested too.
+    for v in vm.all_vars() {
+        v.set(&Tensor::randn(0.5f32, 1.0, 24, &dev).unwrap())
+            .unwrap();
+    }
+    let weights = vm.all_vars();
+    // 200 rows: more than one parallel chunk, and a ragged last one.
+    let x = Var::randn(3f32, 2.0, (8, 25, 24), &dev).unwrap();
+    let r = Tensor::randn(0f32, 1.0, (8, 25, 24), &dev).unwrap();
+    let fused = ln.forward(&x).unwrap();
+    let basic = ln.forward_basic(&x).unwrap();
+    assert!(max_abs_diff(&fused, &basic) < 1e-4);
+    let mut wrt: Vec<&Tensor> = weights.iter().map(|v| v.as_tensor()).collect();
+    wrt.push(x.as_tensor());
+    let gf = grads(&fused, &r, &wrt);
+    let gb = grads(&basic, &r, &wrt);
+    for (i, (a, e)) in gf.iter().zip(&gb).enumerate() {
+        assert_eq!(a.dims(), e.dims());
+        let tol = 1e-4 * (1.0 + max_abs(e));
+        assert!(
+            max_abs_diff(a, e) < tol,
+            "gradient {i}: {} off",
+            max_abs_diff(a, e)
+        );
+        assert!(max_abs(a) > 0.0, "gradient {i} is zero");
+    }
+}
+
+/// A non-contiguous input (a transpose) is normalized like its copy.
+#[test]
+fn fused_layer_norm_takes_strided_input() {
+    let dev = Device::Cpu;
+    let vm = VarMap::new();
+    let ln = LayerNorm::new(6, SeededInit::var_builder(&vm, 1, &dev)).unwrap();
+    let x = Tensor::randn(0f32, 1.0, (6, 4), &dev).unwrap().t().unwrap();
+    let a = ln.forward(&x).unwrap();
+    let b = ln.forward(&x.contiguous().unwrap()).unwrap();
+    assert!(max_abs_diff(&a, &b) < 1e-6);
+}
