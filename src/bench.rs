@@ -38,6 +38,9 @@ pub enum BenchCommand {
         /// Timed runs per point (the median is reported).
         #[arg(long, default_value_t = 5)]
         runs: usize,
+        /// Leave out the training-throughput rows.
+        #[arg(long)]
+        no_train: bool,
         #[arg(long)]
         json: bool,
     },
@@ -111,27 +114,42 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
             preset,
             agents,
             runs,
+            no_train,
             json,
         } => {
             let mut rows = Vec::new();
             for p in &preset {
                 for &n in &agents {
-                    let ms = destine_predictor::model::bench_predict(p, n, runs)?;
-                    rows.push(json!({"preset": p, "agents": n, "ms_per_scene": ms}));
+                    let (ms, flops) = destine_predictor::model::bench_predict(p, n, runs)?;
+                    let gflop = flops as f64 * 1e-9;
+                    rows.push(json!({
+                        "preset": p,
+                        "agents": n,
+                        "ms_per_scene": ms,
+                        "matmul_gflop": gflop,
+                        "gflops": gflop / ms * 1e3,
+                    }));
                     if !json {
-                        eprintln!("{p} {n} agents: {ms:.2} ms");
+                        eprintln!("{p} {n} agents: {ms:.2} ms, {gflop:.3} GFLOP");
                     }
                 }
             }
             // Training throughput: batches of 8 scenes of 16 agents.
-            for p in &preset {
+            for p in preset.iter().filter(|_| !no_train) {
                 let sps = destine_predictor::train::bench_train(p, 8, 16, runs.max(2))?;
                 rows.push(json!({"preset": p, "agents": 16, "train_samples_per_s": sps}));
             }
             print_rows(
                 &rows,
                 json,
-                &["preset", "agents", "ms_per_scene", "train_samples_per_s"],
+                &[
+                    "preset",
+                    "agents",
+                    "ms_per_scene",
+                    "matmul_gflop",
+                    "gflops",
+                    "train_samples_per_s",
+                ],
             );
             Ok(())
         }

@@ -133,11 +133,27 @@ enum Command {
 
 /// candle allocates a fresh buffer for every op; glibc's allocator returns
 /// large ones to the kernel and page-faults them back in (~15% of a training
-/// step). mimalloc keeps them.
+/// step, ~40% of the paper preset's). mimalloc, told never to purge, keeps them.
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// `mi_option_purge_delay` in mimalloc's `mimalloc.h`, v2 and v3 (libmimalloc-sys
+/// does not name it): milliseconds before freed memory is purged, -1 never.
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
+fn keep_freed_memory() {
+    // An explicit MIMALLOC_PURGE_DELAY still wins.
+    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none() {
+        // SAFETY: sets one integer option; mimalloc reads options atomically.
+        #[allow(unsafe_code)]
+        unsafe {
+            libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1)
+        };
+    }
+}
+
 fn main() -> std::process::ExitCode {
+    keep_freed_memory();
     // candle's thread pool spin-waits on every small op; with sumo on the
     // other core, one compute thread is faster (measured in `bench loop`).
     // An explicit RAYON_NUM_THREADS still wins.

@@ -37,6 +37,20 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + tail
 }
 
+/// `sum(a)` in 8 independent lanes (so that it vectorizes).
+#[inline]
+fn sum8(a: &[f32]) -> f32 {
+    let mut acc = [0f32; 8];
+    let chunks = a.chunks_exact(8);
+    let tail: f32 = chunks.remainder().iter().sum();
+    for x in chunks {
+        for l in 0..8 {
+            acc[l] += x[l];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
 /// `o += w * v`
 #[inline]
 fn axpy(w: f32, v: &[f32], o: &mut [f32]) {
@@ -93,44 +107,97 @@ impl AttnDims {
     }
 }
 
-/// Softmax weights `p` `[Lk]` of query head `qh` over the keys of `kv_b`
-/// (masked keys get exactly 0; a row with every key masked gets uniform
-/// weights, as a softmax over equal biases does).
-fn attention_weights(
-    d: &AttnDims,
-    qh: &[f32],
-    kv_b: &[f32],
-    bias_i: &[f32],
-    hh: usize,
-    scale: f32,
-    p: &mut [f32],
-) {
-    let dh = d.c / d.heads;
-    let mut max = f32::NEG_INFINITY;
-    for (j, pj) in p.iter_mut().enumerate() {
-        if bias_i[j] <= SKIP_BIAS {
-            *pj = f32::NEG_INFINITY;
-            continue;
+/// `e^x` to ~2e-7 relative error, branch-free so that loops over slices
+/// vectorize (libm's `expf` is a call per element): x = n ln2 + r with
+/// |r| <= ln2 / 2, a degree-6 Taylor polynomial for e^r, 2^n from the bits.
+#[inline(always)]
+fn exp_approx(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    // 1.5 * 2^23: adding and subtracting it rounds to the nearest integer.
+    const ROUND: f32 = 12_582_912.0;
+    let x = x.clamp(-87.0, 88.0);
+    let t = x * LOG2E + ROUND;
+    let n = t - ROUND;
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let poly = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    // t's low mantissa bits hold n: 2^n from integer ops alone (a float to
+    // int cast would saturate and not vectorize).
+    let n_bits = t.to_bits().wrapping_sub(ROUND.to_bits());
+    let scale = f32::from_bits(n_bits.wrapping_add(127) << 23);
+    poly * scale
+}
+
+/// One head's keys and values of one batch row, packed for the kernels:
+/// keys transposed (`kt` `[dh, Lk]`, so that scores vectorize over keys) and
+/// values `[Lk, dh]`.
+struct HeadKv {
+    dh: usize,
+    lk: usize,
+    kt: Vec<f32>,
+    v: Vec<f32>,
+}
+
+impl HeadKv {
+    fn new(dh: usize, lk: usize) -> Self {
+        Self {
+            dh,
+            lk,
+            kt: vec![0.0; dh * lk],
+            v: vec![0.0; lk * dh],
         }
-        let kj = &kv_b[j * 2 * d.c + hh * dh..][..dh];
-        *pj = dot(qh, kj) * scale + bias_i[j];
-        max = max.max(*pj);
     }
-    if max == f32::NEG_INFINITY {
-        p.fill(1.0 / d.lk as f32);
-        return;
+
+    /// Packs head `hh` of `kv_b` `[Lk, 2C]` (keys then values).
+    fn fill(&mut self, kv_b: &[f32], c: usize, hh: usize) {
+        let dh = self.dh;
+        for j in 0..self.lk {
+            let k = &kv_b[j * 2 * c + hh * dh..][..dh];
+            for (d, &kd) in k.iter().enumerate() {
+                self.kt[d * self.lk + j] = kd;
+            }
+            self.v[j * dh..(j + 1) * dh].copy_from_slice(&kv_b[j * 2 * c + c + hh * dh..][..dh]);
+        }
     }
-    let mut sum = 0f32;
-    for pj in p.iter_mut() {
-        *pj = if *pj == f32::NEG_INFINITY {
-            0.0
-        } else {
-            (*pj - max).exp()
-        };
-        sum += *pj;
+
+    /// Softmax weights `p` `[Lk]` of query head `qh` `[dh]` under the additive
+    /// `bias` `[Lk]` (masked keys, bias <= SKIP_BIAS, get exactly 0; a row with
+    /// every key masked gets uniform weights, as a softmax over equal biases
+    /// does).
+    fn weights(&self, qh: &[f32], bias: &[f32], scale: f32, p: &mut [f32]) {
+        p.copy_from_slice(bias);
+        for (d, &qd) in qh.iter().enumerate() {
+            let w = qd * scale;
+            let row = &self.kt[d * self.lk..][..self.lk];
+            p.iter_mut().zip(row).for_each(|(pj, kj)| *pj += w * kj);
+        }
+        // Each loop below is one simple pass, so that it vectorizes.
+        for (pj, &bj) in p.iter_mut().zip(bias) {
+            *pj = if bj > SKIP_BIAS {
+                *pj
+            } else {
+                f32::NEG_INFINITY
+            };
+        }
+        let max = p.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+        if max == f32::NEG_INFINITY {
+            p.fill(1.0 / self.lk as f32);
+            return;
+        }
+        for pj in p.iter_mut() {
+            // exp(-inf) would be clamped to a tiny positive weight: keep 0.
+            let keep = *pj != f32::NEG_INFINITY;
+            let e = exp_approx(*pj - max);
+            *pj = if keep { e } else { 0.0 };
+        }
+        let sum = sum8(p);
+        let inv = 1.0 / sum;
+        p.iter_mut().for_each(|pj| *pj *= inv);
     }
-    let inv = 1.0 / sum;
-    p.iter_mut().for_each(|pj| *pj *= inv);
 }
 
 /// Fused multi-head attention: `softmax(q k^T / sqrt(dh) + bias) v` per head
@@ -166,17 +233,17 @@ impl CustomOp3 for FusedAttention {
             .enumerate()
             .for_each(|(bi, out_b)| {
                 let mut p = vec![0f32; lk];
+                let mut head = HeadKv::new(dh, lk);
                 let kv_b = &kv[bi * lk * 2 * c..][..lk * 2 * c];
-                for i in 0..lq {
-                    let q_i = &q[(bi * lq + i) * c..][..c];
-                    let bias_i = d.bias_row(bias, bi, i);
-                    for hh in 0..d.heads {
-                        let qh = &q_i[hh * dh..][..dh];
-                        attention_weights(&d, qh, kv_b, bias_i, hh, self.scale, &mut p);
+                for hh in 0..d.heads {
+                    head.fill(kv_b, c, hh);
+                    for i in 0..lq {
+                        let qh = &q[(bi * lq + i) * c + hh * dh..][..dh];
+                        head.weights(qh, d.bias_row(bias, bi, i), self.scale, &mut p);
                         let o = &mut out_b[i * c + hh * dh..][..dh];
                         for (j, &pj) in p.iter().enumerate() {
                             if pj != 0.0 {
-                                axpy(pj, &kv_b[j * 2 * c + c + hh * dh..][..dh], o);
+                                axpy(pj, &head.v[j * dh..(j + 1) * dh], o);
                             }
                         }
                     }
@@ -246,15 +313,19 @@ impl CustomOp3 for FusedAttentionBwd {
             .for_each(|(bi, (dq_b, dkv_b))| {
                 let mut p = vec![0f32; lk];
                 let mut dp = vec![0f32; lk];
+                let mut head = HeadKv::new(dh, lk);
+                // This head's key and value gradients `[Lk, dh]`.
+                let mut dk = vec![0f32; lk * dh];
+                let mut dv = vec![0f32; lk * dh];
                 let kv_b = &kv[bi * lk * 2 * c..][..lk * 2 * c];
-                for i in 0..lq {
-                    let q_i = &q[(bi * lq + i) * c..][..c];
-                    let g_i = &g[(bi * lq + i) * c..][..c];
-                    let bias_i = d.bias_row(&self.bias, bi, i);
-                    for hh in 0..d.heads {
-                        let qh = &q_i[hh * dh..][..dh];
-                        let gh = &g_i[hh * dh..][..dh];
-                        attention_weights(&d, qh, kv_b, bias_i, hh, self.scale, &mut p);
+                for hh in 0..d.heads {
+                    head.fill(kv_b, c, hh);
+                    dk.fill(0.0);
+                    dv.fill(0.0);
+                    for i in 0..lq {
+                        let qh = &q[(bi * lq + i) * c + hh * dh..][..dh];
+                        let gh = &g[(bi * lq + i) * c + hh * dh..][..dh];
+                        head.weights(qh, d.bias_row(&self.bias, bi, i), self.scale, &mut p);
                         // dv_j += p_j g; dp_j = g . v_j; D = sum_j p_j dp_j.
                         let mut dsum = 0f32;
                         for j in 0..lk {
@@ -262,9 +333,8 @@ impl CustomOp3 for FusedAttentionBwd {
                                 dp[j] = 0.0;
                                 continue;
                             }
-                            let vo = j * 2 * c + c + hh * dh;
-                            axpy(p[j], gh, &mut dkv_b[vo..vo + dh]);
-                            dp[j] = dot(gh, &kv_b[vo..vo + dh]);
+                            axpy(p[j], gh, &mut dv[j * dh..(j + 1) * dh]);
+                            dp[j] = dot(gh, &head.v[j * dh..(j + 1) * dh]);
                             dsum += p[j] * dp[j];
                         }
                         // ds_j = p_j (dp_j - D); dq += scale ds_j k_j; dk_j += scale ds_j q.
@@ -274,10 +344,17 @@ impl CustomOp3 for FusedAttentionBwd {
                                 continue;
                             }
                             let ds = p[j] * (dp[j] - dsum) * self.scale;
-                            let ko = j * 2 * c + hh * dh;
-                            axpy(ds, &kv_b[ko..ko + dh], dqh);
-                            axpy(ds, qh, &mut dkv_b[ko..ko + dh]);
+                            for (dd, dqd) in dqh.iter_mut().enumerate() {
+                                *dqd += ds * head.kt[dd * lk + j];
+                            }
+                            axpy(ds, qh, &mut dk[j * dh..(j + 1) * dh]);
                         }
+                    }
+                    for j in 0..lk {
+                        let ko = j * 2 * c + hh * dh;
+                        dkv_b[ko..ko + dh].copy_from_slice(&dk[j * dh..(j + 1) * dh]);
+                        let vo = ko + c;
+                        dkv_b[vo..vo + dh].copy_from_slice(&dv[j * dh..(j + 1) * dh]);
                     }
                 }
             });
@@ -452,9 +529,10 @@ impl candle_core::CustomOp2 for AddRows {
         if p.is_empty() || x.len() % p.len() != 0 {
             candle_core::bail!("add rows: x {:?} p {:?}", l1.shape(), l2.shape());
         }
-        let mut y = x.to_vec();
-        for row in y.chunks_exact_mut(p.len()) {
-            row.iter_mut().zip(p).for_each(|(a, b)| *a += b);
+        // Filled by extend, not zeroed first (zeroing costs a pass of its own).
+        let mut y = Vec::with_capacity(x.len());
+        for xr in x.chunks_exact(p.len()) {
+            y.extend(xr.iter().zip(p).map(|(a, b)| a + b));
         }
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
@@ -516,5 +594,83 @@ pub fn broadcast_add(x: &Tensor, p: &Tensor) -> Result<Tensor> {
         x.contiguous()?.apply_op2(&p.contiguous()?, AddRows)
     } else {
         x.broadcast_add(p)
+    }
+}
+
+/// `max(x, 0)` with a one-pass backward (candle's takes four passes and as
+/// many buffers: zeros, compare, cast, multiply).
+struct Relu;
+
+impl candle_core::CustomOp1 for Relu {
+    fn name(&self) -> &'static str {
+        "destine-relu"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = slice(s, l)?;
+        let y: Vec<f32> = x.iter().map(|v| v.max(0.0)).collect();
+        Ok((CpuStorage::F32(y), l.shape().clone()))
+    }
+
+    fn bwd(&self, _x: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(res.apply_op2_no_bwd(&grad.contiguous()?, &ReluGrad)?))
+    }
+}
+
+/// The gradient through a ReLU: `grad` where the output `res` is positive.
+struct ReluGrad;
+
+impl candle_core::CustomOp2 for ReluGrad {
+    fn name(&self) -> &'static str {
+        "destine-relu-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (res, g) = (slice(s1, l1)?, slice(s2, l2)?);
+        if res.len() != g.len() {
+            candle_core::bail!("relu grad: {:?} vs {:?}", l1.shape(), l2.shape());
+        }
+        let d: Vec<f32> = res
+            .iter()
+            .zip(g)
+            .map(|(&r, &g)| if r > 0.0 { g } else { 0.0 })
+            .collect();
+        Ok((CpuStorage::F32(d), l1.shape().clone()))
+    }
+}
+
+/// `max(x, 0)` (f32 on the CPU through [`Relu`], candle's op otherwise).
+pub fn relu(x: &Tensor) -> Result<Tensor> {
+    if x.dtype() == candle_core::DType::F32 && x.device().is_cpu() {
+        x.contiguous()?.apply_op1(Relu)
+    } else {
+        x.relu()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::exp_approx;
+
+    #[test]
+    fn exp_approx_is_within_half_a_micro_of_libm() {
+        let mut worst = 0f64;
+        // Inputs beyond [-87, 88] are clamped.
+        for i in 0..175_000 {
+            let x = -87.0 + i as f32 * 0.001;
+            let want = f64::from(x).exp();
+            let got = f64::from(exp_approx(x));
+            worst = worst.max(((got - want) / want).abs());
+        }
+        assert!(worst < 5e-7, "worst relative error {worst}");
+        assert_eq!(exp_approx(0.0), 1.0);
+        // Clamped, never inf or 0 for finite input.
+        assert!(exp_approx(-1e9) > 0.0 && exp_approx(1e9).is_finite());
     }
 }

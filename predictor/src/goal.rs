@@ -113,7 +113,7 @@ impl DynamicGoal {
             .reshape((a, k, GOAL_VALUES, d))?;
         let b = gen.narrow(D::Minus1, GOAL_VALUES * d, GOAL_VALUES)?;
         // [A, K, 1, D]
-        let f = self.filter_feat.forward(h)?.relu()?.unsqueeze(2)?;
+        let f = crate::fused::relu(&self.filter_feat.forward(h)?)?.unsqueeze(2)?;
         let raw = (w.broadcast_mul(&f)?.sum(D::Minus1)? / (d as f64).sqrt())?;
         split_goal(&(raw + b)?)
     }
@@ -143,7 +143,7 @@ impl LearnedGoal {
         for (i, l) in self.layers.iter().enumerate() {
             x = l.forward(&x)?;
             if i + 1 < self.layers.len() {
-                x = x.relu()?;
+                x = crate::fused::relu(&x)?;
             }
         }
         split_goal(&x)

@@ -621,15 +621,21 @@ pub fn check_same_config(
 
 /// Milliseconds to predict one synthetic scene of `n_agents` agents (see
 /// [`crate::sample::synthetic_sample`]) with a randomly initialized model of
-/// `preset`: the median of `runs` timed runs after one warm-up run.
-pub fn bench_predict(preset: &str, n_agents: usize, runs: usize) -> Result<f64, ModelError> {
+/// `preset` (the median of `runs` timed runs after one warm-up run), and the
+/// matrix-product FLOPs of one prediction (see [`crate::nn::matmul_flops`]).
+pub fn bench_predict(preset: &str, n_agents: usize, runs: usize) -> Result<(f64, u64), ModelError> {
     let cfg = PredictorConfig::preset(preset)?;
     let model = Destine::new(&cfg, 0, &Device::Cpu)?;
     let sample = crate::sample::synthetic_sample(7, n_agents);
-    crate::block_bench::median_ms(runs, || {
+    let predict = || {
         model
             .predict(&sample.scene)
             .map(|_| ())
             .map_err(|e| ModelError::Candle(candle_core::Error::Msg(e.to_string())))
-    })
+    };
+    let before = crate::nn::matmul_flops();
+    predict()?;
+    let flops = crate::nn::matmul_flops() - before;
+    let ms = crate::block_bench::median_ms(runs, predict)?;
+    Ok((ms, flops))
 }

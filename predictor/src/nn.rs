@@ -123,7 +123,7 @@ pub fn softmax_last(x: &Tensor) -> Result<Tensor> {
 /// `ln(1 + exp(x))`, stable for large |x|, with a backward pass.
 pub fn softplus(x: &Tensor) -> Result<Tensor> {
     // max(x, 0) + ln(1 + exp(-|x|))
-    let pos = x.relu()?;
+    let pos = crate::fused::relu(x)?;
     let tail = (x.abs()?.neg()?.exp()? + 1.0)?.log()?;
     pos + tail
 }
@@ -131,6 +131,22 @@ pub fn softplus(x: &Tensor) -> Result<Tensor> {
 /// A positive scale from an unconstrained value: `softplus(x) + 1e-2` metres.
 pub fn positive_scale(x: &Tensor) -> Result<Tensor> {
     softplus(x)? + 1e-2
+}
+
+/// Multiply-add FLOPs (2 per multiply-add) of the linear layers and the
+/// attention products since the start of the process: for FLOP estimates
+/// in `destine bench predictor`.
+static MATMUL_FLOPS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// Adds `2 * m * k * n` to [`matmul_flops`].
+pub(crate) fn count_matmul(m: usize, k: usize, n: usize) {
+    let f = 2 * (m as u64) * (k as u64) * (n as u64);
+    MATMUL_FLOPS.fetch_add(f, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// The FLOPs counted so far (see [`count_matmul`]).
+pub fn matmul_flops() -> u64 {
+    MATMUL_FLOPS.load(std::sync::atomic::Ordering::Relaxed)
 }
 
 /// `y = x W^T + b`, over any leading dimensions: `[..., in] -> [..., out]`,
@@ -196,6 +212,7 @@ impl Linear {
         let rows = x.elem_count() / self.in_dim.max(1);
         let x2 = x.reshape((rows, self.in_dim))?;
         let w = self.weight.narrow(0, start, len)?.t()?.contiguous()?;
+        count_matmul(rows, self.in_dim, len);
         let mut out_dims = dims;
         if let Some(last) = out_dims.last_mut() {
             *last = len;
@@ -208,6 +225,7 @@ impl Linear {
         let dims = x.dims().to_vec();
         let rows = x.elem_count() / self.in_dim.max(1);
         let x2 = x.reshape((rows, self.in_dim))?;
+        count_matmul(rows, self.in_dim, self.out_dim);
         let mut y = match &self.weight_t {
             Some(wt) => x2.matmul(wt)?,
             None => x2.matmul(&self.weight.t()?.contiguous()?)?,
@@ -284,8 +302,9 @@ impl EmbedMlp {
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.l2
-            .forward(&self.ln.forward(&self.l1.forward(x)?)?.relu()?)
+        self.l2.forward(&crate::fused::relu(
+            &self.ln.forward(&self.l1.forward(x)?)?,
+        )?)
     }
 }
 
@@ -307,7 +326,7 @@ impl KeyEmbed {
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.ln.forward(&self.l1.forward(x)?)?.relu()
+        crate::fused::relu(&self.ln.forward(&self.l1.forward(x)?)?)
     }
 }
 
@@ -327,7 +346,7 @@ impl FeedForward {
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.l2.forward(&self.l1.forward(x)?.relu()?)
+        self.l2.forward(&crate::fused::relu(&self.l1.forward(x)?)?)
     }
 }
 
@@ -420,6 +439,8 @@ impl MultiHeadAttention {
     fn attend(&self, q: &Tensor, kv: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
         let (b, lq, c) = q.dims3()?;
         let (_, lk, _) = kv.dims3()?;
+        // Scores and weighted values.
+        count_matmul(2 * b * lq, c, lk);
         if !bias.is_some_and(|t| t.track_op()) {
             let bias3 = match bias {
                 Some(t) => {

@@ -56,6 +56,9 @@ impl SetAttention {
     }
 }
 
+/// Floats per chunk of the agent-agent attention's keys and values (4 MB).
+const PAIR_CHUNK_FLOATS: usize = 1 << 20;
+
 #[derive(Debug, Clone)]
 pub struct LocalEncoder {
     center_embed: EmbedMlp,
@@ -112,12 +115,32 @@ impl LocalEncoder {
         let stat = (kind + self.size_embed.forward(&fb.size)?)?.unsqueeze(1)?;
         let own = own.broadcast_add(&stat)?;
         // Per-step agent-agent attention: [A * T, 1, C] over [A * T, M, C].
+        // In chunks of query rows, so that the per-pair tensors (keys and
+        // values [rows, M, 2C]) stay near PAIR_CHUNK_FLOATS: large buffers
+        // come fresh from the kernel each time, small ones are reused.
         let q = own.reshape((a * t, 1, c))?;
-        let nbr = self.nbr_embed.forward(&fb.nbr_feat)?;
-        let steps = self
-            .agent_agent
-            .forward(&q, &nbr, &fb.nbr_bias, &fb.nbr_any)?
-            .reshape((a, t, c))?;
+        let rows = a * t;
+        let m = fb.nbr_feat.dim(1)?;
+        let chunk = (PAIR_CHUNK_FLOATS / (m * 2 * c).max(1)).max(1);
+        let attend = |start: usize, n: usize| -> Result<Tensor> {
+            let nbr = self.nbr_embed.forward(&fb.nbr_feat.narrow(0, start, n)?)?;
+            self.agent_agent.forward(
+                &q.narrow(0, start, n)?,
+                &nbr,
+                &fb.nbr_bias.narrow(0, start, n)?,
+                &fb.nbr_any.narrow(0, start, n)?,
+            )
+        };
+        let steps = if rows <= chunk {
+            attend(0, rows)?
+        } else {
+            let parts = (0..rows)
+                .step_by(chunk)
+                .map(|s| attend(s, chunk.min(rows - s)))
+                .collect::<Result<Vec<_>>>()?;
+            Tensor::cat(&parts, 0)?
+        }
+        .reshape((a, t, c))?;
         // Temporal transformer with a class token at the end: [A, T + 1, C].
         let cls = self.cls_token.broadcast_as((a, 1, c))?;
         let mut x = broadcast_add(&Tensor::cat(&[&steps, &cls], 1)?, &self.temporal_pos)?;
