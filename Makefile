@@ -6,7 +6,7 @@ PYTHON ?= python3
 STAMP  := $(VENV)/.installed
 CARGO  ?= cargo
 
-.PHONY: setup build run test bench clean-venv
+.PHONY: setup build run test bench harvest train ablation eval clean-venv
 
 # SUMO 1.28.0 (official eclipse-sumo wheel), traci, sumolib into a project-local venv.
 setup: $(STAMP)
@@ -22,7 +22,7 @@ build: setup
 
 # The main job: the smoke suite closed-loop with the best predictor the
 # project has, recordings and summaries into recordings/.
-MAIN_PREDICTOR ?= physics6
+MAIN_PREDICTOR ?= destine
 run: build
 	$(CARGO) run -- suite scenarios/suites/smoke.toml --out recordings --predictor $(MAIN_PREDICTOR)
 
@@ -32,6 +32,43 @@ test: setup
 
 bench: setup
 	$(CARGO) run -- bench sumo scenarios/grid4/scenario.toml
+
+# --- Data, training and evaluation (not part of CI; see README "Results") ---
+# Datasets are regenerated, never committed: train/val/test suites into $(DATA).
+DATA ?= runs/ds
+HARVESTED := $(DATA)/.harvested
+harvest: $(HARVESTED)
+$(HARVESTED): build
+	for s in train val test; do \
+	  $(CARGO) run -q -- harvest scenarios/suites/$$s.toml --out $(DATA)/$$s --jobs 2 --quiet --summary $(DATA)/$$s.json || exit 1; \
+	done
+	touch $@
+
+# The shipped weights (predictor/weights/README.md): resumes from the
+# checkpoint in runs/cpu when a session ended mid-run.
+train: harvest
+	$(CARGO) run -- train --train $(DATA)/train --val $(DATA)/val --preset cpu \
+	  --epochs 12 --batch-size 4 --seed 42 --out runs/cpu --resume
+	cp runs/cpu/best.safetensors predictor/weights/destine_cpu.safetensors
+	cp runs/cpu/best.config.json predictor/weights/destine_cpu.config.json
+
+# Paper Table III (traj, goal, goal+wp, full) and Table IV (learned-goal)
+# at a size that fits the machine: 1008 training windows (every other one), 4 epochs each.
+ABLATION ?= traj goal goal+wp full learned-goal
+ablation: harvest
+	for v in $(ABLATION); do \
+	  $(CARGO) run -q -- train --train $(DATA)/train --val $(DATA)/val --preset cpu --variant $$v \
+	    --limit 1008 --epochs 4 --batch-size 4 --seed 42 --out runs/ablation/$$v --resume || exit 1; \
+	  $(CARGO) run -q -- eval --data $(DATA)/test --predictor destine \
+	    --weights runs/ablation/$$v/best.safetensors --json runs/ablation/$$v/test.json || exit 1; \
+	done
+
+# Open loop on the test split: the baselines and the shipped weights.
+eval: harvest
+	mkdir -p runs/eval
+	for p in cv ctrv physics6 destine; do \
+	  $(CARGO) run -q -- eval --data $(DATA)/test --predictor $$p --json runs/eval/$$p.json || exit 1; \
+	done
 
 clean-venv:
 	rm -rf $(VENV)
