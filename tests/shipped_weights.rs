@@ -54,16 +54,7 @@ fn shipped_weights_load_and_are_trained() {
             init.named_tensors().unwrap().into_iter().collect();
         let mut moved = 0;
         for (name, t) in &shipped {
-            let d = (t - &init[name])
-                .unwrap()
-                .abs()
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .max(0)
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap();
+            let d = destine_predictor::nn::max_abs_diff(t, &init[name]).unwrap();
             if d > 1e-4 {
                 moved += 1;
             }

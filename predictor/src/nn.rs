@@ -587,6 +587,12 @@ impl EncoderLayer {
     }
 }
 
+/// The largest absolute value of `a - b` (shapes must match): for checks
+/// of one computation against another.
+pub fn max_abs_diff(a: &Tensor, b: &Tensor) -> Result<f32> {
+    (a - b)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()
+}
+
 /// Builds plain (non-variable) tensors from a var map, for a fast inference
 /// copy of a model: layers built from them take the fused kernels.
 pub fn frozen_tensors(varmap: &VarMap) -> Result<HashMap<String, Tensor>> {

@@ -9,27 +9,22 @@ use candle_nn::VarMap;
 use destine_predictor::nn::{LayerNorm, MultiHeadAttention, SeededInit, MASK_BIAS};
 
 fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-    (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap()
+    destine_predictor::nn::max_abs_diff(a, b).unwrap()
 }
 
 fn max_abs(a: &Tensor) -> f32 {
-    a.abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap()
+    max_abs_diff(a, &a.zeros_like().unwrap())
+}
+
+/// Each fused gradient equals its basic-op twin (relative 1e-4) and is not zero.
+fn assert_grads_match(fused: &[Tensor], basic: &[Tensor], what: &str) {
+    for (i, (a, e)) in fused.iter().zip(basic).enumerate() {
+        assert_eq!(a.dims(), e.dims());
+        let tol = 1e-4 * (1.0 + max_abs(e));
+        let d = max_abs_diff(a, e);
+        assert!(d < tol, "{what}: gradient {i} is {d} off");
+        assert!(max_abs(a) > 0.0, "{what}: gradient {i} is zero");
+    }
 }
 
 /// Gradients of `sum(out * r)` with respect to `vars`, computed through `f`.
@@ -67,18 +62,8 @@ fn fused_attention_gradients_match_basic_ops() {
             let mut wrt: Vec<&Tensor> = weights.iter().map(|v| v.as_tensor()).collect();
             wrt.push(q.as_tensor());
             wrt.push(kv_in.as_tensor());
-            let gf = grads(&fused, &r, &wrt);
-            let gb = grads(&basic, &r, &wrt);
-            for (i, (a, e)) in gf.iter().zip(&gb).enumerate() {
-                let tol = 1e-4 * (1.0 + max_abs(e));
-                assert!(
-                    max_abs_diff(a, e) < tol,
-                    "gradient {i} (lq {lq}, lk {lk}, mask {}): {} off",
-                    b.is_some(),
-                    max_abs_diff(a, e)
-                );
-                assert!(max_abs(a) > 0.0, "gradient {i} is zero");
-            }
+            let what = format!("lq {lq}, lk {lk}, mask {}", b.is_some());
+            assert_grads_match(&grads(&fused, &r, &wrt), &grads(&basic, &r, &wrt), &what);
         }
     }
 }

@@ -269,15 +269,8 @@ fn fused_attention_matches_basic_ops() {
         for b in [None, Some(&bias)] {
             let fused = attn.forward(&q, &k, &v, b).unwrap();
             let basic = attn.forward_basic(&q, &k, &v, b).unwrap();
-            let d = (fused - basic)
-                .unwrap()
-                .abs()
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .max(0)
-                .unwrap();
-            assert!(d.to_scalar::<f32>().unwrap() < 1e-5);
+            let d = destine_predictor::nn::max_abs_diff(&fused, &basic).unwrap();
+            assert!(d < 1e-5, "{d}");
         }
     }
 }
