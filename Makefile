@@ -38,7 +38,7 @@ bench: setup
 DATA ?= runs/ds
 HARVESTED := $(DATA)/.harvested
 harvest: $(HARVESTED)
-$(HARVESTED): build
+$(HARVESTED): | build
 	for s in train val test; do \
 	  $(CARGO) run -q -- harvest scenarios/suites/$$s.toml --out $(DATA)/$$s --jobs 2 --quiet --summary $(DATA)/$$s.json || exit 1; \
 	done

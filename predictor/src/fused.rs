@@ -3,6 +3,7 @@
 //! allocations) by one pass over contiguous f32 data, in training and in
 //! inference alike; [`crate::nn`] keeps the basic-op versions to test them.
 
+use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
@@ -133,59 +134,96 @@ fn exp_approx(x: f32) -> f32 {
 }
 
 /// One head's keys and values of one batch row, packed for the kernels:
-/// keys transposed (`kt` `[dh, Lk]`, so that scores vectorize over keys) and
-/// values `[Lk, dh]`.
+/// keys transposed (`kt` `[dh, Lkp]`, so that scores vectorize over keys;
+/// `Lkp` is `Lk` rounded up to 8 lanes, the padding keys masked) and
+/// values `[Lk, dh]`; for the backward pass also values transposed (`vt`
+/// `[dh, Lkp]`, for `g v^T` over keys) and keys `[Lk, dh]` (for `ds k`).
 struct HeadKv {
     dh: usize,
     lk: usize,
+    lkp: usize,
     kt: Vec<f32>,
     v: Vec<f32>,
+    vt: Vec<f32>,
+    k: Vec<f32>,
 }
 
 impl HeadKv {
-    fn new(dh: usize, lk: usize) -> Self {
+    /// `backward`: also pack `vt` and `k`.
+    fn new(dh: usize, lk: usize, backward: bool) -> Self {
+        let lkp = lk.div_ceil(8) * 8;
+        let extra = if backward { dh * lkp } else { 0 };
         Self {
             dh,
             lk,
-            kt: vec![0.0; dh * lk],
+            lkp,
+            kt: vec![0.0; dh * lkp],
             v: vec![0.0; lk * dh],
+            vt: vec![0.0; extra],
+            k: vec![0.0; if backward { lk * dh } else { 0 }],
         }
     }
 
     /// Packs head `hh` of `kv_b` `[Lk, 2C]` (keys then values).
     fn fill(&mut self, kv_b: &[f32], c: usize, hh: usize) {
-        let dh = self.dh;
-        for j in 0..self.lk {
+        let (dh, lk, lkp) = (self.dh, self.lk, self.lkp);
+        let backward = !self.vt.is_empty();
+        for j in 0..lk {
             let k = &kv_b[j * 2 * c + hh * dh..][..dh];
+            let v = &kv_b[j * 2 * c + c + hh * dh..][..dh];
             for (d, &kd) in k.iter().enumerate() {
-                self.kt[d * self.lk + j] = kd;
+                self.kt[d * lkp + j] = kd;
             }
-            self.v[j * dh..(j + 1) * dh].copy_from_slice(&kv_b[j * 2 * c + c + hh * dh..][..dh]);
+            self.v[j * dh..(j + 1) * dh].copy_from_slice(v);
+            if backward {
+                self.k[j * dh..(j + 1) * dh].copy_from_slice(k);
+                for (d, &vd) in v.iter().enumerate() {
+                    self.vt[d * lkp + j] = vd;
+                }
+            }
         }
     }
 
-    /// Softmax weights `p` `[Lk]` of query head `qh` `[dh]` under the additive
-    /// `bias` `[Lk]` (masked keys, bias <= SKIP_BIAS, get exactly 0; a row with
-    /// every key masked gets uniform weights, as a softmax over equal biases
-    /// does).
-    fn weights(&self, qh: &[f32], bias: &[f32], scale: f32, p: &mut [f32]) {
-        p.copy_from_slice(bias);
-        for (d, &qd) in qh.iter().enumerate() {
-            let w = qd * scale;
-            let row = &self.kt[d * self.lk..][..self.lk];
-            p.iter_mut().zip(row).for_each(|(pj, kj)| *pj += w * kj);
+    /// `out[j] += scale sum_d w[d] rows[d * Lkp + j]` for `rows` `[dh, Lkp]`
+    /// and `out` `[Lkp]`, in whole 8-lane chunks.
+    /// One 8-key chunk at a time, its sums held in registers over d.
+    #[inline]
+    fn rows_dot(&self, rows: &[f32], w: &[f32], scale: f32, out: &mut [f32]) {
+        let lkp = self.lkp;
+        for (chunk, o8) in out.chunks_exact_mut(8).enumerate() {
+            let mut acc = [0f32; 8];
+            for (d, &wd) in w.iter().enumerate() {
+                let r8 = &rows[d * lkp + chunk * 8..][..8];
+                for l in 0..8 {
+                    acc[l] += wd * r8[l];
+                }
+            }
+            for l in 0..8 {
+                o8[l] += scale * acc[l];
+            }
         }
-        // Each loop below is one simple pass, so that it vectorizes.
+    }
+
+    /// Softmax weights `p` `[Lkp]` of query head `qh` `[dh]` under the
+    /// additive `bias` `[Lk]` (masked keys, bias <= SKIP_BIAS, and the padding
+    /// get exactly 0; a row with every key masked gets uniform weights over
+    /// the Lk keys, as a softmax over equal biases does).
+    fn weights(&self, qh: &[f32], bias: &[f32], scale: f32, p: &mut [f32]) {
+        // Masked keys start at -inf and stay there (-inf + finite).
         for (pj, &bj) in p.iter_mut().zip(bias) {
             *pj = if bj > SKIP_BIAS {
-                *pj
+                bj
             } else {
                 f32::NEG_INFINITY
             };
         }
+        p[self.lk..].fill(f32::NEG_INFINITY);
+        self.rows_dot(&self.kt, qh, scale, p);
+        // Each loop below is one simple pass, so that it vectorizes.
         let max = p.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
         if max == f32::NEG_INFINITY {
-            p.fill(1.0 / self.lk as f32);
+            p.fill(0.0);
+            p[..self.lk].fill(1.0 / self.lk as f32);
             return;
         }
         for pj in p.iter_mut() {
@@ -232,8 +270,8 @@ impl CustomOp3 for FusedAttention {
         out.par_chunks_mut(lq * c)
             .enumerate()
             .for_each(|(bi, out_b)| {
-                let mut p = vec![0f32; lk];
-                let mut head = HeadKv::new(dh, lk);
+                let mut head = HeadKv::new(dh, lk, false);
+                let mut p = vec![0f32; head.lkp];
                 let kv_b = &kv[bi * lk * 2 * c..][..lk * 2 * c];
                 for hh in 0..d.heads {
                     head.fill(kv_b, c, hh);
@@ -241,7 +279,7 @@ impl CustomOp3 for FusedAttention {
                         let qh = &q[(bi * lq + i) * c + hh * dh..][..dh];
                         head.weights(qh, d.bias_row(bias, bi, i), self.scale, &mut p);
                         let o = &mut out_b[i * c + hh * dh..][..dh];
-                        for (j, &pj) in p.iter().enumerate() {
+                        for (j, &pj) in p[..lk].iter().enumerate() {
                             if pj != 0.0 {
                                 axpy(pj, &head.v[j * dh..(j + 1) * dh], o);
                             }
@@ -311,9 +349,9 @@ impl CustomOp3 for FusedAttentionBwd {
             .zip(dkv.par_chunks_mut(lk * 2 * c))
             .enumerate()
             .for_each(|(bi, (dq_b, dkv_b))| {
-                let mut p = vec![0f32; lk];
-                let mut dp = vec![0f32; lk];
-                let mut head = HeadKv::new(dh, lk);
+                let mut head = HeadKv::new(dh, lk, true);
+                let mut p = vec![0f32; head.lkp];
+                let mut ds = vec![0f32; head.lkp];
                 // This head's key and value gradients `[Lk, dh]`.
                 let mut dk = vec![0f32; lk * dh];
                 let mut dv = vec![0f32; lk * dh];
@@ -326,28 +364,23 @@ impl CustomOp3 for FusedAttentionBwd {
                         let qh = &q[(bi * lq + i) * c + hh * dh..][..dh];
                         let gh = &g[(bi * lq + i) * c + hh * dh..][..dh];
                         head.weights(qh, d.bias_row(&self.bias, bi, i), self.scale, &mut p);
-                        // dv_j += p_j g; dp_j = g . v_j; D = sum_j p_j dp_j.
-                        let mut dsum = 0f32;
-                        for j in 0..lk {
-                            if p[j] == 0.0 {
-                                dp[j] = 0.0;
-                                continue;
-                            }
-                            axpy(p[j], gh, &mut dv[j * dh..(j + 1) * dh]);
-                            dp[j] = dot(gh, &head.v[j * dh..(j + 1) * dh]);
-                            dsum += p[j] * dp[j];
-                        }
-                        // ds_j = p_j (dp_j - D); dq += scale ds_j k_j; dk_j += scale ds_j q.
+                        // dp_j = g . v_j (into ds), D = sum_j p_j dp_j,
+                        // ds_j = scale p_j (dp_j - D).
+                        ds.fill(0.0);
+                        head.rows_dot(&head.vt, gh, 1.0, &mut ds);
+                        let dsum = dot(&p, &ds);
+                        ds.iter_mut()
+                            .zip(&p)
+                            .for_each(|(dsj, &pj)| *dsj = pj * (*dsj - dsum) * self.scale);
+                        // dv_j += p_j g; dq += ds_j k_j; dk_j += ds_j q.
                         let dqh = &mut dq_b[i * c + hh * dh..][..dh];
                         for j in 0..lk {
                             if p[j] == 0.0 {
                                 continue;
                             }
-                            let ds = p[j] * (dp[j] - dsum) * self.scale;
-                            for (dd, dqd) in dqh.iter_mut().enumerate() {
-                                *dqd += ds * head.kt[dd * lk + j];
-                            }
-                            axpy(ds, qh, &mut dk[j * dh..(j + 1) * dh]);
+                            axpy(p[j], gh, &mut dv[j * dh..(j + 1) * dh]);
+                            axpy(ds[j], &head.k[j * dh..(j + 1) * dh], dqh);
+                            axpy(ds[j], qh, &mut dk[j * dh..(j + 1) * dh]);
                         }
                     }
                     for j in 0..lk {
@@ -594,6 +627,80 @@ pub fn broadcast_add(x: &Tensor, p: &Tensor) -> Result<Tensor> {
         x.contiguous()?.apply_op2(&p.contiguous()?, AddRows)
     } else {
         x.broadcast_add(p)
+    }
+}
+
+/// `y = x W^T + b` for x `[R, in]`, W `[out, in]`, b `[out]`: one matrix
+/// product with the bias added in place, one graph node in training instead
+/// of four (transpose, copy, product, bias add), each of which would get a
+/// zeroed gradient buffer of its own. Backward: `dx = g W`, `dW = g^T x`,
+/// `db = sum_rows g`.
+struct LinearOp;
+
+impl CustomOp3 for LinearOp {
+    fn name(&self) -> &'static str {
+        "destine-linear"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (rows, k) = l1.shape().dims2()?;
+        let (out, k2) = l2.shape().dims2()?;
+        let b = slice(s3, l3)?;
+        if k2 != k || b.len() != out {
+            candle_core::bail!(
+                "linear: x {:?} weight {:?} bias {:?}",
+                l1.shape(),
+                l2.shape(),
+                l3.shape()
+            );
+        }
+        // W^T as a strided view: gemm reads it in place.
+        let y = s1.matmul(s2, (1, rows, out, k), l1, &l2.transpose(0, 1)?)?;
+        let CpuStorage::F32(mut y) = y else {
+            candle_core::bail!("linear: f32 only");
+        };
+        for row in y.chunks_exact_mut(out) {
+            row.iter_mut().zip(b).for_each(|(o, bb)| *o += bb);
+        }
+        Ok((CpuStorage::F32(y), Shape::from((rows, out))))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let g = grad.contiguous()?;
+        let dx = g.matmul(w)?;
+        let dw = g.t()?.matmul(x)?;
+        let db = g.apply_op1_no_bwd(&SumRows {
+            width: b.elem_count(),
+        })?;
+        Ok((Some(dx), Some(dw), Some(db)))
+    }
+}
+
+/// `x W^T + b` for x `[R, in]` (f32 on the CPU), W `[out, in]`, b `[out]`
+/// -> `[R, out]`; elsewhere through candle's ops.
+pub fn linear(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
+    let fused = [x, w, b]
+        .iter()
+        .all(|t| t.dtype() == candle_core::DType::F32 && t.device().is_cpu());
+    if fused {
+        x.apply_op3(&w.contiguous()?, &b.contiguous()?, LinearOp)
+    } else {
+        x.matmul(&w.t()?)?.broadcast_add(b)
     }
 }
 
