@@ -53,12 +53,12 @@ train: harvest
 	cp runs/cpu/best.config.json predictor/weights/destine_cpu.config.json
 
 # Paper Table III (traj, goal, goal+wp, full) and Table IV (learned-goal)
-# at a size that fits the machine: 1008 training windows (every other one), 4 epochs each.
+# at a size that fits the machine: 1008 training windows (every other one), 6 epochs each.
 ABLATION ?= traj goal goal+wp full learned-goal
 ablation: harvest
 	for v in $(ABLATION); do \
 	  $(CARGO) run -q -- train --train $(DATA)/train --val $(DATA)/val --preset cpu --variant $$v \
-	    --limit 1008 --epochs 4 --batch-size 4 --seed 42 --out runs/ablation/$$v --resume || exit 1; \
+	    --limit 1008 --epochs 6 --batch-size 4 --seed 42 --out runs/ablation/$$v --resume || exit 1; \
 	  $(CARGO) run -q -- eval --data $(DATA)/test --predictor destine \
 	    --weights runs/ablation/$$v/best.safetensors --json runs/ablation/$$v/test.json || exit 1; \
 	done

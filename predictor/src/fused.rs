@@ -3,7 +3,6 @@
 //! allocations) by one pass over contiguous f32 data, in training and in
 //! inference alike; [`crate::nn`] keeps the basic-op versions to test them.
 
-use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
@@ -627,80 +626,6 @@ pub fn broadcast_add(x: &Tensor, p: &Tensor) -> Result<Tensor> {
         x.contiguous()?.apply_op2(&p.contiguous()?, AddRows)
     } else {
         x.broadcast_add(p)
-    }
-}
-
-/// `y = x W^T + b` for x `[R, in]`, W `[out, in]`, b `[out]`: one matrix
-/// product with the bias added in place, one graph node in training instead
-/// of four (transpose, copy, product, bias add), each of which would get a
-/// zeroed gradient buffer of its own. Backward: `dx = g W`, `dW = g^T x`,
-/// `db = sum_rows g`.
-struct LinearOp;
-
-impl CustomOp3 for LinearOp {
-    fn name(&self) -> &'static str {
-        "destine-linear"
-    }
-
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        let (rows, k) = l1.shape().dims2()?;
-        let (out, k2) = l2.shape().dims2()?;
-        let b = slice(s3, l3)?;
-        if k2 != k || b.len() != out {
-            candle_core::bail!(
-                "linear: x {:?} weight {:?} bias {:?}",
-                l1.shape(),
-                l2.shape(),
-                l3.shape()
-            );
-        }
-        // W^T as a strided view: gemm reads it in place.
-        let y = s1.matmul(s2, (1, rows, out, k), l1, &l2.transpose(0, 1)?)?;
-        let CpuStorage::F32(mut y) = y else {
-            candle_core::bail!("linear: f32 only");
-        };
-        for row in y.chunks_exact_mut(out) {
-            row.iter_mut().zip(b).for_each(|(o, bb)| *o += bb);
-        }
-        Ok((CpuStorage::F32(y), Shape::from((rows, out))))
-    }
-
-    fn bwd(
-        &self,
-        x: &Tensor,
-        w: &Tensor,
-        b: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let g = grad.contiguous()?;
-        let dx = g.matmul(w)?;
-        let dw = g.t()?.matmul(x)?;
-        let db = g.apply_op1_no_bwd(&SumRows {
-            width: b.elem_count(),
-        })?;
-        Ok((Some(dx), Some(dw), Some(db)))
-    }
-}
-
-/// `x W^T + b` for x `[R, in]` (f32 on the CPU), W `[out, in]`, b `[out]`
-/// -> `[R, out]`; elsewhere through candle's ops.
-pub fn linear(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
-    let fused = [x, w, b]
-        .iter()
-        .all(|t| t.dtype() == candle_core::DType::F32 && t.device().is_cpu());
-    if fused {
-        x.apply_op3(&w.contiguous()?, &b.contiguous()?, LinearOp)
-    } else {
-        x.matmul(&w.t()?)?.broadcast_add(b)
     }
 }
 

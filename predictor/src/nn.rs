@@ -150,14 +150,13 @@ pub fn matmul_flops() -> u64 {
 }
 
 /// `y = x W^T + b`, over any leading dimensions: `[..., in] -> [..., out]`,
-/// one matrix product over all rows (with a bias, one fused op:
-/// [`crate::fused::linear`]).
+/// computed as one matrix product against a contiguous `W^T` (candle's
+/// product with a transposed right-hand side is ~5x slower).
 #[derive(Debug, Clone)]
 pub struct Linear {
     /// `[out, in]`
     weight: Tensor,
-    /// `[in, out]` contiguous copy for the bias-free product, cached for plain
-    /// (inference) tensors.
+    /// `[in, out]` contiguous copy, cached for plain (inference) tensors.
     weight_t: Option<Tensor>,
     /// `[out]`
     bias: Option<Tensor>,
@@ -227,11 +226,13 @@ impl Linear {
         let rows = x.elem_count() / self.in_dim.max(1);
         let x2 = x.reshape((rows, self.in_dim))?;
         count_matmul(rows, self.in_dim, self.out_dim);
-        let y = match (&self.bias, &self.weight_t) {
-            (Some(b), _) => crate::fused::linear(&x2, &self.weight, b)?,
-            (None, Some(wt)) => x2.matmul(wt)?,
-            (None, None) => x2.matmul(&self.weight.t()?.contiguous()?)?,
+        let mut y = match &self.weight_t {
+            Some(wt) => x2.matmul(wt)?,
+            None => x2.matmul(&self.weight.t()?.contiguous()?)?,
         };
+        if let Some(b) = &self.bias {
+            y = crate::fused::broadcast_add(&y, b)?;
+        }
         let mut out_dims = dims;
         if let Some(last) = out_dims.last_mut() {
             *last = self.out_dim;

@@ -1,4 +1,4 @@
-//! The fused attention, layer-norm and linear kernels against candle's basic ops:
+//! The fused attention and layer-norm kernels against candle's basic ops:
 //! same outputs and same gradients (for inputs and weights), with masked
 //! keys and a row whose keys are all masked.
 
@@ -111,32 +111,4 @@ fn fused_layer_norm_takes_strided_input() {
     let a = ln.forward(&x).unwrap();
     let b = ln.forward(&x.contiguous().unwrap()).unwrap();
     assert!(max_abs_diff(&a, &b) < 1e-6);
-}
-
-#[test]
-fn fused_linear_matches_basic_ops() {
-    let dev = Device::Cpu;
-    let x = Var::randn(0f32, 1.0, (7, 5), &dev).unwrap();
-    let w = Var::randn(0f32, 1.0, (3, 5), &dev).unwrap();
-    let b = Var::randn(0f32, 1.0, 3, &dev).unwrap();
-    let r = Tensor::randn(0f32, 1.0, (7, 3), &dev).unwrap();
-    let fused = destine_predictor::fused::linear(&x, &w, &b).unwrap();
-    let basic = x
-        .matmul(&w.t().unwrap())
-        .unwrap()
-        .broadcast_add(&b)
-        .unwrap();
-    assert_eq!(fused.dims(), &[7, 3]);
-    assert!(max_abs_diff(&fused, &basic) < 1e-5);
-    let wrt = [x.as_tensor(), w.as_tensor(), b.as_tensor()];
-    assert_grads_match(&grads(&fused, &r, &wrt), &grads(&basic, &r, &wrt), "linear");
-    // A strided input (a transposed view) gives the same product.
-    let xt = Tensor::randn(0f32, 1.0, (5, 7), &dev).unwrap();
-    let strided = destine_predictor::fused::linear(&xt.t().unwrap(), &w, &b).unwrap();
-    let copied =
-        destine_predictor::fused::linear(&xt.t().unwrap().contiguous().unwrap(), &w, &b).unwrap();
-    assert!(max_abs_diff(&strided, &copied) < 1e-6);
-    // Mismatched sizes are an error, not a panic.
-    let bad = Tensor::zeros((3, 4), candle_core::DType::F32, &dev).unwrap();
-    assert!(destine_predictor::fused::linear(&x, &bad, &b).is_err());
 }
