@@ -184,8 +184,8 @@ impl HeadKv {
     }
 
     /// `out[j] += scale sum_d w[d] rows[d * Lkp + j]` for `rows` `[dh, Lkp]`
-    /// and `out` `[Lkp]`, in whole 8-lane chunks.
-    /// One 8-key chunk at a time, its sums held in registers over d.
+    /// and `out` `[Lkp]`, one 8-key chunk at a time (its sums held in
+    /// registers over d).
     #[inline]
     fn rows_dot(&self, rows: &[f32], w: &[f32], scale: f32, out: &mut [f32]) {
         let lkp = self.lkp;
