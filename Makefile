@@ -54,13 +54,16 @@ train: harvest
 
 # Paper Table III (traj, goal, goal+wp, full) and Table IV (learned-goal)
 # at a size that fits the machine: 1008 training windows (every other one), 6 epochs each.
+# ABLATION_SEED and ABLATION_OUT rerun it under another seed.
 ABLATION ?= traj goal goal+wp full learned-goal
+ABLATION_SEED ?= 42
+ABLATION_OUT ?= runs/ablation
 ablation: harvest
 	for v in $(ABLATION); do \
 	  $(CARGO) run -q -- train --train $(DATA)/train --val $(DATA)/val --preset cpu --variant $$v \
-	    --limit 1008 --epochs 6 --batch-size 4 --seed 42 --out runs/ablation/$$v --resume || exit 1; \
+	    --limit 1008 --epochs 6 --batch-size 4 --seed $(ABLATION_SEED) --out $(ABLATION_OUT)/$$v --resume || exit 1; \
 	  $(CARGO) run -q -- eval --data $(DATA)/test --predictor destine \
-	    --weights runs/ablation/$$v/best.safetensors --json runs/ablation/$$v/test.json || exit 1; \
+	    --weights $(ABLATION_OUT)/$$v/best.safetensors --json $(ABLATION_OUT)/$$v/test.json || exit 1; \
 	done
 
 # Open loop on the test split: the baselines and the shipped weights.

@@ -218,22 +218,64 @@ impl HeadKv {
         }
         p[self.lk..].fill(f32::NEG_INFINITY);
         self.rows_dot(&self.kt, qh, scale, p);
-        // Each loop below is one simple pass, so that it vectorizes.
-        let max = p.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-        if max == f32::NEG_INFINITY {
-            p.fill(0.0);
-            p[..self.lk].fill(1.0 / self.lk as f32);
-            return;
+        softmax_masked(p, self.lk);
+    }
+}
+
+/// Softmax in place over scores `p` in which masked keys are -inf: they get
+/// exactly 0, and a row with every key masked gets uniform weights over its
+/// first `lk` entries (the real keys; the rest is padding).
+fn softmax_masked(p: &mut [f32], lk: usize) {
+    // Each loop below is one simple pass, so that it vectorizes.
+    let max = p.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+    if max == f32::NEG_INFINITY {
+        p.fill(0.0);
+        p[..lk].fill(1.0 / lk as f32);
+        return;
+    }
+    for pj in p.iter_mut() {
+        // exp(-inf) would be clamped to a tiny positive weight: keep 0.
+        let keep = *pj != f32::NEG_INFINITY;
+        let e = exp_approx(*pj - max);
+        *pj = if keep { e } else { 0.0 };
+    }
+    let sum = sum8(p);
+    let inv = 1.0 / sum;
+    p.iter_mut().for_each(|pj| *pj *= inv);
+}
+
+/// Attention of one query over one batch row, head by head, straight from
+/// the unpacked rows (packing the keys would cost more than one query's
+/// scores): q `[C]`, kv_b `[Lk, 2C]`, bias `[Lk]`, out `[C]`, p scratch
+/// `[Lk]`.
+fn attend_one_query(
+    q: &[f32],
+    kv_b: &[f32],
+    bias: &[f32],
+    heads: usize,
+    scale: f32,
+    p: &mut [f32],
+    out: &mut [f32],
+) {
+    let c = q.len();
+    let dh = c / heads;
+    let lk = bias.len();
+    for hh in 0..heads {
+        let qh = &q[hh * dh..][..dh];
+        for (j, (pj, &bj)) in p.iter_mut().zip(bias).enumerate() {
+            *pj = if bj > SKIP_BIAS {
+                bj + scale * dot(qh, &kv_b[j * 2 * c + hh * dh..][..dh])
+            } else {
+                f32::NEG_INFINITY
+            };
         }
-        for pj in p.iter_mut() {
-            // exp(-inf) would be clamped to a tiny positive weight: keep 0.
-            let keep = *pj != f32::NEG_INFINITY;
-            let e = exp_approx(*pj - max);
-            *pj = if keep { e } else { 0.0 };
+        softmax_masked(&mut p[..lk], lk);
+        let o = &mut out[hh * dh..][..dh];
+        for (j, &pj) in p[..lk].iter().enumerate() {
+            if pj != 0.0 {
+                axpy(pj, &kv_b[j * 2 * c + c + hh * dh..][..dh], o);
+            }
         }
-        let sum = sum8(p);
-        let inv = 1.0 / sum;
-        p.iter_mut().for_each(|pj| *pj *= inv);
     }
 }
 
@@ -266,17 +308,31 @@ impl CustomOp3 for FusedAttention {
         let (lq, lk, c) = (d.lq, d.lk, d.c);
         let dh = c / d.heads;
         let mut out = vec![0f32; d.b * lq * c];
-        out.par_chunks_mut(lq * c)
-            .enumerate()
-            .for_each(|(bi, out_b)| {
-                let mut head = HeadKv::new(dh, lk, false);
-                let mut p = vec![0f32; head.lkp];
+        if lq == 1 {
+            out.par_chunks_mut(c).enumerate().for_each_init(
+                || vec![0f32; lk],
+                |p, (bi, out_b)| {
+                    let kv_b = &kv[bi * lk * 2 * c..][..lk * 2 * c];
+                    let qb = &q[bi * c..][..c];
+                    let bias_b = d.bias_row(bias, bi, 0);
+                    attend_one_query(qb, kv_b, bias_b, d.heads, self.scale, p, out_b);
+                },
+            );
+            return Ok((CpuStorage::F32(out), Shape::from((d.b, lq, c))));
+        }
+        out.par_chunks_mut(lq * c).enumerate().for_each_init(
+            || {
+                let head = HeadKv::new(dh, lk, false);
+                let p = vec![0f32; head.lkp];
+                (head, p)
+            },
+            |(head, p), (bi, out_b)| {
                 let kv_b = &kv[bi * lk * 2 * c..][..lk * 2 * c];
                 for hh in 0..d.heads {
                     head.fill(kv_b, c, hh);
                     for i in 0..lq {
                         let qh = &q[(bi * lq + i) * c + hh * dh..][..dh];
-                        head.weights(qh, d.bias_row(bias, bi, i), self.scale, &mut p);
+                        head.weights(qh, d.bias_row(bias, bi, i), self.scale, p);
                         let o = &mut out_b[i * c + hh * dh..][..dh];
                         for (j, &pj) in p[..lk].iter().enumerate() {
                             if pj != 0.0 {
@@ -285,7 +341,8 @@ impl CustomOp3 for FusedAttention {
                         }
                     }
                 }
-            });
+            },
+        );
         Ok((CpuStorage::F32(out), Shape::from((d.b, lq, c))))
     }
 
@@ -347,49 +404,52 @@ impl CustomOp3 for FusedAttentionBwd {
         dq.par_chunks_mut(lq * c)
             .zip(dkv.par_chunks_mut(lk * 2 * c))
             .enumerate()
-            .for_each(|(bi, (dq_b, dkv_b))| {
-                let mut head = HeadKv::new(dh, lk, true);
-                let mut p = vec![0f32; head.lkp];
-                let mut ds = vec![0f32; head.lkp];
-                // This head's key and value gradients `[Lk, dh]`.
-                let mut dk = vec![0f32; lk * dh];
-                let mut dv = vec![0f32; lk * dh];
-                let kv_b = &kv[bi * lk * 2 * c..][..lk * 2 * c];
-                for hh in 0..d.heads {
-                    head.fill(kv_b, c, hh);
-                    dk.fill(0.0);
-                    dv.fill(0.0);
-                    for i in 0..lq {
-                        let qh = &q[(bi * lq + i) * c + hh * dh..][..dh];
-                        let gh = &g[(bi * lq + i) * c + hh * dh..][..dh];
-                        head.weights(qh, d.bias_row(&self.bias, bi, i), self.scale, &mut p);
-                        // dp_j = g . v_j (into ds), D = sum_j p_j dp_j,
-                        // ds_j = scale p_j (dp_j - D).
-                        ds.fill(0.0);
-                        head.rows_dot(&head.vt, gh, 1.0, &mut ds);
-                        let dsum = dot(&p, &ds);
-                        ds.iter_mut()
-                            .zip(&p)
-                            .for_each(|(dsj, &pj)| *dsj = pj * (*dsj - dsum) * self.scale);
-                        // dv_j += p_j g; dq += ds_j k_j; dk_j += ds_j q.
-                        let dqh = &mut dq_b[i * c + hh * dh..][..dh];
-                        for j in 0..lk {
-                            if p[j] == 0.0 {
-                                continue;
+            .for_each_init(
+                || {
+                    let head = HeadKv::new(dh, lk, true);
+                    let (p, ds) = (vec![0f32; head.lkp], vec![0f32; head.lkp]);
+                    // A head's key and value gradients `[Lk, dh]`.
+                    let (dk, dv) = (vec![0f32; lk * dh], vec![0f32; lk * dh]);
+                    (head, p, ds, dk, dv)
+                },
+                |(head, p, ds, dk, dv), (bi, (dq_b, dkv_b))| {
+                    let kv_b = &kv[bi * lk * 2 * c..][..lk * 2 * c];
+                    for hh in 0..d.heads {
+                        head.fill(kv_b, c, hh);
+                        dk.fill(0.0);
+                        dv.fill(0.0);
+                        for i in 0..lq {
+                            let qh = &q[(bi * lq + i) * c + hh * dh..][..dh];
+                            let gh = &g[(bi * lq + i) * c + hh * dh..][..dh];
+                            head.weights(qh, d.bias_row(&self.bias, bi, i), self.scale, p);
+                            // dp_j = g . v_j (into ds), D = sum_j p_j dp_j,
+                            // ds_j = scale p_j (dp_j - D).
+                            ds.fill(0.0);
+                            head.rows_dot(&head.vt, gh, 1.0, ds);
+                            let dsum = dot(p, ds);
+                            ds.iter_mut()
+                                .zip(p.iter())
+                                .for_each(|(dsj, &pj)| *dsj = pj * (*dsj - dsum) * self.scale);
+                            // dv_j += p_j g; dq += ds_j k_j; dk_j += ds_j q.
+                            let dqh = &mut dq_b[i * c + hh * dh..][..dh];
+                            for j in 0..lk {
+                                if p[j] == 0.0 {
+                                    continue;
+                                }
+                                axpy(p[j], gh, &mut dv[j * dh..(j + 1) * dh]);
+                                axpy(ds[j], &head.k[j * dh..(j + 1) * dh], dqh);
+                                axpy(ds[j], qh, &mut dk[j * dh..(j + 1) * dh]);
                             }
-                            axpy(p[j], gh, &mut dv[j * dh..(j + 1) * dh]);
-                            axpy(ds[j], &head.k[j * dh..(j + 1) * dh], dqh);
-                            axpy(ds[j], qh, &mut dk[j * dh..(j + 1) * dh]);
+                        }
+                        for j in 0..lk {
+                            let ko = j * 2 * c + hh * dh;
+                            dkv_b[ko..ko + dh].copy_from_slice(&dk[j * dh..(j + 1) * dh]);
+                            let vo = ko + c;
+                            dkv_b[vo..vo + dh].copy_from_slice(&dv[j * dh..(j + 1) * dh]);
                         }
                     }
-                    for j in 0..lk {
-                        let ko = j * 2 * c + hh * dh;
-                        dkv_b[ko..ko + dh].copy_from_slice(&dk[j * dh..(j + 1) * dh]);
-                        let vo = ko + c;
-                        dkv_b[vo..vo + dh].copy_from_slice(&dv[j * dh..(j + 1) * dh]);
-                    }
-                }
-            });
+                },
+            );
         dq.extend_from_slice(&dkv);
         let n = dq.len();
         Ok((CpuStorage::F32(dq), Shape::from(n)))
