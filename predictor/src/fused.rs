@@ -136,7 +136,7 @@ fn exp_approx(x: f32) -> f32 {
 /// keys transposed (`kt` `[dh, Lkp]`, so that scores vectorize over keys;
 /// `Lkp` is `Lk` rounded up to 8 lanes, the padding keys masked) and
 /// values `[Lk, dh]`; for the backward pass also values transposed (`vt`
-/// `[dh, Lkp]`, for `g v^T` over keys) and keys `[Lk, dh]` (for `ds k`).
+/// `[dh, Lkp]`, for `g v^T` over keys).
 struct HeadKv {
     dh: usize,
     lk: usize,
@@ -144,22 +144,19 @@ struct HeadKv {
     kt: Vec<f32>,
     v: Vec<f32>,
     vt: Vec<f32>,
-    k: Vec<f32>,
 }
 
 impl HeadKv {
-    /// `backward`: also pack `vt` and `k`.
+    /// `backward`: also pack `vt`.
     fn new(dh: usize, lk: usize, backward: bool) -> Self {
         let lkp = lk.div_ceil(8) * 8;
-        let extra = if backward { dh * lkp } else { 0 };
         Self {
             dh,
             lk,
             lkp,
             kt: vec![0.0; dh * lkp],
             v: vec![0.0; lk * dh],
-            vt: vec![0.0; extra],
-            k: vec![0.0; if backward { lk * dh } else { 0 }],
+            vt: vec![0.0; if backward { dh * lkp } else { 0 }],
         }
     }
 
@@ -175,7 +172,6 @@ impl HeadKv {
             }
             self.v[j * dh..(j + 1) * dh].copy_from_slice(v);
             if backward {
-                self.k[j * dh..(j + 1) * dh].copy_from_slice(k);
                 for (d, &vd) in v.iter().enumerate() {
                     self.vt[d * lkp + j] = vd;
                 }
@@ -269,9 +265,9 @@ fn attend_one_query(
                 f32::NEG_INFINITY
             };
         }
-        softmax_masked(&mut p[..lk], lk);
+        softmax_masked(p, lk);
         let o = &mut out[hh * dh..][..dh];
-        for (j, &pj) in p[..lk].iter().enumerate() {
+        for (j, &pj) in p.iter().enumerate() {
             if pj != 0.0 {
                 axpy(pj, &kv_b[j * 2 * c + c + hh * dh..][..dh], o);
             }
@@ -437,7 +433,7 @@ impl CustomOp3 for FusedAttentionBwd {
                                     continue;
                                 }
                                 axpy(p[j], gh, &mut dv[j * dh..(j + 1) * dh]);
-                                axpy(ds[j], &head.k[j * dh..(j + 1) * dh], dqh);
+                                axpy(ds[j], &kv_b[j * 2 * c + hh * dh..][..dh], dqh);
                                 axpy(ds[j], qh, &mut dk[j * dh..(j + 1) * dh]);
                             }
                         }
