@@ -83,7 +83,9 @@ struct LaneVector {
 }
 
 /// The network's input for a batch of scenes (`A` agents over all scenes,
-/// `T = T_OBS`, `M = max_neighbors`, `Ml = max_lane_segments`).
+/// `T = T_OBS`; `M` and `Ml` the most neighbours and lane vectors any agent
+/// of the batch has within r, at most `max_neighbors` and
+/// `max_lane_segments`).
 #[derive(Debug, Clone)]
 pub struct FeatureBatch {
     /// `[A]` frame of each agent.
@@ -146,6 +148,15 @@ fn dist2(a: [f64; 2], b: [f64; 2]) -> f64 {
     (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)
 }
 
+impl LaneVector {
+    fn midpoint(&self) -> [f64; 2] {
+        [
+            (self.start[0] + self.end[0]) * 0.5,
+            (self.start[1] + self.end[1]) * 0.5,
+        ]
+    }
+}
+
 /// Lane centre lines cut into vectors at most `max_len_m` long.
 fn lane_vectors(scene: &Scene, max_len_m: f64) -> Vec<LaneVector> {
     let mut out = Vec::new();
@@ -173,6 +184,41 @@ fn lane_vectors(scene: &Scene, max_len_m: f64) -> Vec<LaneVector> {
         }
     }
     out
+}
+
+/// Indices of the other agents of `scene` within r of `p0` at t = 0, the
+/// nearest first (ties by index), at most `cap`.
+fn neighbours_near(scene: &Scene, ai: usize, p0: [f64; 2], r2: f64, cap: usize) -> Vec<usize> {
+    let mut cands: Vec<(f64, usize)> = scene
+        .agents
+        .iter()
+        .enumerate()
+        .filter(|(j, _)| *j != ai)
+        .filter_map(|(j, other)| {
+            let s = other.current()?;
+            let d2 = dist2(p0, [s.x_m, s.y_m]);
+            (d2 <= r2).then_some((d2, j))
+        })
+        .collect();
+    cands.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    cands.truncate(cap);
+    cands.into_iter().map(|(_, j)| j).collect()
+}
+
+/// Indices of the lane vectors whose midpoints lie within r of `p0`, the
+/// nearest first (ties by index), at most `cap`.
+fn lanes_near(lanes: &[LaneVector], p0: [f64; 2], r2: f64, cap: usize) -> Vec<usize> {
+    let mut lc: Vec<(f64, usize)> = lanes
+        .iter()
+        .enumerate()
+        .filter_map(|(li, l)| {
+            let d2 = dist2(p0, l.midpoint());
+            (d2 <= r2).then_some((d2, li))
+        })
+        .collect();
+    lc.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    lc.truncate(cap);
+    lc.into_iter().map(|(_, li)| li).collect()
 }
 
 /// Checks the scene's shape: `T_OBS` states per agent, valid at t = 0.
@@ -233,10 +279,39 @@ fn build_with_frames(
     dev: &Device,
 ) -> Result<FeatureBatch> {
     let t_obs = T_OBS;
-    let m = cfg.max_neighbors;
-    let ml = cfg.max_lane_segments;
     let r2 = cfg.local_radius_m * cfg.local_radius_m;
     let n_total = frames.len();
+    // Per scene its lane vectors, per agent its neighbours and lane vectors
+    // within r. The slot counts M and Ml are the most any agent of the batch
+    // has (at most the config's caps): slots no agent fills cost work and
+    // change nothing (they are masked).
+    let mut lanes_of = Vec::with_capacity(scenes.len());
+    let mut near = Vec::with_capacity(n_total);
+    let mut base = 0usize;
+    for scene in scenes {
+        let lanes = lane_vectors(scene, cfg.lane_segment_m);
+        for ai in 0..scene.agents.len() {
+            let fr = frames[base + ai];
+            let p0 = [fr.x_m, fr.y_m];
+            let nb = neighbours_near(scene, ai, p0, r2, cfg.max_neighbors);
+            let ln = lanes_near(&lanes, p0, r2, cfg.max_lane_segments);
+            near.push((nb, ln));
+        }
+        base += scene.agents.len();
+        lanes_of.push(lanes);
+    }
+    let m = near
+        .iter()
+        .map(|(nb, _)| nb.len())
+        .max()
+        .unwrap_or(0)
+        .max(1);
+    let ml = near
+        .iter()
+        .map(|(_, ln)| ln.len())
+        .max()
+        .unwrap_or(0)
+        .max(1);
     let n_kinds = AgentKind::ALL.len();
 
     let mut agent_steps = vec![0f32; n_total * t_obs * AGENT_STEP_FEATURES];
@@ -262,7 +337,7 @@ fn build_with_frames(
     for (si, scene) in scenes.iter().enumerate() {
         let n = scene.agents.len();
         agents_per_scene.push(n);
-        let lanes = lane_vectors(scene, cfg.lane_segment_m);
+        let lanes = &lanes_of[si];
         let pos = |s: &AgentState| [s.x_m, s.y_m];
         for (ai, agent) in scene.agents.iter().enumerate() {
             let gi = base + ai;
@@ -306,24 +381,11 @@ fn build_with_frames(
             }
 
             // Neighbours: the nearest within r at t = 0.
-            let p0 = [fr.x_m, fr.y_m];
-            let mut cands: Vec<(f64, usize)> = scene
-                .agents
-                .iter()
-                .enumerate()
-                .filter(|(j, _)| *j != ai)
-                .filter_map(|(j, other)| {
-                    let s = other.current()?;
-                    let d2 = dist2(p0, pos(s));
-                    (d2 <= r2).then_some((d2, j))
-                })
-                .collect();
-            cands.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-            cands.truncate(m);
+            let (cands, lc) = &near[gi];
             if !cands.is_empty() {
                 glob_any[gi] = 1.0;
             }
-            for (slot, &(_, j)) in cands.iter().enumerate() {
+            for (slot, &j) in cands.iter().enumerate() {
                 let other = &scene.agents[j];
                 nbr_index[gi * m + slot] = (base + j) as u32;
                 let oframe = frames[base + j];
@@ -369,24 +431,12 @@ fn build_with_frames(
             }
 
             // Lane vectors: the nearest midpoints within r.
-            let mut lc: Vec<(f64, usize)> = lanes
-                .iter()
-                .enumerate()
-                .filter_map(|(li, l)| {
-                    let mid = [(l.start[0] + l.end[0]) * 0.5, (l.start[1] + l.end[1]) * 0.5];
-                    let d2 = dist2(p0, mid);
-                    (d2 <= r2).then_some((d2, li))
-                })
-                .collect();
-            lc.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-            lc.truncate(ml);
             if !lc.is_empty() {
                 lane_any[gi] = 1.0;
             }
-            for (slot, &(_, li)) in lc.iter().enumerate() {
+            for (slot, &li) in lc.iter().enumerate() {
                 let l = lanes[li];
-                let mid = [(l.start[0] + l.end[0]) * 0.5, (l.start[1] + l.end[1]) * 0.5];
-                let pm = fr.point_in_agent(mid);
+                let pm = fr.point_in_agent(l.midpoint());
                 let v = fr.vector_in_agent([l.end[0] - l.start[0], l.end[1] - l.start[1]]);
                 let f = [
                     pm[0] * POS_SCALE,

@@ -51,6 +51,23 @@ fn sum8(a: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + tail
 }
 
+/// `max(a)` (-inf when empty) in 8 independent lanes (so that it vectorizes).
+#[inline]
+fn max8(a: &[f32]) -> f32 {
+    let mut acc = [f32::NEG_INFINITY; 8];
+    let chunks = a.chunks_exact(8);
+    let tail = chunks
+        .remainder()
+        .iter()
+        .fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+    for x in chunks {
+        for l in 0..8 {
+            acc[l] = acc[l].max(x[l]);
+        }
+    }
+    acc.iter().fold(tail, |m, &v| m.max(v))
+}
+
 /// `o += w * v`
 #[inline]
 fn axpy(w: f32, v: &[f32], o: &mut [f32]) {
@@ -223,7 +240,7 @@ impl HeadKv {
 /// first `lk` entries (the real keys; the rest is padding).
 fn softmax_masked(p: &mut [f32], lk: usize) {
     // Each loop below is one simple pass, so that it vectorizes.
-    let max = p.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+    let max = max8(p);
     if max == f32::NEG_INFINITY {
         p.fill(0.0);
         p[..lk].fill(1.0 / lk as f32);
@@ -452,6 +469,208 @@ impl CustomOp3 for FusedAttentionBwd {
     }
 }
 
+/// Sizes of a shared-key attention, checked once: q `[B, H, C]`, keys `[B,
+/// M, C]`, bias `[Bb, 1, M]` with `Bb` 1 or B.
+#[derive(Debug, Clone, Copy)]
+struct SharedDims {
+    b: usize,
+    h: usize,
+    m: usize,
+    c: usize,
+    bias_b: usize,
+}
+
+impl SharedDims {
+    fn new(q: &Shape, keys: &Shape, bias: &Shape) -> Result<Self> {
+        let (b, h, c) = q.dims3()?;
+        let (b2, m, c2) = keys.dims3()?;
+        let (bb, one, m3) = bias.dims3()?;
+        if b2 != b || c2 != c || m3 != m || one != 1 || !(bb == 1 || bb == b) || m == 0 {
+            candle_core::bail!("shared-key attention shapes: q {q:?} keys {keys:?} bias {bias:?}");
+        }
+        Ok(Self {
+            b,
+            h,
+            m,
+            c,
+            bias_b: bb,
+        })
+    }
+
+    fn bias_row<'a>(&self, bias: &'a [f32], bi: usize) -> &'a [f32] {
+        let bb = if self.bias_b == 1 { 0 } else { bi };
+        &bias[bb * self.m..][..self.m]
+    }
+}
+
+/// Softmax weights `p` `[M]` of query `q` `[C]` over the keys `e` `[M, C]`
+/// under the additive `bias` `[M]`: masked keys get exactly 0, a row with
+/// every key masked uniform weights (as in [`HeadKv::weights`]).
+#[inline]
+fn shared_weights(q: &[f32], e: &[f32], bias: &[f32], scale: f32, p: &mut [f32]) {
+    let c = q.len();
+    for (j, (pj, &bj)) in p.iter_mut().zip(bias).enumerate() {
+        *pj = if bj > SKIP_BIAS {
+            bj + scale * dot(q, &e[j * c..][..c])
+        } else {
+            f32::NEG_INFINITY
+        };
+    }
+    softmax_masked(p, bias.len());
+}
+
+/// Attention of H queries over one shared set of M keys that are also the
+/// values: per batch row and query, `z_h = softmax(scale q_h E^T + bias) E`
+/// over q `[B, H, C]`, E `[B, M, C]` and bias `[Bb, 1, M]` (a mask, not
+/// differentiated). Returns `[B, H, C]`; parallel over B.
+///
+/// This is multi-head attention over a set with the key and value
+/// projections moved off the M keys: `q_h . (W_k,h e + b_k,h)` is
+/// `(W_k,h^T q_h) . e` plus a term the same for every key (which the
+/// softmax drops), and `sum_j p_j (W_v,h e_j + b_v,h)` is
+/// `W_v,h (sum_j p_j e_j) + b_v,h` (see
+/// [`crate::nn::MultiHeadAttention::forward_set`]).
+pub struct SharedKeyAttention {
+    pub scale: f32,
+}
+
+impl CustomOp3 for SharedKeyAttention {
+    fn name(&self) -> &'static str {
+        "destine-shared-key-attention"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (q, e, bias) = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
+        let d = SharedDims::new(l1.shape(), l2.shape(), l3.shape())?;
+        let (h, m, c) = (d.h, d.m, d.c);
+        let mut out = vec![0f32; d.b * h * c];
+        out.par_chunks_mut(h * c).enumerate().for_each_init(
+            || vec![0f32; m],
+            |p, (bi, out_b)| {
+                let e_b = &e[bi * m * c..][..m * c];
+                let bias_b = d.bias_row(bias, bi);
+                for hh in 0..h {
+                    shared_weights(&q[(bi * h + hh) * c..][..c], e_b, bias_b, self.scale, p);
+                    let o = &mut out_b[hh * c..][..c];
+                    for (j, &pj) in p.iter().enumerate() {
+                        if pj != 0.0 {
+                            axpy(pj, &e_b[j * c..][..c], o);
+                        }
+                    }
+                }
+            },
+        );
+        Ok((CpuStorage::F32(out), Shape::from((d.b, h, c))))
+    }
+
+    fn bwd(
+        &self,
+        q: &Tensor,
+        e: &Tensor,
+        bias: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let d = SharedDims::new(q.shape(), e.shape(), bias.shape())?;
+        let op = SharedKeyAttentionBwd {
+            dims: d,
+            scale: self.scale,
+            bias: bias.flatten_all()?.to_vec1::<f32>()?,
+        };
+        let flat = q.apply_op3_no_bwd(e, &grad.contiguous()?, &op)?;
+        let nq = d.b * d.h * d.c;
+        let dq = flat.narrow(0, 0, nq)?.reshape((d.b, d.h, d.c))?;
+        let de = flat
+            .narrow(0, nq, d.b * d.m * d.c)?
+            .reshape((d.b, d.m, d.c))?;
+        Ok((Some(dq), Some(de), None))
+    }
+}
+
+/// The shared-key attention's backward pass over (q, E, grad of the
+/// output): returns `[B*H*C + B*M*C]`, the gradients of q then of E.
+struct SharedKeyAttentionBwd {
+    dims: SharedDims,
+    scale: f32,
+    bias: Vec<f32>,
+}
+
+impl CustomOp3 for SharedKeyAttentionBwd {
+    fn name(&self) -> &'static str {
+        "destine-shared-key-attention-bwd"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (q, e, g) = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
+        let d = self.dims;
+        let (h, m, c) = (d.h, d.m, d.c);
+        if q.len() != d.b * h * c || e.len() != d.b * m * c || g.len() != q.len() {
+            candle_core::bail!("shared-key attention backward: sizes changed");
+        }
+        let mut dq = vec![0f32; d.b * h * c];
+        let mut de = vec![0f32; d.b * m * c];
+        dq.par_chunks_mut(h * c)
+            .zip(de.par_chunks_mut(m * c))
+            .enumerate()
+            .for_each_init(
+                || (vec![0f32; m], vec![0f32; m]),
+                |(p, ds), (bi, (dq_b, de_b))| {
+                    let e_b = &e[bi * m * c..][..m * c];
+                    let bias_b = d.bias_row(&self.bias, bi);
+                    for hh in 0..h {
+                        let qh = &q[(bi * h + hh) * c..][..c];
+                        let gh = &g[(bi * h + hh) * c..][..c];
+                        shared_weights(qh, e_b, bias_b, self.scale, p);
+                        // dp_j = g . e_j, D = sum_j p_j dp_j,
+                        // ds_j = scale p_j (dp_j - D).
+                        for (j, dsj) in ds.iter_mut().enumerate() {
+                            *dsj = if p[j] != 0.0 {
+                                dot(gh, &e_b[j * c..][..c])
+                            } else {
+                                0.0
+                            };
+                        }
+                        let dsum = dot(p, ds);
+                        ds.iter_mut()
+                            .zip(p.iter())
+                            .for_each(|(dsj, &pj)| *dsj = pj * (*dsj - dsum) * self.scale);
+                        // dq += ds_j e_j; de_j += p_j g + ds_j q.
+                        let dqh = &mut dq_b[hh * c..][..c];
+                        for j in 0..m {
+                            if p[j] == 0.0 {
+                                continue;
+                            }
+                            let ej = &e_b[j * c..][..c];
+                            axpy(ds[j], ej, dqh);
+                            let dej = &mut de_b[j * c..][..c];
+                            axpy(p[j], gh, dej);
+                            axpy(ds[j], qh, dej);
+                        }
+                    }
+                },
+            );
+        dq.extend_from_slice(&de);
+        let n = dq.len();
+        Ok((CpuStorage::F32(dq), Shape::from(n)))
+    }
+}
+
 /// Layer normalization over the last dimension, `y = (x - mean) / sqrt(var +
 /// eps) * w + b` for x `[R, C]` (any leading dimensions) and w, b `[C]`.
 pub struct FusedLayerNorm {
@@ -462,8 +681,20 @@ pub struct FusedLayerNorm {
 #[inline]
 fn moments(row: &[f32], eps: f32) -> (f32, f32) {
     let n = row.len().max(1) as f32;
-    let mean = row.iter().sum::<f32>() / n;
-    let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+    let mean = sum8(row) / n;
+    let mut acc = [0f32; 8];
+    let chunks = row.chunks_exact(8);
+    let tail: f32 = chunks
+        .remainder()
+        .iter()
+        .map(|v| (v - mean) * (v - mean))
+        .sum();
+    for x in chunks {
+        for l in 0..8 {
+            acc[l] += (x[l] - mean) * (x[l] - mean);
+        }
+    }
+    let var = (acc.iter().sum::<f32>() + tail) / n;
     (mean, 1.0 / (var + eps).sqrt())
 }
 

@@ -408,6 +408,51 @@ impl MultiHeadAttention {
         self.attend(&q, &kv, bias)
     }
 
+    /// One query per batch row attending over a set that gives both the keys
+    /// and the values: `query` `[B, 1, C_in]`, `set` `[B, M, C_in]`, `bias`
+    /// broadcastable to `[B, 1, 1, M]`. Returns `[B, 1, C_out]`, the same as
+    /// [`Self::forward`] with `key = value = set`, at a fraction of its cost
+    /// when M is large: the key and value projections act on the B queries
+    /// and outputs instead of the B*M set members (see
+    /// [`crate::fused::SharedKeyAttention`]; the key bias drops out of the
+    /// softmax exactly, the value bias moves after the weighted sum because
+    /// the weights sum to 1).
+    pub fn forward_set(&self, query: &Tensor, set: &Tensor, bias: &Tensor) -> Result<Tensor> {
+        let (b, lq, c_in) = query.dims3()?;
+        let (_, m, _) = set.dims3()?;
+        if lq != 1 {
+            candle_core::bail!("forward_set takes one query per row, got {lq}");
+        }
+        let (h, c) = (self.heads, self.dim);
+        let dh = c / h;
+        let w = &self.kv.weight;
+        // [H, B, dh] -> absorbed queries [B, H, C_in].
+        let q = self.q.forward(query)?;
+        let q = q.reshape((b, h, dh))?.transpose(0, 1)?.contiguous()?;
+        let wk = w.narrow(0, 0, c)?.reshape((h, dh, c_in))?;
+        count_matmul(h * b, dh, c_in);
+        let qt = q.matmul(&wk)?.transpose(0, 1)?.contiguous()?;
+        let bias3 = bias.reshape((bias.dim(0)?, 1, m))?.contiguous()?;
+        let op = crate::fused::SharedKeyAttention {
+            scale: 1.0 / (dh as f32).sqrt(),
+        };
+        count_matmul(2 * b * h, c_in, m);
+        // [B, H, C_in] -> [H, B, C_in] -> values [H, B, dh] -> [B, C].
+        let z = qt.apply_op3(&set.contiguous()?, &bias3, op)?;
+        let z = z.transpose(0, 1)?.contiguous()?;
+        let wv_t = w
+            .narrow(0, c, c)?
+            .reshape((h, dh, c_in))?
+            .transpose(1, 2)?
+            .contiguous()?;
+        count_matmul(h * b, c_in, dh);
+        let mut v = z.matmul(&wv_t)?.transpose(0, 1)?.reshape((b, c))?;
+        if let Some(bv) = &self.kv.bias {
+            v = crate::fused::broadcast_add(&v, &bv.narrow(0, c, c)?)?;
+        }
+        self.o.forward(&v.reshape((b, 1, c))?)
+    }
+
     /// Attention with position embeddings added to queries and keys but not
     /// to values (paper eqs. 1 and 2): queries `query + q_pos` `[B, Lq, C]`,
     /// keys `mem + k_pos`, values `mem` `[B, Lk, C]`; the positions broadcast

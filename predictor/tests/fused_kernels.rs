@@ -68,6 +68,39 @@ fn fused_attention_gradients_match_basic_ops() {
     }
 }
 
+/// One query over a set that gives keys and values, with the projections
+/// moved off the set (`forward_set`), equals plain multi-head attention over
+/// that set: outputs and gradients, with masked members and a row whose
+/// members are all masked (uniform weights, as the basic softmax gives).
+#[test]
+fn set_attention_matches_basic_ops() {
+    let dev = Device::Cpu;
+    let vm = VarMap::new();
+    let attn = MultiHeadAttention::new(16, 4, SeededInit::var_builder(&vm, 9, &dev)).unwrap();
+    let weights: Vec<Var> = vm.all_vars();
+    let (b, m) = (3usize, 6usize);
+    let q = Var::randn(0f32, 1.0, (b, 1, 16), &dev).unwrap();
+    let set = Var::randn(0f32, 1.0, (b, m, 16), &dev).unwrap();
+    let r = Tensor::randn(0f32, 1.0, (b, 1, 16), &dev).unwrap();
+    let mut mask = vec![0f32; b * m];
+    mask[1] = MASK_BIAS as f32;
+    mask[4] = MASK_BIAS as f32;
+    mask[m..2 * m].fill(MASK_BIAS as f32);
+    let bias = Tensor::from_vec(mask, (b, 1, 1, m), &dev).unwrap();
+    let zero = bias.zeros_like().unwrap();
+    for (label, bias) in [("no mask", &zero), ("mask", &bias)] {
+        let fused = attn.forward_set(&q, &set, bias).unwrap();
+        let basic = attn.forward_basic(&q, &set, &set, Some(bias)).unwrap();
+        assert_eq!(fused.dims(), &[b, 1, 16]);
+        let d = max_abs_diff(&fused, &basic);
+        assert!(d < 1e-5, "{label}: outputs {d} apart");
+        let mut wrt: Vec<&Tensor> = weights.iter().map(|v| v.as_tensor()).collect();
+        wrt.push(q.as_tensor());
+        wrt.push(set.as_tensor());
+        assert_grads_match(&grads(&fused, &r, &wrt), &grads(&basic, &r, &wrt), label);
+    }
+}
+
 #[test]
 fn fused_layer_norm_matches_basic_ops() {
     let dev = Device::Cpu;

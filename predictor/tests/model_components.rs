@@ -32,10 +32,18 @@ fn component_shapes() {
     let fb = build_features(&cfg, &[&sample.scene], &Device::Cpu).unwrap();
     let a = fb.num_agents();
     assert_eq!(a, 10);
-    let m = cfg.max_neighbors;
+    // M and Ml are the most neighbours and lane vectors any agent has, within
+    // the config's caps: some agent fills every slot.
+    let (m, ml) = (fb.glob_bias.dim(3).unwrap(), fb.lane_bias.dim(3).unwrap());
+    assert!((1..=cfg.max_neighbors).contains(&m), "M = {m}");
+    assert!((1..=cfg.max_lane_segments).contains(&ml), "Ml = {ml}");
+    for (bias, slots) in [(&fb.glob_bias, m), (&fb.lane_bias, ml)] {
+        let v: Vec<f32> = bias.flatten_all().unwrap().to_vec1().unwrap();
+        assert!(v.chunks(slots).any(|r| r.iter().all(|&b| b == 0.0)));
+    }
     assert_eq!(fb.agent_steps.dims(), &[a, T_OBS, 7]);
     assert_eq!(fb.nbr_feat.dims(), &[a * T_OBS, m, 13]);
-    assert_eq!(fb.lane_feat.dims(), &[a, cfg.max_lane_segments, 6]);
+    assert_eq!(fb.lane_feat.dims(), &[a, ml, 6]);
     let (_vm, vb) = vb(1);
     let enc = Encoder::new(&cfg, vb.pp("enc"))
         .unwrap()

@@ -107,13 +107,23 @@ fn permuting_agents_permutes_predictions() {
     }
 }
 
-/// Predicting scenes together (one batch) equals predicting them one by one.
+/// Predicting scenes together (one batch) equals predicting them one by one,
+/// also when the batch has more neighbour slots than a scene alone (the
+/// sparse scene's agents have at most 6 neighbours, the dense one's 8).
 #[test]
 fn batched_scenes_match_single_scenes() {
     let cfg = PredictorConfig::cpu();
     let model = Destine::new(&cfg, 2, &Device::Cpu).unwrap();
     let a = synthetic_sample(1, 7).scene;
-    let b = synthetic_sample(2, 11).scene;
+    let b = synthetic_sample(2, 40).scene;
+    let slots = |s: &[&Scene]| {
+        destine_predictor::features::build_features(&cfg, s, &Device::Cpu)
+            .unwrap()
+            .glob_bias
+            .dim(3)
+            .unwrap()
+    };
+    assert!(slots(&[&a]) < slots(&[&a, &b]));
     let both = model.predict_batch(&[&a, &b]).unwrap();
     let pa = model.predict(&a).unwrap();
     let pb = model.predict(&b).unwrap();

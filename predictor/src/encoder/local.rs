@@ -46,10 +46,7 @@ impl SetAttention {
         any: &Tensor,
     ) -> Result<Tensor> {
         let x = self.ln_q.forward(q)?;
-        let msg = self
-            .attn
-            .forward(&x, keys, keys, Some(bias))?
-            .broadcast_mul(any)?;
+        let msg = self.attn.forward_set(&x, keys, bias)?.broadcast_mul(any)?;
         let z = (q + msg)?;
         let y = self.ln_ffn.forward(&z)?;
         &z + self.ffn.forward(&y)?
