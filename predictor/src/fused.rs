@@ -9,6 +9,51 @@ use rayon::prelude::*;
 /// Biases at or below this mark a masked key (see [`crate::nn::MASK_BIAS`]).
 const SKIP_BIAS: f32 = -1e8;
 
+/// Defines `fn $name(args)` that runs its body compiled for the widest
+/// vector instructions this CPU has: AVX-512, else AVX2 with FMA, else the
+/// baseline x86-64 the crate is built for. The kernels' loops are written to
+/// vectorize (8 independent lanes, no reductions in order); every helper
+/// they call is `#[inline(always)]`, so it is compiled into each version.
+macro_rules! vectorized {
+    ($(#[$attr:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
+        $(#[$attr])*
+        #[allow(clippy::too_many_arguments)]
+        fn $name($($arg: $ty),*) {
+            #[inline(always)]
+            #[allow(clippy::too_many_arguments)]
+            fn body($($arg: $ty),*) $body
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+                #[allow(clippy::too_many_arguments)]
+                fn v4($($arg: $ty),*) {
+                    body($($arg),*)
+                }
+                #[target_feature(enable = "avx2,fma")]
+                #[allow(clippy::too_many_arguments)]
+                fn v3($($arg: $ty),*) {
+                    body($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f")
+                    && std::arch::is_x86_feature_detected!("avx512vl")
+                {
+                    // SAFETY: this CPU has every feature v4 is compiled for.
+                    #[allow(unsafe_code)]
+                    return unsafe { v4($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: this CPU has every feature v3 is compiled for.
+                    #[allow(unsafe_code)]
+                    return unsafe { v3($($arg),*) };
+                }
+            }
+            body($($arg),*)
+        }
+    };
+}
+
 /// The contiguous f32 data of an argument.
 fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
     match l.contiguous_offsets() {
@@ -18,7 +63,7 @@ fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
 }
 
 /// `sum(a * b)` in 8 independent lanes (so that it vectorizes).
-#[inline]
+#[inline(always)]
 fn dot(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0f32; 8];
     let ca = a.chunks_exact(8);
@@ -38,7 +83,7 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 }
 
 /// `sum(a)` in 8 independent lanes (so that it vectorizes).
-#[inline]
+#[inline(always)]
 fn sum8(a: &[f32]) -> f32 {
     let mut acc = [0f32; 8];
     let chunks = a.chunks_exact(8);
@@ -52,7 +97,7 @@ fn sum8(a: &[f32]) -> f32 {
 }
 
 /// `max(a)` (-inf when empty) in 8 independent lanes (so that it vectorizes).
-#[inline]
+#[inline(always)]
 fn max8(a: &[f32]) -> f32 {
     let mut acc = [f32::NEG_INFINITY; 8];
     let chunks = a.chunks_exact(8);
@@ -68,8 +113,36 @@ fn max8(a: &[f32]) -> f32 {
     acc.iter().fold(tail, |m, &v| m.max(v))
 }
 
+/// `out += sum_j p[j] v[j * stride..][..dh]` for `out` `[dh]`: the weighted
+/// sum of value rows, 8 output lanes at a time with their sums held in
+/// registers over j (an axpy per row would load and store `out` each time).
+#[inline(always)]
+fn weighted_sum(p: &[f32], v: &[f32], stride: usize, out: &mut [f32]) {
+    let dh = out.len();
+    let full = dh / 8 * 8;
+    for d0 in (0..full).step_by(8) {
+        let mut acc = [0f32; 8];
+        for (j, &pj) in p.iter().enumerate() {
+            let v8 = &v[j * stride + d0..][..8];
+            for l in 0..8 {
+                acc[l] += pj * v8[l];
+            }
+        }
+        for l in 0..8 {
+            out[d0 + l] += acc[l];
+        }
+    }
+    for d in full..dh {
+        out[d] += p
+            .iter()
+            .enumerate()
+            .map(|(j, &pj)| pj * v[j * stride + d])
+            .sum::<f32>();
+    }
+}
+
 /// `o += w * v`
-#[inline]
+#[inline(always)]
 fn axpy(w: f32, v: &[f32], o: &mut [f32]) {
     for (od, vd) in o.iter_mut().zip(v) {
         *od += w * vd;
@@ -178,6 +251,7 @@ impl HeadKv {
     }
 
     /// Packs head `hh` of `kv_b` `[Lk, 2C]` (keys then values).
+    #[inline(always)]
     fn fill(&mut self, kv_b: &[f32], c: usize, hh: usize) {
         let (dh, lk, lkp) = (self.dh, self.lk, self.lkp);
         let backward = !self.vt.is_empty();
@@ -199,7 +273,7 @@ impl HeadKv {
     /// `out[j] += scale sum_d w[d] rows[d * Lkp + j]` for `rows` `[dh, Lkp]`
     /// and `out` `[Lkp]`, one 8-key chunk at a time (its sums held in
     /// registers over d).
-    #[inline]
+    #[inline(always)]
     fn rows_dot(&self, rows: &[f32], w: &[f32], scale: f32, out: &mut [f32]) {
         let lkp = self.lkp;
         for (chunk, o8) in out.chunks_exact_mut(8).enumerate() {
@@ -220,6 +294,7 @@ impl HeadKv {
     /// additive `bias` `[Lk]` (masked keys, bias <= SKIP_BIAS, and the padding
     /// get exactly 0; a row with every key masked gets uniform weights over
     /// the Lk keys, as a softmax over equal biases does).
+    #[inline(always)]
     fn weights(&self, qh: &[f32], bias: &[f32], scale: f32, p: &mut [f32]) {
         // Masked keys start at -inf and stay there (-inf + finite).
         for (pj, &bj) in p.iter_mut().zip(bias) {
@@ -238,6 +313,7 @@ impl HeadKv {
 /// Softmax in place over scores `p` in which masked keys are -inf: they get
 /// exactly 0, and a row with every key masked gets uniform weights over its
 /// first `lk` entries (the real keys; the rest is padding).
+#[inline(always)]
 fn softmax_masked(p: &mut [f32], lk: usize) {
     // Each loop below is one simple pass, so that it vectorizes.
     let max = max8(p);
@@ -257,6 +333,7 @@ fn softmax_masked(p: &mut [f32], lk: usize) {
     p.iter_mut().for_each(|pj| *pj *= inv);
 }
 
+vectorized! {
 /// Attention of one query over one batch row, head by head, straight from
 /// the unpacked rows (packing the keys would cost more than one query's
 /// scores): q `[C]`, kv_b `[Lk, 2C]`, bias `[Lk]`, out `[C]`, p scratch
@@ -283,13 +360,94 @@ fn attend_one_query(
             };
         }
         softmax_masked(p, lk);
-        let o = &mut out[hh * dh..][..dh];
-        for (j, &pj) in p.iter().enumerate() {
-            if pj != 0.0 {
-                axpy(pj, &kv_b[j * 2 * c + c + hh * dh..][..dh], o);
-            }
+        weighted_sum(p, &kv_b[c + hh * dh..], 2 * c, &mut out[hh * dh..][..dh]);
+    }
+}
+}
+
+vectorized! {
+/// Attention of the Lq queries of batch row `bi`, head by head: q_b
+/// `[Lq, C]`, kv_b `[Lk, 2C]`, out_b `[Lq, C]` (zeroed), `head` and `p`
+/// scratch.
+fn attend_rows(
+    q_b: &[f32],
+    kv_b: &[f32],
+    d: &AttnDims,
+    bias: &[f32],
+    bi: usize,
+    scale: f32,
+    head: &mut HeadKv,
+    p: &mut [f32],
+    out_b: &mut [f32],
+) {
+    let (lq, lk, c) = (d.lq, d.lk, d.c);
+    let dh = c / d.heads;
+    for hh in 0..d.heads {
+        head.fill(kv_b, c, hh);
+        for i in 0..lq {
+            let qh = &q_b[i * c + hh * dh..][..dh];
+            head.weights(qh, d.bias_row(bias, bi, i), scale, p);
+            weighted_sum(&p[..lk], &head.v, dh, &mut out_b[i * c + hh * dh..][..dh]);
         }
     }
+}
+}
+
+vectorized! {
+/// The backward pass of [`attend_rows`] for batch row `bi`: g_b `[Lq, C]`
+/// the output's gradient; writes dq_b `[Lq, C]` and dkv_b `[Lk, 2C]`.
+/// Scratch: the packed head, weights and score gradients `[Lkp]`, a head's
+/// key and value gradients `[Lk, dh]`.
+fn attend_rows_bwd(
+    q_b: &[f32],
+    g_b: &[f32],
+    kv_b: &[f32],
+    d: &AttnDims,
+    bias: &[f32],
+    bi: usize,
+    scale: f32,
+    scratch: (&mut HeadKv, &mut [f32], &mut [f32], &mut [f32], &mut [f32]),
+    dq_b: &mut [f32],
+    dkv_b: &mut [f32],
+) {
+    let (head, p, ds, dk, dv) = scratch;
+    let (lq, lk, c) = (d.lq, d.lk, d.c);
+    let dh = c / d.heads;
+    for hh in 0..d.heads {
+        head.fill(kv_b, c, hh);
+        dk.fill(0.0);
+        dv.fill(0.0);
+        for i in 0..lq {
+            let qh = &q_b[i * c + hh * dh..][..dh];
+            let gh = &g_b[i * c + hh * dh..][..dh];
+            head.weights(qh, d.bias_row(bias, bi, i), scale, p);
+            // dp_j = g . v_j (into ds), D = sum_j p_j dp_j,
+            // ds_j = scale p_j (dp_j - D).
+            ds.fill(0.0);
+            head.rows_dot(&head.vt, gh, 1.0, ds);
+            let dsum = dot(p, ds);
+            ds.iter_mut()
+                .zip(p.iter())
+                .for_each(|(dsj, &pj)| *dsj = pj * (*dsj - dsum) * scale);
+            // dv_j += p_j g; dq += ds_j k_j; dk_j += ds_j q.
+            let dqh = &mut dq_b[i * c + hh * dh..][..dh];
+            for j in 0..lk {
+                if p[j] == 0.0 {
+                    continue;
+                }
+                axpy(p[j], gh, &mut dv[j * dh..(j + 1) * dh]);
+                axpy(ds[j], &kv_b[j * 2 * c + hh * dh..][..dh], dqh);
+                axpy(ds[j], qh, &mut dk[j * dh..(j + 1) * dh]);
+            }
+        }
+        for j in 0..lk {
+            let ko = j * 2 * c + hh * dh;
+            dkv_b[ko..ko + dh].copy_from_slice(&dk[j * dh..(j + 1) * dh]);
+            let vo = ko + c;
+            dkv_b[vo..vo + dh].copy_from_slice(&dv[j * dh..(j + 1) * dh]);
+        }
+    }
+}
 }
 
 /// Fused multi-head attention: `softmax(q k^T / sqrt(dh) + bias) v` per head
@@ -341,19 +499,8 @@ impl CustomOp3 for FusedAttention {
             },
             |(head, p), (bi, out_b)| {
                 let kv_b = &kv[bi * lk * 2 * c..][..lk * 2 * c];
-                for hh in 0..d.heads {
-                    head.fill(kv_b, c, hh);
-                    for i in 0..lq {
-                        let qh = &q[(bi * lq + i) * c + hh * dh..][..dh];
-                        head.weights(qh, d.bias_row(bias, bi, i), self.scale, p);
-                        let o = &mut out_b[i * c + hh * dh..][..dh];
-                        for (j, &pj) in p[..lk].iter().enumerate() {
-                            if pj != 0.0 {
-                                axpy(pj, &head.v[j * dh..(j + 1) * dh], o);
-                            }
-                        }
-                    }
-                }
+                let q_b = &q[bi * lq * c..][..lq * c];
+                attend_rows(q_b, kv_b, &d, bias, bi, self.scale, head, p, out_b);
             },
         );
         Ok((CpuStorage::F32(out), Shape::from((d.b, lq, c))))
@@ -427,40 +574,17 @@ impl CustomOp3 for FusedAttentionBwd {
                 },
                 |(head, p, ds, dk, dv), (bi, (dq_b, dkv_b))| {
                     let kv_b = &kv[bi * lk * 2 * c..][..lk * 2 * c];
-                    for hh in 0..d.heads {
-                        head.fill(kv_b, c, hh);
-                        dk.fill(0.0);
-                        dv.fill(0.0);
-                        for i in 0..lq {
-                            let qh = &q[(bi * lq + i) * c + hh * dh..][..dh];
-                            let gh = &g[(bi * lq + i) * c + hh * dh..][..dh];
-                            head.weights(qh, d.bias_row(&self.bias, bi, i), self.scale, p);
-                            // dp_j = g . v_j (into ds), D = sum_j p_j dp_j,
-                            // ds_j = scale p_j (dp_j - D).
-                            ds.fill(0.0);
-                            head.rows_dot(&head.vt, gh, 1.0, ds);
-                            let dsum = dot(p, ds);
-                            ds.iter_mut()
-                                .zip(p.iter())
-                                .for_each(|(dsj, &pj)| *dsj = pj * (*dsj - dsum) * self.scale);
-                            // dv_j += p_j g; dq += ds_j k_j; dk_j += ds_j q.
-                            let dqh = &mut dq_b[i * c + hh * dh..][..dh];
-                            for j in 0..lk {
-                                if p[j] == 0.0 {
-                                    continue;
-                                }
-                                axpy(p[j], gh, &mut dv[j * dh..(j + 1) * dh]);
-                                axpy(ds[j], &kv_b[j * 2 * c + hh * dh..][..dh], dqh);
-                                axpy(ds[j], qh, &mut dk[j * dh..(j + 1) * dh]);
-                            }
-                        }
-                        for j in 0..lk {
-                            let ko = j * 2 * c + hh * dh;
-                            dkv_b[ko..ko + dh].copy_from_slice(&dk[j * dh..(j + 1) * dh]);
-                            let vo = ko + c;
-                            dkv_b[vo..vo + dh].copy_from_slice(&dv[j * dh..(j + 1) * dh]);
-                        }
-                    }
+                    let q_b = &q[bi * lq * c..][..lq * c];
+                    let g_b = &g[bi * lq * c..][..lq * c];
+                    let (bias, scale) = (&self.bias[..], self.scale);
+                    let scratch = (
+                        &mut *head,
+                        &mut p[..],
+                        &mut ds[..],
+                        &mut dk[..],
+                        &mut dv[..],
+                    );
+                    attend_rows_bwd(q_b, g_b, kv_b, &d, bias, bi, scale, scratch, dq_b, dkv_b);
                 },
             );
         dq.extend_from_slice(&dkv);
@@ -506,7 +630,7 @@ impl SharedDims {
 /// Softmax weights `p` `[M]` of query `q` `[C]` over the keys `e` `[M, C]`
 /// under the additive `bias` `[M]`: masked keys get exactly 0, a row with
 /// every key masked uniform weights (as in [`HeadKv::weights`]).
-#[inline]
+#[inline(always)]
 fn shared_weights(q: &[f32], e: &[f32], bias: &[f32], scale: f32, p: &mut [f32]) {
     let c = q.len();
     for (j, (pj, &bj)) in p.iter_mut().zip(bias).enumerate() {
@@ -517,6 +641,78 @@ fn shared_weights(q: &[f32], e: &[f32], bias: &[f32], scale: f32, p: &mut [f32])
         };
     }
     softmax_masked(p, bias.len());
+}
+
+vectorized! {
+/// [`SharedKeyAttention`] for one batch row: q_b `[H, C]`, e_b `[M, C]`,
+/// bias_b `[M]`, out_b `[H, C]` (zeroed), p scratch `[M]`.
+fn shared_rows(
+    q_b: &[f32],
+    e_b: &[f32],
+    bias_b: &[f32],
+    scale: f32,
+    p: &mut [f32],
+    out_b: &mut [f32],
+) {
+    let c = e_b.len() / bias_b.len().max(1);
+    for (qh, o) in q_b.chunks_exact(c).zip(out_b.chunks_exact_mut(c)) {
+        shared_weights(qh, e_b, bias_b, scale, p);
+        for (j, &pj) in p.iter().enumerate() {
+            if pj != 0.0 {
+                axpy(pj, &e_b[j * c..][..c], o);
+            }
+        }
+    }
+}
+}
+
+vectorized! {
+/// The backward pass of [`shared_rows`]: g_b `[H, C]` the output's
+/// gradient; adds into dq_b `[H, C]` and de_b `[M, C]` (zeroed); p and ds
+/// scratch `[M]`.
+fn shared_rows_bwd(
+    q_b: &[f32],
+    g_b: &[f32],
+    e_b: &[f32],
+    bias_b: &[f32],
+    scale: f32,
+    p: &mut [f32],
+    ds: &mut [f32],
+    dq_b: &mut [f32],
+    de_b: &mut [f32],
+) {
+    let m = bias_b.len();
+    let c = e_b.len() / m.max(1);
+    for ((qh, gh), dqh) in q_b
+        .chunks_exact(c)
+        .zip(g_b.chunks_exact(c))
+        .zip(dq_b.chunks_exact_mut(c))
+    {
+        shared_weights(qh, e_b, bias_b, scale, p);
+        // dp_j = g . e_j, D = sum_j p_j dp_j, ds_j = scale p_j (dp_j - D).
+        for (j, dsj) in ds.iter_mut().enumerate() {
+            *dsj = if p[j] != 0.0 {
+                dot(gh, &e_b[j * c..][..c])
+            } else {
+                0.0
+            };
+        }
+        let dsum = dot(p, ds);
+        ds.iter_mut()
+            .zip(p.iter())
+            .for_each(|(dsj, &pj)| *dsj = pj * (*dsj - dsum) * scale);
+        // dq += ds_j e_j; de_j += p_j g + ds_j q.
+        for j in 0..m {
+            if p[j] == 0.0 {
+                continue;
+            }
+            axpy(ds[j], &e_b[j * c..][..c], dqh);
+            let dej = &mut de_b[j * c..][..c];
+            axpy(p[j], gh, dej);
+            axpy(ds[j], qh, dej);
+        }
+    }
+}
 }
 
 /// Attention of H queries over one shared set of M keys that are also the
@@ -556,16 +752,8 @@ impl CustomOp3 for SharedKeyAttention {
             || vec![0f32; m],
             |p, (bi, out_b)| {
                 let e_b = &e[bi * m * c..][..m * c];
-                let bias_b = d.bias_row(bias, bi);
-                for hh in 0..h {
-                    shared_weights(&q[(bi * h + hh) * c..][..c], e_b, bias_b, self.scale, p);
-                    let o = &mut out_b[hh * c..][..c];
-                    for (j, &pj) in p.iter().enumerate() {
-                        if pj != 0.0 {
-                            axpy(pj, &e_b[j * c..][..c], o);
-                        }
-                    }
-                }
+                let q_b = &q[bi * h * c..][..h * c];
+                shared_rows(q_b, e_b, d.bias_row(bias, bi), self.scale, p, out_b);
             },
         );
         Ok((CpuStorage::F32(out), Shape::from((d.b, h, c))))
@@ -632,37 +820,10 @@ impl CustomOp3 for SharedKeyAttentionBwd {
                 || (vec![0f32; m], vec![0f32; m]),
                 |(p, ds), (bi, (dq_b, de_b))| {
                     let e_b = &e[bi * m * c..][..m * c];
+                    let q_b = &q[bi * h * c..][..h * c];
+                    let g_b = &g[bi * h * c..][..h * c];
                     let bias_b = d.bias_row(&self.bias, bi);
-                    for hh in 0..h {
-                        let qh = &q[(bi * h + hh) * c..][..c];
-                        let gh = &g[(bi * h + hh) * c..][..c];
-                        shared_weights(qh, e_b, bias_b, self.scale, p);
-                        // dp_j = g . e_j, D = sum_j p_j dp_j,
-                        // ds_j = scale p_j (dp_j - D).
-                        for (j, dsj) in ds.iter_mut().enumerate() {
-                            *dsj = if p[j] != 0.0 {
-                                dot(gh, &e_b[j * c..][..c])
-                            } else {
-                                0.0
-                            };
-                        }
-                        let dsum = dot(p, ds);
-                        ds.iter_mut()
-                            .zip(p.iter())
-                            .for_each(|(dsj, &pj)| *dsj = pj * (*dsj - dsum) * self.scale);
-                        // dq += ds_j e_j; de_j += p_j g + ds_j q.
-                        let dqh = &mut dq_b[hh * c..][..c];
-                        for j in 0..m {
-                            if p[j] == 0.0 {
-                                continue;
-                            }
-                            let ej = &e_b[j * c..][..c];
-                            axpy(ds[j], ej, dqh);
-                            let dej = &mut de_b[j * c..][..c];
-                            axpy(p[j], gh, dej);
-                            axpy(ds[j], qh, dej);
-                        }
-                    }
+                    shared_rows_bwd(q_b, g_b, e_b, bias_b, self.scale, p, ds, dq_b, de_b);
                 },
             );
         dq.extend_from_slice(&de);
@@ -678,7 +839,7 @@ pub struct FusedLayerNorm {
 }
 
 /// Mean and reciprocal standard deviation of one row.
-#[inline]
+#[inline(always)]
 fn moments(row: &[f32], eps: f32) -> (f32, f32) {
     let n = row.len().max(1) as f32;
     let mean = sum8(row) / n;
@@ -696,6 +857,57 @@ fn moments(row: &[f32], eps: f32) -> (f32, f32) {
     }
     let var = (acc.iter().sum::<f32>() + tail) / n;
     (mean, 1.0 / (var + eps).sqrt())
+}
+
+vectorized! {
+/// Layer norm of the rows of xc `[R, C]` into yc.
+fn ln_rows(xc: &[f32], w: &[f32], b: &[f32], eps: f32, yc: &mut [f32]) {
+    let c = w.len();
+    for (yr, xr) in yc.chunks_exact_mut(c).zip(xc.chunks_exact(c)) {
+        let (mean, rstd) = moments(xr, eps);
+        for j in 0..c {
+            yr[j] = (xr[j] - mean) * rstd * w[j] + b[j];
+        }
+    }
+}
+}
+
+vectorized! {
+/// The backward pass of [`ln_rows`] over rows xc with gradients gc: writes
+/// dxc and adds into dw and db `[C]`; xhat scratch `[C]`.
+fn ln_rows_bwd(
+    xc: &[f32],
+    gc: &[f32],
+    w: &[f32],
+    eps: f32,
+    xhat: &mut [f32],
+    dxc: &mut [f32],
+    dw: &mut [f32],
+    db: &mut [f32],
+) {
+    let c = w.len();
+    for ((dxr, xr), gr) in dxc
+        .chunks_exact_mut(c)
+        .zip(xc.chunks_exact(c))
+        .zip(gc.chunks_exact(c))
+    {
+        let (mean, rstd) = moments(xr, eps);
+        let (mut mg, mut mgx) = (0f32, 0f32);
+        for j in 0..c {
+            xhat[j] = (xr[j] - mean) * rstd;
+            let gw = gr[j] * w[j];
+            mg += gw;
+            mgx += gw * xhat[j];
+            dw[j] += gr[j] * xhat[j];
+            db[j] += gr[j];
+        }
+        mg /= c as f32;
+        mgx /= c as f32;
+        for j in 0..c {
+            dxr[j] = rstd * (gr[j] * w[j] - mg - xhat[j] * mgx);
+        }
+    }
+}
 }
 
 /// Rows per parallel task in the layer-norm kernels.
@@ -723,14 +935,7 @@ impl CustomOp3 for FusedLayerNorm {
         let mut y = vec![0f32; x.len()];
         y.par_chunks_mut(c * LN_ROWS)
             .zip(x.par_chunks(c * LN_ROWS))
-            .for_each(|(yc, xc)| {
-                for (yr, xr) in yc.chunks_exact_mut(c).zip(xc.chunks_exact(c)) {
-                    let (mean, rstd) = moments(xr, self.eps);
-                    for j in 0..c {
-                        yr[j] = (xr[j] - mean) * rstd * w[j] + b[j];
-                    }
-                }
-            });
+            .for_each(|(yc, xc)| ln_rows(xc, w, b, self.eps, yc));
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
 
@@ -788,27 +993,7 @@ impl CustomOp3 for FusedLayerNormBwd {
                 let mut dw = vec![0f32; c];
                 let mut db = vec![0f32; c];
                 let mut xhat = vec![0f32; c];
-                for ((dxr, xr), gr) in dxc
-                    .chunks_exact_mut(c)
-                    .zip(xc.chunks_exact(c))
-                    .zip(gc.chunks_exact(c))
-                {
-                    let (mean, rstd) = moments(xr, self.eps);
-                    let (mut mg, mut mgx) = (0f32, 0f32);
-                    for j in 0..c {
-                        xhat[j] = (xr[j] - mean) * rstd;
-                        let gw = gr[j] * w[j];
-                        mg += gw;
-                        mgx += gw * xhat[j];
-                        dw[j] += gr[j] * xhat[j];
-                        db[j] += gr[j];
-                    }
-                    mg /= c as f32;
-                    mgx /= c as f32;
-                    for j in 0..c {
-                        dxr[j] = rstd * (gr[j] * w[j] - mg - xhat[j] * mgx);
-                    }
-                }
+                ln_rows_bwd(xc, gc, w, self.eps, &mut xhat, dxc, &mut dw, &mut db);
                 (dw, db)
             })
             .collect();
@@ -823,6 +1008,22 @@ impl CustomOp3 for FusedLayerNormBwd {
         let n = dx.len();
         Ok((CpuStorage::F32(dx), Shape::from(n)))
     }
+}
+
+vectorized! {
+/// Appends the rows of x `[R, P]` plus p `[P]` to y.
+fn add_rows(x: &[f32], p: &[f32], y: &mut Vec<f32>) {
+    for xr in x.chunks_exact(p.len()) {
+        y.extend(xr.iter().zip(p).map(|(a, b)| a + b));
+    }
+}
+}
+
+vectorized! {
+/// Appends `max(x, 0)` to y.
+fn relu_into(x: &[f32], y: &mut Vec<f32>) {
+    y.extend(x.iter().map(|v| v.max(0.0)));
+}
 }
 
 /// `x + p` where `p` repeats over the leading dimensions of `x`: x viewed as
@@ -850,9 +1051,7 @@ impl candle_core::CustomOp2 for AddRows {
         }
         // Filled by extend, not zeroed first (zeroing costs a pass of its own).
         let mut y = Vec::with_capacity(x.len());
-        for xr in x.chunks_exact(p.len()) {
-            y.extend(xr.iter().zip(p).map(|(a, b)| a + b));
-        }
+        add_rows(x, p, &mut y);
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
 
@@ -927,7 +1126,8 @@ impl candle_core::CustomOp1 for Relu {
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let x = slice(s, l)?;
-        let y: Vec<f32> = x.iter().map(|v| v.max(0.0)).collect();
+        let mut y = Vec::with_capacity(x.len());
+        relu_into(x, &mut y);
         Ok((CpuStorage::F32(y), l.shape().clone()))
     }
 

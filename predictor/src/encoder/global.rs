@@ -54,9 +54,11 @@ impl GlobalInteractor {
         let mut x = h_local.clone();
         for layer in &self.layers {
             // [A, M, C] neighbours' current representation.
-            let nb = x.index_select(&fb.nbr_index, 0)?.reshape((a, m, c))?;
-            let keys = (layer.node_proj.forward(&layer.ln_node.forward(&nb)?)?
-                + layer.edge_proj.forward(&edge)?)?;
+            // Node terms per agent, then gathered per pair (the same as
+            // gathering first, at 1/M of the cost).
+            let node = layer.node_proj.forward(&layer.ln_node.forward(&x)?)?;
+            let nb = node.index_select(&fb.nbr_index, 0)?.reshape((a, m, c))?;
+            let keys = (nb + layer.edge_proj.forward(&edge)?)?;
             x = layer
                 .attend
                 .forward(&x.unsqueeze(1)?, &keys, &fb.glob_bias, &fb.glob_any)?
