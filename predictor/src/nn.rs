@@ -222,24 +222,56 @@ impl Linear {
 
     /// `[..., in] -> [..., out]`
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let dims = x.dims().to_vec();
-        let rows = x.elem_count() / self.in_dim.max(1);
-        let x2 = x.reshape((rows, self.in_dim))?;
-        count_matmul(rows, self.in_dim, self.out_dim);
-        let mut y = match &self.weight_t {
-            Some(wt) => x2.matmul(wt)?,
-            None => x2.matmul(&self.weight.t()?.contiguous()?)?,
-        };
+        let mut y = self.product(x)?;
         if let Some(b) = &self.bias {
             y = crate::fused::broadcast_add(&y, b)?;
         }
-        let mut out_dims = dims;
+        self.unflatten(x, &y)
+    }
+
+    /// `x W^T` as `[rows, out]`, without the bias.
+    fn product(&self, x: &Tensor) -> Result<Tensor> {
+        let rows = x.elem_count() / self.in_dim.max(1);
+        let x2 = x.reshape((rows, self.in_dim))?;
+        count_matmul(rows, self.in_dim, self.out_dim);
+        match &self.weight_t {
+            Some(wt) => x2.matmul(wt),
+            None => x2.matmul(&self.weight.t()?.contiguous()?),
+        }
+    }
+
+    /// `y` `[rows, out]` back to the leading dimensions of `x`.
+    fn unflatten(&self, x: &Tensor, y: &Tensor) -> Result<Tensor> {
+        let mut out_dims = x.dims().to_vec();
         if let Some(last) = out_dims.last_mut() {
             *last = self.out_dim;
         }
         y.reshape(out_dims)
     }
+
+    /// `relu(ln(self(x)))`. For plain (inference) tensors the bias, the layer
+    /// norm and the ReLU are one pass over the product
+    /// ([`crate::fused::BiasLayerNormRelu`]); otherwise three ops with
+    /// backward passes.
+    pub fn forward_ln_relu(&self, ln: &LayerNorm, x: &Tensor) -> Result<Tensor> {
+        let tracked = [Some(&self.weight), self.bias.as_ref(), Some(&ln.weight)]
+            .into_iter()
+            .flatten()
+            .chain([&ln.bias, x])
+            .any(|t| t.track_op());
+        let Some(bias) = self.bias.as_ref().filter(|_| !tracked) else {
+            return crate::fused::relu(&ln.forward(&self.forward(x)?)?);
+        };
+        let params = Tensor::stack(&[bias, &ln.weight, &ln.bias], 0)?;
+        let y = self
+            .product(x)?
+            .apply_op2_no_bwd(&params, &crate::fused::BiasLayerNormRelu { eps: LN_EPS })?;
+        self.unflatten(x, &y)
+    }
 }
+
+/// The layer norms' epsilon.
+const LN_EPS: f32 = 1e-5;
 
 /// Layer normalization over the last dimension with learned gain and bias.
 #[derive(Debug, Clone)]
@@ -261,13 +293,13 @@ impl LayerNorm {
         x.contiguous()?.apply_op3(
             &self.weight,
             &self.bias,
-            crate::fused::FusedLayerNorm { eps: 1e-5 },
+            crate::fused::FusedLayerNorm { eps: LN_EPS },
         )
     }
 
     /// The same from candle's basic ops (to test the fused kernel).
     pub fn forward_basic(&self, x: &Tensor) -> Result<Tensor> {
-        candle_nn::ops::layer_norm_slow(x, &self.weight, &self.bias, 1e-5)
+        candle_nn::ops::layer_norm_slow(x, &self.weight, &self.bias, LN_EPS)
     }
 }
 
@@ -302,9 +334,7 @@ impl EmbedMlp {
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.l2.forward(&crate::fused::relu(
-            &self.ln.forward(&self.l1.forward(x)?)?,
-        )?)
+        self.l2.forward(&self.l1.forward_ln_relu(&self.ln, x)?)
     }
 }
 
@@ -326,7 +356,7 @@ impl KeyEmbed {
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        crate::fused::relu(&self.ln.forward(&self.l1.forward(x)?)?)
+        self.l1.forward_ln_relu(&self.ln, x)
     }
 }
 

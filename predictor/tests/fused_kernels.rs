@@ -145,3 +145,37 @@ fn fused_layer_norm_takes_strided_input() {
     let b = ln.forward(&x.contiguous().unwrap()).unwrap();
     assert!(max_abs_diff(&a, &b) < 1e-6);
 }
+
+/// The one-pass bias + layer norm + ReLU of inference copies equals the
+/// three tracked ops of the same weights (a key embedding and an embedding
+/// MLP), on rows of mixed scale.
+#[test]
+fn inference_embeddings_match_training_ops() {
+    use candle_core::DType;
+    use candle_nn::VarBuilder;
+    use destine_predictor::nn::{EmbedMlp, KeyEmbed};
+    let dev = Device::Cpu;
+    let vm = VarMap::new();
+    let vb = SeededInit::var_builder(&vm, 4, &dev);
+    let key = KeyEmbed::new(5, 24, vb.pp("key")).unwrap();
+    let mlp = EmbedMlp::new(5, 24, 8, vb.pp("mlp")).unwrap();
+    let frozen = destine_predictor::nn::frozen_tensors(&vm).unwrap();
+    let fvb = VarBuilder::from_tensors(frozen, DType::F32, &dev);
+    let key_f = KeyEmbed::new(5, 24, fvb.pp("key")).unwrap();
+    let mlp_f = EmbedMlp::new(5, 24, 8, fvb.pp("mlp")).unwrap();
+    let x = (Tensor::randn(0f32, 1.0, (7, 130, 5), &dev).unwrap() * 3.0).unwrap();
+    let (a, b) = (key.forward(&x).unwrap(), key_f.forward(&x).unwrap());
+    assert_eq!(b.dims(), &[7, 130, 24]);
+    assert!(max_abs(&a) > 0.1);
+    assert!(
+        max_abs_diff(&a, &b) < 1e-5,
+        "key embedding {}",
+        max_abs_diff(&a, &b)
+    );
+    let (a, b) = (mlp.forward(&x).unwrap(), mlp_f.forward(&x).unwrap());
+    assert!(
+        max_abs_diff(&a, &b) < 1e-5,
+        "embedding MLP {}",
+        max_abs_diff(&a, &b)
+    );
+}
