@@ -223,10 +223,11 @@ fn exp_approx(x: f32) -> f32 {
 }
 
 /// One head's keys and values of one batch row, packed for the kernels:
-/// keys transposed (`kt` `[dh, Lkp]`, so that scores vectorize over keys;
-/// `Lkp` is `Lk` rounded up to 8 lanes, the padding keys masked) and
-/// values `[Lk, dh]`; for the backward pass also values transposed (`vt`
-/// `[dh, Lkp]`, for `g v^T` over keys).
+/// keys transposed in chunks of 8 (`kt` `[Lkp / 8, dh, 8]`, so that scores
+/// vectorize over keys and each chunk's loop over d reads on; `Lkp` is `Lk`
+/// rounded up to 8 lanes, the padding keys masked) and values `[Lk, dh]`;
+/// for the backward pass also values transposed the same way (`vt`, for
+/// `g v^T` over keys).
 struct HeadKv {
     dh: usize,
     lk: usize,
@@ -253,33 +254,32 @@ impl HeadKv {
     /// Packs head `hh` of `kv_b` `[Lk, 2C]` (keys then values).
     #[inline(always)]
     fn fill(&mut self, kv_b: &[f32], c: usize, hh: usize) {
-        let (dh, lk, lkp) = (self.dh, self.lk, self.lkp);
+        let (dh, lk) = (self.dh, self.lk);
         let backward = !self.vt.is_empty();
         for j in 0..lk {
             let k = &kv_b[j * 2 * c + hh * dh..][..dh];
             let v = &kv_b[j * 2 * c + c + hh * dh..][..dh];
+            let at = (j / 8) * dh * 8 + j % 8;
             for (d, &kd) in k.iter().enumerate() {
-                self.kt[d * lkp + j] = kd;
+                self.kt[at + d * 8] = kd;
             }
             self.v[j * dh..(j + 1) * dh].copy_from_slice(v);
             if backward {
                 for (d, &vd) in v.iter().enumerate() {
-                    self.vt[d * lkp + j] = vd;
+                    self.vt[at + d * 8] = vd;
                 }
             }
         }
     }
 
-    /// `out[j] += scale sum_d w[d] rows[d * Lkp + j]` for `rows` `[dh, Lkp]`
-    /// and `out` `[Lkp]`, one 8-key chunk at a time (its sums held in
-    /// registers over d).
+    /// `out[j] += scale sum_d w[d] rows[j / 8][d][j % 8]` for `rows`
+    /// `[Lkp / 8, dh, 8]` and `out` `[Lkp]`, one 8-key chunk at a time (its
+    /// sums held in registers over d).
     #[inline(always)]
     fn rows_dot(&self, rows: &[f32], w: &[f32], scale: f32, out: &mut [f32]) {
-        let lkp = self.lkp;
-        for (chunk, o8) in out.chunks_exact_mut(8).enumerate() {
+        for (o8, rows_c) in out.chunks_exact_mut(8).zip(rows.chunks_exact(self.dh * 8)) {
             let mut acc = [0f32; 8];
-            for (d, &wd) in w.iter().enumerate() {
-                let r8 = &rows[d * lkp + chunk * 8..][..8];
+            for (r8, &wd) in rows_c.chunks_exact(8).zip(w) {
                 for l in 0..8 {
                     acc[l] += wd * r8[l];
                 }
@@ -1080,6 +1080,78 @@ vectorized! {
 fn relu_into(x: &[f32], y: &mut Vec<f32>) {
     y.extend(x.iter().map(|v| v.max(0.0)));
 }
+}
+
+/// `x W^T + b` for inference (no backward pass): x `[R, in]`, `W^T`
+/// `[in, out]`, b `[out]`, all contiguous. The output starts as the bias
+/// rows and the product accumulates into it, one pass fewer than a product
+/// into zeros followed by a bias pass.
+pub struct LinearBias;
+
+impl CustomOp3 for LinearBias {
+    fn name(&self) -> &'static str {
+        "destine-linear-bias"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (x, w, b) = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
+        let (r, k) = l1.shape().dims2()?;
+        let (k2, n) = l2.shape().dims2()?;
+        if k2 != k || b.len() != n || n == 0 {
+            candle_core::bail!(
+                "linear shapes: x {:?} w^T {:?} b {:?}",
+                l1.shape(),
+                l2.shape(),
+                l3.shape()
+            );
+        }
+        let mut y = Vec::with_capacity(r * n);
+        for _ in 0..r {
+            y.extend_from_slice(b);
+        }
+        let threads = rayon::current_num_threads();
+        let parallelism = if threads > 1 {
+            gemm::Parallelism::Rayon(threads)
+        } else {
+            gemm::Parallelism::None
+        };
+        // SAFETY: y is [r, n], x [r, k] and w [k, n], all row-major and
+        // exactly that long (checked above: slice() gives the contiguous
+        // elements of each layout); gemm reads and writes only within them.
+        #[allow(unsafe_code)]
+        unsafe {
+            gemm::gemm(
+                r,
+                n,
+                k,
+                y.as_mut_ptr(),
+                1,
+                n as isize,
+                true,
+                x.as_ptr(),
+                1,
+                k as isize,
+                w.as_ptr(),
+                1,
+                n as isize,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                parallelism,
+            );
+        }
+        Ok((CpuStorage::F32(y), Shape::from((r, n))))
+    }
 }
 
 /// `x + p` where `p` repeats over the leading dimensions of `x`: x viewed as

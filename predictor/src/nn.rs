@@ -222,6 +222,16 @@ impl Linear {
 
     /// `[..., in] -> [..., out]`
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if let (Some(wt), Some(b)) = (&self.weight_t, &self.bias) {
+            let plain = !x.track_op() && !b.track_op() && x.dtype() == DType::F32;
+            if plain && x.device().is_cpu() {
+                let rows = x.elem_count() / self.in_dim.max(1);
+                count_matmul(rows, self.in_dim, self.out_dim);
+                let x2 = x.reshape((rows, self.in_dim))?.contiguous()?;
+                let y = x2.apply_op3_no_bwd(wt, b, &crate::fused::LinearBias)?;
+                return self.unflatten(x, &y);
+            }
+        }
         let mut y = self.product(x)?;
         if let Some(b) = &self.bias {
             y = crate::fused::broadcast_add(&y, b)?;
