@@ -53,8 +53,8 @@ impl SetAttention {
     }
 }
 
-/// Floats per chunk of the agent-agent attention's keys and values (4 MB).
-const PAIR_CHUNK_FLOATS: usize = 1 << 20;
+/// Floats per chunk of the agent-agent attention's neighbour embeddings (2 MB).
+const PAIR_CHUNK_FLOATS: usize = 1 << 19;
 
 #[derive(Debug, Clone)]
 pub struct LocalEncoder {
@@ -112,13 +112,13 @@ impl LocalEncoder {
         let stat = (kind + self.size_embed.forward(&fb.size)?)?.unsqueeze(1)?;
         let own = own.broadcast_add(&stat)?;
         // Per-step agent-agent attention: [A * T, 1, C] over [A * T, M, C].
-        // In chunks of query rows, so that the per-pair tensors (keys and
-        // values [rows, M, 2C]) stay near PAIR_CHUNK_FLOATS: large buffers
+        // In chunks of query rows, so that the per-pair tensors (neighbour
+        // embeddings [rows, M, C]) stay near PAIR_CHUNK_FLOATS: large buffers
         // come fresh from the kernel each time, small ones are reused.
         let q = own.reshape((a * t, 1, c))?;
         let rows = a * t;
         let m = fb.nbr_feat.dim(1)?;
-        let chunk = (PAIR_CHUNK_FLOATS / (m * 2 * c).max(1)).max(1);
+        let chunk = (PAIR_CHUNK_FLOATS / (m * c).max(1)).max(1);
         let attend = |start: usize, n: usize| -> Result<Tensor> {
             let nbr = self.nbr_embed.forward(&fb.nbr_feat.narrow(0, start, n)?)?;
             self.agent_agent.forward(
