@@ -300,18 +300,10 @@ fn build_with_frames(
         base += scene.agents.len();
         lanes_of.push(lanes);
     }
-    let m = near
-        .iter()
-        .map(|(nb, _)| nb.len())
-        .max()
-        .unwrap_or(0)
-        .max(1);
-    let ml = near
-        .iter()
-        .map(|(_, ln)| ln.len())
-        .max()
-        .unwrap_or(0)
-        .max(1);
+    let most = |len: fn(&(Vec<usize>, Vec<usize>)) -> usize| {
+        near.iter().map(len).max().unwrap_or(0).max(1)
+    };
+    let (m, ml) = (most(|n| n.0.len()), most(|n| n.1.len()));
     let n_kinds = AgentKind::ALL.len();
 
     let mut agent_steps = vec![0f32; n_total * t_obs * AGENT_STEP_FEATURES];
