@@ -9,51 +9,6 @@ use rayon::prelude::*;
 /// Biases at or below this mark a masked key (see [`crate::nn::MASK_BIAS`]).
 const SKIP_BIAS: f32 = -1e8;
 
-/// Defines `fn $name(args)` that runs its body compiled for the widest
-/// vector instructions this CPU has: AVX-512, else AVX2 with FMA, else the
-/// baseline x86-64 the crate is built for. The kernels' loops are written to
-/// vectorize (8 independent lanes, no reductions in order); every helper
-/// they call is `#[inline(always)]`, so it is compiled into each version.
-macro_rules! vectorized {
-    ($(#[$attr:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
-        $(#[$attr])*
-        #[allow(clippy::too_many_arguments)]
-        fn $name($($arg: $ty),*) {
-            #[inline(always)]
-            #[allow(clippy::too_many_arguments)]
-            fn body($($arg: $ty),*) $body
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
-                #[allow(clippy::too_many_arguments)]
-                fn v4($($arg: $ty),*) {
-                    body($($arg),*)
-                }
-                #[target_feature(enable = "avx2,fma")]
-                #[allow(clippy::too_many_arguments)]
-                fn v3($($arg: $ty),*) {
-                    body($($arg),*)
-                }
-                if std::arch::is_x86_feature_detected!("avx512f")
-                    && std::arch::is_x86_feature_detected!("avx512vl")
-                {
-                    // SAFETY: this CPU has every feature v4 is compiled for.
-                    #[allow(unsafe_code)]
-                    return unsafe { v4($($arg),*) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
-                    // SAFETY: this CPU has every feature v3 is compiled for.
-                    #[allow(unsafe_code)]
-                    return unsafe { v3($($arg),*) };
-                }
-            }
-            body($($arg),*)
-        }
-    };
-}
-
 /// The contiguous f32 data of an argument.
 fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
     match l.contiguous_offsets() {
@@ -333,7 +288,6 @@ fn softmax_masked(p: &mut [f32], lk: usize) {
     p.iter_mut().for_each(|pj| *pj *= inv);
 }
 
-vectorized! {
 /// Attention of one query over one batch row, head by head, straight from
 /// the unpacked rows (packing the keys would cost more than one query's
 /// scores): q `[C]`, kv_b `[Lk, 2C]`, bias `[Lk]`, out `[C]`, p scratch
@@ -363,12 +317,11 @@ fn attend_one_query(
         weighted_sum(p, &kv_b[c + hh * dh..], 2 * c, &mut out[hh * dh..][..dh]);
     }
 }
-}
 
-vectorized! {
 /// Attention of the Lq queries of batch row `bi`, head by head: q_b
 /// `[Lq, C]`, kv_b `[Lk, 2C]`, out_b `[Lq, C]` (zeroed), `head` and `p`
 /// scratch.
+#[allow(clippy::too_many_arguments)]
 fn attend_rows(
     q_b: &[f32],
     kv_b: &[f32],
@@ -391,13 +344,12 @@ fn attend_rows(
         }
     }
 }
-}
 
-vectorized! {
 /// The backward pass of [`attend_rows`] for batch row `bi`: g_b `[Lq, C]`
 /// the output's gradient; writes dq_b `[Lq, C]` and dkv_b `[Lk, 2C]`.
 /// Scratch: the packed head, weights and score gradients `[Lkp]`, a head's
 /// key and value gradients `[Lk, dh]`.
+#[allow(clippy::too_many_arguments)]
 fn attend_rows_bwd(
     q_b: &[f32],
     g_b: &[f32],
@@ -447,7 +399,6 @@ fn attend_rows_bwd(
             dkv_b[vo..vo + dh].copy_from_slice(&dv[j * dh..(j + 1) * dh]);
         }
     }
-}
 }
 
 /// Fused multi-head attention: `softmax(q k^T / sqrt(dh) + bias) v` per head
@@ -643,7 +594,6 @@ fn shared_weights(q: &[f32], e: &[f32], bias: &[f32], scale: f32, p: &mut [f32])
     softmax_masked(p, bias.len());
 }
 
-vectorized! {
 /// [`SharedKeyAttention`] for one batch row: q_b `[H, C]`, e_b `[M, C]`,
 /// bias_b `[M]`, out_b `[H, C]` (zeroed), p scratch `[M]`.
 fn shared_rows(
@@ -664,12 +614,11 @@ fn shared_rows(
         }
     }
 }
-}
 
-vectorized! {
 /// The backward pass of [`shared_rows`]: g_b `[H, C]` the output's
 /// gradient; adds into dq_b `[H, C]` and de_b `[M, C]` (zeroed); p and ds
 /// scratch `[M]`.
+#[allow(clippy::too_many_arguments)]
 fn shared_rows_bwd(
     q_b: &[f32],
     g_b: &[f32],
@@ -712,7 +661,6 @@ fn shared_rows_bwd(
             axpy(ds[j], qh, dej);
         }
     }
-}
 }
 
 /// Attention of H queries over one shared set of M keys that are also the
@@ -859,7 +807,6 @@ fn moments(row: &[f32], eps: f32) -> (f32, f32) {
     (mean, 1.0 / (var + eps).sqrt())
 }
 
-vectorized! {
 /// Layer norm of the rows of xc `[R, C]` into yc.
 fn ln_rows(xc: &[f32], w: &[f32], b: &[f32], eps: f32, yc: &mut [f32]) {
     let c = w.len();
@@ -870,11 +817,10 @@ fn ln_rows(xc: &[f32], w: &[f32], b: &[f32], eps: f32, yc: &mut [f32]) {
         }
     }
 }
-}
 
-vectorized! {
 /// The backward pass of [`ln_rows`] over rows xc with gradients gc: writes
 /// dxc and adds into dw and db `[C]`; xhat scratch `[C]`.
+#[allow(clippy::too_many_arguments)]
 fn ln_rows_bwd(
     xc: &[f32],
     gc: &[f32],
@@ -908,9 +854,7 @@ fn ln_rows_bwd(
         }
     }
 }
-}
 
-vectorized! {
 /// `relu(ln(x + b))` for the rows of xc `[R, C]` into yc; params `[3, C]`:
 /// the bias b, the norm's gain and its bias.
 fn bias_ln_relu_rows(xc: &[f32], params: &[f32], eps: f32, yc: &mut [f32]) {
@@ -926,7 +870,6 @@ fn bias_ln_relu_rows(xc: &[f32], params: &[f32], eps: f32, yc: &mut [f32]) {
             yr[j] = ((yr[j] - mean) * rstd * w[j] + wb[j]).max(0.0);
         }
     }
-}
 }
 
 /// `relu(layer_norm(x + b))` over the last dimension in one pass, for
@@ -1066,20 +1009,16 @@ impl CustomOp3 for FusedLayerNormBwd {
     }
 }
 
-vectorized! {
 /// Appends the rows of x `[R, P]` plus p `[P]` to y.
 fn add_rows(x: &[f32], p: &[f32], y: &mut Vec<f32>) {
     for xr in x.chunks_exact(p.len()) {
         y.extend(xr.iter().zip(p).map(|(a, b)| a + b));
     }
 }
-}
 
-vectorized! {
 /// Appends `max(x, 0)` to y.
 fn relu_into(x: &[f32], y: &mut Vec<f32>) {
     y.extend(x.iter().map(|v| v.max(0.0)));
-}
 }
 
 /// `x W^T + b` for inference (no backward pass): x `[R, in]`, `W^T`
