@@ -121,7 +121,40 @@ pub struct ModelOutput {
     pub logits: Tensor,
 }
 
+/// Whether an inference pass over `a` agents runs as two halves side by
+/// side, one per thread, with each op of a half parallel in turn: ops over
+/// half the rows leave less of each thread idle at the joins of the ops
+/// (and in their serial parts) than ops over all rows. Training passes
+/// (`x` tracked) stay whole.
+pub(crate) fn split_for_threads(a: usize, x: &Tensor) -> bool {
+    a >= 16 && !x.track_op() && rayon::current_num_threads() > 1
+}
+
 impl ModelOutput {
+    /// Two outputs over consecutive agents as one.
+    fn cat(x: &Self, y: &Self) -> candle_core::Result<Self> {
+        let cat = |a: &Tensor, b: &Tensor| Tensor::cat(&[a, b], 0);
+        let goal = match (&x.goal, &y.goal) {
+            (Some(a), Some(b)) => Some(GoalOutput {
+                mean_m: cat(&a.mean_m, &b.mean_m)?,
+                scale_m: cat(&a.scale_m, &b.scale_m)?,
+                logit: cat(&a.logit, &b.logit)?,
+            }),
+            _ => None,
+        };
+        let waypoints_m = match (&x.waypoints_m, &y.waypoints_m) {
+            (Some(a), Some(b)) => Some(cat(a, b)?),
+            _ => None,
+        };
+        Ok(Self {
+            goal,
+            waypoints_m,
+            traj_m: cat(&x.traj_m, &y.traj_m)?,
+            traj_scale_m: cat(&x.traj_scale_m, &y.traj_scale_m)?,
+            logits: cat(&x.logits, &y.logits)?,
+        })
+    }
+
     /// `[A, K]` mode probabilities.
     pub fn probabilities(&self) -> candle_core::Result<Tensor> {
         softmax_last(&self.logits)
@@ -175,6 +208,35 @@ impl DestineNet {
         teacher_goal_m: Option<&Tensor>,
     ) -> candle_core::Result<ModelOutput> {
         let enc = self.encoder.forward(fb)?;
+        let a = fb.num_agents();
+        if split_for_threads(a, &enc.local) && teacher_goal_m.is_none() {
+            let half = a / 2;
+            let (x, y) = rayon::join(
+                || self.decode(&enc, fb, 0, half, None),
+                || self.decode(&enc, fb, half, a - half, None),
+            );
+            return ModelOutput::cat(&x?, &y?);
+        }
+        self.decode(&enc, fb, 0, a, teacher_goal_m)
+    }
+
+    /// Everything after the encoder for agents `start..start + n` (each
+    /// agent's intentions, goals and trajectories read only its own rows):
+    /// `teacher_goal_m` `[n, 2]`.
+    fn decode(
+        &self,
+        enc: &Encoding,
+        fb: &FeatureBatch,
+        start: usize,
+        n: usize,
+        teacher_goal_m: Option<&Tensor>,
+    ) -> candle_core::Result<ModelOutput> {
+        let enc = Encoding {
+            local: enc.local.narrow(0, start, n)?,
+            global: enc.global.narrow(0, start, n)?,
+        };
+        let history_m = fb.history_m.narrow(0, start, n)?;
+        let history_valid = fb.history_valid.narrow(0, start, n)?;
         // h [A, K, C]
         let h = self.intention.forward(&enc)?;
         let (a, k, _) = h.dims3()?;
@@ -200,7 +262,7 @@ impl DestineNet {
         let anchor = anchor_path(waypoints_m.as_ref(), &self.waypoint_steps, goal_in.as_ref())?;
         let fine = self.fine.forward(&h, cond.as_ref(), anchor.as_ref())?;
         let raw = match &self.tta {
-            Some(t) => t.forward(&fine.raw, &fb.history_m, &fb.history_valid)?,
+            Some(t) => t.forward(&fine.raw, &history_m, &history_valid)?,
             None => fine.raw,
         };
         let traj_m = raw.narrow(D::Minus1, 0, 2)?;

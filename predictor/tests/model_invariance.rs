@@ -140,3 +140,33 @@ fn batched_scenes_match_single_scenes() {
         }
     }
 }
+
+/// An inference pass split into halves for two threads (see
+/// `model::split_for_threads`) predicts what the whole pass on one thread
+/// predicts.
+#[test]
+fn predictions_do_not_depend_on_thread_count() {
+    let cfg = PredictorConfig::cpu();
+    let model = Destine::new(&cfg, 4, &Device::Cpu).unwrap();
+    let scene = synthetic_sample(5, 37).scene;
+    let on = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| model.predict(&scene).unwrap())
+    };
+    let (one, two) = (on(1), on(2));
+    assert_eq!(one.agents.len(), 37);
+    for (x, y) in one.agents.iter().zip(&two.agents) {
+        assert_eq!(x.id, y.id);
+        for (px, py) in x.probabilities.iter().zip(&y.probabilities) {
+            assert!((px - py).abs() < 1e-5);
+        }
+        for (mx, my) in x.modes.iter().zip(&y.modes) {
+            for (px, py) in mx.iter().zip(my) {
+                assert!(max_err(*px, *py) < 1e-4);
+            }
+        }
+    }
+}

@@ -101,15 +101,32 @@ impl LocalEncoder {
         })
     }
 
-    /// Returns h_l `[A, C]`.
+    /// Returns h_l `[A, C]`; an inference pass over many agents in two
+    /// halves side by side (see [`crate::model::split_for_threads`]).
     pub fn forward(&self, fb: &FeatureBatch) -> Result<Tensor> {
         let a = fb.num_agents();
+        if crate::model::split_for_threads(a, &self.cls_token) {
+            let half = a / 2;
+            let (x, y) = rayon::join(
+                || self.forward_agents(fb, 0, half),
+                || self.forward_agents(fb, half, a - half),
+            );
+            return Tensor::cat(&[x?, y?], 0);
+        }
+        self.forward_agents(fb, 0, a)
+    }
+
+    /// h_l `[n, C]` of agents `start..start + n` of the batch alone (each
+    /// agent's local encoding reads only its own features).
+    pub fn forward_agents(&self, fb: &FeatureBatch, start: usize, a: usize) -> Result<Tensor> {
         let (_, t, _) = fb.agent_steps.dims3()?;
+        let agents = |x: &Tensor| x.narrow(0, start, a);
+        let steps = |x: &Tensor| x.narrow(0, start * t, a * t);
         // [A, T, C]: own motion + kind + size.
-        let own = self.center_embed.forward(&fb.agent_steps)?;
+        let own = self.center_embed.forward(&agents(&fb.agent_steps)?)?;
         let c = own.dim(D::Minus1)?;
-        let kind = self.kind_embed.index_select(&fb.kind, 0)?;
-        let stat = (kind + self.size_embed.forward(&fb.size)?)?.unsqueeze(1)?;
+        let kind = self.kind_embed.index_select(&agents(&fb.kind)?, 0)?;
+        let stat = (kind + self.size_embed.forward(&agents(&fb.size)?)?)?.unsqueeze(1)?;
         let own = own.broadcast_add(&stat)?;
         // Per-step agent-agent attention: [A * T, 1, C] over [A * T, M, C].
         // In chunks of query rows, so that the per-pair tensors (neighbour
@@ -119,13 +136,18 @@ impl LocalEncoder {
         let rows = a * t;
         let m = fb.nbr_feat.dim(1)?;
         let chunk = (PAIR_CHUNK_FLOATS / (m * c).max(1)).max(1);
+        let (nbr_feat, nbr_bias, nbr_any) = (
+            steps(&fb.nbr_feat)?,
+            steps(&fb.nbr_bias)?,
+            steps(&fb.nbr_any)?,
+        );
         let attend = |start: usize, n: usize| -> Result<Tensor> {
-            let nbr = self.nbr_embed.forward(&fb.nbr_feat.narrow(0, start, n)?)?;
+            let nbr = self.nbr_embed.forward(&nbr_feat.narrow(0, start, n)?)?;
             self.agent_agent.forward(
                 &q.narrow(0, start, n)?,
                 &nbr,
-                &fb.nbr_bias.narrow(0, start, n)?,
-                &fb.nbr_any.narrow(0, start, n)?,
+                &nbr_bias.narrow(0, start, n)?,
+                &nbr_any.narrow(0, start, n)?,
             )
         };
         let steps = if rows <= chunk {
@@ -142,15 +164,18 @@ impl LocalEncoder {
         let cls = self.cls_token.broadcast_as((a, 1, c))?;
         let mut x = broadcast_add(&Tensor::cat(&[&steps, &cls], 1)?, &self.temporal_pos)?;
         for layer in &self.temporal {
-            x = layer.forward(&x, Some(&fb.step_bias))?;
+            x = layer.forward(&x, Some(&agents(&fb.step_bias)?))?;
         }
         // [A, 1, C]
         let cls_out = self.temporal_ln.forward(&x.narrow(1, t, 1)?)?;
         // Agent-lane attention.
-        let lanes = self.lane_embed.forward(&fb.lane_feat)?;
-        let h = self
-            .agent_lane
-            .forward(&cls_out, &lanes, &fb.lane_bias, &fb.lane_any)?;
+        let lanes = self.lane_embed.forward(&agents(&fb.lane_feat)?)?;
+        let h = self.agent_lane.forward(
+            &cls_out,
+            &lanes,
+            &agents(&fb.lane_bias)?,
+            &agents(&fb.lane_any)?,
+        )?;
         h.reshape((a, c))
     }
 }
