@@ -57,6 +57,22 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Matrix-product rate of candle on this machine, for shapes of the model
+    /// (the floor against which the predictor's FLOP counts are read).
+    Matmul {
+        /// Shapes `MxKxN`.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "2048x2048x2048,1344x128x512,25600x128x128"
+        )]
+        shapes: Vec<String>,
+        /// Timed runs per shape (the median is reported).
+        #[arg(long, default_value_t = 10)]
+        runs: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Closed-loop real-time factor for predictor none, cv and destine.
     Loop {
         #[arg(default_value = "scenarios/grid4/scenario.toml")]
@@ -151,6 +167,24 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
                     "train_samples_per_s",
                 ],
             );
+            Ok(())
+        }
+        BenchCommand::Matmul { shapes, runs, json } => {
+            let mut rows = Vec::new();
+            for shape in &shapes {
+                let dims: Vec<usize> = shape
+                    .split('x')
+                    .map(str::parse)
+                    .collect::<Result<_, _>>()
+                    .ok()
+                    .filter(|d: &Vec<usize>| d.len() == 3 && d.iter().all(|&v| v > 0))
+                    .with_context(|| format!("--shapes: {shape:?} is not MxKxN"))?;
+                let ms =
+                    destine_predictor::block_bench::bench_matmul(dims[0], dims[1], dims[2], runs)?;
+                let gflop = 2.0 * (dims[0] * dims[1] * dims[2]) as f64 * 1e-9;
+                rows.push(json!({"shape": shape, "ms": ms, "gflops": gflop / ms * 1e3}));
+            }
+            print_rows(&rows, json, &["shape", "ms", "gflops"]);
             Ok(())
         }
         BenchCommand::Block {

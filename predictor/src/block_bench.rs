@@ -92,6 +92,15 @@ pub fn median_ms<E>(runs: usize, mut f: impl FnMut() -> Result<(), E>) -> Result
     Ok(times[times.len() / 2])
 }
 
+/// Median milliseconds of one `[m, k] x [k, n]` f32 product in candle (the
+/// rate the model's FLOP counts are compared against).
+pub fn bench_matmul(m: usize, k: usize, n: usize, runs: usize) -> candle_core::Result<f64> {
+    let dev = candle_core::Device::Cpu;
+    let a = candle_core::Tensor::randn(0f32, 1.0, (m, k), &dev)?;
+    let b = candle_core::Tensor::randn(0f32, 1.0, (k, n), &dev)?;
+    median_ms(runs, || a.matmul(&b).map(|_| ()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
