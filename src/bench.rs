@@ -51,7 +51,7 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 20)]
         runs: usize,
         /// A Python with torch for the PyTorch side (skipped, and said so,
-        /// when it has none). Threads on both sides: RAYON_NUM_THREADS (1 by default).
+        /// when it has none). Threads on both sides: RAYON_NUM_THREADS.
         #[arg(long, default_value = ".venv/bin/python")]
         torch_python: PathBuf,
         #[arg(long)]

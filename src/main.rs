@@ -154,13 +154,24 @@ fn keep_freed_memory() {
 
 fn main() -> std::process::ExitCode {
     keep_freed_memory();
-    // candle's thread pool spin-waits on every small op; with sumo on the
-    // other core, one compute thread is faster (measured in `bench loop`).
-    // An explicit RAYON_NUM_THREADS still wins.
+    let cli = Cli::parse();
+    // Compute threads: every core for one run (sumo waits while the
+    // predictor runs, so the loop uses both cores of this machine: `bench
+    // loop` 10.6-12.7x real time with 2 threads against 5.8-6.0x with 1),
+    // cores / N for N runs at once. An explicit RAYON_NUM_THREADS wins.
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        std::env::set_var("RAYON_NUM_THREADS", "1");
+        let jobs = match &cli.command {
+            Command::Suite { jobs, .. } => *jobs,
+            Command::Harvest(args) => args.jobs,
+            _ => 1,
+        };
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        std::env::set_var(
+            "RAYON_NUM_THREADS",
+            (cores / jobs.max(1)).max(1).to_string(),
+        );
     }
-    match run_cli(Cli::parse()) {
+    match run_cli(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             // The chain of causes, without a backtrace; a cause that its
