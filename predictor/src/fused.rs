@@ -104,6 +104,29 @@ fn axpy(w: f32, v: &[f32], o: &mut [f32]) {
     }
 }
 
+/// Runs a backward op over (x, y, grad) that returns the gradients of x and
+/// y flattened one after the other (see [`flat_grads`]), and gives them
+/// their shapes back.
+fn two_grads(
+    x: &Tensor,
+    y: &Tensor,
+    grad: &Tensor,
+    op: &impl CustomOp3,
+) -> Result<(Tensor, Tensor)> {
+    let flat = x.apply_op3_no_bwd(y, &grad.contiguous()?, op)?;
+    let n = x.elem_count();
+    let dx = flat.narrow(0, 0, n)?.reshape(x.shape())?;
+    let dy = flat.narrow(0, n, y.elem_count())?.reshape(y.shape())?;
+    Ok((dx, dy))
+}
+
+/// Two gradients as one flat output of a backward op: `dx` then `dy`.
+fn flat_grads(mut dx: Vec<f32>, dy: &[f32]) -> (CpuStorage, Shape) {
+    dx.extend_from_slice(dy);
+    let n = dx.len();
+    (CpuStorage::F32(dx), Shape::from(n))
+}
+
 /// Attention sizes, checked once: q `[B, Lq, C]`, kv `[B, Lk, 2C]` (keys then
 /// values), bias `[Bb, Lqb, Lk]` with `Bb` 1 or B and `Lqb` 1 or Lq.
 #[derive(Debug, Clone, Copy)]
@@ -471,12 +494,7 @@ impl CustomOp3 for FusedAttention {
             scale: self.scale,
             bias: bias.flatten_all()?.to_vec1::<f32>()?,
         };
-        let flat = q.apply_op3_no_bwd(kv, &grad.contiguous()?, &op)?;
-        let nq = d.b * d.lq * d.c;
-        let dq = flat.narrow(0, 0, nq)?.reshape((d.b, d.lq, d.c))?;
-        let dkv = flat
-            .narrow(0, nq, d.b * d.lk * 2 * d.c)?
-            .reshape((d.b, d.lk, 2 * d.c))?;
+        let (dq, dkv) = two_grads(q, kv, grad, &op)?;
         Ok((Some(dq), Some(dkv), None))
     }
 }
@@ -538,9 +556,7 @@ impl CustomOp3 for FusedAttentionBwd {
                     attend_rows_bwd(q_b, g_b, kv_b, &d, bias, bi, scale, scratch, dq_b, dkv_b);
                 },
             );
-        dq.extend_from_slice(&dkv);
-        let n = dq.len();
-        Ok((CpuStorage::F32(dq), Shape::from(n)))
+        Ok(flat_grads(dq, &dkv))
     }
 }
 
@@ -721,12 +737,7 @@ impl CustomOp3 for SharedKeyAttention {
             scale: self.scale,
             bias: bias.flatten_all()?.to_vec1::<f32>()?,
         };
-        let flat = q.apply_op3_no_bwd(e, &grad.contiguous()?, &op)?;
-        let nq = d.b * d.h * d.c;
-        let dq = flat.narrow(0, 0, nq)?.reshape((d.b, d.h, d.c))?;
-        let de = flat
-            .narrow(0, nq, d.b * d.m * d.c)?
-            .reshape((d.b, d.m, d.c))?;
+        let (dq, de) = two_grads(q, e, grad, &op)?;
         Ok((Some(dq), Some(de), None))
     }
 }
@@ -774,9 +785,7 @@ impl CustomOp3 for SharedKeyAttentionBwd {
                     shared_rows_bwd(q_b, g_b, e_b, bias_b, self.scale, p, ds, dq_b, de_b);
                 },
             );
-        dq.extend_from_slice(&de);
-        let n = dq.len();
-        Ok((CpuStorage::F32(dq), Shape::from(n)))
+        Ok(flat_grads(dq, &de))
     }
 }
 
