@@ -61,7 +61,10 @@ pub fn bench_block(shape: BlockShape, runs: usize) -> candle_core::Result<(f64, 
     let frozen = frozen_tensors(&varmap)?;
     let fvb = candle_nn::VarBuilder::from_tensors(frozen, DType::F32, &dev);
     let plain = EncoderLayer::new(shape.dim, shape.heads, shape.ffn_dim, fvb)?;
-    let fwd_ms = median_ms(runs, || plain.forward(&x, None).map(|_| ()))?;
+    // Called from rayon's pool, as the model calls its layers (crate::in_pool).
+    let fwd_ms = median_ms(runs, || {
+        crate::in_pool(|| plain.forward(&x, None).map(|_| ()))
+    })?;
 
     let mut opt = candle_nn::AdamW::new(
         varmap.all_vars(),
@@ -72,9 +75,11 @@ pub fn bench_block(shape: BlockShape, runs: usize) -> candle_core::Result<(f64, 
         },
     )?;
     let train_ms = median_ms(runs, || {
-        let y = block.forward(&x, None)?;
-        let loss = (y - &target)?.sqr()?.mean_all()?;
-        opt.backward_step(&loss)
+        crate::in_pool(|| {
+            let y = block.forward(&x, None)?;
+            let loss = (y - &target)?.sqr()?.mean_all()?;
+            opt.backward_step(&loss)
+        })
     })?;
     Ok((fwd_ms, train_ms))
 }

@@ -18,6 +18,14 @@ pub const T_PRED: usize = 30;
 /// Seconds between steps.
 pub const DT_S: f64 = 0.1;
 
+/// Runs `f` on a thread of rayon's pool (the calling thread waits), so that
+/// the parallel loops of the ops inside start there: from outside the pool
+/// every op would wake a pool thread and wait for it (with one thread,
+/// about a quarter of the `cpu` preset's time).
+pub fn in_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    rayon::scope(|_| f())
+}
+
 pub mod block_bench;
 pub mod config;
 pub mod decoder;

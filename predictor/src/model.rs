@@ -365,8 +365,7 @@ impl Destine {
     ) -> Result<(FeatureBatch, ModelOutput), PredictError> {
         let fb = build_features(&self.cfg, scenes, &self.device)?;
         let net = self.frozen.as_ref().unwrap_or(&self.net);
-        let out = net
-            .forward(&fb, None)
+        let out = crate::in_pool(|| net.forward(&fb, None))
             .map_err(|e| PredictError::Model(e.to_string()))?;
         Ok((fb, out))
     }

@@ -349,6 +349,14 @@ impl Trainer {
         batch: &[&TrainSample],
         teacher_forcing: bool,
     ) -> Result<StepStats, TrainError> {
+        crate::in_pool(|| self.train_step_in_pool(batch, teacher_forcing))
+    }
+
+    fn train_step_in_pool(
+        &mut self,
+        batch: &[&TrainSample],
+        teacher_forcing: bool,
+    ) -> Result<StepStats, TrainError> {
         let parts = self.loss(batch, teacher_forcing)?;
         let loss = f64::from(parts.total.to_scalar::<f32>()?);
         if !loss.is_finite() {
