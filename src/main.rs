@@ -157,7 +157,7 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     // Compute threads: every core for one run (sumo waits while the
     // predictor runs, so the loop uses both cores of this machine: `bench
-    // loop` 10.6-12.7x real time with 2 threads against 5.8-6.0x with 1),
+    // loop` 8.7-9.3x real time with 2 threads against 7.8-8.1x with 1),
     // cores / N for N runs at once. An explicit RAYON_NUM_THREADS wins.
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         let jobs = match &cli.command {
