@@ -155,21 +155,14 @@ fn keep_freed_memory() {
 fn main() -> std::process::ExitCode {
     keep_freed_memory();
     let cli = Cli::parse();
-    // Compute threads: every core for one run (sumo waits while the
-    // predictor runs, so the loop uses both cores of this machine: `bench
-    // loop` 8.7-9.3x real time with 2 threads against 7.8-8.1x with 1),
-    // cores / N for N runs at once. An explicit RAYON_NUM_THREADS wins.
+    // Compute threads: every core, also for `--jobs N` runs at once (they
+    // share the pool: sumo waits while its run's predictor computes). `bench
+    // loop` 8.7-9.3x real time with 2 threads against 7.8-8.1x with 1; a
+    // two-run suite with `--jobs 2` 6.0-6.4 s against 7.4-8.6 s with 1 thread.
+    // An explicit RAYON_NUM_THREADS wins.
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        let jobs = match &cli.command {
-            Command::Suite { jobs, .. } => *jobs,
-            Command::Harvest(args) => args.jobs,
-            _ => 1,
-        };
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        std::env::set_var(
-            "RAYON_NUM_THREADS",
-            (cores / jobs.max(1)).max(1).to_string(),
-        );
+        std::env::set_var("RAYON_NUM_THREADS", cores.to_string());
     }
     match run_cli(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
