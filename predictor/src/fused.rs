@@ -311,6 +311,23 @@ fn softmax_masked(p: &mut [f32], lk: usize) {
     p.iter_mut().for_each(|pj| *pj *= inv);
 }
 
+/// Softmax weights `p` `[M]` of query `q` `[d]` over the keys
+/// `keys[j * stride..][..d]` under the additive `bias` `[M]`: masked keys
+/// get exactly 0, a row with every key masked uniform weights (as in
+/// [`HeadKv::weights`]).
+#[inline(always)]
+fn row_weights(q: &[f32], keys: &[f32], stride: usize, bias: &[f32], scale: f32, p: &mut [f32]) {
+    let d = q.len();
+    for (j, (pj, &bj)) in p.iter_mut().zip(bias).enumerate() {
+        *pj = if bj > SKIP_BIAS {
+            bj + scale * dot(q, &keys[j * stride..][..d])
+        } else {
+            f32::NEG_INFINITY
+        };
+    }
+    softmax_masked(p, bias.len());
+}
+
 /// Attention of one query over one batch row, head by head, straight from
 /// the unpacked rows (packing the keys would cost more than one query's
 /// scores): q `[C]`, kv_b `[Lk, 2C]`, bias `[Lk]`, out `[C]`, p scratch
@@ -326,17 +343,9 @@ fn attend_one_query(
 ) {
     let c = q.len();
     let dh = c / heads;
-    let lk = bias.len();
     for hh in 0..heads {
         let qh = &q[hh * dh..][..dh];
-        for (j, (pj, &bj)) in p.iter_mut().zip(bias).enumerate() {
-            *pj = if bj > SKIP_BIAS {
-                bj + scale * dot(qh, &kv_b[j * 2 * c + hh * dh..][..dh])
-            } else {
-                f32::NEG_INFINITY
-            };
-        }
-        softmax_masked(p, lk);
+        row_weights(qh, &kv_b[hh * dh..], 2 * c, bias, scale, p);
         weighted_sum(p, &kv_b[c + hh * dh..], 2 * c, &mut out[hh * dh..][..dh]);
     }
 }
@@ -368,10 +377,32 @@ fn attend_rows(
     }
 }
 
+/// Per-thread scratch of [`attend_rows_bwd`]: the packed head, weights and
+/// score gradients `[Lkp]`, a head's key and value gradients `[Lk, dh]`.
+struct BwdScratch {
+    head: HeadKv,
+    p: Vec<f32>,
+    ds: Vec<f32>,
+    dk: Vec<f32>,
+    dv: Vec<f32>,
+}
+
+impl BwdScratch {
+    fn new(dh: usize, lk: usize) -> Self {
+        let head = HeadKv::new(dh, lk, true);
+        let lkp = head.lkp;
+        Self {
+            head,
+            p: vec![0.0; lkp],
+            ds: vec![0.0; lkp],
+            dk: vec![0.0; lk * dh],
+            dv: vec![0.0; lk * dh],
+        }
+    }
+}
+
 /// The backward pass of [`attend_rows`] for batch row `bi`: g_b `[Lq, C]`
 /// the output's gradient; writes dq_b `[Lq, C]` and dkv_b `[Lk, 2C]`.
-/// Scratch: the packed head, weights and score gradients `[Lkp]`, a head's
-/// key and value gradients `[Lk, dh]`.
 #[allow(clippy::too_many_arguments)]
 fn attend_rows_bwd(
     q_b: &[f32],
@@ -381,11 +412,17 @@ fn attend_rows_bwd(
     bias: &[f32],
     bi: usize,
     scale: f32,
-    scratch: (&mut HeadKv, &mut [f32], &mut [f32], &mut [f32], &mut [f32]),
+    scratch: &mut BwdScratch,
     dq_b: &mut [f32],
     dkv_b: &mut [f32],
 ) {
-    let (head, p, ds, dk, dv) = scratch;
+    let BwdScratch {
+        head,
+        p,
+        ds,
+        dk,
+        dv,
+    } = scratch;
     let (lq, lk, c) = (d.lq, d.lk, d.c);
     let dh = c / d.heads;
     for hh in 0..d.heads {
@@ -534,25 +571,12 @@ impl CustomOp3 for FusedAttentionBwd {
             .zip(dkv.par_chunks_mut(lk * 2 * c))
             .enumerate()
             .for_each_init(
-                || {
-                    let head = HeadKv::new(dh, lk, true);
-                    let (p, ds) = (vec![0f32; head.lkp], vec![0f32; head.lkp]);
-                    // A head's key and value gradients `[Lk, dh]`.
-                    let (dk, dv) = (vec![0f32; lk * dh], vec![0f32; lk * dh]);
-                    (head, p, ds, dk, dv)
-                },
-                |(head, p, ds, dk, dv), (bi, (dq_b, dkv_b))| {
+                || BwdScratch::new(dh, lk),
+                |scratch, (bi, (dq_b, dkv_b))| {
                     let kv_b = &kv[bi * lk * 2 * c..][..lk * 2 * c];
                     let q_b = &q[bi * lq * c..][..lq * c];
                     let g_b = &g[bi * lq * c..][..lq * c];
                     let (bias, scale) = (&self.bias[..], self.scale);
-                    let scratch = (
-                        &mut *head,
-                        &mut p[..],
-                        &mut ds[..],
-                        &mut dk[..],
-                        &mut dv[..],
-                    );
                     attend_rows_bwd(q_b, g_b, kv_b, &d, bias, bi, scale, scratch, dq_b, dkv_b);
                 },
             );
@@ -594,22 +618,6 @@ impl SharedDims {
     }
 }
 
-/// Softmax weights `p` `[M]` of query `q` `[C]` over the keys `e` `[M, C]`
-/// under the additive `bias` `[M]`: masked keys get exactly 0, a row with
-/// every key masked uniform weights (as in [`HeadKv::weights`]).
-#[inline(always)]
-fn shared_weights(q: &[f32], e: &[f32], bias: &[f32], scale: f32, p: &mut [f32]) {
-    let c = q.len();
-    for (j, (pj, &bj)) in p.iter_mut().zip(bias).enumerate() {
-        *pj = if bj > SKIP_BIAS {
-            bj + scale * dot(q, &e[j * c..][..c])
-        } else {
-            f32::NEG_INFINITY
-        };
-    }
-    softmax_masked(p, bias.len());
-}
-
 /// [`SharedKeyAttention`] for one batch row: q_b `[H, C]`, e_b `[M, C]`,
 /// bias_b `[M]`, out_b `[H, C]` (zeroed), p scratch `[M]`.
 fn shared_rows(
@@ -622,7 +630,7 @@ fn shared_rows(
 ) {
     let c = e_b.len() / bias_b.len().max(1);
     for (qh, o) in q_b.chunks_exact(c).zip(out_b.chunks_exact_mut(c)) {
-        shared_weights(qh, e_b, bias_b, scale, p);
+        row_weights(qh, e_b, c, bias_b, scale, p);
         for (j, &pj) in p.iter().enumerate() {
             if pj != 0.0 {
                 axpy(pj, &e_b[j * c..][..c], o);
@@ -653,7 +661,7 @@ fn shared_rows_bwd(
         .zip(g_b.chunks_exact(c))
         .zip(dq_b.chunks_exact_mut(c))
     {
-        shared_weights(qh, e_b, bias_b, scale, p);
+        row_weights(qh, e_b, c, bias_b, scale, p);
         // dp_j = g . e_j, D = sum_j p_j dp_j, ds_j = scale p_j (dp_j - D).
         for (j, dsj) in ds.iter_mut().enumerate() {
             *dsj = if p[j] != 0.0 {

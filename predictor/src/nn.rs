@@ -223,8 +223,7 @@ impl Linear {
     /// `[..., in] -> [..., out]`
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         if let (Some(wt), Some(b)) = (&self.weight_t, &self.bias) {
-            let plain = !x.track_op() && !b.track_op() && x.dtype() == DType::F32;
-            if plain && x.device().is_cpu() {
+            if plain_f32_cpu(&[x, b]) {
                 let rows = x.elem_count() / self.in_dim.max(1);
                 count_matmul(rows, self.in_dim, self.out_dim);
                 let x2 = x.reshape((rows, self.in_dim))?.contiguous()?;
@@ -264,13 +263,9 @@ impl Linear {
     /// ([`crate::fused::BiasLayerNormRelu`]); otherwise three ops with
     /// backward passes.
     pub fn forward_ln_relu(&self, ln: &LayerNorm, x: &Tensor) -> Result<Tensor> {
-        let tracked = [Some(&self.weight), self.bias.as_ref(), Some(&ln.weight)]
-            .into_iter()
-            .flatten()
-            .chain([&ln.bias, x])
-            .any(|t| t.track_op());
-        let Some(bias) = self.bias.as_ref().filter(|_| !tracked) else {
-            return crate::fused::relu(&ln.forward(&self.forward(x)?)?);
+        let bias = match &self.bias {
+            Some(b) if plain_f32_cpu(&[x, &self.weight, b, &ln.weight, &ln.bias]) => b,
+            _ => return crate::fused::relu(&ln.forward(&self.forward(x)?)?),
         };
         let params = Tensor::stack(&[bias, &ln.weight, &ln.bias], 0)?;
         let y = self
@@ -278,6 +273,13 @@ impl Linear {
             .apply_op2_no_bwd(&params, &crate::fused::BiasLayerNormRelu { eps: LN_EPS })?;
         self.unflatten(x, &y)
     }
+}
+
+/// Whether the inference-only kernels (no backward pass, f32 on the CPU)
+/// can take these tensors: none is tracked.
+fn plain_f32_cpu(ts: &[&Tensor]) -> bool {
+    ts.iter()
+        .all(|t| !t.track_op() && t.dtype() == DType::F32 && t.device().is_cpu())
 }
 
 /// The layer norms' epsilon.

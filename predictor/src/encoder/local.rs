@@ -106,12 +106,8 @@ impl LocalEncoder {
     pub fn forward(&self, fb: &FeatureBatch) -> Result<Tensor> {
         let a = fb.num_agents();
         if crate::model::split_for_threads(a, &self.cls_token) {
-            let half = a / 2;
-            let (x, y) = rayon::join(
-                || self.forward_agents(fb, 0, half),
-                || self.forward_agents(fb, half, a - half),
-            );
-            return Tensor::cat(&[x?, y?], 0);
+            let (x, y) = crate::model::in_halves(a, |start, n| self.forward_agents(fb, start, n))?;
+            return Tensor::cat(&[x, y], 0);
         }
         self.forward_agents(fb, 0, a)
     }
