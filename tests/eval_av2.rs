@@ -1,4 +1,4 @@
-//! `destine eval` on the real Argoverse 2 sample (../shared/data/av2-sample)
+//! `destine eval` on the real Argoverse 2 sample (tests/data/av2-sample)
 //! and on a freshly harvested dataset, through the binary.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -17,7 +17,7 @@ fn repo_root() -> PathBuf {
 
 /// The real AV2 sample copied into `root/<id>/` (the AV2 layout).
 fn av2_dataset(root: &Path) -> PathBuf {
-    let src = repo_root().join("../shared/data/av2-sample");
+    let src = repo_root().join("tests/data/av2-sample");
     let dir = root.join(AV2_ID);
     std::fs::create_dir_all(&dir).unwrap();
     for name in [

@@ -21,14 +21,14 @@ use destine_predictor::{AgentKind, AgentState, Predictor, T_OBS, T_PRED};
 
 const SAMPLE_ID: &str = "0a1e6f0a-1817-4a98-b02e-db8c9327d151";
 
-/// `shared/data/av2-sample` beside the repository.
+/// `tests/data/av2-sample` in the repository (vendored, with its NOTICE and licence).
 fn sample_dir() -> PathBuf {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/av2-sample");
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/av2-sample");
     assert!(
         dir.join(format!("scenario_{SAMPLE_ID}.parquet")).is_file(),
         "the real Argoverse 2 sample is missing: expected {}/scenario_{SAMPLE_ID}.parquet \
-         (and log_map_archive_{SAMPLE_ID}.json); it lives in the shared folder beside the \
-         repository (shared/data/av2-sample, see its NOTICE.md)",
+         (and log_map_archive_{SAMPLE_ID}.json); it is vendored in the \
+         repository (tests/data/av2-sample, see its NOTICE.md)",
         dir.display()
     );
     dir

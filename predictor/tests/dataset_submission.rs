@@ -17,11 +17,11 @@ use destine_predictor::{Prediction, Predictor};
 const SAMPLE_ID: &str = "0a1e6f0a-1817-4a98-b02e-db8c9327d151";
 
 fn sample_dir() -> PathBuf {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/av2-sample");
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/av2-sample");
     assert!(
         dir.join(format!("scenario_{SAMPLE_ID}.parquet")).is_file(),
-        "the real Argoverse 2 sample is missing: expected it in {} (shared/data/av2-sample \
-         beside the repository, see its NOTICE.md)",
+        "the real Argoverse 2 sample is missing: expected it in {} (tests/data/av2-sample \
+         in the repository, see its NOTICE.md)",
         dir.display()
     );
     dir

@@ -312,7 +312,7 @@ fn pyarrow_reads_our_files_with_the_av2_schema() {
     assert!(summary.windows > 0);
     let python = destine_sim::sumo::venv_python()
         .unwrap_or_else(|| panic!("the project .venv with pyarrow is required: run `make setup`"));
-    let real = common::repo_root().join("../shared/data/av2-sample");
+    let real = common::repo_root().join("tests/data/av2-sample");
     let script = r#"
 import glob, json, sys
 import pyarrow.parquet as pq
