@@ -7,6 +7,7 @@ mod harvest_cmd;
 mod inspect;
 mod predictors;
 mod run;
+mod signals;
 mod suite;
 mod trace;
 mod train_cmd;
@@ -47,15 +48,23 @@ enum Command {
         /// DESTINE weights (.safetensors, config beside); default the shipped ones.
         #[arg(long)]
         weights: Option<PathBuf>,
-        /// Simulated seconds (default: the scenario's duration_s, else 60).
+        /// Run DESTINE on random weights when it has none (marked untrained).
         #[arg(long)]
+        allow_untrained: bool,
+        /// Simulated seconds from the configuration's begin time (default:
+        /// the scenario's duration_s, else 60).
+        #[arg(long, value_parser = positive_seconds, allow_negative_numbers = true)]
         duration_s: Option<f64>,
-        /// Seconds simulated before predictions start (default: the scenario's).
-        #[arg(long)]
+        /// Seconds simulated before predictions start, from the begin time
+        /// (default: the scenario's).
+        #[arg(long, value_parser = non_negative_seconds, allow_negative_numbers = true)]
         warmup_s: Option<f64>,
         /// Predict every N steps.
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, value_parser = at_least_one_u64)]
         predict_every: u64,
+        /// Seconds to wait for sumo to answer a step before calling it hung.
+        #[arg(long, value_parser = positive_seconds)]
+        sumo_timeout_s: Option<f64>,
         /// Write a rerun recording here.
         #[arg(long)]
         record: Option<PathBuf>,
@@ -80,15 +89,20 @@ enum Command {
         /// (an ablation variant; named destine:<file stem> in the tables).
         #[arg(long, value_delimiter = ',', default_value = "destine")]
         predictor: Vec<String>,
+        /// DESTINE weights for `destine` (config beside); default the shipped ones.
         #[arg(long)]
         weights: Option<PathBuf>,
+        /// Run DESTINE on random weights when it has none (marked untrained).
+        #[arg(long)]
+        allow_untrained: bool,
         /// Runs at once (one sumo each).
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, value_parser = at_least_one_usize)]
         jobs: usize,
         /// Run only shard I of N (0-based), e.g. from a Slurm array index.
         #[arg(long)]
         shard: Option<String>,
-        #[arg(long, default_value_t = 1)]
+        /// Predict every N steps.
+        #[arg(long, default_value_t = 1, value_parser = at_least_one_u64)]
         predict_every: u64,
         /// Do not write .rrd recordings (summaries only).
         #[arg(long)]
@@ -152,9 +166,39 @@ fn keep_freed_memory() {
     }
 }
 
+/// `--duration-s` and friends: a finite number of seconds > 0.
+fn positive_seconds(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("{s} is not a positive, finite number of seconds")),
+    }
+}
+
+/// `--warmup-s`: a finite number of seconds >= 0.
+fn non_negative_seconds(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        _ => Err(format!("{s} is not a finite number of seconds >= 0")),
+    }
+}
+
+fn at_least_one_u64(s: &str) -> Result<u64, String> {
+    match s.trim().parse::<u64>() {
+        Ok(v) if v >= 1 => Ok(v),
+        _ => Err(format!("{s} is not a whole number >= 1")),
+    }
+}
+
+fn at_least_one_usize(s: &str) -> Result<usize, String> {
+    at_least_one_u64(s).and_then(|v| usize::try_from(v).map_err(|e| e.to_string()))
+}
+
 fn main() -> std::process::ExitCode {
     keep_freed_memory();
     let cli = Cli::parse();
+    if let Err(e) = signals::install() {
+        eprintln!("warning: no SIGINT/SIGTERM handlers ({e}): a signal ends destine at once");
+    }
     // Compute threads: every core, also for `--jobs N` runs at once (they
     // share the pool: sumo waits while its run's predictor computes). `bench
     // loop` 8.7-9.3x real time with 2 threads against 7.8-8.1x with 1; a
@@ -167,20 +211,14 @@ fn main() -> std::process::ExitCode {
     match run_cli(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            // The chain of causes, without a backtrace; a cause that its
-            // parent's message already spells out is not repeated.
-            let mut text = String::new();
-            for cause in e.chain() {
-                let c = cause.to_string();
-                if !text.contains(&c) {
-                    if !text.is_empty() {
-                        text.push_str(": ");
-                    }
-                    text.push_str(&c);
-                }
+            eprintln!("error: {}", run::error_text(&e));
+            match signals::received() {
+                // 130 for SIGINT, 143 for SIGTERM, as a shell reports them.
+                Some(sig) => std::process::ExitCode::from(
+                    u8::try_from(signals::exit_code_of(sig)).unwrap_or(1),
+                ),
+                None => std::process::ExitCode::FAILURE,
             }
-            eprintln!("error: {text}");
-            std::process::ExitCode::FAILURE
         }
     }
 }
@@ -191,14 +229,21 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
             scenario,
             predictor,
             weights,
+            allow_untrained,
             duration_s,
             warmup_s,
             predict_every,
+            sumo_timeout_s,
             record,
             summary,
             behaviours,
             sumo,
         } => {
+            let request = predictors::PredictorRequest {
+                weights,
+                allow_untrained,
+            };
+            request.check_against(std::slice::from_ref(&predictor))?;
             let scenario = destine_sim::scenario::Scenario::load(&scenario)?;
             let behaviours = match behaviours {
                 Some(p) => run::read_schedule(&p)?,
@@ -213,10 +258,12 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
                 record,
                 summary,
                 sumo: sumo.sumo,
+                sumo_timeout_s,
                 progress: true,
                 behaviours,
             };
-            let predictor = predictors::make(&predictor, weights.as_deref())?;
+            plan.window()?;
+            let predictor = predictors::make_with(&predictor, &request)?;
             let (summary, failure) = run::run_plan(&plan, predictor.as_deref())?;
             run::print_summary_table(&[&summary]);
             match failure {
@@ -231,6 +278,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
             out,
             predictor,
             weights,
+            allow_untrained,
             jobs,
             shard,
             predict_every,
@@ -241,7 +289,10 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
                 suite,
                 out,
                 predictors: predictor,
-                weights,
+                request: predictors::PredictorRequest {
+                    weights,
+                    allow_untrained,
+                },
                 jobs,
                 shard: shard.as_deref().map(suite::parse_shard).transpose()?,
                 predict_every,

@@ -1,4 +1,4 @@
-//! `--predictor NAME [--weights F]` -> a predictor.
+//! `--predictor NAME [--weights F]` -> a predictor, and what it is.
 
 use std::path::{Path, PathBuf};
 
@@ -6,11 +6,18 @@ use anyhow::{bail, Context};
 use destine_predictor::baseline::{baseline_by_name, BASELINE_NAMES};
 use destine_predictor::config::PredictorConfig;
 use destine_predictor::model::Destine;
-use destine_predictor::Predictor;
+use destine_predictor::{Predictor, PredictorInfo};
+use sha2::Digest;
 
-/// Where the shipped DESTINE weights live (with their config beside them).
+/// The weights `--predictor destine` loads without `--weights`:
+/// `$DESTINE_WEIGHTS`, else the shipped ones (config beside them).
 pub fn default_weights() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("predictor/weights/destine_cpu.safetensors")
+    match std::env::var_os("DESTINE_WEIGHTS") {
+        Some(p) => PathBuf::from(p),
+        None => {
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("predictor/weights/destine_cpu.safetensors")
+        }
+    }
 }
 
 /// The names `--predictor` takes.
@@ -20,16 +27,24 @@ pub fn names() -> Vec<&'static str> {
     v
 }
 
-/// A predictor under another name, so that several DESTINE variants
-/// (`destine:PATH`) stay apart in suite tables.
-struct Labelled {
-    label: String,
+/// The name of an untrained DESTINE in summaries and tables.
+pub const UNTRAINED_NAME: &str = "destine:untrained";
+
+/// A predictor with a description that its loader completed (name, weights
+/// file and hash), so that several DESTINE variants (`destine:PATH`) stay
+/// apart in suite tables and every summary says what predicted.
+struct Described {
+    info: PredictorInfo,
     inner: Box<dyn Predictor>,
 }
 
-impl Predictor for Labelled {
+impl Predictor for Described {
     fn name(&self) -> &str {
-        &self.label
+        &self.info.name
+    }
+
+    fn info(&self) -> PredictorInfo {
+        self.info.clone()
     }
 
     fn predict(
@@ -40,45 +55,113 @@ impl Predictor for Labelled {
     }
 }
 
-/// Build the predictor `name`; `None` for `none` (run without predicting).
-/// `destine` loads `weights`, else the shipped weights, else runs with
-/// random weights and says so on stderr. `destine:PATH` loads the weights
-/// at PATH (an ablation variant: its config sits beside it) and is named
-/// `destine:<file stem>` in summaries.
+/// How `--predictor` is to be built.
+#[derive(Debug, Clone, Default)]
+pub struct PredictorRequest {
+    /// `--weights`: for `destine` only.
+    pub weights: Option<PathBuf>,
+    /// `--allow-untrained`: run DESTINE on random weights when it has none.
+    pub allow_untrained: bool,
+}
+
+impl PredictorRequest {
+    /// `--weights` only makes sense when some predictor is a plain `destine`.
+    pub fn check_against(&self, names: &[String]) -> anyhow::Result<()> {
+        if let Some(w) = &self.weights {
+            if !names.iter().any(|n| n == "destine") {
+                bail!(
+                    "--weights {} is for --predictor destine only (given: {}); use \
+                     --predictor destine:PATH to name weights per predictor",
+                    w.display(),
+                    names.join(",")
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+/// SHA-256 of a file, hex.
+fn sha256_hex(path: &Path) -> anyhow::Result<String> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    Ok(format!("{:x}", sha2::Sha256::digest(&bytes)))
+}
+
+/// DESTINE with the weights at `path`, named `label`.
+fn load_destine(path: &Path, label: String) -> anyhow::Result<Box<dyn Predictor>> {
+    let model = Destine::load(path, &candle_core::Device::Cpu)
+        .with_context(|| format!("loading DESTINE weights {}", path.display()))?;
+    let info = PredictorInfo {
+        name: label,
+        weights: Some(path.display().to_string()),
+        weights_sha256: Some(sha256_hex(path)?),
+        trained: true,
+        ..model.info()
+    };
+    Ok(Box::new(Described {
+        info,
+        inner: Box::new(model),
+    }))
+}
+
+/// [`make_with`] for one predictor with `--weights` and no untrained
+/// DESTINE (`eval`, `bench`).
 pub fn make(name: &str, weights: Option<&Path>) -> anyhow::Result<Option<Box<dyn Predictor>>> {
+    let req = PredictorRequest {
+        weights: weights.map(Path::to_path_buf),
+        allow_untrained: false,
+    };
+    req.check_against(&[name.to_string()])?;
+    make_with(name, &req)
+}
+
+/// Build the predictor `name`; `None` for `none` (run without predicting).
+/// `destine` loads `--weights`, else the shipped weights; without either it
+/// is refused unless `allow_untrained`, and then runs on random weights
+/// named [`UNTRAINED_NAME`]. `destine:PATH` loads the weights at PATH (an
+/// ablation variant: its config sits beside it) and is named
+/// `destine:<file stem>` in summaries.
+pub fn make_with(name: &str, req: &PredictorRequest) -> anyhow::Result<Option<Box<dyn Predictor>>> {
     if let Some(path) = name.strip_prefix("destine:") {
         let path = Path::new(path);
-        let model = Destine::load(path, &candle_core::Device::Cpu)
-            .with_context(|| format!("loading DESTINE weights {}", path.display()))?;
         let stem = path
             .file_stem()
             .and_then(|s| s.to_str())
             .unwrap_or("weights");
-        return Ok(Some(Box::new(Labelled {
-            label: format!("destine:{stem}"),
-            inner: Box::new(model),
-        })));
+        return load_destine(path, format!("destine:{stem}")).map(Some);
     }
     match name {
         "none" => Ok(None),
         "destine" => {
-            let device = candle_core::Device::Cpu;
-            let path = weights.map(Path::to_path_buf).or_else(|| {
+            let path = req.weights.clone().or_else(|| {
                 let d = default_weights();
                 d.is_file().then_some(d)
             });
-            let model = match path {
-                Some(p) => Destine::load(&p, &device)
-                    .with_context(|| format!("loading DESTINE weights {}", p.display()))?,
-                None => {
-                    eprintln!(
-                        "warning: DESTINE is UNTRAINED: no weights at {} and no --weights given; predicting with random weights (cpu preset, seed 0)",
-                        default_weights().display()
-                    );
-                    Destine::new(&PredictorConfig::cpu(), 0, &device)?
-                }
+            if let Some(p) = path {
+                return load_destine(&p, "destine".into()).map(Some);
+            }
+            if !req.allow_untrained {
+                bail!(
+                    "no DESTINE weights: none at {} and no --weights given. Pass --weights F, \
+                     or --allow-untrained to run on random weights (named {UNTRAINED_NAME} \
+                     in the summary and the recording)",
+                    default_weights().display()
+                );
+            }
+            eprintln!(
+                "warning: DESTINE is UNTRAINED (--allow-untrained): predicting with random \
+                 weights (cpu preset, seed 0), named {UNTRAINED_NAME}"
+            );
+            let model = Destine::new(&PredictorConfig::cpu(), 0, &candle_core::Device::Cpu)?;
+            let info = PredictorInfo {
+                name: UNTRAINED_NAME.into(),
+                trained: false,
+                ..model.info()
             };
-            Ok(Some(Box::new(model)))
+            Ok(Some(Box::new(Described {
+                info,
+                inner: Box::new(model),
+            })))
         }
         other => match baseline_by_name(other) {
             Some(p) => Ok(Some(p)),

@@ -2,12 +2,12 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::Context;
+use anyhow::{bail, Context};
 use destine_predictor::Predictor;
 use destine_sim::driver::{Driver, DriverOptions, RunSummary};
 use destine_sim::net::RoadMap;
 use destine_sim::record::Recorder;
-use destine_sim::scenario::Scenario;
+use destine_sim::scenario::{RunWindow, Scenario};
 use destine_sim::sumo::{find_sumo, SumoOptions, SumoProcess};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -22,17 +22,106 @@ pub struct RunPlan {
     pub record: Option<PathBuf>,
     pub summary: Option<PathBuf>,
     pub sumo: Option<PathBuf>,
+    /// Seconds to wait for sumo's answer to one step before calling it hung
+    /// (default 60).
+    pub sumo_timeout_s: Option<f64>,
     pub progress: bool,
     /// Behaviours to inject.
     pub behaviours: Vec<destine_sim::behaviour::BehaviourSpec>,
 }
 
+impl RunPlan {
+    /// The run's time span, checked: the warm-up must leave something to
+    /// score. Called before anything starts.
+    pub fn window(&self) -> anyhow::Result<RunWindow> {
+        let what = format!("{} seed {}", self.scenario.name, self.seed);
+        if !(self.duration_s.is_finite() && self.duration_s > 0.0) {
+            bail!(
+                "{what}: duration {} s is not a positive number of seconds",
+                self.duration_s
+            );
+        }
+        if !(self.warmup_s.is_finite() && self.warmup_s >= 0.0) {
+            bail!(
+                "{what}: warm-up {} s is not a number of seconds >= 0",
+                self.warmup_s
+            );
+        }
+        if self.predict_every == 0 {
+            bail!("{what}: predict_every must be at least 1");
+        }
+        let window = self.scenario.run_window(self.duration_s)?;
+        if self.warmup_s >= window.duration_s() {
+            let cut = if window.cut_by_config {
+                format!(
+                    " (the configuration's <end> {} s stops it {} s after its <begin>)",
+                    window.end_s,
+                    window.duration_s()
+                )
+            } else {
+                String::new()
+            };
+            bail!(
+                "{what}: the warm-up ({} s) is at least as long as the run ({} s){cut}: nothing \
+                 would be scored; shorten the warm-up (--warmup-s) or lengthen the run \
+                 (--duration-s)",
+                self.warmup_s,
+                window.duration_s()
+            );
+        }
+        Ok(window)
+    }
+}
+
+/// Fail now, not after the run, when `path` cannot be written: create its
+/// folder and open it for writing (a file that was not there is removed
+/// again).
+pub fn check_writable(path: &Path) -> anyhow::Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let existed = path.exists();
+    std::fs::OpenOptions::new()
+        .append(true)
+        .create(true)
+        .open(path)
+        .with_context(|| format!("{} is not writable", path.display()))?;
+    if !existed {
+        let _ = std::fs::remove_file(path);
+    }
+    Ok(())
+}
+
+/// The chain of causes of `e` in one line, without a backtrace; a cause
+/// that its parent's message already spells out is not repeated.
+pub fn error_text(e: &anyhow::Error) -> String {
+    let mut text = String::new();
+    for cause in e.chain() {
+        let c = cause.to_string();
+        if !text.contains(&c) {
+            if !text.is_empty() {
+                text.push_str(": ");
+            }
+            text.push_str(&c);
+        }
+    }
+    text
+}
+
 /// Run one scenario. The summary is written (and returned) also when the run
-/// is cut short, marked `complete: false`; the error then follows.
+/// is cut short (sumo died or hung, SIGINT or SIGTERM), marked `complete:
+/// false`; the error then follows.
+///
+/// `duration_s` and `warmup_s` count from the configuration's `<begin>`, and
+/// the run stops early at its `<end>` (see [`Scenario::run_window`]).
 pub fn run_plan(
     plan: &RunPlan,
     predictor: Option<&dyn Predictor>,
 ) -> anyhow::Result<(RunSummary, Option<anyhow::Error>)> {
+    let window = plan.window()?;
+    if let Some(p) = &plan.summary {
+        check_writable(p).context("--summary")?;
+    }
     let install = find_sumo(plan.sumo.as_deref())?;
     let net = plan.scenario.net_file()?;
     let map = RoadMap::from_file(&net)?;
@@ -44,14 +133,18 @@ pub fn run_plan(
         None => None,
     };
     let mut opts = SumoOptions::new(&plan.scenario.sumocfg, plan.seed);
-    opts.extra_args = vec!["--end".into(), plan.duration_s.to_string()];
+    opts.extra_args = vec!["--end".into(), window.end_s.to_string()];
+    if let Some(t) = plan.sumo_timeout_s {
+        opts.connect.read_timeout = Some(std::time::Duration::from_secs_f64(t));
+    }
     if let Some(rec) = &plan.record {
         opts.log = Some(rec.with_extension("sumo.log"));
     }
     let sumo = SumoProcess::launch(&install, &opts)?;
     let driver_opts = DriverOptions {
         predict_every: plan.predict_every,
-        warmup_s: plan.warmup_s,
+        // The driver compares absolute simulation times.
+        warmup_s: window.begin_s + plan.warmup_s,
         ..DriverOptions::default()
     };
     let mut driver = Driver::new(
@@ -63,30 +156,59 @@ pub fn run_plan(
         &plan.scenario.name,
         plan.seed,
     )?;
-    driver.set_schedule(plan.behaviours.clone());
+    // Behaviour start times count from the begin time too.
+    let mut behaviours = plan.behaviours.clone();
+    for b in &mut behaviours {
+        b.start_s += window.begin_s;
+    }
+    driver.set_schedule(behaviours);
     let sumo_version = driver.sumo().version.clone();
+    let predictor_name = predictor.map_or("none", |p| p.name());
     driver.log_run_info(&serde_json::json!({
         "scenario": plan.scenario.name,
         "sumocfg": plan.scenario.sumocfg,
         "seed": plan.seed,
-        "predictor": predictor.map_or("none", |p| p.name()),
-        "duration_s": plan.duration_s,
+        "predictor": predictor_name,
+        "predictor_info": predictor.map(|p| p.info()),
+        "begin_s": window.begin_s,
+        "end_s": window.end_s,
+        "duration_s": window.duration_s(),
         "warmup_s": plan.warmup_s,
         "predict_every": plan.predict_every,
         "behaviours": plan.behaviours.len(),
         "sumo_version": sumo_version,
     }))?;
+    if let Some(info) = predictor.map(|p| p.info()).filter(|i| !i.trained) {
+        driver.event(
+            &format!(
+                "{} is UNTRAINED: it predicts with random weights",
+                info.name
+            ),
+            "WARN",
+        )?;
+    }
+    if window.cut_by_config {
+        driver.event(
+            &format!(
+                "the configuration ends at {} s: the run is {} s, not {} s",
+                window.end_s,
+                window.duration_s(),
+                plan.duration_s
+            ),
+            "WARN",
+        )?;
+    }
     driver.event(
         &format!(
-            "started {} seed {} with predictor {} for {} s",
+            "started {} seed {} with predictor {predictor_name} for {} s from {} s",
             plan.scenario.name,
             plan.seed,
-            predictor.map_or("none", |p| p.name()),
-            plan.duration_s
+            window.duration_s(),
+            window.begin_s
         ),
         "INFO",
     )?;
-    let steps = (plan.duration_s / destine_predictor::DT_S).round() as u64;
+    let steps = window.steps(destine_predictor::DT_S);
     let bar = if plan.progress {
         let b = ProgressBar::new(steps);
         b.set_style(
@@ -101,11 +223,16 @@ pub fn run_plan(
     let started = std::time::Instant::now();
     let mut failure = None;
     for _ in 0..steps {
+        if let Some(sig) = crate::signals::received() {
+            failure = Some(anyhow::anyhow!(crate::signals::interrupted_text(sig)));
+            break;
+        }
         match driver.step() {
             Ok(r) => {
                 bar.inc(1);
                 if r.step % 10 == 0 {
-                    let rtf = r.time_s / started.elapsed().as_secs_f64().max(1e-9);
+                    let rtf =
+                        (r.time_s - window.begin_s) / started.elapsed().as_secs_f64().max(1e-9);
                     bar.set_message(format!("{rtf:.1}x real time, {} agents", r.agents));
                 }
                 if r.finished {
@@ -113,13 +240,18 @@ pub fn run_plan(
                 }
             }
             Err(e) => {
-                failure = Some(anyhow::Error::new(e));
+                // A signal that also reached sumo (its process group) ends
+                // its connection: the signal is the cause.
+                failure = Some(match crate::signals::received() {
+                    Some(sig) => anyhow::anyhow!(crate::signals::interrupted_text(sig)),
+                    None => anyhow::Error::new(e),
+                });
                 break;
             }
         }
     }
     bar.finish_and_clear();
-    let (summary, written) = driver.finish(failure.as_ref().map(|e| format!("{e:#}")));
+    let (summary, written) = driver.finish(failure.as_ref().map(error_text));
     if let Err(e) = written {
         failure.get_or_insert(anyhow::Error::new(e));
     }

@@ -142,7 +142,7 @@ pub struct SuiteOptions {
     pub suite: PathBuf,
     pub out: PathBuf,
     pub predictors: Vec<String>,
-    pub weights: Option<PathBuf>,
+    pub request: crate::predictors::PredictorRequest,
     pub jobs: usize,
     pub shard: Option<[usize; 2]>,
     pub predict_every: u64,
@@ -156,11 +156,12 @@ pub fn run_suite(opts: &SuiteOptions) -> anyhow::Result<SuiteResult> {
         Some([i, n]) => suite.shard(i, n),
         None => suite.runs.clone(),
     };
+    opts.request.check_against(&opts.predictors)?;
     let mut predictors: Vec<(String, Option<Box<dyn Predictor>>)> = Vec::new();
     for name in &opts.predictors {
         predictors.push((
             name.clone(),
-            crate::predictors::make(name, opts.weights.as_deref())?,
+            crate::predictors::make_with(name, &opts.request)?,
         ));
     }
     // Every (run, predictor) pair is one job.
@@ -186,9 +187,12 @@ pub fn run_suite(opts: &SuiteOptions) -> anyhow::Result<SuiteResult> {
                 record: opts.record.then(|| opts.out.join(format!("{id}.rrd"))),
                 summary: Some(opts.out.join(format!("{id}.json"))),
                 sumo: opts.sumo.clone(),
+                sumo_timeout_s: None,
                 progress: false,
                 behaviours: behaviours.clone(),
             };
+            // Every run's time span is checked before the first one starts.
+            plan.window()?;
             jobs.push((id, pi, plan));
         }
     }

@@ -41,6 +41,8 @@ pub enum ModelError {
     BadConfigJson { path: PathBuf, reason: String },
     #[error("weights were made under a different config: {differences}")]
     ConfigMismatch { differences: String },
+    #[error("{path} is a training checkpoint (weights with optimizer moments and training state), not a weights file: pass the best.safetensors written beside it, or resume training from it with `destine train --resume`")]
+    Checkpoint { path: PathBuf },
     #[error("weights file lacks tensor {name}")]
     MissingTensor { name: String },
     #[error("weights file has unexpected tensor {name}")]
@@ -483,7 +485,7 @@ impl Destine {
 
     /// Loads weights under the config saved beside (or inside) them.
     pub fn load(path: &Path, device: &Device) -> Result<Self, ModelError> {
-        let file = read_weights_file(path)?;
+        let file = read_model_weights(path)?;
         let cpath = Self::config_path(path);
         let cfg = match std::fs::read_to_string(&cpath) {
             Ok(s) => serde_json::from_str(&s).map_err(|e| ModelError::BadConfigJson {
@@ -505,7 +507,7 @@ impl Destine {
         cfg: &PredictorConfig,
         device: &Device,
     ) -> Result<Self, ModelError> {
-        let file = read_weights_file(path)?;
+        let file = read_model_weights(path)?;
         Self::from_file(file, cfg, device)
     }
 
@@ -569,6 +571,17 @@ impl Predictor for Destine {
         "destine"
     }
 
+    /// Preset and size; whoever loaded the weights adds their file, hash and
+    /// whether they were trained.
+    fn info(&self) -> crate::PredictorInfo {
+        crate::PredictorInfo {
+            name: self.name().to_string(),
+            preset: Some(self.config().preset.clone()),
+            parameters: self.num_parameters(),
+            ..crate::PredictorInfo::default()
+        }
+    }
+
     fn predict(&self, scene: &Scene) -> Result<Prediction, PredictError> {
         let mut v = self.predict_batch(&[scene])?;
         Ok(v.pop().unwrap_or_default())
@@ -580,6 +593,18 @@ pub(crate) struct WeightsFile {
     pub tensors: HashMap<String, Tensor>,
     pub config: Option<PredictorConfig>,
     pub metadata: HashMap<String, String>,
+}
+
+/// Reads a weights file for inference; a training checkpoint is
+/// [`ModelError::Checkpoint`].
+fn read_model_weights(path: &Path) -> Result<WeightsFile, ModelError> {
+    let file = read_weights_file(path)?;
+    if file.metadata.contains_key(crate::train::TRAIN_STATE_KEY) {
+        return Err(ModelError::Checkpoint {
+            path: path.to_path_buf(),
+        });
+    }
+    Ok(file)
 }
 
 /// Reads and checks a safetensors file.

@@ -198,10 +198,40 @@ pub enum PredictError {
     Model(String),
 }
 
+/// What predicted: written into every summary and recording, so that a
+/// number can always be traced to the model behind it.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct PredictorInfo {
+    /// The name in summaries and tables (`destine`, `cv`, `destine:full`).
+    pub name: String,
+    /// The weights file, as given (absent for baselines and untrained models).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights: Option<String>,
+    /// SHA-256 of the weights file, hex.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights_sha256: Option<String>,
+    /// The model's config preset (`cpu`, `paper`, ...).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preset: Option<String>,
+    /// Learned parameters (0 for the physics baselines).
+    pub parameters: usize,
+    /// False for a learned model running on its random initialisation.
+    pub trained: bool,
+}
+
 /// Anything that forecasts the agents of a scene: DESTINE and the baselines.
 pub trait Predictor: Send + Sync {
     /// A short name (`destine`, `cv`, `ctrv`, ...), used in summaries.
     fn name(&self) -> &str;
+    /// What this predictor is. The default suits a predictor without learned
+    /// parameters; a learned one says its preset and size.
+    fn info(&self) -> PredictorInfo {
+        PredictorInfo {
+            name: self.name().to_string(),
+            trained: true,
+            ..PredictorInfo::default()
+        }
+    }
     /// Forecast every agent of the scene. The answer has one
     /// [`AgentPrediction`] per scene agent, in the scene's order.
     fn predict(&self, scene: &Scene) -> Result<Prediction, PredictError>;

@@ -23,7 +23,7 @@ use crate::sample::TrainSample;
 pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
 pub const BEST_FILE: &str = "best.safetensors";
 pub const CURVES_FILE: &str = "curves.csv";
-const TRAIN_STATE_KEY: &str = "destine_train_state";
+pub(crate) const TRAIN_STATE_KEY: &str = "destine_train_state";
 
 /// Optimization settings; defaults are the paper's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -99,6 +99,18 @@ fn same_seed_same_run_and_resume_continues_it() {
     }
     drop(trainer);
     assert!(dir_c.path().join(CHECKPOINT_FILE).exists());
+    // A checkpoint given where weights are wanted says what it is.
+    let err = destine_predictor::model::Destine::load(
+        &dir_c.path().join(CHECKPOINT_FILE),
+        &candle_core::Device::Cpu,
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(
+        err.contains("training checkpoint") && err.contains("best.safetensors"),
+        "{err}"
+    );
     let c = train(
         &cfg,
         &tc,

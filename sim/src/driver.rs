@@ -12,7 +12,8 @@ use std::time::Instant;
 
 use destine_predictor::metrics::{AgentScore, DrivableArea, MetricsAccumulator, MetricsSummary};
 use destine_predictor::{
-    AgentPrediction, AgentState, Predictor, Scene, SceneAgent, SceneLane, T_OBS, T_PRED,
+    AgentPrediction, AgentState, Predictor, PredictorInfo, Scene, SceneAgent, SceneLane, T_OBS,
+    T_PRED,
 };
 use serde::{Deserialize, Serialize};
 
@@ -103,6 +104,10 @@ pub struct RunSummary {
     pub scenario: String,
     pub seed: u64,
     pub predictor: String,
+    /// What predicted: name, weights file and SHA-256, preset, parameters,
+    /// trained or not (absent for `--predictor none`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub predictor_info: Option<PredictorInfo>,
     /// False when the run was cut short.
     pub complete: bool,
     pub steps: u64,
@@ -207,6 +212,7 @@ pub struct Driver<'a> {
     sumo: SumoProcess,
     map: RoadMap,
     predictor: Option<&'a dyn Predictor>,
+    predictor_info: Option<PredictorInfo>,
     recorder: Option<Recorder>,
     opts: DriverOptions,
     scenario: String,
@@ -262,6 +268,7 @@ impl<'a> Driver<'a> {
             sumo,
             map,
             predictor,
+            predictor_info: predictor.map(|p| p.info()),
             recorder,
             opts,
             scenario: scenario.to_string(),
@@ -291,6 +298,12 @@ impl<'a> Driver<'a> {
     /// Simulation time after the last step, seconds.
     pub fn time_s(&self) -> f64 {
         self.time_s
+    }
+
+    /// Say what predicts, when the caller knows more than the predictor
+    /// itself (its weights file and hash).
+    pub fn set_predictor_info(&mut self, info: PredictorInfo) {
+        self.predictor_info = Some(info);
     }
 
     /// Inject these behaviours during the run.
@@ -623,6 +636,7 @@ impl<'a> Driver<'a> {
         let Driver {
             sumo,
             predictor,
+            predictor_info,
             recorder,
             scenario,
             seed,
@@ -658,6 +672,7 @@ impl<'a> Driver<'a> {
             scenario,
             seed,
             predictor: predictor.map_or_else(|| "none".to_string(), |p| p.name().to_string()),
+            predictor_info,
             complete: error.is_none(),
             steps: step,
             sim_time_s: time_s,

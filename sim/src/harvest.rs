@@ -76,8 +76,11 @@ pub enum HarvestError {
     FindSumo(Box<SumoError>),
     #[error("run {run}: {source}")]
     Sumo { run: String, source: Box<SumoError> },
-    #[error("{path}: {problem}")]
-    Sumocfg { path: PathBuf, problem: String },
+    #[error("run {run}: {source}")]
+    Scenario {
+        run: String,
+        source: Box<crate::scenario::ScenarioError>,
+    },
     #[error("run {run}: {source}")]
     Net { run: String, source: Box<NetError> },
     #[error("run {run}: {source}")]
@@ -318,49 +321,6 @@ pub fn scenario_id(run: &SuiteRun, first_step: u64) -> String {
     format!("{run_id}_{first_step:07}")
 }
 
-/// The network file a `.sumocfg` names (`<net-file value="..."/>`), resolved
-/// against the config's folder.
-pub fn net_file_of(sumocfg: &Path) -> Result<PathBuf, HarvestError> {
-    use quick_xml::events::Event;
-    use quick_xml::{Reader, XmlVersion};
-    let err = |problem: String| HarvestError::Sumocfg {
-        path: sumocfg.to_owned(),
-        problem,
-    };
-    let text = std::fs::read_to_string(sumocfg).map_err(|source| HarvestError::Io {
-        path: sumocfg.to_owned(),
-        source,
-    })?;
-    let mut reader = Reader::from_reader(text.as_bytes());
-    let mut buf = Vec::new();
-    loop {
-        match reader.read_event_into(&mut buf) {
-            Ok(Event::Start(e)) | Ok(Event::Empty(e)) if e.local_name().as_ref() == "net-file" => {
-                for attr in e.attributes() {
-                    let attr = attr.map_err(|e| err(format!("malformed XML: {e}")))?;
-                    let key: &str = attr.key.as_ref();
-                    if key == "value" {
-                        let value = attr
-                            .normalized_value(XmlVersion::Implicit1_0)
-                            .map_err(|e| err(format!("malformed XML: {e}")))?;
-                        let first = value.split(',').next().unwrap_or("").trim();
-                        if first.is_empty() {
-                            return Err(err("<net-file> has an empty value".to_owned()));
-                        }
-                        let dir = sumocfg.parent().unwrap_or(Path::new("."));
-                        return Ok(dir.join(first));
-                    }
-                }
-                return Err(err("<net-file> has no `value` attribute".to_owned()));
-            }
-            Ok(Event::Eof) => return Err(err("no <net-file> element".to_owned())),
-            Err(e) => return Err(err(format!("malformed XML: {e}"))),
-            _ => {}
-        }
-        buf.clear();
-    }
-}
-
 /// Harvests every run of `suite` into `out_dir` (see the module docs).
 pub fn harvest_suite(
     suite: &Suite,
@@ -476,7 +436,15 @@ fn harvest_run(
 ) -> Result<RunHarvest, HarvestError> {
     let started = Instant::now();
     let run_id = run.id();
-    let net_path = net_file_of(&run.scenario.sumocfg)?;
+    let scenario_err = |source| HarvestError::Scenario {
+        run: run_id.clone(),
+        source: Box::new(source),
+    };
+    let net_path = run.scenario.net_file().map_err(scenario_err)?;
+    let span = run
+        .scenario
+        .run_window(run.duration_s)
+        .map_err(scenario_err)?;
     let net = RoadMap::from_file(&net_path).map_err(|source| HarvestError::Net {
         run: run_id.clone(),
         source: Box::new(source),
@@ -486,9 +454,10 @@ fn harvest_run(
         run: run_id.clone(),
         source: Box::new(source),
     };
-    let mut sumo = SumoProcess::launch(install, &SumoOptions::new(&run.scenario.sumocfg, run.seed))
-        .map_err(sumo_err)?;
-    let steps = run_steps(run);
+    let mut sumo_opts = SumoOptions::new(&run.scenario.sumocfg, run.seed);
+    sumo_opts.extra_args = vec!["--end".into(), span.end_s.to_string()];
+    let mut sumo = SumoProcess::launch(install, &sumo_opts).map_err(sumo_err)?;
+    let steps = span.steps(DT_S);
     let warmup_steps = (run.warmup_s / DT_S).round().max(0.0) as u64;
     let first_start = warmup_steps + 1;
     let w = window.window_steps();
@@ -893,21 +862,6 @@ mod tests {
             ..WindowConfig::default()
         };
         assert!(bad.validate().is_err());
-    }
-
-    #[test]
-    fn net_file_is_read_from_the_sumocfg() {
-        let dir = tempfile::tempdir().unwrap();
-        let cfg = dir.path().join("a.sumocfg");
-        std::fs::write(
-            &cfg,
-            "<configuration><input><net-file value=\"a.net.xml\"/></input></configuration>",
-        )
-        .unwrap();
-        assert_eq!(net_file_of(&cfg).unwrap(), dir.path().join("a.net.xml"));
-        std::fs::write(&cfg, "<configuration/>").unwrap();
-        let e = net_file_of(&cfg).unwrap_err().to_string();
-        assert!(e.contains("a.sumocfg") && e.contains("net-file"), "{e}");
     }
 
     #[test]

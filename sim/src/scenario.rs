@@ -3,6 +3,7 @@
 //! A scenario manifest names a `.sumocfg` (relative to the manifest) and the
 //! defaults of a run; a bare `.sumocfg` is accepted as a scenario too.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
@@ -135,35 +136,31 @@ impl Scenario {
 }
 
 impl Scenario {
-    /// The network file the `.sumocfg` names (`<net-file value="..."/>`),
-    /// resolved relative to the `.sumocfg`.
-    pub fn net_file(&self) -> Result<PathBuf, ScenarioError> {
+    /// The `value` attribute of every element of the `.sumocfg` that has one
+    /// (`net-file`, `begin`, `end`, `step-length`, ...), first occurrence of
+    /// each name.
+    fn config_values(&self) -> Result<BTreeMap<String, String>, ScenarioError> {
         use quick_xml::events::Event;
         let text = read(&self.sumocfg)?;
         let mut reader = quick_xml::Reader::from_str(&text);
-        let invalid = |message: String| ScenarioError::Invalid {
-            path: self.sumocfg.clone(),
-            message,
-        };
+        let mut values = BTreeMap::new();
         loop {
             match reader.read_event() {
-                Ok(Event::Start(e)) | Ok(Event::Empty(e))
-                    if e.local_name().as_ref() == "net-file" =>
-                {
+                Ok(Event::Start(e)) | Ok(Event::Empty(e)) => {
+                    let name = e.local_name().as_ref().to_string();
                     for attr in e.attributes().flatten() {
                         if attr.key.as_ref() == "value" {
                             let v = attr
                                 .normalized_value(quick_xml::XmlVersion::Implicit1_0)
-                                .map_err(|err| invalid(format!("net-file value: {err}")))?;
-                            // SUMO allows a comma-separated list; the first is the network.
-                            let first = v.split(',').next().unwrap_or_default().trim();
-                            let dir = self.sumocfg.parent().unwrap_or(Path::new("."));
-                            return Ok(dir.join(first));
+                                .map_err(|err| ScenarioError::Invalid {
+                                    path: self.sumocfg.clone(),
+                                    message: format!("<{name}> value: {err}"),
+                                })?;
+                            values.entry(name.clone()).or_insert_with(|| v.into_owned());
                         }
                     }
-                    return Err(invalid("<net-file> has no value attribute".into()));
                 }
-                Ok(Event::Eof) => return Err(invalid("no <net-file> element".into())),
+                Ok(Event::Eof) => return Ok(values),
                 Err(e) => {
                     return Err(ScenarioError::Parse {
                         path: self.sumocfg.clone(),
@@ -174,6 +171,114 @@ impl Scenario {
             }
         }
     }
+
+    /// The network file the `.sumocfg` names (`<net-file value="..."/>`),
+    /// resolved relative to the `.sumocfg`.
+    pub fn net_file(&self) -> Result<PathBuf, ScenarioError> {
+        let values = self.config_values()?;
+        let v = values
+            .get("net-file")
+            .ok_or_else(|| ScenarioError::Invalid {
+                path: self.sumocfg.clone(),
+                message: "no <net-file> element with a value".into(),
+            })?;
+        // SUMO allows a comma-separated list; the first is the network.
+        let first = v.split(',').next().unwrap_or_default().trim();
+        if first.is_empty() {
+            return Err(ScenarioError::Invalid {
+                path: self.sumocfg.clone(),
+                message: "<net-file> has an empty value".into(),
+            });
+        }
+        let dir = self.sumocfg.parent().unwrap_or(Path::new("."));
+        Ok(dir.join(first))
+    }
+
+    /// The simulated time span of a run of `duration_s` seconds: it starts
+    /// at the configuration's `<begin>` (0 when absent; real scenarios start
+    /// at 25200 s and later) and ends `duration_s` later, or at the
+    /// configuration's `<end>` when that comes first.
+    pub fn run_window(&self, duration_s: f64) -> Result<RunWindow, ScenarioError> {
+        let values = self.config_values()?;
+        let time = |field: &str| -> Result<Option<f64>, ScenarioError> {
+            values
+                .get(field)
+                .map(|v| {
+                    parse_sumo_time(v).ok_or_else(|| ScenarioError::Invalid {
+                        path: self.sumocfg.clone(),
+                        message: format!("<{field} value=\"{v}\">: not a time (seconds or h:m:s)"),
+                    })
+                })
+                .transpose()
+        };
+        let begin_s = time("begin")?.unwrap_or(0.0);
+        // SUMO's default end is -1: run until the demand is done.
+        let config_end_s = time("end")?.filter(|e| *e >= 0.0);
+        let wanted_end_s = begin_s + duration_s;
+        let end_s = match config_end_s {
+            Some(e) if e < wanted_end_s => e,
+            _ => wanted_end_s,
+        };
+        if end_s <= begin_s {
+            return Err(ScenarioError::Invalid {
+                path: self.sumocfg.clone(),
+                message: format!(
+                    "the configuration ends at {end_s} s, not after its begin time {begin_s} s"
+                ),
+            });
+        }
+        Ok(RunWindow {
+            begin_s,
+            end_s,
+            cut_by_config: end_s < wanted_end_s,
+        })
+    }
+}
+
+/// The simulated time span of one run (absolute SUMO times).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunWindow {
+    /// The configuration's `<begin>`, seconds.
+    pub begin_s: f64,
+    /// Where the run stops, seconds: `begin_s + duration_s`, or the
+    /// configuration's `<end>` when that comes first.
+    pub end_s: f64,
+    /// The configuration's `<end>` came before `begin_s + duration_s`.
+    pub cut_by_config: bool,
+}
+
+impl RunWindow {
+    /// Simulated seconds of the run.
+    pub fn duration_s(&self) -> f64 {
+        self.end_s - self.begin_s
+    }
+
+    /// Steps of `dt_s` seconds in the run.
+    pub fn steps(&self, dt_s: f64) -> u64 {
+        (self.duration_s() / dt_s).round().max(0.0) as u64
+    }
+}
+
+/// A SUMO time value: seconds (`25200`, `0.5`) or `[[d:]h:]m:s`
+/// (`7:00:00`). `None` when it is neither, or not finite.
+pub fn parse_sumo_time(text: &str) -> Option<f64> {
+    let text = text.trim();
+    let v = if text.contains(':') {
+        let parts: Vec<&str> = text.split(':').collect();
+        if parts.len() > 4 {
+            return None;
+        }
+        let units = [86400.0, 3600.0, 60.0, 1.0];
+        let mut total = 0.0;
+        for (p, unit) in parts.iter().rev().zip(units.iter().rev()) {
+            let x: f64 = p.trim().parse().ok()?;
+            total += x * unit;
+        }
+        total
+    } else {
+        text.parse().ok()?
+    };
+    v.is_finite().then_some(v)
 }
 
 /// The fields of a suite TOML.
@@ -320,5 +425,53 @@ mod tests {
         assert_eq!(s.sumocfg, dir.path().join("a.sumocfg"));
         assert_eq!(s.duration_s, Some(10.0));
         assert_eq!(s.seed, 42);
+    }
+
+    fn cfg_scenario(dir: &Path, time: &str) -> Scenario {
+        let cfg = dir.join("t.sumocfg");
+        std::fs::write(
+            &cfg,
+            format!("<configuration><input><net-file value=\"n.net.xml\"/></input><time>{time}</time></configuration>"),
+        )
+        .unwrap();
+        Scenario::load(&cfg).unwrap()
+    }
+
+    #[test]
+    fn run_window_counts_from_the_configured_begin() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = cfg_scenario(dir.path(), "<begin value=\"25200\"/><end value=\"28800\"/>");
+        let w = s.run_window(60.0).unwrap();
+        assert_eq!(
+            (w.begin_s, w.end_s, w.cut_by_config),
+            (25200.0, 25260.0, false)
+        );
+        assert_eq!(w.steps(0.1), 600);
+        // A configured end before begin + duration wins.
+        let w = s.run_window(7200.0).unwrap();
+        assert_eq!((w.end_s, w.cut_by_config), (28800.0, true));
+        // h:m:s, and no <end> (or -1) means no limit.
+        let s = cfg_scenario(dir.path(), "<begin value=\"7:00:00\"/><end value=\"-1\"/>");
+        assert_eq!(s.run_window(10.0).unwrap().end_s, 25210.0);
+        let s = cfg_scenario(dir.path(), "");
+        assert_eq!(s.run_window(10.0).unwrap().begin_s, 0.0);
+        assert_eq!(s.net_file().unwrap(), dir.path().join("n.net.xml"));
+        // An end at the begin, or an unreadable time, names the file and field.
+        let s = cfg_scenario(dir.path(), "<begin value=\"100\"/><end value=\"100\"/>");
+        let e = s.run_window(10.0).unwrap_err().to_string();
+        assert!(e.contains("t.sumocfg") && e.contains("begin"), "{e}");
+        let s = cfg_scenario(dir.path(), "<begin value=\"noon\"/>");
+        let e = s.run_window(10.0).unwrap_err().to_string();
+        assert!(e.contains("<begin value=\"noon\">"), "{e}");
+    }
+
+    #[test]
+    fn sumo_times_parse_as_seconds_or_clock() {
+        assert_eq!(parse_sumo_time("25200"), Some(25200.0));
+        assert_eq!(parse_sumo_time(" 0.5 "), Some(0.5));
+        assert_eq!(parse_sumo_time("1:01:00:10"), Some(90010.0));
+        assert_eq!(parse_sumo_time("2:30"), Some(150.0));
+        assert_eq!(parse_sumo_time("inf"), None);
+        assert_eq!(parse_sumo_time("a:b"), None);
     }
 }

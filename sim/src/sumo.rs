@@ -42,7 +42,7 @@ pub enum SumoError {
     },
     #[error("could not find a free TCP port: {0}")]
     Port(std::io::Error),
-    #[error("sumo exited early ({status}); its last lines ({log}):\n{tail}")]
+    #[error("sumo exited early ({status}); {}", describe_tail(log, tail))]
     Exited {
         status: String,
         log: PathBuf,
@@ -50,6 +50,15 @@ pub enum SumoError {
     },
     #[error("TraCI: {0}")]
     Traci(#[from] TraciError),
+}
+
+/// What sumo's log says: its last lines, or that it is empty.
+fn describe_tail(log: &Path, tail: &str) -> String {
+    if tail.trim().is_empty() {
+        format!("it wrote nothing to its log {}", log.display())
+    } else {
+        format!("its last lines ({}):\n{tail}", log.display())
+    }
 }
 
 /// Where SUMO is: the real binary and the SUMO_HOME it needs.
@@ -275,6 +284,9 @@ impl SumoProcess {
             .stdin(Stdio::null())
             .stdout(Stdio::from(out))
             .stderr(Stdio::from(err));
+        // Its own process group: a Ctrl-C at the terminal reaches destine,
+        // which stops stepping and closes sumo, instead of killing sumo under it.
+        std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
         if let Some(home) = &install.home {
             cmd.env("SUMO_HOME", home);
         }

@@ -11,9 +11,7 @@ use destine_predictor::dataset::{
     find_scenario_dirs, load_sample, read_scenario_dir, Av2TrackCategory,
 };
 use destine_predictor::AgentState;
-use destine_sim::harvest::{
-    harvest_suite, net_file_of, HarvestOptions, HarvestSummary, WindowConfig,
-};
+use destine_sim::harvest::{harvest_suite, HarvestOptions, HarvestSummary, WindowConfig};
 use destine_sim::net::{EdgeFunction, RoadMap};
 use destine_sim::observe::observe;
 use destine_sim::scenario::Suite;
@@ -109,7 +107,7 @@ fn harvest_then_load_gives_back_the_tracks_and_lanes() {
     let truth = replay();
     let suite_dir = tempfile::tempdir().unwrap();
     let run = tiny_suite(suite_dir.path()).runs.remove(0);
-    let net = RoadMap::from_file(net_file_of(&run.scenario.sumocfg).unwrap()).unwrap();
+    let net = RoadMap::from_file(run.scenario.net_file().unwrap()).unwrap();
     let dirs = find_scenario_dirs(&out).unwrap();
     assert_eq!(dirs.len(), summary.windows);
     let w = window.window_steps();

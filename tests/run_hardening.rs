@@ -1,0 +1,481 @@
+//! What a new user and a real scenario hit first (issue #12), through the
+//! `destine` binary against a real sumo: scenarios that begin at 25200 s,
+//! SIGINT / SIGTERM, hangs, bad flag values checked before any work, and
+//! summaries that say what predicted.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn destine() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_destine"));
+    c.current_dir(root());
+    c
+}
+
+fn run(args: &[&str]) -> Output {
+    destine().args(args).output().expect("running destine")
+}
+
+fn scenario(name: &str) -> String {
+    root()
+        .join(format!("scenarios/{name}/scenario.toml"))
+        .display()
+        .to_string()
+}
+
+fn read_json(p: &Path) -> Value {
+    let text = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    serde_json::from_str(&text).unwrap()
+}
+
+fn text(out: &Output) -> String {
+    format!(
+        "stdout: {}\nstderr: {}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
+}
+
+fn rerun_verify(rrd: &Path) {
+    let python =
+        destine_sim::sumo::venv_python().expect("the project .venv is missing: run `make setup`");
+    let rerun = python.with_file_name("rerun");
+    assert!(
+        rerun.is_file(),
+        "{} missing: run `make setup`",
+        rerun.display()
+    );
+    let verify = Command::new(&rerun)
+        .args(["rrd", "verify"])
+        .arg(rrd)
+        .env("RERUN_TELEMETRY_ENABLED", "false")
+        .output()
+        .unwrap();
+    assert!(
+        verify.status.success(),
+        "rerun rrd verify {} failed: {}",
+        rrd.display(),
+        text(&verify)
+    );
+}
+
+/// The pids of `pid`'s children named `name`.
+fn children_named(pid: u32, name: &str) -> Vec<u32> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(child) = entry.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{child}/stat")) else {
+            continue;
+        };
+        let Some(close) = stat.rfind(')') else {
+            continue;
+        };
+        let comm = &stat[stat.find('(').map_or(0, |i| i + 1)..close];
+        let ppid: Option<u32> = stat[close + 1..]
+            .split_whitespace()
+            .nth(1)
+            .and_then(|p| p.parse().ok());
+        if ppid == Some(pid) && comm == name {
+            out.push(child);
+        }
+    }
+    out
+}
+
+/// Wait for `child`'s sumo, then `after` more.
+fn sumo_of(child: &Child, after: Duration) -> u32 {
+    let start = Instant::now();
+    let pid = loop {
+        if let Some(p) = children_named(child.id(), "sumo").first() {
+            break *p;
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "no sumo child");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    std::thread::sleep(after);
+    pid
+}
+
+fn kill(sig: &str, pid: u32) {
+    assert!(Command::new("kill")
+        .args([sig, &pid.to_string()])
+        .status()
+        .unwrap()
+        .success());
+}
+
+fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
+        !s.rsplit(')')
+            .next()
+            .unwrap_or("")
+            .trim_start()
+            .starts_with('Z')
+    })
+}
+
+#[test]
+fn a_scenario_that_begins_at_25200_s_runs_from_its_begin_time() {
+    let dir = tempfile::tempdir().unwrap();
+    let rrd = dir.path().join("morning.rrd");
+    let summary = dir.path().join("morning.json");
+    let out = run(&[
+        "run",
+        &scenario("morning"),
+        "--predictor",
+        "cv",
+        "--duration-s",
+        "40",
+        "--warmup-s",
+        "10",
+        "--record",
+        rrd.to_str().unwrap(),
+        "--summary",
+        summary.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let s = read_json(&summary);
+    assert_eq!(s["complete"], true);
+    // 40 s at 0.1 s, although the configuration has no <step-length>.
+    assert_eq!(s["steps"], 400);
+    let end = s["sim_time_s"].as_f64().unwrap();
+    assert!((end - 25240.0).abs() < 1e-6, "ends at {end}");
+    assert!(s["scored"].as_u64().unwrap() > 0, "{s}");
+
+    let rec = destine_sim::rrd_read::read_recording(&rrd).unwrap();
+    let first = rec
+        .scores
+        .iter()
+        .map(|r| {
+            serde_json::from_str::<Value>(&r.text).unwrap()["made_time_s"]
+                .as_f64()
+                .unwrap()
+        })
+        .fold(f64::INFINITY, f64::min);
+    // The warm-up counts from the begin time too.
+    assert!(
+        (25210.0 - 1e-6..25212.0).contains(&first),
+        "first prediction at {first}"
+    );
+
+    // A configured <end> before begin + duration stops the run there.
+    let cfg_dir = root().join("scenarios/morning");
+    let cut = dir.path().join("cut.sumocfg");
+    let cfg = std::fs::read_to_string(cfg_dir.join("morning.sumocfg"))
+        .unwrap()
+        .replace("<end value=\"26100\"/>", "<end value=\"25230\"/>")
+        .replace(
+            "../grid4/grid4.net.xml",
+            cfg_dir.join("../grid4/grid4.net.xml").to_str().unwrap(),
+        )
+        .replace(
+            "morning.rou.xml",
+            cfg_dir.join("morning.rou.xml").to_str().unwrap(),
+        );
+    std::fs::write(&cut, cfg).unwrap();
+    let summary = dir.path().join("cut.json");
+    let out = run(&[
+        "run",
+        cut.to_str().unwrap(),
+        "--predictor",
+        "cv",
+        "--duration-s",
+        "60",
+        "--warmup-s",
+        "5",
+        "--summary",
+        summary.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(read_json(&summary)["steps"], 300);
+    // ... and a warm-up past that end is refused before sumo starts.
+    let out = run(&[
+        "run",
+        cut.to_str().unwrap(),
+        "--predictor",
+        "cv",
+        "--duration-s",
+        "60",
+        "--warmup-s",
+        "40",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("warm-up") && err.contains("<end> 25230"),
+        "{err}"
+    );
+}
+
+/// SIGTERM / SIGINT to destine mid-run: exit 143 / 130, a summary marked
+/// incomplete with the signal, a recording that rerun verifies, sumo gone.
+fn interrupted_run(sig: &str, name: &str, code: i32) {
+    let dir = tempfile::tempdir().unwrap();
+    let rrd = dir.path().join("run.rrd");
+    let summary = dir.path().join("run.json");
+    let child = destine()
+        .args([
+            "run",
+            &scenario("grid4"),
+            "--predictor",
+            "cv",
+            "--duration-s",
+            "300",
+            "--warmup-s",
+            "5",
+            "--record",
+            rrd.to_str().unwrap(),
+            "--summary",
+            summary.to_str().unwrap(),
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let sumo = sumo_of(&child, Duration::from_secs(3));
+    kill(sig, child.id());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(code), "{stderr}");
+    assert!(
+        stderr.contains(&format!("interrupted by {name}")),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    let s = read_json(&summary);
+    assert_eq!(s["complete"], false);
+    assert_eq!(s["error"], format!("interrupted by {name}"));
+    let steps = s["steps"].as_u64().unwrap();
+    assert!(steps > 10 && steps < 3000, "steps {steps}");
+    assert!(s["scored"].as_u64().unwrap() > 0);
+    rerun_verify(&rrd);
+    let report = destine_sim::rrd_read::inspect(&rrd).unwrap();
+    assert!(!report.complete);
+    assert!(!alive(sumo), "sumo {sumo} still runs after destine exited");
+}
+
+#[test]
+fn sigterm_keeps_the_run() {
+    interrupted_run("-TERM", "SIGTERM", 143);
+}
+
+#[test]
+fn sigint_keeps_the_run() {
+    interrupted_run("-INT", "SIGINT", 130);
+}
+
+#[test]
+fn a_hung_sumo_is_named_once_and_a_killed_one_without_an_empty_log_tail() {
+    let dir = tempfile::tempdir().unwrap();
+    let summary = dir.path().join("hang.json");
+    let child = destine()
+        .args([
+            "run",
+            &scenario("grid4"),
+            "--predictor",
+            "cv",
+            "--duration-s",
+            "300",
+            "--sumo-timeout-s",
+            "2",
+            "--summary",
+            summary.to_str().unwrap(),
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let sumo = sumo_of(&child, Duration::from_secs(2));
+    kill("-STOP", sumo);
+    let out = child.wait_with_output().unwrap();
+    // It is killed on drop; make sure a stopped one goes too.
+    let _ = Command::new("kill")
+        .args(["-9", &sumo.to_string()])
+        .stderr(Stdio::null())
+        .status();
+    assert!(!out.status.success());
+    let s = read_json(&summary);
+    assert_eq!(s["complete"], false);
+    let error = s["error"].as_str().unwrap();
+    assert_eq!(error.matches("no answer from SUMO").count(), 1, "{error}");
+
+    // kill -9: the message ends in what the log holds, not an empty list.
+    let child = destine()
+        .args([
+            "run",
+            &scenario("grid4"),
+            "--predictor",
+            "cv",
+            "--duration-s",
+            "300",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let sumo = sumo_of(&child, Duration::from_secs(2));
+    kill("-9", sumo);
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("signal 9"), "{stderr}");
+    assert!(
+        !stderr.trim_end().ends_with(':'),
+        "ends in an empty list of log lines: {stderr}"
+    );
+}
+
+/// `args` fail before anything runs, naming `needle`.
+fn refused(args: &[&str], needle: &str) {
+    let out = run(args);
+    assert!(!out.status.success(), "accepted: {args:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(needle), "{args:?}: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn bad_flag_values_are_refused_before_the_work() {
+    let grid4 = scenario("grid4");
+    for v in ["0", "-5", "nan", "inf"] {
+        refused(&["run", &grid4, "--duration-s", v], "--duration-s");
+    }
+    for v in ["-1", "NaN"] {
+        refused(&["run", &grid4, "--warmup-s", v], "--warmup-s");
+    }
+    refused(&["run", &grid4, "--predict-every", "0"], "--predict-every");
+    let smoke = root().join("scenarios/suites/smoke.toml");
+    let smoke = smoke.to_str().unwrap();
+    refused(&["suite", smoke, "--jobs", "0"], "--jobs");
+    refused(&["suite", smoke, "--predict-every", "0"], "--predict-every");
+    // grid4 warms up for 90 s.
+    refused(&["run", &grid4, "--duration-s", "30"], "warm-up (90 s)");
+    let weights = root().join("predictor/weights/destine_cpu.safetensors");
+    refused(
+        &[
+            "run",
+            &grid4,
+            "--predictor",
+            "cv",
+            "--weights",
+            weights.to_str().unwrap(),
+        ],
+        "--weights",
+    );
+    refused(
+        &[
+            "suite",
+            smoke,
+            "--predictor",
+            "cv,physics6",
+            "--weights",
+            weights.to_str().unwrap(),
+        ],
+        "--weights",
+    );
+
+    // An unwritable --summary fails at the start: nothing is recorded.
+    let dir = tempfile::tempdir().unwrap();
+    let rrd = dir.path().join("never.rrd");
+    refused(
+        &[
+            "run",
+            &grid4,
+            "--predictor",
+            "cv",
+            "--record",
+            rrd.to_str().unwrap(),
+            "--summary",
+            "/dev/null/summary.json",
+        ],
+        "/dev/null",
+    );
+    assert!(
+        !rrd.exists(),
+        "the run started although --summary was unwritable"
+    );
+}
+
+fn sha256_of(path: &Path) -> String {
+    let out = Command::new("sha256sum").arg(path).output().unwrap();
+    assert!(out.status.success());
+    String::from_utf8_lossy(&out.stdout)
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .to_string()
+}
+
+#[test]
+fn summaries_and_recordings_say_what_predicted() {
+    let dir = tempfile::tempdir().unwrap();
+    let weights = root().join("predictor/weights/destine_cpu.safetensors");
+    let rrd = dir.path().join("d.rrd");
+    let summary = dir.path().join("d.json");
+    let args = |rrd: &Path, summary: &Path| {
+        vec![
+            "run".to_string(),
+            scenario("grid4"),
+            "--duration-s".into(),
+            "95".into(),
+            "--record".into(),
+            rrd.display().to_string(),
+            "--summary".into(),
+            summary.display().to_string(),
+        ]
+    };
+    let out = destine().args(args(&rrd, &summary)).output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let info = &read_json(&summary)["predictor_info"];
+    assert_eq!(info["name"], "destine");
+    assert_eq!(info["trained"], true);
+    assert_eq!(info["preset"], "cpu");
+    assert_eq!(info["weights_sha256"], sha256_of(&weights).as_str());
+    assert!(info["weights"]
+        .as_str()
+        .unwrap()
+        .ends_with("destine_cpu.safetensors"));
+    assert!(info["parameters"].as_u64().unwrap() > 10_000, "{info}");
+    let rec = destine_sim::rrd_read::read_recording(&rrd).unwrap();
+    let run_info: Value = serde_json::from_str(rec.run_json.as_deref().unwrap()).unwrap();
+    assert_eq!(&run_info["predictor_info"], info);
+
+    // Without weights DESTINE is refused, unless allowed, and then marked.
+    let missing = dir.path().join("none.safetensors");
+    let out = destine()
+        .args(args(&rrd, &summary))
+        .env("DESTINE_WEIGHTS", &missing)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("--allow-untrained"),
+        "{}",
+        text(&out)
+    );
+    let out = destine()
+        .args(args(&rrd, &summary))
+        .arg("--allow-untrained")
+        .env("DESTINE_WEIGHTS", &missing)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let s = read_json(&summary);
+    assert_eq!(s["predictor"], "destine:untrained");
+    assert_eq!(s["predictor_info"]["trained"], false);
+    assert!(s["predictor_info"].get("weights_sha256").is_none());
+    let rec = destine_sim::rrd_read::read_recording(&rrd).unwrap();
+    assert!(
+        rec.events.iter().any(|e| e.text.contains("UNTRAINED")),
+        "the recording's events say it"
+    );
+}
