@@ -26,6 +26,25 @@ pub fn in_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     rayon::scope(|_| f())
 }
 
+/// Whether an inference pass over `a` agents runs as two halves side by
+/// side, one per thread, with each op of a half parallel in turn: ops over
+/// half the rows leave less of each thread idle at the joins of the ops
+/// (and in their serial parts) than ops over all rows. Training passes
+/// (`x` tracked) stay whole.
+pub(crate) fn split_for_threads(a: usize, x: &candle_core::Tensor) -> bool {
+    a >= 16 && !x.track_op() && rayon::current_num_threads() > 1
+}
+
+/// `f(0, a / 2)` and `f(a / 2, a - a / 2)` side by side (agents `start, n`).
+pub(crate) fn in_halves<T: Send>(
+    a: usize,
+    f: impl Fn(usize, usize) -> candle_core::Result<T> + Sync,
+) -> candle_core::Result<(T, T)> {
+    let half = a / 2;
+    let (x, y) = rayon::join(|| f(0, half), || f(half, a - half));
+    Ok((x?, y?))
+}
+
 pub mod block_bench;
 pub mod config;
 pub mod decoder;

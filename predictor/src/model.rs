@@ -123,25 +123,6 @@ pub struct ModelOutput {
     pub logits: Tensor,
 }
 
-/// Whether an inference pass over `a` agents runs as two halves side by
-/// side, one per thread, with each op of a half parallel in turn: ops over
-/// half the rows leave less of each thread idle at the joins of the ops
-/// (and in their serial parts) than ops over all rows. Training passes
-/// (`x` tracked) stay whole.
-pub(crate) fn split_for_threads(a: usize, x: &Tensor) -> bool {
-    a >= 16 && !x.track_op() && rayon::current_num_threads() > 1
-}
-
-/// `f(0, a / 2)` and `f(a / 2, a - a / 2)` side by side (agents `start, n`).
-pub(crate) fn in_halves<T: Send>(
-    a: usize,
-    f: impl Fn(usize, usize) -> candle_core::Result<T> + Sync,
-) -> candle_core::Result<(T, T)> {
-    let half = a / 2;
-    let (x, y) = rayon::join(|| f(0, half), || f(half, a - half));
-    Ok((x?, y?))
-}
-
 impl ModelOutput {
     /// Two outputs over consecutive agents as one.
     fn cat(x: &Self, y: &Self) -> candle_core::Result<Self> {
@@ -221,8 +202,8 @@ impl DestineNet {
     ) -> candle_core::Result<ModelOutput> {
         let enc = self.encoder.forward(fb)?;
         let a = fb.num_agents();
-        if split_for_threads(a, &enc.local) && teacher_goal_m.is_none() {
-            let (x, y) = in_halves(a, |start, n| self.decode(&enc, fb, start, n, None))?;
+        if crate::split_for_threads(a, &enc.local) && teacher_goal_m.is_none() {
+            let (x, y) = crate::in_halves(a, |start, n| self.decode(&enc, fb, start, n, None))?;
             return ModelOutput::cat(&x, &y);
         }
         self.decode(&enc, fb, 0, a, teacher_goal_m)

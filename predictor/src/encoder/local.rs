@@ -102,11 +102,11 @@ impl LocalEncoder {
     }
 
     /// Returns h_l `[A, C]`; an inference pass over many agents in two
-    /// halves side by side (see [`crate::model::split_for_threads`]).
+    /// halves side by side (see [`crate::split_for_threads`]).
     pub fn forward(&self, fb: &FeatureBatch) -> Result<Tensor> {
         let a = fb.num_agents();
-        if crate::model::split_for_threads(a, &self.cls_token) {
-            let (x, y) = crate::model::in_halves(a, |start, n| self.forward_agents(fb, start, n))?;
+        if crate::split_for_threads(a, &self.cls_token) {
+            let (x, y) = crate::in_halves(a, |start, n| self.forward_agents(fb, start, n))?;
             return Tensor::cat(&[x, y], 0);
         }
         self.forward_agents(fb, 0, a)

@@ -1,0 +1,212 @@
+//! Every map element of a network in AV2 form (lane segments, drivable
+//! areas, pedestrian crossings), computed once per run; a window's map
+//! archive is the subset near its agents.
+
+use std::collections::{BTreeSet, HashMap};
+
+use destine_predictor::dataset::{
+    Av2DrivableArea, Av2LaneSegment, Av2LaneType, Av2Map, Av2PedestrianCrossing, Av2Point,
+};
+
+use super::av2_lane_id;
+use crate::net::{EdgeFunction, Lane, LaneId, RoadMap, VehicleClass};
+
+/// Every map element of a network in AV2 form, computed once per run; a
+/// window's archive is the subset near its agents.
+pub(super) struct MapCatalog {
+    /// Per network lane: its lane segment (lanes some vehicle may use, not
+    /// crossings or walking areas).
+    lane_segments: Vec<Option<Av2LaneSegment>>,
+    /// Per network lane: its drivable-area polygon (the lane outline).
+    lane_areas: Vec<Option<Vec<Av2Point>>>,
+    /// Per network lane: the crossing it is, if it is one.
+    crossings: Vec<Option<Av2PedestrianCrossing>>,
+    index_of: HashMap<LaneId, usize>,
+    /// Junctions with an outline: (centre, reach = max distance of the
+    /// outline from the centre, drivable area).
+    junctions: Vec<([f64; 2], f64, Av2DrivableArea)>,
+}
+
+fn lane_type(lane: &Lane) -> Av2LaneType {
+    let only = |c: VehicleClass| {
+        lane.allows(c) && !lane.allows(VehicleClass::Passenger) && !lane.allows(VehicleClass::Truck)
+    };
+    if only(VehicleClass::Bus) {
+        Av2LaneType::Bus
+    } else if only(VehicleClass::Bicycle) && !lane.allows(VehicleClass::Bus) {
+        Av2LaneType::Bike
+    } else {
+        Av2LaneType::Vehicle
+    }
+}
+
+fn points(line: &[[f64; 2]]) -> Vec<Av2Point> {
+    line.iter().copied().map(Av2Point::from_xy).collect()
+}
+
+/// Derived geometry (boundaries, outlines) is stored to the millimetre: the
+/// network's own shapes have centimetres, and full doubles would triple the
+/// size of the archives.
+fn round_mm(p: &mut [Av2Point]) {
+    for q in p {
+        q.x = (q.x * 1000.0).round() / 1000.0;
+        q.y = (q.y * 1000.0).round() / 1000.0;
+    }
+}
+
+fn points_mm(line: &[[f64; 2]]) -> Vec<Av2Point> {
+    let mut v = points(line);
+    round_mm(&mut v);
+    v
+}
+
+impl MapCatalog {
+    pub(super) fn new(net: &RoadMap) -> Self {
+        let lanes = net.lanes();
+        let index_of: HashMap<LaneId, usize> = lanes
+            .iter()
+            .enumerate()
+            .map(|(i, l)| (l.id.clone(), i))
+            .collect();
+        let is_segment = |l: &Lane| {
+            l.is_drivable()
+                && matches!(l.function, EdgeFunction::Normal | EdgeFunction::Internal)
+                && l.centerline.len() >= 2
+        };
+        let by_edge_index: HashMap<(&str, usize), usize> = lanes
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| is_segment(l))
+            .map(|(i, l)| ((l.edge.as_str(), l.index), i))
+            .collect();
+        let segment_ids = |ids: &[LaneId]| -> Vec<u64> {
+            let mut v: Vec<u64> = ids
+                .iter()
+                .filter_map(|id| index_of.get(id))
+                .filter(|&&i| is_segment(&lanes[i]))
+                .map(|&i| av2_lane_id(i))
+                .collect();
+            v.sort_unstable();
+            v.dedup();
+            v
+        };
+        let mut lane_segments = Vec::with_capacity(lanes.len());
+        let mut lane_areas = Vec::with_capacity(lanes.len());
+        let mut crossings = Vec::with_capacity(lanes.len());
+        for (i, lane) in lanes.iter().enumerate() {
+            if lane.function == EdgeFunction::Crossing && lane.centerline.len() >= 2 {
+                crossings.push(Some(Av2PedestrianCrossing {
+                    edge1: points_mm(&lane.right_boundary()),
+                    edge2: points_mm(&lane.left_boundary()),
+                    id: av2_lane_id(i),
+                }));
+            } else {
+                crossings.push(None);
+            }
+            if !is_segment(lane) {
+                lane_segments.push(None);
+                lane_areas.push(None);
+                continue;
+            }
+            let mut seg = Av2LaneSegment::from_centerline(
+                av2_lane_id(i),
+                &lane.centerline,
+                lane.width_m,
+                lane.is_internal(),
+                lane_type(lane),
+            );
+            let neighbour = |index: Option<usize>| {
+                index
+                    .and_then(|k| by_edge_index.get(&(lane.edge.as_str(), k)))
+                    .map(|&j| av2_lane_id(j))
+            };
+            round_mm(&mut seg.left_lane_boundary);
+            round_mm(&mut seg.right_lane_boundary);
+            seg.left_neighbor_id = neighbour(lane.index.checked_add(1));
+            seg.right_neighbor_id = neighbour(lane.index.checked_sub(1));
+            seg.successors = segment_ids(&lane.successors);
+            seg.predecessors = segment_ids(&lane.predecessors);
+            if !lane.is_internal() {
+                let mark = |n: Option<u64>| {
+                    if n.is_some() {
+                        "DASHED_WHITE"
+                    } else {
+                        "SOLID_WHITE"
+                    }
+                };
+                seg.left_lane_mark_type = mark(seg.left_neighbor_id).to_owned();
+                seg.right_lane_mark_type = mark(seg.right_neighbor_id).to_owned();
+            }
+            lane_segments.push(Some(seg));
+            lane_areas.push(Some(points_mm(&lane.outline())));
+        }
+        let junction_base = lanes.len() as u64;
+        let junctions = net
+            .junctions()
+            .iter()
+            .enumerate()
+            .filter(|(_, j)| j.outline.len() >= 3)
+            .map(|(k, j)| {
+                let reach_m = j
+                    .outline
+                    .iter()
+                    .map(|p| (p[0] - j.position[0]).hypot(p[1] - j.position[1]))
+                    .fold(0.0, f64::max);
+                let area = Av2DrivableArea {
+                    area_boundary: points_mm(&j.outline),
+                    id: junction_base + k as u64,
+                };
+                (j.position, reach_m, area)
+            })
+            .collect();
+        MapCatalog {
+            lane_segments,
+            lane_areas,
+            crossings,
+            index_of,
+            junctions,
+        }
+    }
+
+    /// The archive of the map elements within `radius_m` of any of `points`.
+    pub(super) fn map_near(&self, net: &RoadMap, points: &[[f64; 2]], radius_m: f64) -> Av2Map {
+        let mut selected: BTreeSet<usize> = BTreeSet::new();
+        for p in points {
+            for (lane, _) in net.lanes_within_with_distance(*p, radius_m) {
+                if let Some(&i) = self.index_of.get(&lane.id) {
+                    selected.insert(i);
+                }
+            }
+        }
+        let mut map = Av2Map::default();
+        for &i in &selected {
+            if let Some(seg) = &self.lane_segments[i] {
+                map.insert_lane(seg.clone());
+            }
+            if let Some(area) = &self.lane_areas[i] {
+                if area.len() >= 3 {
+                    map.drivable_areas.insert(
+                        av2_lane_id(i),
+                        Av2DrivableArea {
+                            area_boundary: area.clone(),
+                            id: av2_lane_id(i),
+                        },
+                    );
+                }
+            }
+            if let Some(c) = &self.crossings[i] {
+                map.pedestrian_crossings.insert(c.id, c.clone());
+            }
+        }
+        for (centre, reach_m, area) in &self.junctions {
+            let limit = radius_m + reach_m;
+            if points
+                .iter()
+                .any(|p| (p[0] - centre[0]).hypot(p[1] - centre[1]) <= limit)
+            {
+                map.drivable_areas.insert(area.id, area.clone());
+            }
+        }
+        map
+    }
+}
