@@ -210,53 +210,190 @@ pub enum BehaviourError {
     Traci(#[from] TraciError),
 }
 
-/// Parse a run's `behaviours` value (an array of tables) into specs.
+/// The vehicle classes SUMO 1.28 knows (`vClass`), for `class = "..."`.
+pub const SUMO_VEHICLE_CLASSES: [&str; 34] = [
+    "ignoring",
+    "private",
+    "emergency",
+    "authority",
+    "army",
+    "vip",
+    "pedestrian",
+    "passenger",
+    "hov",
+    "taxi",
+    "bus",
+    "coach",
+    "delivery",
+    "truck",
+    "trailer",
+    "motorcycle",
+    "moped",
+    "bicycle",
+    "evehicle",
+    "tram",
+    "rail_urban",
+    "rail",
+    "rail_electric",
+    "rail_fast",
+    "ship",
+    "container",
+    "cable_car",
+    "subway",
+    "aircraft",
+    "wheelchair",
+    "scooter",
+    "drone",
+    "custom1",
+    "custom2",
+];
+
+/// The keys of the [`Targets`] (flattened into every behaviour table).
+const TARGET_KEYS: [&str; 5] = ["ids", "class", "share", "max", "seed"];
+
+/// Parse a run's `behaviours` value (an array of tables) into specs, and
+/// check every parameter: an error names the behaviour (1-based, in file
+/// order), its kind and the field.
 pub fn parse_schedule(value: &toml::Value) -> Result<Vec<BehaviourSpec>, BehaviourError> {
-    let specs: Vec<BehaviourSpec> = value
-        .clone()
-        .try_into()
-        .map_err(|e: toml::de::Error| BehaviourError::Schedule(e.to_string()))?;
-    let tables = value.as_array().map(Vec::as_slice).unwrap_or_default();
-    for (i, (s, table)) in specs.iter().zip(tables).enumerate() {
+    let tables = value.as_array().ok_or_else(|| {
+        BehaviourError::Schedule(format!(
+            "expected an array of [[behaviours]] tables, found a {}",
+            value.type_str()
+        ))
+    })?;
+    let mut specs = Vec::with_capacity(tables.len());
+    for (i, table) in tables.iter().enumerate() {
+        let n = i + 1;
+        let s: BehaviourSpec = table.clone().try_into().map_err(|e: toml::de::Error| {
+            BehaviourError::Schedule(format!("behaviour {n}: {}", e.to_string().trim()))
+        })?;
         // `flatten` cannot deny unknown fields: check the keys by hand, so a
         // typo is an error rather than a silent default.
         let known =
-            toml::Value::try_from(s).map_err(|e| BehaviourError::Schedule(e.to_string()))?;
+            toml::Value::try_from(&s).map_err(|e| BehaviourError::Schedule(e.to_string()))?;
         let known: BTreeSet<&str> = known
             .as_table()
             .map(|t| t.keys().map(String::as_str).collect())
             .unwrap_or_default();
         if let Some(t) = table.as_table() {
             for key in t.keys() {
-                let target_key = ["ids", "class", "share", "max", "seed"].contains(&key.as_str());
-                if !known.contains(key.as_str()) && !target_key {
+                if !known.contains(key.as_str()) && !TARGET_KEYS.contains(&key.as_str()) {
                     return Err(BehaviourError::Schedule(format!(
-                        "behaviour {} ({}): unknown field `{key}`",
-                        i + 1,
+                        "behaviour {n} ({}): unknown field `{key}`",
                         s.kind.name()
                     )));
                 }
             }
         }
-        if !(s.start_s.is_finite() && s.start_s >= 0.0) {
-            return Err(BehaviourError::Schedule(format!(
-                "behaviour {} ({}): start_s {} must be >= 0",
-                i + 1,
-                s.kind.name(),
-                s.start_s
-            )));
-        }
-        if let Some(share) = s.targets.share {
-            if !(share > 0.0 && share <= 1.0) {
-                return Err(BehaviourError::Schedule(format!(
-                    "behaviour {} ({}): share {share} must be in (0, 1]",
-                    i + 1,
-                    s.kind.name()
-                )));
-            }
-        }
+        validate(n, &s)?;
+        specs.push(s);
     }
     Ok(specs)
+}
+
+/// Check the parameters of behaviour `n` (1-based).
+fn validate(n: usize, s: &BehaviourSpec) -> Result<(), BehaviourError> {
+    let name = s.kind.name();
+    let bad = |field: &str, value: &dyn std::fmt::Display, want: &str| {
+        BehaviourError::Schedule(format!(
+            "behaviour {n} ({name}): field `{field}` = {value}: {want}"
+        ))
+    };
+    let positive = |field: &str, v: f64, unit: &str| {
+        if v.is_finite() && v > 0.0 {
+            Ok(())
+        } else {
+            Err(bad(
+                field,
+                &v,
+                &format!("must be a positive number ({unit})"),
+            ))
+        }
+    };
+    let seconds = |field: &str, v: f64| positive(field, v, "seconds");
+    let count = |field: &str, v: u32| {
+        if v >= 1 {
+            Ok(())
+        } else {
+            Err(bad(field, &v, "must be at least 1"))
+        }
+    };
+    match &s.kind {
+        BehaviourKind::SuddenStop { decel_mps2, hold_s } => {
+            positive("decel_mps2", *decel_mps2, "m/s2")?;
+            seconds("hold_s", *hold_s)?;
+        }
+        BehaviourKind::JunctionStall { hold_s } => seconds("hold_s", *hold_s)?,
+        BehaviourKind::UTurn | BehaviourKind::Reroute | BehaviourKind::LateExit => {}
+        BehaviourKind::LaneWeaving {
+            changes,
+            interval_s,
+        } => {
+            count("changes", *changes)?;
+            seconds("interval_s", *interval_s)?;
+        }
+        BehaviourKind::Speeding { factor, duration_s } => {
+            positive("factor", *factor, "times the speed limit")?;
+            seconds("duration_s", *duration_s)?;
+        }
+        BehaviourKind::RedLightRunning { duration_s } => seconds("duration_s", *duration_s)?,
+        BehaviourKind::SuddenAcceleration {
+            delta_mps,
+            ramp_s,
+            hold_s,
+        } => {
+            positive("delta_mps", *delta_mps, "m/s")?;
+            seconds("ramp_s", *ramp_s)?;
+            seconds("hold_s", *hold_s)?;
+        }
+        BehaviourKind::Hesitation {
+            cycles,
+            stop_s,
+            wait_s,
+            go_s,
+        } => {
+            count("cycles", *cycles)?;
+            seconds("stop_s", *stop_s)?;
+            seconds("wait_s", *wait_s)?;
+            seconds("go_s", *go_s)?;
+        }
+    }
+    if !(s.start_s.is_finite() && s.start_s >= 0.0) {
+        return Err(bad(
+            "start_s",
+            &s.start_s,
+            "must be a number of seconds >= 0",
+        ));
+    }
+    let t = &s.targets;
+    if let Some(share) = t.share {
+        if !(share > 0.0 && share <= 1.0) {
+            return Err(bad("share", &share, "must be in (0, 1]"));
+        }
+    }
+    if t.max == Some(0) {
+        return Err(bad("max", &0, "must be at least 1"));
+    }
+    if let Some(class) = &t.class {
+        if !SUMO_VEHICLE_CLASSES.contains(&class.as_str()) {
+            return Err(bad(
+                "class",
+                &format!("\"{class}\""),
+                &format!(
+                    "not a SUMO vehicle class (one of {})",
+                    SUMO_VEHICLE_CLASSES.join(", ")
+                ),
+            ));
+        }
+    }
+    if let Some(id) = t.ids.iter().find(|id| id.trim().is_empty()) {
+        return Err(bad(
+            "ids",
+            &format!("{id:?}"),
+            "a vehicle id cannot be empty",
+        ));
+    }
+    Ok(())
 }
 
 /// The phase of one injection.
@@ -948,5 +1085,148 @@ fn advance(
             Ok(Some(format!("{}: ended, control back to SUMO", inj.name())))
         }
         _ => Ok(None),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Parse a `[[behaviours]]` file's text.
+    fn parse(text: &str) -> Result<Vec<BehaviourSpec>, BehaviourError> {
+        let v: toml::Value = toml::from_str(text).unwrap();
+        parse_schedule(&v["behaviours"])
+    }
+
+    /// The error of the second of two behaviours (the first is valid), so
+    /// the index in the message is checked too.
+    fn second_fails(table: &str) -> String {
+        let text = format!(
+            "[[behaviours]]\nkind = \"speeding\"\nstart_s = 1\n\n[[behaviours]]\n{table}\n"
+        );
+        match parse(&text) {
+            Ok(specs) => panic!("accepted {table:?}: {specs:?}"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn behaviour_parameters_out_of_range_are_refused_naming_index_and_field() {
+        let cases = [
+            (
+                "kind = \"sudden_stop\"\nstart_s = 5\ndecel_mps2 = -3.0",
+                "decel_mps2",
+            ),
+            (
+                "kind = \"sudden_stop\"\nstart_s = 5\nhold_s = nan",
+                "hold_s",
+            ),
+            ("kind = \"speeding\"\nstart_s = 5\nfactor = -1.6", "factor"),
+            (
+                "kind = \"speeding\"\nstart_s = 5\nduration_s = 0",
+                "duration_s",
+            ),
+            (
+                "kind = \"red_light_running\"\nstart_s = 5\nduration_s = nan",
+                "duration_s",
+            ),
+            (
+                "kind = \"junction_stall\"\nstart_s = 5\nhold_s = 0",
+                "hold_s",
+            ),
+            (
+                "kind = \"lane_weaving\"\nstart_s = 5\ninterval_s = -1",
+                "interval_s",
+            ),
+            (
+                "kind = \"lane_weaving\"\nstart_s = 5\nchanges = 0",
+                "changes",
+            ),
+            (
+                "kind = \"sudden_acceleration\"\nstart_s = 5\nramp_s = 0",
+                "ramp_s",
+            ),
+            (
+                "kind = \"sudden_acceleration\"\nstart_s = 5\ndelta_mps = -2",
+                "delta_mps",
+            ),
+            ("kind = \"hesitation\"\nstart_s = 5\nwait_s = inf", "wait_s"),
+            ("kind = \"hesitation\"\nstart_s = 5\ncycles = 0", "cycles"),
+            ("kind = \"u_turn\"\nstart_s = nan", "start_s"),
+            ("kind = \"u_turn\"\nstart_s = 5\nshare = 1.5", "share"),
+            ("kind = \"u_turn\"\nstart_s = 5\nmax = 0", "max"),
+            (
+                "kind = \"u_turn\"\nstart_s = 5\nclass = \"spaceship\"",
+                "class",
+            ),
+            ("kind = \"u_turn\"\nstart_s = 5\nids = [\"\"]", "ids"),
+        ];
+        for (table, field) in cases {
+            let e = second_fails(table);
+            let kind = table.split('"').nth(1).unwrap_or_default().to_string();
+            assert!(
+                e.contains(&format!("behaviour 2 ({kind}): field `{field}`")),
+                "{table:?}: {e}"
+            );
+        }
+        let e = second_fails("kind = \"u_turn\"\nstart_s = 5\nclass = \"spaceship\"");
+        assert!(
+            e.contains("\"spaceship\"") && e.contains("passenger"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn behaviour_schedule_type_errors_name_the_index() {
+        let e = second_fails("kind = \"warp\"\nstart_s = 5");
+        assert!(e.contains("behaviour 2:") && e.contains("warp"), "{e}");
+        let e = second_fails("kind = \"sudden_stop\"\nstart_s = 5\nhold = 5");
+        assert!(
+            e.contains("behaviour 2 (sudden_stop): unknown field `hold`"),
+            "{e}"
+        );
+        let v: toml::Value = toml::from_str("behaviours = 3").unwrap();
+        let e = parse_schedule(&v["behaviours"]).unwrap_err().to_string();
+        assert!(e.contains("array of [[behaviours]] tables"), "{e}");
+    }
+
+    #[test]
+    fn behaviour_schedules_in_range_are_taken_with_their_defaults() {
+        let specs = parse(
+            "[[behaviours]]\nkind = \"sudden_stop\"\nstart_s = 0\nclass = \"passenger\"\n\
+             ids = [\"a\"]\nmax = 1\nshare = 1.0\n\n\
+             [[behaviours]]\nkind = \"speeding\"\nstart_s = 3.5\nfactor = 0.8\n",
+        )
+        .unwrap();
+        assert_eq!(
+            specs[0].kind,
+            BehaviourKind::SuddenStop {
+                decel_mps2: 7.0,
+                hold_s: 5.0
+            }
+        );
+        assert_eq!(specs[0].targets.class.as_deref(), Some("passenger"));
+        assert_eq!(
+            specs[1].kind,
+            BehaviourKind::Speeding {
+                factor: 0.8,
+                duration_s: 20.0
+            }
+        );
+        // Every shipped suite's schedules are valid.
+        let suites = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/suites");
+        let mut n = 0;
+        for entry in std::fs::read_dir(&suites).unwrap() {
+            let path = entry.unwrap().path();
+            let v: toml::Value = toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+            for run in v["run"].as_array().unwrap() {
+                if let Some(b) = run.get("behaviours") {
+                    n += parse_schedule(b)
+                        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+                        .len();
+                }
+            }
+        }
+        assert!(n >= 10, "{n} behaviours in the shipped suites");
     }
 }
