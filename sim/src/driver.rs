@@ -119,6 +119,10 @@ pub struct RunSummary {
     /// had K = 6 minFDE under 2 m (absent when nothing was injected).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub recovery: BTreeMap<String, RecoveryStats>,
+    /// Warnings about the behaviour schedule (targets that never appeared,
+    /// start times the run never reached), also in the recording's events.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub warnings: Vec<String>,
     /// The exact accumulators behind `metrics` and `by_behaviour`, for
     /// merging runs and shards (not part of the summary JSON).
     #[serde(skip)]
@@ -222,6 +226,12 @@ pub struct Driver<'a> {
     /// The behaviour acting on an agent now (absent: none).
     behaviours: BTreeMap<String, String>,
     engine: BehaviourEngine,
+    /// The schedule as given (file order: behaviour `i` is `schedule[i - 1]`).
+    schedule: Vec<BehaviourSpec>,
+    /// The schedule was checked against SUMO's end time.
+    schedule_checked: bool,
+    /// Warnings so far (stderr, events, and the summary).
+    warnings: Vec<String>,
     /// Injections seen so far, for the recovery latency.
     watches: Vec<Watch>,
     overall: MetricsAccumulator,
@@ -274,6 +284,9 @@ impl<'a> Driver<'a> {
             pending: VecDeque::new(),
             behaviours: BTreeMap::new(),
             engine: BehaviourEngine::default(),
+            schedule: Vec::new(),
+            schedule_checked: false,
+            warnings: Vec::new(),
             watches: Vec::new(),
             overall: MetricsAccumulator::new(),
             by_behaviour: BTreeMap::new(),
@@ -294,8 +307,104 @@ impl<'a> Driver<'a> {
     }
 
     /// Inject these behaviours during the run.
+    /// At the first step, a behaviour whose `start_s` is after SUMO's end
+    /// time is warned about; at the end of the run, one whose `ids` never
+    /// appeared or whose `start_s` never came.
     pub fn set_schedule(&mut self, schedule: Vec<BehaviourSpec>) {
-        self.engine = BehaviourEngine::new(schedule);
+        self.engine = BehaviourEngine::new(schedule.clone());
+        self.schedule = schedule;
+        self.schedule_checked = false;
+    }
+
+    /// The warnings so far.
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
+    }
+
+    /// Warn on stderr (naming the run) and in the recording's events.
+    fn warn(&mut self, text: String) -> Result<(), DriverError> {
+        eprintln!("warning: {}: {text}", self.run_name());
+        self.event(&text, "WARN")?;
+        self.warnings.push(text);
+        Ok(())
+    }
+
+    /// `<scenario> seed <seed>, predictor <name>`, for messages.
+    fn run_name(&self) -> String {
+        format!(
+            "{} seed {}, predictor {}",
+            self.scenario,
+            self.seed,
+            self.predictor.map_or("none", |p| p.name())
+        )
+    }
+
+    /// Warn about the behaviours that start after SUMO's end time (`--end`;
+    /// none when SUMO runs without one).
+    fn check_schedule(&mut self) -> Result<(), DriverError> {
+        self.schedule_checked = true;
+        if self.schedule.is_empty() {
+            return Ok(());
+        }
+        let end_s = match self.sumo.conn.simulation().end_time_s() {
+            Ok(t) => t,
+            Err(e) => return Err(DriverError::Sumo(self.sumo.explain(e))),
+        };
+        if end_s < 0.0 {
+            return Ok(());
+        }
+        let late: Vec<String> = self
+            .schedule
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| b.start_s > end_s)
+            .map(|(i, b)| {
+                format!(
+                    "behaviour {} ({}): start_s {} is after the run's end at {end_s} s; it never acts",
+                    i + 1,
+                    b.kind.name(),
+                    b.start_s
+                )
+            })
+            .collect();
+        for text in late {
+            self.warn(text)?;
+        }
+        Ok(())
+    }
+
+    /// The warnings due at the end of the run: behaviours whose `ids` never
+    /// appeared, or whose `start_s` the run never reached (unless already
+    /// warned about at the start).
+    fn end_warnings(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        for (i, b) in self.schedule.iter().enumerate() {
+            let n = i + 1;
+            let name = b.kind.name();
+            let missing: Vec<&str> = b
+                .targets
+                .ids
+                .iter()
+                .filter(|id| !self.agents_seen.contains(*id))
+                .map(String::as_str)
+                .collect();
+            if !missing.is_empty() {
+                out.push(format!(
+                    "behaviour {n} ({name}): ids {} never appeared in the run (to {:.1} s)",
+                    missing.join(", "),
+                    self.time_s
+                ));
+            }
+            let prefix = format!("behaviour {n} ({name}): start_s ");
+            let warned = self.warnings.iter().any(|w| w.starts_with(&prefix));
+            if b.start_s > self.time_s && !warned {
+                out.push(format!(
+                    "{prefix}{} never came: the run ended at {:.1} s",
+                    b.start_s, self.time_s
+                ));
+            }
+        }
+        out
     }
 
     /// Log the static `run` info (JSON) to the recording.
@@ -323,6 +432,9 @@ impl<'a> Driver<'a> {
             rec.set_step(self.step, self.time_s);
         }
         self.observe(&obs)?;
+        if !self.schedule_checked {
+            self.check_schedule()?;
+        }
         self.inject(&obs)?;
         let predicted = if self.step.is_multiple_of(self.opts.predict_every.max(1))
             && self.time_s >= self.opts.warmup_s
@@ -620,6 +732,11 @@ impl<'a> Driver<'a> {
     /// End the run: close SUMO (if still alive), write the summary into the
     /// recording and flush it. `error` marks a run that was cut short.
     pub fn finish(self, error: Option<String>) -> (RunSummary, Result<(), DriverError>) {
+        let end_warnings = self.end_warnings();
+        let run_name = self.run_name();
+        for w in &end_warnings {
+            eprintln!("warning: {run_name}: {w}");
+        }
         let Driver {
             sumo,
             predictor,
@@ -634,6 +751,7 @@ impl<'a> Driver<'a> {
             agents_seen,
             scored,
             watches,
+            mut warnings,
             ..
         } = self;
         let mut by_name: BTreeMap<String, (usize, usize, Vec<f64>)> = BTreeMap::new();
@@ -671,6 +789,10 @@ impl<'a> Driver<'a> {
                 .collect(),
             error,
             recovery,
+            warnings: {
+                warnings.extend(end_warnings.iter().cloned());
+                warnings
+            },
             accumulators: Accumulators {
                 overall,
                 by_behaviour,
@@ -679,6 +801,9 @@ impl<'a> Driver<'a> {
         let mut result = Ok(());
         if let Some(rec) = recorder {
             let written = (|| -> Result<(), DriverError> {
+                for w in &end_warnings {
+                    rec.log_event(w, "WARN")?;
+                }
                 if let Some(e) = &summary.error {
                     rec.log_event(&format!("run cut short: {e}"), "ERROR")?;
                 }

@@ -81,6 +81,8 @@ pub const VAR_TELEPORT_ENDING_VEHICLES_IDS: u8 = 0x78;
 pub const VAR_ARRIVED_VEHICLES_IDS: u8 = 0x7a;
 pub const VAR_DELTA_T: u8 = 0x7b;
 pub const VAR_MIN_EXPECTED_VEHICLES: u8 = 0x7d;
+/// The configured end time (`--end`), seconds; -1 when none.
+pub const VAR_END: u8 = 0x1d;
 
 /// A human-readable name of a command id, for error messages.
 pub fn command_name(id: u8) -> &'static str {

@@ -58,6 +58,13 @@ impl<'a> Simulation<'a> {
             .ok_or_else(|| wrong_type("delta t", "simulation", &v))
     }
 
+    /// The configured end time (`--end`), seconds; -1 when there is none.
+    pub fn end_time_s(&mut self) -> Result<f64> {
+        let v = self.conn.get(GET, tc::VAR_END, "")?;
+        v.as_f64()
+            .ok_or_else(|| wrong_type("end time", "simulation", &v))
+    }
+
     /// Vehicles that departed in the last step.
     pub fn departed_ids(&mut self) -> Result<Vec<String>> {
         self.string_list(tc::VAR_DEPARTED_VEHICLES_IDS, "departed ids")
