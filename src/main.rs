@@ -97,11 +97,16 @@ enum Command {
         #[arg(long)]
         sumo: Option<PathBuf>,
     },
-    /// Merge suite shard results (suite_*_shard_*.json) into one.
+    /// Merge suite shard results (suite_*_shard_*.json) into one. Refuses
+    /// files of different suites or shard counts, and missing shards.
     Merge {
         files: Vec<PathBuf>,
         #[arg(long)]
         out: PathBuf,
+        /// Write a merge with shards missing or runs failed, marked
+        /// `complete: false` with what is missing listed.
+        #[arg(long)]
+        allow_partial: bool,
     },
     /// Train DESTINE on AV2-layout folders (checkpoints, resume, curves).
     Train(train_cmd::TrainArgs),
@@ -251,8 +256,12 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
             suite::run_suite(&opts)?.print();
             Ok(())
         }
-        Command::Merge { files, out } => {
-            suite::merge(&files, &out)?.print();
+        Command::Merge {
+            files,
+            out,
+            allow_partial,
+        } => {
+            suite::merge(&files, &out, allow_partial)?.print();
             Ok(())
         }
         Command::Train(args) => train_cmd::run(&args),

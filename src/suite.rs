@@ -2,7 +2,7 @@
 //! in parallel (one sumo each), `--shard I/N` for external schedulers, and
 //! `destine merge` to combine shard results.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
@@ -17,12 +17,23 @@ use serde::{Deserialize, Serialize};
 use crate::run::{print_summary_table, run_plan, write_json, RunPlan};
 
 /// One run of the suite in the aggregate file: its summary plus the exact
-/// accumulators, so shards merge exactly.
+/// accumulators, so shards merge exactly. A run that failed before it
+/// started has no summary: only its id, scenario, seed, predictor and error.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SuiteRunResult {
     pub id: String,
-    pub summary: RunSummary,
-    pub accumulators: Accumulators,
+    pub scenario: String,
+    pub seed: u64,
+    pub predictor: String,
+    /// False when the run failed at start or was cut short.
+    pub complete: bool,
+    /// Why it failed or was cut short.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub summary: Option<RunSummary>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub accumulators: Option<Accumulators>,
     pub recording: Option<PathBuf>,
 }
 
@@ -30,34 +41,67 @@ pub struct SuiteRunResult {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct PredictorAggregate {
     pub runs: usize,
+    /// Every run of it completed, and none of the file's is missing.
     pub complete: bool,
     pub scored: usize,
     pub metrics: MetricsSummary,
     pub by_behaviour: BTreeMap<String, MetricsSummary>,
 }
 
-/// The aggregate JSON of a suite (or of one shard).
+/// The aggregate JSON of a suite, of one shard, or of a merge.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SuiteResult {
     pub suite: String,
     /// `[index, count]` of the shard, or `null` for a whole suite/merge.
     pub shard: Option<[usize; 2]>,
+    /// Every planned run has an entry and completed, and (for a merge) no
+    /// shard is missing.
+    pub complete: bool,
+    /// The ids of the runs this file was meant to hold (the shard's share
+    /// of the suite, or all of it), sorted.
+    pub planned: Vec<String>,
+    /// The ids of every run of the whole suite, over all shards, sorted.
+    pub suite_planned: Vec<String>,
+    /// Shards a partial merge (`--allow-partial`) lacks, `[index, count]`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub missing_shards: Vec<[usize; 2]>,
+    /// Planned runs without an entry (those of the missing shards).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub missing_runs: Vec<String>,
     pub runs: Vec<SuiteRunResult>,
     pub by_predictor: BTreeMap<String, PredictorAggregate>,
 }
 
 impl SuiteResult {
-    fn new(suite: &str, shard: Option<[usize; 2]>, mut runs: Vec<SuiteRunResult>) -> Self {
+    fn new(
+        suite: &str,
+        shard: Option<[usize; 2]>,
+        mut planned: Vec<String>,
+        mut suite_planned: Vec<String>,
+        missing_shards: Vec<[usize; 2]>,
+        mut runs: Vec<SuiteRunResult>,
+    ) -> Self {
         runs.sort_by(|a, b| a.id.cmp(&b.id));
+        planned.sort();
+        suite_planned.sort();
+        let have: BTreeSet<&str> = runs.iter().map(|r| r.id.as_str()).collect();
+        let missing_runs: Vec<String> = planned
+            .iter()
+            .filter(|id| !have.contains(id.as_str()))
+            .cloned()
+            .collect();
+        let nothing_missing = missing_runs.is_empty() && missing_shards.is_empty();
         let mut by: BTreeMap<String, (usize, bool, usize, Accumulators)> = BTreeMap::new();
         for r in &runs {
             let e = by
-                .entry(r.summary.predictor.clone())
+                .entry(r.predictor.clone())
                 .or_insert_with(|| (0, true, 0, Accumulators::default()));
             e.0 += 1;
-            e.1 &= r.summary.complete;
-            e.2 += r.summary.scored;
-            e.3.merge(&r.accumulators);
+            e.1 &= r.complete;
+            e.2 += r.summary.as_ref().map_or(0, |s| s.scored);
+            if let Some(acc) = &r.accumulators {
+                e.3.merge(acc);
+            }
         }
         let by_predictor = by
             .into_iter()
@@ -66,7 +110,7 @@ impl SuiteResult {
                     name,
                     PredictorAggregate {
                         runs,
-                        complete,
+                        complete: complete && nothing_missing,
                         scored,
                         metrics: acc.overall.summary(),
                         by_behaviour: acc.by_behaviour_summary(),
@@ -77,14 +121,42 @@ impl SuiteResult {
         SuiteResult {
             suite: suite.to_string(),
             shard,
+            complete: nothing_missing && runs.iter().all(|r| r.complete),
+            planned,
+            suite_planned,
+            missing_shards,
+            missing_runs,
             runs,
             by_predictor,
         }
     }
 
+    /// The runs that failed or were cut short: `id: error`.
+    fn failed(&self) -> Vec<String> {
+        self.runs
+            .iter()
+            .filter(|r| !r.complete)
+            .map(|r| {
+                let e = r.error.as_deref().unwrap_or("incomplete");
+                format!("{}: {}", r.id, e.lines().next().unwrap_or(e))
+            })
+            .collect()
+    }
+
     pub fn print(&self) {
-        let rows: Vec<&RunSummary> = self.runs.iter().map(|r| &r.summary).collect();
+        let rows: Vec<&RunSummary> = self
+            .runs
+            .iter()
+            .filter_map(|r| r.summary.as_ref())
+            .collect();
         print_summary_table(&rows);
+        for r in self.runs.iter().filter(|r| r.summary.is_none()) {
+            println!(
+                "{}: failed at start: {}",
+                r.id,
+                r.error.as_deref().unwrap_or("no summary")
+            );
+        }
         println!();
         println!("behaviour x predictor (K = 6 minFDE m / miss rate; K = 1 minFDE m):");
         for (p, agg) in &self.by_predictor {
@@ -97,6 +169,19 @@ impl SuiteResult {
                     f(m.k6.miss_rate),
                     f(m.k1.min_fde_m)
                 );
+            }
+        }
+        if !self.complete {
+            println!();
+            println!("INCOMPLETE (complete: false):");
+            for [i, n] in &self.missing_shards {
+                println!("  shard {i} of {n} missing");
+            }
+            if !self.missing_runs.is_empty() {
+                println!("  runs missing: {}", self.missing_runs.join(", "));
+            }
+            for f in self.failed() {
+                println!("  {f}");
             }
         }
     }
@@ -152,10 +237,6 @@ pub struct SuiteOptions {
 
 pub fn run_suite(opts: &SuiteOptions) -> anyhow::Result<SuiteResult> {
     let suite = Suite::load(&opts.suite)?;
-    let runs = match opts.shard {
-        Some([i, n]) => suite.shard(i, n),
-        None => suite.runs.clone(),
-    };
     let mut predictors: Vec<(String, Option<Box<dyn Predictor>>)> = Vec::new();
     for name in &opts.predictors {
         predictors.push((
@@ -163,20 +244,29 @@ pub fn run_suite(opts: &SuiteOptions) -> anyhow::Result<SuiteResult> {
             crate::predictors::make(name, opts.weights.as_deref())?,
         ));
     }
-    // Every (run, predictor) pair is one job.
+    // Every (run, predictor) pair of the whole suite is one job; this shard
+    // runs its share. Every run's schedule is checked, also other shards'.
+    let mut suite_planned = Vec::new();
     let mut jobs = Vec::new();
-    for r in &runs {
+    for (ri, r) in suite.runs.iter().enumerate() {
         let behaviours = match &r.behaviours {
-            Some(v) => destine_sim::behaviour::parse_schedule(v)
-                .with_context(|| format!("{}: run {}", opts.suite.display(), r.id()))?,
+            Some(v) => destine_sim::behaviour::parse_schedule(v).with_context(|| {
+                format!("{}: run {} ({})", opts.suite.display(), ri + 1, r.id())
+            })?,
             None => Vec::new(),
         };
-        for (pi, (name, _)) in predictors.iter().enumerate() {
-            let label = predictors[pi]
-                .1
+        let mine = opts
+            .shard
+            .is_none_or(|[i, n]| destine_sim::scenario::in_shard(ri, i, n));
+        for (pi, (name, predictor)) in predictors.iter().enumerate() {
+            let label = predictor
                 .as_deref()
                 .map_or_else(|| name.clone(), |p| p.name().to_string());
             let id = format!("{}_{}", r.id(), file_safe(&label));
+            suite_planned.push(id.clone());
+            if !mine {
+                continue;
+            }
             let plan = RunPlan {
                 scenario: r.scenario.clone(),
                 seed: r.seed,
@@ -189,98 +279,281 @@ pub fn run_suite(opts: &SuiteOptions) -> anyhow::Result<SuiteResult> {
                 progress: false,
                 behaviours: behaviours.clone(),
             };
-            jobs.push((id, pi, plan));
+            jobs.push((id, pi, label, plan));
         }
+    }
+    let mut seen = BTreeSet::new();
+    if let Some(dup) = suite_planned.iter().find(|id| !seen.insert(id.as_str())) {
+        bail!(
+            "{}: run {dup} is listed twice (the same scenario, seed and predictor): \
+             its files would overwrite each other",
+            opts.suite.display()
+        );
     }
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("creating {}", opts.out.display()))?;
     let next = AtomicUsize::new(0);
     let results: Mutex<Vec<SuiteRunResult>> = Mutex::new(Vec::new());
-    let failures: Mutex<Vec<String>> = Mutex::new(Vec::new());
     let bar = indicatif::ProgressBar::new(jobs.len() as u64);
     std::thread::scope(|scope| {
         for _ in 0..opts.jobs.max(1) {
             scope.spawn(|| loop {
                 let i = next.fetch_add(1, Ordering::SeqCst);
-                let Some((id, pi, plan)) = jobs.get(i) else {
+                let Some((id, pi, label, plan)) = jobs.get(i) else {
                     break;
                 };
                 let predictor = predictors[*pi].1.as_deref();
                 let outcome = run_plan(plan, predictor);
                 bar.inc(1);
-                match outcome {
+                let entry = match outcome {
                     Ok((summary, failure)) => {
-                        if let Some(e) = failure {
-                            bar.println(format!("{id}: cut short: {e:#}"));
-                            if let Ok(mut f) = failures.lock() {
-                                f.push(format!("{id}: {e:#}"));
-                            }
+                        let error = failure
+                            .map(|e| format!("{e:#}"))
+                            .or_else(|| summary.error.clone());
+                        if let Some(e) = &error {
+                            bar.println(format!("{id}: cut short: {e}"));
                         }
-                        let accumulators = summary.accumulators.clone();
-                        if let Ok(mut r) = results.lock() {
-                            r.push(SuiteRunResult {
-                                id: id.clone(),
-                                summary,
-                                accumulators,
-                                recording: plan.record.clone(),
-                            });
+                        SuiteRunResult {
+                            id: id.clone(),
+                            scenario: summary.scenario.clone(),
+                            seed: summary.seed,
+                            predictor: summary.predictor.clone(),
+                            complete: summary.complete && error.is_none(),
+                            error,
+                            accumulators: Some(summary.accumulators.clone()),
+                            summary: Some(summary),
+                            recording: plan.record.clone(),
                         }
                     }
                     Err(e) => {
                         bar.println(format!("{id}: failed: {e:#}"));
-                        if let Ok(mut f) = failures.lock() {
-                            f.push(format!("{id}: {e:#}"));
+                        SuiteRunResult {
+                            id: id.clone(),
+                            scenario: plan.scenario.name.clone(),
+                            seed: plan.seed,
+                            predictor: label.clone(),
+                            complete: false,
+                            error: Some(format!("{e:#}")),
+                            summary: None,
+                            accumulators: None,
+                            recording: None,
                         }
                     }
+                };
+                if let Ok(mut r) = results.lock() {
+                    r.push(entry);
                 }
             });
         }
     });
     bar.finish_and_clear();
     let runs = results.into_inner().unwrap_or_default();
-    let result = SuiteResult::new(&suite.name, opts.shard, runs);
+    let planned = jobs.iter().map(|(id, ..)| id.clone()).collect();
+    let result = SuiteResult::new(
+        &suite.name,
+        opts.shard,
+        planned,
+        suite_planned,
+        Vec::new(),
+        runs,
+    );
     let name = match opts.shard {
         Some([i, n]) => format!("suite_{}_shard_{i}_of_{n}.json", suite.name),
         None => format!("suite_{}.json", suite.name),
     };
-    write_json(&opts.out.join(name), &result)?;
-    let failures = failures.into_inner().unwrap_or_default();
-    if !failures.is_empty() {
+    let path = opts.out.join(name);
+    write_json(&path, &result)?;
+    let failures = result.failed();
+    if !result.complete {
         result.print();
         bail!(
-            "{} of {} runs failed:\n{}",
+            "{} of {} runs failed ({} written with complete: false):\n{}",
             failures.len(),
             jobs.len(),
+            path.display(),
             failures.join("\n")
         );
     }
     Ok(result)
 }
 
-/// Merge shard results (or any suite results) into one.
-pub fn merge(files: &[PathBuf], out: &Path) -> anyhow::Result<SuiteResult> {
-    let mut runs = Vec::new();
-    let mut name = String::new();
+/// One input of `merge`.
+struct ShardFile {
+    path: PathBuf,
+    result: SuiteResult,
+}
+
+impl ShardFile {
+    /// `[index, count]`; a whole suite (or a merge) is shard 0 of 1.
+    fn shard(&self) -> [usize; 2] {
+        self.result.shard.unwrap_or([0, 1])
+    }
+
+    fn describe(&self) -> String {
+        let [i, n] = self.shard();
+        format!("{} (shard {i} of {n})", self.path.display())
+    }
+}
+
+/// `a, b and c` of the files' paths.
+fn paths(files: &[&ShardFile]) -> String {
+    files
+        .iter()
+        .map(|f| f.path.display().to_string())
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Merge the shard results of one suite into one. Refused: no inputs, files
+/// of different suites (or of the same suite run with other runs), shard
+/// counts that differ, a shard given twice, runs in two files or not planned
+/// by their shard; and, unless `allow_partial`, missing shards and shards
+/// with failed runs (a partial merge is written with `complete: false` and
+/// the missing shards and runs listed).
+pub fn merge(files: &[PathBuf], out: &Path, allow_partial: bool) -> anyhow::Result<SuiteResult> {
+    if files.is_empty() {
+        bail!("merge: no input files; give every suite_<name>_shard_<i>_of_<n>.json of the suite");
+    }
+    let mut inputs = Vec::new();
     for f in files {
         let text =
             std::fs::read_to_string(f).with_context(|| format!("reading {}", f.display()))?;
-        let r: SuiteResult = serde_json::from_str(&text)
+        let result: SuiteResult = serde_json::from_str(&text)
             .with_context(|| format!("{}: not a destine suite result", f.display()))?;
-        if name.is_empty() {
-            name = r.suite.clone();
-        }
-        runs.extend(r.runs);
+        inputs.push(ShardFile {
+            path: f.clone(),
+            result,
+        });
     }
-    let before = runs.len();
-    runs.sort_by(|a, b| a.id.cmp(&b.id));
-    runs.dedup_by(|a, b| a.id == b.id);
-    if runs.len() != before {
+    // One suite.
+    let mut by_suite: BTreeMap<&str, Vec<&ShardFile>> = BTreeMap::new();
+    for f in &inputs {
+        by_suite.entry(f.result.suite.as_str()).or_default().push(f);
+    }
+    if by_suite.len() > 1 {
+        let groups: Vec<String> = by_suite
+            .iter()
+            .map(|(s, fs)| format!("suite `{s}`: {}", paths(fs)))
+            .collect();
         bail!(
-            "the shards overlap: {} runs appear twice",
-            before - runs.len()
+            "merge: the files are of different suites; merge one suite at a time:\n  {}",
+            groups.join("\n  ")
         );
     }
-    let result = SuiteResult::new(&name, None, runs);
+    let first = &inputs[0];
+    let name = first.result.suite.clone();
+    // The same runs of it.
+    let foreign: Vec<&ShardFile> = inputs
+        .iter()
+        .filter(|f| f.result.suite_planned != first.result.suite_planned)
+        .collect();
+    if !foreign.is_empty() {
+        bail!(
+            "merge: {} plan other runs of suite `{name}` than {} ({} runs): \
+             shards of a run of the suite with other scenarios, seeds or predictors",
+            paths(&foreign),
+            first.path.display(),
+            first.result.suite_planned.len()
+        );
+    }
+    // One way of sharding it.
+    let count = first.shard()[1];
+    if inputs.iter().any(|f| f.shard()[1] != count) {
+        let all: Vec<String> = inputs.iter().map(ShardFile::describe).collect();
+        bail!(
+            "merge: the files split suite `{name}` into different numbers of shards: {}",
+            all.join(", ")
+        );
+    }
+    let mut by_index: BTreeMap<usize, Vec<&ShardFile>> = BTreeMap::new();
+    for f in &inputs {
+        by_index.entry(f.shard()[0]).or_default().push(f);
+    }
+    if let Some((i, fs)) = by_index.iter().find(|(_, fs)| fs.len() > 1) {
+        bail!(
+            "merge: shard {i} of {count} of suite `{name}` is given {} times: {}",
+            fs.len(),
+            paths(fs)
+        );
+    }
+    // Every run where its shard planned it, once.
+    let mut owner: BTreeMap<&str, &Path> = BTreeMap::new();
+    for f in &inputs {
+        let planned: BTreeSet<&str> = f.result.planned.iter().map(String::as_str).collect();
+        let unplanned: Vec<&str> = f
+            .result
+            .runs
+            .iter()
+            .map(|r| r.id.as_str())
+            .filter(|id| !planned.contains(id))
+            .collect();
+        if !unplanned.is_empty() {
+            bail!(
+                "merge: {} holds runs its shard did not plan: {}",
+                f.describe(),
+                unplanned.join(", ")
+            );
+        }
+        for r in &f.result.runs {
+            if let Some(other) = owner.insert(r.id.as_str(), &f.path) {
+                bail!(
+                    "merge: run {} is in both {} and {}",
+                    r.id,
+                    other.display(),
+                    f.path.display()
+                );
+            }
+        }
+    }
+    // What is missing or incomplete.
+    let mut missing_shards: Vec<[usize; 2]> = (0..count)
+        .filter(|i| !by_index.contains_key(i))
+        .map(|i| [i, count])
+        .collect();
+    for f in &inputs {
+        missing_shards.extend(f.result.missing_shards.iter().copied());
+    }
+    missing_shards.sort_unstable();
+    missing_shards.dedup();
+    let runs: Vec<SuiteRunResult> = inputs.iter().flat_map(|f| f.result.runs.clone()).collect();
+    let result = SuiteResult::new(
+        &name,
+        None,
+        first.result.suite_planned.clone(),
+        first.result.suite_planned.clone(),
+        missing_shards,
+        runs,
+    );
+    if !result.complete && !allow_partial {
+        let mut why = Vec::new();
+        if !result.missing_shards.is_empty() {
+            let shards: Vec<String> = result
+                .missing_shards
+                .iter()
+                .map(|[i, n]| format!("{i} of {n}"))
+                .collect();
+            why.push(format!("shards missing: {}", shards.join(", ")));
+        }
+        if !result.missing_runs.is_empty() {
+            why.push(format!("runs missing: {}", result.missing_runs.join(", ")));
+        }
+        for f in inputs.iter().filter(|f| !f.result.complete) {
+            let failed = f.result.failed();
+            if !failed.is_empty() {
+                why.push(format!(
+                    "{} has runs that failed or were cut short:\n    {}",
+                    f.describe(),
+                    failed.join("\n    ")
+                ));
+            }
+        }
+        bail!(
+            "merge: suite `{name}` is incomplete; nothing written to {} \
+             (--allow-partial writes it with complete: false):\n  {}",
+            out.display(),
+            why.join("\n  ")
+        );
+    }
     write_json(out, &result)?;
     Ok(result)
 }

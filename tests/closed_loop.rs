@@ -360,6 +360,10 @@ fn suite_shards_merge_to_the_whole_suite() {
     let b = read_json(&merged);
     assert_eq!(a["runs"].as_array().unwrap().len(), 3);
     assert_eq!(a["by_predictor"], b["by_predictor"]);
+    assert_eq!(
+        (&a["complete"], &b["complete"]),
+        (&Value::Bool(true), &Value::Bool(true))
+    );
     // And a shard alone holds only its runs.
     let s0 = read_json(&shards.join("suite_mini_shard_0_of_2.json"));
     assert_eq!(s0["runs"].as_array().unwrap().len(), 2);

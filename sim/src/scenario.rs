@@ -276,10 +276,16 @@ impl Suite {
         self.runs
             .iter()
             .enumerate()
-            .filter(|(i, _)| count > 0 && i % count == index)
+            .filter(|(i, _)| in_shard(*i, index, count))
             .map(|(_, r)| r.clone())
             .collect()
     }
+}
+
+/// Whether the suite's run number `run` (0-based, file order) belongs to
+/// shard `index` of `count`.
+pub fn in_shard(run: usize, index: usize, count: usize) -> bool {
+    count > 0 && run % count == index
 }
 
 #[cfg(test)]
