@@ -479,3 +479,60 @@ fn summaries_and_recordings_say_what_predicted() {
         "the recording's events say it"
     );
 }
+
+#[test]
+fn sigterm_stops_a_suite_and_its_summary_lists_every_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let suite = dir.path().join("three.toml");
+    std::fs::write(
+        &suite,
+        format!(
+            "name = \"three\"\nduration_s = 300\nwarmup_s = 5\n[[run]]\nscenario = \"{}\"\nseeds = [1, 2, 3]\n",
+            scenario("grid4")
+        ),
+    )
+    .unwrap();
+    let out_dir = dir.path().join("out");
+    let child = destine()
+        .args([
+            "suite",
+            suite.to_str().unwrap(),
+            "--predictor",
+            "cv",
+            "--out",
+            out_dir.to_str().unwrap(),
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    sumo_of(&child, Duration::from_secs(3));
+    kill("-TERM", child.id());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(143), "{stderr}");
+    let s = read_json(&out_dir.join("suite_three.json"));
+    assert_eq!(s["complete"], false);
+    let runs = s["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 3, "{s}");
+    let errors: Vec<&str> = runs.iter().map(|r| r["error"].as_str().unwrap()).collect();
+    assert_eq!(
+        errors
+            .iter()
+            .filter(|e| **e == "interrupted by SIGTERM")
+            .count(),
+        1,
+        "{errors:?}"
+    );
+    assert_eq!(
+        errors
+            .iter()
+            .filter(|e| **e == "not started: interrupted by SIGTERM")
+            .count(),
+        2,
+        "{errors:?}"
+    );
+    let cut = runs.iter().find(|r| r["summary"].is_object()).unwrap();
+    assert_eq!(cut["summary"]["complete"], false);
+    rerun_verify(Path::new(cut["recording"].as_str().unwrap()));
+}
