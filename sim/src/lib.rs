@@ -1,9 +1,12 @@
 //! destine-sim: everything in destine that knows about SUMO — the TraCI
-//! client, the `sumo` process, road networks and observation of vehicles.
+//! client, the `sumo` process, the in-process libsumo backend, road networks
+//! and observation of vehicles.
 
+pub mod backend;
 pub mod behaviour;
 pub mod driver;
 pub mod harvest;
+pub mod libsumo;
 pub mod net;
 pub mod observe;
 pub mod record;

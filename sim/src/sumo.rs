@@ -50,6 +50,9 @@ pub enum SumoError {
     },
     #[error("TraCI: {0}")]
     Traci(#[from] TraciError),
+    /// The in-process backend: not built, already open, rejected scenario.
+    #[error(transparent)]
+    Libsumo(#[from] crate::libsumo::LibsumoError),
 }
 
 /// Where SUMO is: the real binary and the SUMO_HOME it needs.
@@ -205,6 +208,22 @@ impl SumoOptions {
     }
 }
 
+/// SUMO's options for a run, after `-c <config>` (and, for TCP,
+/// `--remote-port`): the step length, the seed, no step log, then
+/// `extra_args`. Both backends pass exactly these.
+pub fn sumo_args(opts: &SumoOptions) -> Vec<std::ffi::OsString> {
+    let mut out: Vec<std::ffi::OsString> = vec![
+        "--step-length".into(),
+        opts.step_length_s.to_string().into(),
+        "--seed".into(),
+        opts.seed.to_string().into(),
+        "--no-step-log".into(),
+        "true".into(),
+    ];
+    out.extend(opts.extra_args.iter().map(Into::into));
+    out
+}
+
 /// A running `sumo` with its TraCI connection. Killed on drop.
 #[derive(Debug)]
 pub struct SumoProcess {
@@ -265,13 +284,7 @@ impl SumoProcess {
             .arg(&opts.config)
             .arg("--remote-port")
             .arg(port.to_string())
-            .arg("--step-length")
-            .arg(opts.step_length_s.to_string())
-            .arg("--seed")
-            .arg(opts.seed.to_string())
-            .arg("--no-step-log")
-            .arg("true")
-            .args(&opts.extra_args)
+            .args(sumo_args(opts))
             .stdin(Stdio::null())
             .stdout(Stdio::from(out))
             .stderr(Stdio::from(err));

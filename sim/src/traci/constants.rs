@@ -104,3 +104,15 @@ pub const CMD_GET_LANE_VARIABLE: u8 = 0xa3;
 pub const CMD_GET_EDGE_VARIABLE: u8 = 0xaa;
 pub const VAR_MAXSPEED: u8 = 0x41;
 pub const VAR_ROUTE_INDEX: u8 = 0x69;
+
+// Used by the backends' typed queries (see crate::backend).
+/// Vehicle: the acceleration limit, m/s^2 (get and set).
+pub const VAR_ACCEL: u8 = 0x46;
+/// Lane: the centre line, a polygon.
+pub const VAR_SHAPE: u8 = 0x4e;
+/// Edge: the junction it starts at.
+pub const FROM_JUNCTION: u8 = 0x7b;
+/// Edge: the junction it ends at.
+pub const TO_JUNCTION: u8 = 0x7c;
+/// Simulation: vehicles loaded in the last step.
+pub const VAR_LOADED_VEHICLES_NUMBER: u8 = 0x71;

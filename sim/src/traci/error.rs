@@ -63,6 +63,10 @@ pub enum FatalError {
     },
     #[error("the connection was already closed")]
     AlreadyClosed,
+    /// The in-process backend failed: a C++ exception other than
+    /// `libsumo::TraCIException`, or the simulation is gone.
+    #[error("libsumo failed: {0}")]
+    Libsumo(String),
 }
 
 impl From<EncodeError> for TraciError {

@@ -51,6 +51,31 @@ impl Connection {
             .ok_or_else(|| vehicle::wrong_type("edge lane count", edge_id, &v))
     }
 
+    /// A lane's centre line, `(x_m, y_m)` points in the network frame.
+    pub fn lane_shape(&mut self, lane_id: &str) -> error::Result<Vec<(f64, f64)>> {
+        match self.get(
+            constants::CMD_GET_LANE_VARIABLE,
+            constants::VAR_SHAPE,
+            lane_id,
+        )? {
+            Value::Polygon(p) => Ok(p),
+            other => Err(vehicle::wrong_type("lane shape", lane_id, &other)),
+        }
+    }
+
+    /// The junction an edge starts at (`to == false`) or ends at.
+    pub fn edge_junction(&mut self, edge_id: &str, to: bool) -> error::Result<String> {
+        let var = if to {
+            constants::TO_JUNCTION
+        } else {
+            constants::FROM_JUNCTION
+        };
+        match self.get(constants::CMD_GET_EDGE_VARIABLE, var, edge_id)? {
+            Value::String(s) => Ok(s),
+            other => Err(vehicle::wrong_type("edge junction", edge_id, &other)),
+        }
+    }
+
     /// Every edge id of the network (internal ones included).
     pub fn edge_ids(&mut self) -> error::Result<Vec<String>> {
         match self.get(

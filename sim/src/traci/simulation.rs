@@ -68,6 +68,13 @@ impl<'a> Simulation<'a> {
         self.string_list(tc::VAR_ARRIVED_VEHICLES_IDS, "arrived ids")
     }
 
+    /// Vehicles loaded (read from the routes) in the last step.
+    pub fn loaded_vehicles(&mut self) -> Result<i32> {
+        let v = self.conn.get(GET, tc::VAR_LOADED_VEHICLES_NUMBER, "")?;
+        v.as_i32()
+            .ok_or_else(|| wrong_type("loaded vehicle count", "simulation", &v))
+    }
+
     /// Vehicles in the network plus those still waiting to depart; 0 when
     /// the scenario is over.
     pub fn min_expected_vehicles(&mut self) -> Result<i32> {

@@ -126,6 +126,18 @@ impl<'a> Vehicle<'a> {
         self.string(tc::VAR_VEHICLECLASS, id, "vehicle class")
     }
 
+    /// The vehicle's acceleration limit, m/s^2.
+    pub fn accel_mps2(&mut self, id: &str) -> Result<f64> {
+        self.double(tc::VAR_ACCEL, id, "acceleration limit")
+    }
+
+    /// Set the vehicle's acceleration limit, m/s^2 (SUMO gives the vehicle
+    /// its own copy of its type).
+    pub fn set_accel(&mut self, id: &str, accel_mps2: f64) -> Result<()> {
+        self.conn
+            .set(SET, tc::VAR_ACCEL, id, &Value::Double(accel_mps2))
+    }
+
     /// Slow down (or speed up) linearly to `speed_mps` over `duration_s`.
     pub fn slow_down(&mut self, id: &str, speed_mps: f64, duration_s: f64) -> Result<()> {
         let v = Value::Compound(vec![Value::Double(speed_mps), Value::Double(duration_s)]);
