@@ -8,7 +8,9 @@
 //! and harvest read. Commands answer [`TraciError`] on both backends, with
 //! the same split: [`TraciError::Command`] when SUMO refused (unknown
 //! vehicle, unreachable edge; the simulation goes on, and the message is
-//! SUMO's own, identical on both backends), fatal otherwise. Lifecycle
+//! SUMO's own, the same on both backends but for one period: TCP's server
+//! checks a vehicle id itself and answers "Vehicle 'x' is not known",
+//! libsumo "Vehicle 'x' is not known."), fatal otherwise. Lifecycle
 //! errors (launch, step, close) are [`SumoError`]s.
 //!
 //! # How the driver takes it (next step, not done here)
