@@ -63,7 +63,7 @@ pub enum LibsumoError {
     NotUtf8(PathBuf),
     #[error("{source}; the last lines of its log ({log}):\n{tail}")]
     Failed {
-        source: TraciError,
+        source: Box<TraciError>,
         log: PathBuf,
         tail: String,
     },
@@ -215,7 +215,7 @@ impl LibsumoSim {
 
     fn failure(&self, e: TraciError) -> SumoError {
         LibsumoError::Failed {
-            source: e,
+            source: Box::new(e),
             log: self.log.clone(),
             tail: tail_lines(&self.log, 10),
         }
