@@ -33,7 +33,7 @@ use std::path::{Path, PathBuf};
 use crate::sumo::{sumo_args, tail_lines, SumoError, SumoOptions};
 use crate::traci::constants as tc;
 use crate::traci::trafficlight::{
-    NextTls, CMD_GET_TL_VARIABLE, TL_NEXT_SWITCH, TL_RED_YELLOW_GREEN_STATE,
+    NextTls, CMD_GET_TL_VARIABLE, TL_NEXT_SWITCH, TL_RED_YELLOW_GREEN_STATE, VAR_NEXT_TLS,
 };
 use crate::traci::vehicle::MoveToXy;
 use crate::traci::{FatalError, StepObservation, TraciError};
@@ -187,17 +187,15 @@ impl LibsumoSim {
 
     /// Advance one step and observe every vehicle: one FFI call.
     pub fn step(&mut self) -> Result<StepObservation, SumoError> {
-        let r = self
-            .live()
-            .and_then(|s| s.session.step().map_err(|e| (e, "simulationStep")));
+        let r = self.live().and_then(|s| s.session.step());
         match r {
             Ok(mut obs) => {
                 obs.vehicles.sort_by(|a, b| a.id.cmp(&b.id));
                 obs.vehicles.dedup_by(|a, b| a.id == b.id);
                 Ok(obs)
             }
-            Err((e, what)) => {
-                let e = self.command_error(what, tc::CMD_SIMSTEP, "", e);
+            Err(e) => {
+                let e = self.command_error("simulationStep", 0, "", e);
                 Err(self.explain(e))
             }
         }
@@ -243,23 +241,17 @@ impl LibsumoSim {
             .map_err(|e| TraciError::Fatal(FatalError::Libsumo(e.message)))
     }
 
-    /// The session, unless the simulation failed or was closed.
-    fn live(&mut self) -> Result<&mut Self, (ShimError, &'static str)> {
-        let gone = match (&self.failed, self.loaded) {
-            (Some(m), _) => Some(format!("the simulation failed earlier: {m}")),
-            (None, false) => Some("the simulation is closed".to_string()),
-            (None, true) => None,
+    /// The simulation, unless it failed or was closed.
+    fn live(&mut self) -> Result<&mut Self, ShimError> {
+        let message = match (&self.failed, self.loaded) {
+            (None, true) => return Ok(self),
+            (Some(m), _) => format!("the simulation failed earlier: {m}"),
+            (None, false) => "the simulation is closed".to_string(),
         };
-        match gone {
-            Some(message) => Err((
-                ShimError {
-                    recoverable: false,
-                    message,
-                },
-                "",
-            )),
-            None => Ok(self),
-        }
+        Err(ShimError {
+            recoverable: false,
+            message,
+        })
     }
 
     /// A shim failure as the TCP client would report the same command:
@@ -294,10 +286,7 @@ impl LibsumoSim {
         object: &str,
         f: impl FnOnce(&mut ffi::Session) -> Result<T, ShimError>,
     ) -> Result<T, TraciError> {
-        let r = match self.live() {
-            Ok(s) => f(&mut s.session),
-            Err((e, _)) => Err(e),
-        };
+        let r = self.live().and_then(|s| f(&mut s.session));
         r.map_err(|e| self.command_error(command, var, object, e))
     }
 
@@ -389,9 +378,12 @@ impl LibsumoSim {
 
     /// The traffic lights ahead of the vehicle, nearest first.
     pub fn vehicle_next_tls(&mut self, id: &str) -> Result<Vec<NextTls>, TraciError> {
-        let next = self.call(get_name(tc::CMD_GET_VEHICLE_VARIABLE), 0x70, id, |s| {
-            s.vehicle_next_tls(id)
-        })?;
+        let next = self.call(
+            get_name(tc::CMD_GET_VEHICLE_VARIABLE),
+            VAR_NEXT_TLS,
+            id,
+            |s| s.vehicle_next_tls(id),
+        )?;
         Ok(next
             .into_iter()
             .map(|(tls_id, link_index, distance_m, state)| NextTls {
