@@ -108,13 +108,23 @@ fn first_difference(a: &[Bits], b: &[Bits]) -> Option<String> {
         .map(|(i, (x, y))| format!("step {}:\n tcp     {x:?}\n libsumo {y:?}", i + 1))
 }
 
-fn compare(name: &str, steps: u64, script: fn() -> Box<Script>) {
-    let mut tcp = launch(name, 42);
+fn compare(name: &str, steps: u64, script: fn() -> Box<Script>) -> Vec<Bits> {
+    compare_with(name, &[], steps, script)
+}
+
+/// Trace `name` (seed 42, sumo's `extra` options) on both backends and
+/// require the same steps bit for bit; the libsumo trace.
+fn compare_with(name: &str, extra: &[&str], steps: u64, script: fn() -> Box<Script>) -> Vec<Bits> {
+    let mut opts = SumoOptions::new(&scenario(name).sumocfg, 42);
+    opts.extra_args = extra.iter().map(|s| s.to_string()).collect();
+    let mut tcp = destine_sim::sumo::SumoProcess::launch(&common::sumo_install(), &opts)
+        .unwrap_or_else(|e| panic!("launching sumo on {name}: {e}"));
     let (theirs, tcp_log) = trace(&mut tcp, steps, &mut *script());
     tcp.close().expect("close tcp");
 
     let _guard = one_at_a_time();
-    let mut ls = libsumo(name, 42);
+    let mut ls =
+        LibsumoSim::launch(&opts).unwrap_or_else(|e| panic!("launching libsumo on {name}: {e}"));
     let (ours, ls_log) = trace(&mut ls, steps, &mut *script());
     ls.close().expect("close libsumo");
 
@@ -127,6 +137,7 @@ fn compare(name: &str, steps: u64, script: fn() -> Box<Script>) {
         panic!("{name}: the libsumo trace differs from the TCP trace at {d}");
     }
     assert_eq!(tcp_log, ls_log, "the set-commands answered differently");
+    ours
 }
 
 fn no_commands() -> Box<Script> {
@@ -136,6 +147,37 @@ fn no_commands() -> Box<Script> {
 #[test]
 fn libsumo_trace_equals_tcp_trace_bit_for_bit_on_grid4() {
     compare("grid4", 1000, no_commands);
+}
+
+/// Jammed vehicles teleport after 2 s: teleporting vehicles (SUMO's invalid
+/// values mid-teleport) come out the same, and SUMO's warnings go to the
+/// log, not the terminal.
+#[test]
+fn teleports_equal_tcp_and_sumos_warnings_go_to_the_log() {
+    let ours = compare_with("grid4", &["--time-to-teleport", "2"], 600, no_commands);
+    let teleports: usize = ours.iter().map(|s| s.4.len()).sum();
+    assert!(
+        teleports > 3,
+        "only {teleports} teleports: the test proves little"
+    );
+
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("sumo.log");
+    let mut opts = SumoOptions::new(&scenario("grid4").sumocfg, 42);
+    opts.extra_args = vec!["--time-to-teleport".into(), "2".into()];
+    opts.log = Some(log.clone());
+    let _guard = one_at_a_time();
+    let mut ls = LibsumoSim::launch(&opts).unwrap();
+    for _ in 0..300 {
+        ls.step().unwrap();
+    }
+    ls.close().unwrap();
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        text.lines()
+            .any(|l| l.starts_with("Warning: Teleporting vehicle")),
+        "no teleport warning in the log:\n{text}"
+    );
 }
 
 /// Behaviour-style commands on a few vehicles, then the trace goes on: both

@@ -22,9 +22,9 @@
 //! [`LibsumoError::Rejected`] with what sumo wrote ("Error: File ... is not
 //! accessible"), and the process goes on.
 //!
-//! While a simulation runs, SUMO's console output (warnings, the end-of-run
-//! statistics) goes to its log file, as the TCP backend's sumo writes to its
-//! own, not to the terminal.
+//! While a simulation runs, SUMO's console output (its warnings and errors;
+//! libsumo prints no progress messages) goes to its log file, as the TCP
+//! backend's sumo writes to its own, not to the terminal.
 
 mod ffi;
 
