@@ -418,7 +418,11 @@ fn bench_loop(
     let scenario = Scenario::load(scenario)?;
     let install = find_sumo(args.sumo.as_deref())?;
     let map = destine_sim::net::RoadMap::from_file(scenario.net_file()?)?;
-    let sumo = SumoProcess::launch(&install, &SumoOptions::new(&scenario.sumocfg, args.seed))?;
+    let sumo = destine_sim::backend::launch(
+        args.backend,
+        &install,
+        &SumoOptions::new(&scenario.sumocfg, args.seed),
+    )?;
     let opts = DriverOptions {
         warmup_s,
         ..DriverOptions::default()

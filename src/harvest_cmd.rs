@@ -41,6 +41,10 @@ pub struct HarvestArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// libsumo or traci (default: libsumo with --jobs 1, traci with more:
+    /// libsumo holds one simulation per process).
+    #[arg(long)]
+    pub backend: Option<destine_sim::backend::BackendKind>,
 }
 
 /// `destine harvest`.
@@ -64,6 +68,11 @@ pub fn run(args: &HarvestArgs) -> anyhow::Result<()> {
         sumo: args.sumo.clone(),
         jobs: args.jobs,
         progress: !args.quiet,
+        backend: args.backend.unwrap_or(if args.jobs > 1 {
+            destine_sim::backend::BackendKind::Traci
+        } else {
+            destine_sim::backend::BackendKind::Libsumo
+        }),
     };
     let summary = harvest_runs(&suite.name, &runs, &args.out, &opts)?;
     eprintln!("{}", summary.report());

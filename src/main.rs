@@ -33,6 +33,10 @@ pub struct SumoArgs {
     /// The `sumo` binary (default: $SUMO_HOME, then the project .venv, then PATH).
     #[arg(long)]
     pub sumo: Option<PathBuf>,
+    /// libsumo (SUMO in this process) or traci (a sumo child over TCP, for
+    /// isolation).
+    #[arg(long, default_value_t = destine_sim::backend::BackendKind::Libsumo)]
+    pub backend: destine_sim::backend::BackendKind,
 }
 
 #[derive(Debug, Subcommand)]
@@ -107,6 +111,10 @@ enum Command {
         /// Do not write .rrd recordings (summaries only).
         #[arg(long)]
         no_record: bool,
+        /// libsumo or traci (default: libsumo with --jobs 1, traci with more:
+        /// libsumo holds one simulation per process).
+        #[arg(long)]
+        backend: Option<destine_sim::backend::BackendKind>,
         /// The `sumo` binary.
         #[arg(long)]
         sumo: Option<PathBuf>,
@@ -263,6 +271,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
                 record,
                 summary,
                 sumo: sumo.sumo,
+                backend: sumo.backend,
                 sumo_timeout_s,
                 progress: true,
                 behaviours,
@@ -288,6 +297,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
             shard,
             predict_every,
             no_record,
+            backend,
             sumo,
         } => {
             let opts = suite::SuiteOptions {
@@ -302,6 +312,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
                 shard: shard.as_deref().map(suite::parse_shard).transpose()?,
                 predict_every,
                 sumo,
+                backend,
                 record: !no_record,
             };
             suite::run_suite(&opts)?.print();

@@ -4,11 +4,12 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 use destine_predictor::Predictor;
+use destine_sim::backend::BackendKind;
 use destine_sim::driver::{Driver, DriverOptions, RunSummary};
 use destine_sim::net::RoadMap;
 use destine_sim::record::Recorder;
 use destine_sim::scenario::{RunWindow, Scenario};
-use destine_sim::sumo::{find_sumo, SumoOptions, SumoProcess};
+use destine_sim::sumo::{find_sumo, SumoOptions};
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// Everything one closed-loop run needs.
@@ -22,6 +23,8 @@ pub struct RunPlan {
     pub record: Option<PathBuf>,
     pub summary: Option<PathBuf>,
     pub sumo: Option<PathBuf>,
+    /// libsumo (in this process) or traci (a sumo child over TCP).
+    pub backend: BackendKind,
     /// Seconds to wait for sumo's answer to one step before calling it hung
     /// (default 60).
     pub sumo_timeout_s: Option<f64>,
@@ -140,7 +143,7 @@ pub fn run_plan(
     if let Some(rec) = &plan.record {
         opts.log = Some(rec.with_extension("sumo.log"));
     }
-    let sumo = SumoProcess::launch(&install, &opts)?;
+    let sumo = destine_sim::backend::launch(plan.backend, &install, &opts)?;
     let driver_opts = DriverOptions {
         predict_every: plan.predict_every,
         // The driver compares absolute simulation times.
@@ -162,7 +165,7 @@ pub fn run_plan(
         b.start_s += window.begin_s;
     }
     driver.set_schedule(behaviours);
-    let sumo_version = driver.sumo().version.clone();
+    let sumo_version = driver.sumo().version().to_string();
     let predictor_name = predictor.map_or("none", |p| p.name());
     driver.log_run_info(&serde_json::json!({
         "scenario": plan.scenario.name,
@@ -177,6 +180,7 @@ pub fn run_plan(
         "predict_every": plan.predict_every,
         "behaviours": plan.behaviours.len(),
         "sumo_version": sumo_version,
+        "backend": plan.backend.name(),
     }))?;
     if let Some(info) = predictor.map(|p| p.info()).filter(|i| !i.trained) {
         driver.event(

@@ -232,12 +232,32 @@ pub struct SuiteOptions {
     pub shard: Option<[usize; 2]>,
     pub predict_every: u64,
     pub sumo: Option<PathBuf>,
+    pub backend: Option<destine_sim::backend::BackendKind>,
     pub record: bool,
+}
+
+/// The backend of a suite's runs: libsumo holds one simulation per process,
+/// so runs side by side (`--jobs N`) go over TCP.
+fn suite_backend(
+    backend: Option<destine_sim::backend::BackendKind>,
+    jobs: usize,
+) -> anyhow::Result<destine_sim::backend::BackendKind> {
+    use destine_sim::backend::BackendKind;
+    match backend {
+        None if jobs > 1 => Ok(BackendKind::Traci),
+        None => Ok(BackendKind::Libsumo),
+        Some(BackendKind::Libsumo) if jobs > 1 => bail!(
+            "--backend libsumo runs one simulation per process: use --jobs 1, or --backend \
+             traci for --jobs {jobs}"
+        ),
+        Some(kind) => Ok(kind),
+    }
 }
 
 pub fn run_suite(opts: &SuiteOptions) -> anyhow::Result<SuiteResult> {
     let suite = Suite::load(&opts.suite)?;
     opts.request.check_against(&opts.predictors)?;
+    let backend = suite_backend(opts.backend, opts.jobs)?;
     let mut predictors: Vec<(String, Option<Box<dyn Predictor>>)> = Vec::new();
     for name in &opts.predictors {
         predictors.push((
@@ -277,6 +297,7 @@ pub fn run_suite(opts: &SuiteOptions) -> anyhow::Result<SuiteResult> {
                 record: opts.record.then(|| opts.out.join(format!("{id}.rrd"))),
                 summary: Some(opts.out.join(format!("{id}.json"))),
                 sumo: opts.sumo.clone(),
+                backend,
                 sumo_timeout_s: None,
                 progress: false,
                 behaviours: behaviours.clone(),

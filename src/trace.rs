@@ -5,7 +5,7 @@ use std::path::Path;
 use anyhow::Context;
 use destine_sim::observe::observe;
 use destine_sim::scenario::Scenario;
-use destine_sim::sumo::{find_sumo, SumoOptions, SumoProcess};
+use destine_sim::sumo::{find_sumo, SumoOptions};
 
 use crate::SumoArgs;
 
@@ -26,7 +26,11 @@ pub const HEADER: [&str; 10] = [
 pub fn run(scenario: &Path, steps: u64, out: &Path, args: &SumoArgs) -> anyhow::Result<()> {
     let scenario = Scenario::load(scenario)?;
     let install = find_sumo(args.sumo.as_deref())?;
-    let mut sumo = SumoProcess::launch(&install, &SumoOptions::new(&scenario.sumocfg, args.seed))?;
+    let mut sumo = destine_sim::backend::launch(
+        args.backend,
+        &install,
+        &SumoOptions::new(&scenario.sumocfg, args.seed),
+    )?;
     let mut csv =
         csv::Writer::from_path(out).with_context(|| format!("cannot write {}", out.display()))?;
     csv.write_record(HEADER)?;

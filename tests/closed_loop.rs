@@ -224,6 +224,9 @@ fn killed_sumo_leaves_a_valid_recording_and_an_incomplete_summary() {
             rrd.to_str().unwrap(),
             "--summary",
             summary.to_str().unwrap(),
+            // A sumo child to kill.
+            "--backend",
+            "traci",
         ])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())

@@ -106,6 +106,31 @@ fn sumo_of(child: &Child, after: Duration) -> u32 {
     pid
 }
 
+/// Wait until some `.rrd` under `dir` has grown past 64 KB (a run in
+/// progress, whichever backend), then `after` more.
+fn recording_under(dir: &Path, after: Duration) {
+    let start = Instant::now();
+    loop {
+        let big = std::fs::read_dir(dir)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .any(|e| {
+                e.path().extension().is_some_and(|x| x == "rrd")
+                    && e.metadata().is_ok_and(|m| m.len() > 64 * 1024)
+            });
+        if big {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "no recording grew"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(after);
+}
+
 fn kill(sig: &str, pid: u32) {
     assert!(Command::new("kill")
         .args([sig, &pid.to_string()])
@@ -218,8 +243,9 @@ fn a_scenario_that_begins_at_25200_s_runs_from_its_begin_time() {
 }
 
 /// SIGTERM / SIGINT to destine mid-run: exit 143 / 130, a summary marked
-/// incomplete with the signal, a recording that rerun verifies, sumo gone.
-fn interrupted_run(sig: &str, name: &str, code: i32) {
+/// incomplete with the signal, a recording that rerun verifies, and (over
+/// TCP) sumo gone.
+fn interrupted_run(backend: &str, sig: &str, name: &str, code: i32) {
     let dir = tempfile::tempdir().unwrap();
     let rrd = dir.path().join("run.rrd");
     let summary = dir.path().join("run.json");
@@ -237,12 +263,17 @@ fn interrupted_run(sig: &str, name: &str, code: i32) {
             rrd.to_str().unwrap(),
             "--summary",
             summary.to_str().unwrap(),
+            "--backend",
+            backend,
         ])
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let sumo = sumo_of(&child, Duration::from_secs(3));
+    let sumo = (backend == "traci").then(|| sumo_of(&child, Duration::from_secs(3)));
+    if sumo.is_none() {
+        recording_under(dir.path(), Duration::from_secs(2));
+    }
     kill(sig, child.id());
     let out = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -261,17 +292,19 @@ fn interrupted_run(sig: &str, name: &str, code: i32) {
     rerun_verify(&rrd);
     let report = destine_sim::rrd_read::inspect(&rrd).unwrap();
     assert!(!report.complete);
-    assert!(!alive(sumo), "sumo {sumo} still runs after destine exited");
+    if let Some(sumo) = sumo {
+        assert!(!alive(sumo), "sumo {sumo} still runs after destine exited");
+    }
 }
 
 #[test]
-fn sigterm_keeps_the_run() {
-    interrupted_run("-TERM", "SIGTERM", 143);
+fn sigterm_keeps_the_run_libsumo() {
+    interrupted_run("libsumo", "-TERM", "SIGTERM", 143);
 }
 
 #[test]
-fn sigint_keeps_the_run() {
-    interrupted_run("-INT", "SIGINT", 130);
+fn sigint_keeps_the_run_traci() {
+    interrupted_run("traci", "-INT", "SIGINT", 130);
 }
 
 #[test]
@@ -288,6 +321,8 @@ fn a_hung_sumo_is_named_once_and_a_killed_one_without_an_empty_log_tail() {
             "300",
             "--sumo-timeout-s",
             "2",
+            "--backend",
+            "traci",
             "--summary",
             summary.to_str().unwrap(),
         ])
@@ -318,6 +353,8 @@ fn a_hung_sumo_is_named_once_and_a_killed_one_without_an_empty_log_tail() {
             "cv",
             "--duration-s",
             "300",
+            "--backend",
+            "traci",
         ])
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -506,7 +543,7 @@ fn sigterm_stops_a_suite_and_its_summary_lists_every_run() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    sumo_of(&child, Duration::from_secs(3));
+    recording_under(&out_dir, Duration::from_secs(2));
     kill("-TERM", child.id());
     let out = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);

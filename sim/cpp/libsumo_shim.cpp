@@ -416,6 +416,7 @@ int32_t destine_ls_get_double(int32_t domain, int32_t var, destine_ls_str id, do
                 switch (var) {
                     case libsumo::VAR_TIME: *out = libsumo::Simulation::getTime(); return;
                     case libsumo::VAR_DELTA_T: *out = libsumo::Simulation::getDeltaT(); return;
+                    case libsumo::VAR_END: *out = libsumo::Simulation::getEndTime(); return;
                 }
                 break;
             case DESTINE_LS_DOMAIN_VEHICLE:

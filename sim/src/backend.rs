@@ -131,6 +131,8 @@ pub trait Backend: Send {
     fn time_s(&mut self) -> Result<f64, TraciError>;
     /// Step length, seconds.
     fn delta_t_s(&mut self) -> Result<f64, TraciError>;
+    /// The configured end time (`--end`), seconds; negative when none.
+    fn end_time_s(&mut self) -> Result<f64, TraciError>;
     /// Vehicles in the network plus those waiting to depart; 0 when over.
     fn min_expected_vehicles(&mut self) -> Result<i32, TraciError>;
     /// Vehicles loaded (read from the routes) in the last step.
@@ -217,6 +219,9 @@ impl Backend for SumoProcess {
     }
     fn delta_t_s(&mut self) -> Result<f64, TraciError> {
         self.conn.simulation().delta_t_s()
+    }
+    fn end_time_s(&mut self) -> Result<f64, TraciError> {
+        self.conn.simulation().end_time_s()
     }
     fn min_expected_vehicles(&mut self) -> Result<i32, TraciError> {
         self.conn.simulation().min_expected_vehicles()
@@ -320,6 +325,9 @@ impl Backend for LibsumoSim {
     }
     fn delta_t_s(&mut self) -> Result<f64, TraciError> {
         LibsumoSim::delta_t_s(self)
+    }
+    fn end_time_s(&mut self) -> Result<f64, TraciError> {
+        LibsumoSim::end_time_s(self)
     }
     fn min_expected_vehicles(&mut self) -> Result<i32, TraciError> {
         LibsumoSim::min_expected_vehicles(self)

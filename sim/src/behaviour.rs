@@ -26,7 +26,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::traci::{Connection, TraciError, VehicleSample};
+use crate::backend::Backend;
+use crate::traci::{TraciError, VehicleSample};
 
 /// SUMO's default speed mode (all checks on).
 pub const SPEED_MODE_DEFAULT: i32 = 31;
@@ -460,7 +461,7 @@ pub struct BehaviourEvent {
     pub text: String,
 }
 
-/// Runs a schedule of behaviours against a SUMO connection.
+/// Runs a schedule of behaviours against a running SUMO (either backend).
 #[derive(Debug, Default)]
 pub struct BehaviourEngine {
     pending: Vec<BehaviourSpec>,
@@ -526,7 +527,7 @@ impl BehaviourEngine {
         &mut self,
         time_s: f64,
         vehicles: &[VehicleSample],
-        conn: &mut Connection,
+        sim: &mut dyn Backend,
     ) -> Result<Vec<BehaviourEvent>, BehaviourError> {
         let mut events = Vec::new();
         let present: Vec<&VehicleSample> = vehicles.iter().collect();
@@ -567,7 +568,7 @@ impl BehaviourEngine {
                 events.push(event(inj, time_s, "vehicle left; behaviour ended".into()));
                 continue;
             };
-            match advance(inj, v, time_s, conn) {
+            match advance(inj, v, time_s, sim) {
                 Ok(Some(text)) => events.push(event(inj, time_s, text)),
                 Ok(None) => {}
                 Err(TraciError::Command { message, .. }) => {
@@ -596,61 +597,24 @@ fn event(inj: &Injection, time_s: f64, text: String) -> BehaviourEvent {
 
 /// The edge the vehicle came from, if its route has one before the current.
 fn previous_edge(
-    conn: &mut Connection,
+    sim: &mut dyn Backend,
     id: &str,
     road: &str,
 ) -> Result<Option<String>, TraciError> {
-    let route = conn.vehicle().route(id)?;
+    let route = sim.vehicle_route(id)?;
     let idx = route.iter().position(|e| e == road);
     Ok(idx.and_then(|i| i.checked_sub(1)).map(|i| route[i].clone()))
 }
-
-/// TraCI vehicle variable: the acceleration limit (m/s2).
-const VAR_ACCEL: u8 = 0x46;
-
-fn vehicle_accel(conn: &mut Connection, id: &str) -> Result<f64, TraciError> {
-    let v = conn.get(
-        crate::traci::constants::CMD_GET_VEHICLE_VARIABLE,
-        VAR_ACCEL,
-        id,
-    )?;
-    v.as_f64().ok_or_else(|| {
-        TraciError::Fatal(crate::traci::FatalError::Protocol(format!(
-            "acceleration of '{id}' came as {}",
-            v.type_name()
-        )))
-    })
-}
-
-/// Set one vehicle's acceleration limit (SUMO gives it its own type copy).
-fn set_vehicle_accel(conn: &mut Connection, id: &str, accel_mps2: f64) -> Result<(), TraciError> {
-    conn.set(
-        crate::traci::constants::CMD_SET_VEHICLE_VARIABLE,
-        VAR_ACCEL,
-        id,
-        &crate::traci::Value::Double(accel_mps2),
-    )
-}
-
-/// TraCI lane variable: the centre line.
-const VAR_SHAPE: u8 = 0x4e;
 
 /// Heading (radians, counter-clockwise from +x) of a lane's last segment
 /// (`at_end`), else of the chord from its start to its end (a ramp bends
 /// away from the main road only gradually).
 fn lane_heading(
-    conn: &mut Connection,
+    sim: &mut dyn Backend,
     lane: &str,
     at_end: bool,
 ) -> Result<Option<f64>, TraciError> {
-    let v = conn.get(
-        crate::traci::constants::CMD_GET_LANE_VARIABLE,
-        VAR_SHAPE,
-        lane,
-    )?;
-    let crate::traci::Value::Polygon(p) = v else {
-        return Ok(None);
-    };
+    let p = sim.lane_shape(lane)?;
     let seg = if at_end {
         p.len().checked_sub(2).map(|i| (p[i], p[i + 1]))
     } else {
@@ -664,13 +628,13 @@ fn lane_heading(
 
 /// The exit to the right at one of the next three junctions of the
 /// vehicle's route (a motorway diverge may come after an added ramp edge).
-fn right_exit(conn: &mut Connection, id: &str, road: &str) -> Result<Option<String>, TraciError> {
-    let route = conn.vehicle().route(id)?;
+fn right_exit(sim: &mut dyn Backend, id: &str, road: &str) -> Result<Option<String>, TraciError> {
+    let route = sim.vehicle_route(id)?;
     let Some(here) = route.iter().position(|e| e == road) else {
         return Ok(None);
     };
     for w in route[here..].windows(2).take(3) {
-        if let Some(e) = exit_at(conn, &w[0], &w[1])? {
+        if let Some(e) = exit_at(sim, &w[0], &w[1])? {
             return Ok(Some(e));
         }
     }
@@ -680,15 +644,15 @@ fn right_exit(conn: &mut Connection, id: &str, road: &str) -> Result<Option<Stri
 /// The exit to the right at the end of `road`: of the edges leaving its end
 /// junction (not the way back), the one turning most to the right, if it
 /// turns further right than the route's `next` edge by 10 degrees.
-fn exit_at(conn: &mut Connection, road: &str, next: &str) -> Result<Option<String>, TraciError> {
-    let Some(heading_in) = lane_heading(conn, &format!("{road}_0"), true)? else {
+fn exit_at(sim: &mut dyn Backend, road: &str, next: &str) -> Result<Option<String>, TraciError> {
+    let Some(heading_in) = lane_heading(sim, &format!("{road}_0"), true)? else {
         return Ok(None);
     };
-    let from = edge_junction(conn, VAR_FROM_JUNCTION, road)?;
-    let end = edge_junction(conn, VAR_TO_JUNCTION, road)?;
+    let from = sim.edge_junction(road, false)?;
+    let end = sim.edge_junction(road, true)?;
     // Signed turn, degrees in (-180, 180]: negative is to the right.
-    let turn = |conn: &mut Connection, e: &str| -> Result<Option<f64>, TraciError> {
-        let out = lane_heading(conn, &format!("{e}_0"), false)?;
+    let turn = |sim: &mut dyn Backend, e: &str| -> Result<Option<f64>, TraciError> {
+        let out = lane_heading(sim, &format!("{e}_0"), false)?;
         Ok(out.map(|h| {
             let d = (h - heading_in).to_degrees().rem_euclid(360.0);
             if d > 180.0 {
@@ -698,20 +662,18 @@ fn exit_at(conn: &mut Connection, road: &str, next: &str) -> Result<Option<Strin
             }
         }))
     };
-    let Some(next_turn) = turn(conn, next)? else {
+    let Some(next_turn) = turn(sim, next)? else {
         return Ok(None);
     };
     let mut best: Option<(f64, String)> = None;
-    for e in conn.edge_ids()? {
+    for e in sim.edge_ids()? {
         if e.starts_with(':') || e == next || e == road {
             continue;
         }
-        if edge_junction(conn, VAR_FROM_JUNCTION, &e)? != end
-            || edge_junction(conn, VAR_TO_JUNCTION, &e)? == from
-        {
+        if sim.edge_junction(&e, false)? != end || sim.edge_junction(&e, true)? == from {
             continue;
         }
-        if let Some(a) = turn(conn, &e)? {
+        if let Some(a) = turn(sim, &e)? {
             if a < next_turn - 10.0 && a > -150.0 && best.as_ref().is_none_or(|(b, _)| a < *b) {
                 best = Some((a, e));
             }
@@ -720,34 +682,19 @@ fn exit_at(conn: &mut Connection, road: &str, next: &str) -> Result<Option<Strin
     Ok(best.map(|(_, e)| e))
 }
 
-/// TraCI edge variables: the junctions an edge starts and ends at.
-const VAR_FROM_JUNCTION: u8 = 0x7b;
-const VAR_TO_JUNCTION: u8 = 0x7c;
-
-fn edge_junction(conn: &mut Connection, var: u8, edge: &str) -> Result<String, TraciError> {
-    match conn.get(crate::traci::constants::CMD_GET_EDGE_VARIABLE, var, edge)? {
-        crate::traci::Value::String(s) => Ok(s),
-        other => Err(TraciError::Fatal(crate::traci::FatalError::Protocol(
-            format!("junction of edge '{edge}' came as {}", other.type_name()),
-        ))),
-    }
-}
-
 /// The edge in the opposite direction of `edge` (from its end junction to
 /// its start), if the network has one.
-fn opposite_edge(conn: &mut Connection, edge: &str) -> Result<Option<String>, TraciError> {
+fn opposite_edge(sim: &mut dyn Backend, edge: &str) -> Result<Option<String>, TraciError> {
     if edge.starts_with(':') {
         return Ok(None);
     }
-    let from = edge_junction(conn, VAR_FROM_JUNCTION, edge)?;
-    let to = edge_junction(conn, VAR_TO_JUNCTION, edge)?;
-    for e in conn.edge_ids()? {
+    let from = sim.edge_junction(edge, false)?;
+    let to = sim.edge_junction(edge, true)?;
+    for e in sim.edge_ids()? {
         if e.starts_with(':') || e == edge {
             continue;
         }
-        if edge_junction(conn, VAR_FROM_JUNCTION, &e)? == to
-            && edge_junction(conn, VAR_TO_JUNCTION, &e)? == from
-        {
+        if sim.edge_junction(&e, false)? == to && sim.edge_junction(&e, true)? == from {
             return Ok(Some(e));
         }
     }
@@ -760,10 +707,10 @@ fn advance(
     inj: &mut Injection,
     v: &VehicleSample,
     t: f64,
-    conn: &mut Connection,
+    sim: &mut dyn Backend,
 ) -> Result<Option<String>, TraciError> {
     let id = inj.vehicle.clone();
-    let mut veh = conn.vehicle();
+    let veh = &mut *sim;
     let on_internal = v.road_id.starts_with(':');
     match (&inj.kind, inj.phase.clone()) {
         (BehaviourKind::SuddenStop { decel_mps2, hold_s }, Phase::Armed) => {
@@ -817,15 +764,15 @@ fn advance(
             // Back the way it came: the opposite of the edge it came from,
             // else the opposite of the current edge, else (no opposite
             // direction) around to the edge it came from.
-            let prev = previous_edge(conn, &id, &v.road_id)?;
+            let prev = previous_edge(sim, &id, &v.road_id)?;
             let mut targets = Vec::new();
             if let Some(p) = &prev {
-                targets.extend(opposite_edge(conn, p)?);
+                targets.extend(opposite_edge(sim, p)?);
             }
-            targets.extend(opposite_edge(conn, &v.road_id)?);
+            targets.extend(opposite_edge(sim, &v.road_id)?);
             targets.extend(prev);
             for back in targets {
-                match conn.vehicle().change_target(&id, &back) {
+                match sim.change_target(&id, &back) {
                     Ok(()) => {
                         inj.phase = Phase::Until(t + 60.0);
                         return Ok(Some(format!("u_turn: from {} back to {back}", v.road_id)));
@@ -844,7 +791,7 @@ fn advance(
             if v.road_id.starts_with(':') {
                 return Ok(None);
             }
-            let route = conn.vehicle().route(&id)?;
+            let route = sim.vehicle_route(&id)?;
             if route.last() == Some(&v.road_id) {
                 inj.phase = Phase::Done;
                 return Ok(Some(format!("u_turn: back on {}", v.road_id)));
@@ -855,20 +802,20 @@ fn advance(
             if on_internal {
                 return Ok(None);
             }
-            let route = veh.route(&id)?;
+            let route = veh.vehicle_route(&id)?;
             // Seeded by the vehicle id and time: deterministic per run.
             let seed = id
                 .bytes()
                 .fold(t.to_bits(), |h, b| h.rotate_left(5) ^ u64::from(b));
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let mut edges: Vec<String> = conn
+            let mut edges: Vec<String> = sim
                 .edge_ids()?
                 .into_iter()
                 .filter(|e| !e.starts_with(':') && !route.contains(e))
                 .collect();
             edges.shuffle(&mut rng);
             for e in edges.iter().take(20) {
-                if conn.vehicle().change_target(&id, e).is_ok() {
+                if sim.change_target(&id, e).is_ok() {
                     inj.phase = Phase::Until(t + 30.0);
                     return Ok(Some(format!("reroute: new destination {e}")));
                 }
@@ -893,8 +840,8 @@ fn advance(
                 return Ok(Some("lane_weaving: done".into()));
             }
             if t >= next && !on_internal {
-                let lane_index = veh.lane_index(&id)?;
-                let lanes = conn.edge_lane_count(&v.road_id)?;
+                let lane_index = veh.vehicle_lane_index(&id)?;
+                let lanes = sim.edge_lane_count(&v.road_id)?;
                 if lanes < 2 {
                     inj.phase = Phase::Weave { left, t: t + 0.5 };
                     return Ok(None);
@@ -905,7 +852,7 @@ fn advance(
                     lane_index - 1
                 };
                 let target = i8::try_from(target).unwrap_or(0);
-                conn.vehicle().change_lane(&id, target, *interval_s)?;
+                sim.change_lane(&id, target, *interval_s)?;
                 inj.phase = Phase::Weave {
                     left: left - 1,
                     t: t + interval_s,
@@ -921,8 +868,8 @@ fn advance(
             )))
         }
         (BehaviourKind::Speeding { factor, .. }, Phase::Until(end)) if t < end => {
-            let limit = conn.lane_max_speed(&v.lane_id)?;
-            conn.vehicle().set_speed(&id, limit * factor)?;
+            let limit = sim.lane_max_speed(&v.lane_id)?;
+            sim.set_speed(&id, limit * factor)?;
             Ok(None)
         }
         (BehaviourKind::RedLightRunning { duration_s }, Phase::Armed) => {
@@ -943,10 +890,10 @@ fn advance(
             // Raise the car's acceleration limit for the ramp rather than
             // switch off the safe-speed check (which alone bounds the
             // acceleration): it accelerates hard but not into its leader.
-            let accel_mps2 = vehicle_accel(conn, &id)?;
+            let accel_mps2 = sim.vehicle_accel_mps2(&id)?;
             let ramp_accel = delta_mps / ramp_s.max(0.1);
-            set_vehicle_accel(conn, &id, accel_mps2.max(1.2 * ramp_accel))?;
-            let mut veh = conn.vehicle();
+            sim.set_accel(&id, accel_mps2.max(1.2 * ramp_accel))?;
+            let veh = &mut *sim;
             veh.set_speed_mode(&id, SPEED_MODE_IGNORE_LIMIT)?;
             let target = v.speed_mps + delta_mps;
             veh.slow_down(&id, target, *ramp_s)?;
@@ -974,7 +921,7 @@ fn advance(
                 // The slowDown ramp is over: hold the speed (setSpeed
                 // persists; SUMO alone would fall back to its own speed).
                 veh.set_speed(&id, speed)?;
-                set_vehicle_accel(conn, &id, accel_mps2)?;
+                sim.set_accel(&id, accel_mps2)?;
                 inj.phase = Phase::Until(until);
             }
             Ok(None)
@@ -983,10 +930,10 @@ fn advance(
             if on_internal {
                 return Ok(None);
             }
-            let lane_index = veh.lane_index(&id)?;
+            let lane_index = veh.vehicle_lane_index(&id)?;
             if lane_index == 0 {
                 // Already on the exit side: pick the far side first.
-                let lanes = conn.edge_lane_count(&v.road_id)?;
+                let lanes = sim.edge_lane_count(&v.road_id)?;
                 if lanes < 2 {
                     inj.phase = Phase::Done;
                     return Ok(Some("late_exit: single-lane road; skipped".into()));
@@ -994,17 +941,16 @@ fn advance(
             }
             // Take the exit on the right at the next junction (a ramp), if
             // the route went on elsewhere.
-            let exit = match right_exit(conn, &id, &v.road_id)? {
-                Some(e) => match conn.vehicle().change_target(&id, &e) {
+            let exit = match right_exit(sim, &id, &v.road_id)? {
+                Some(e) => match sim.change_target(&id, &e) {
                     Ok(()) => Some(e),
                     Err(TraciError::Command { .. }) => None,
                     Err(e) => return Err(e),
                 },
                 None => None,
             };
-            conn.vehicle()
-                .set_lane_change_mode(&id, LANE_CHANGE_MODE_FORCED)?;
-            conn.vehicle().change_lane(&id, 0, 10.0)?;
+            sim.set_lane_change_mode(&id, LANE_CHANGE_MODE_FORCED)?;
+            sim.change_lane(&id, 0, 10.0)?;
             inj.phase = Phase::Until(t + 10.0);
             let onto = exit
                 .map(|e| format!(", exiting onto {e}"))
@@ -1077,7 +1023,7 @@ fn advance(
         }
         (_, Phase::Until(end)) if t >= end => {
             // Time is up: hand control back to SUMO.
-            let mut veh = conn.vehicle();
+            let veh = &mut *sim;
             veh.set_speed(&id, -1.0)?;
             veh.set_speed_mode(&id, SPEED_MODE_DEFAULT)?;
             veh.set_lane_change_mode(&id, LANE_CHANGE_MODE_DEFAULT)?;

@@ -17,11 +17,12 @@ use destine_predictor::{
 };
 use serde::{Deserialize, Serialize};
 
+use crate::backend::Backend;
 use crate::behaviour::{BehaviourEngine, BehaviourError, BehaviourSpec};
 use crate::net::RoadMap;
 use crate::observe::{observe, AgentTrack};
 use crate::record::{RecordError, Recorder};
-use crate::sumo::{SumoError, SumoProcess};
+use crate::sumo::SumoError;
 use crate::traci::StepObservation;
 
 /// The behaviour tag of predictions made while no injected behaviour acts.
@@ -213,7 +214,7 @@ impl Accumulators {
 
 /// The closed loop over one SUMO run.
 pub struct Driver<'a> {
-    sumo: SumoProcess,
+    sumo: Box<dyn Backend>,
     map: RoadMap,
     predictor: Option<&'a dyn Predictor>,
     predictor_info: Option<PredictorInfo>,
@@ -261,7 +262,7 @@ impl<'a> Driver<'a> {
     /// predicting (for timing).
     #[allow(clippy::too_many_arguments)]
     pub fn new(
-        sumo: SumoProcess,
+        sumo: Box<dyn Backend>,
         map: RoadMap,
         predictor: Option<&'a dyn Predictor>,
         recorder: Option<Recorder>,
@@ -304,8 +305,8 @@ impl<'a> Driver<'a> {
     }
 
     /// The running SUMO (for behaviour injections through TraCI).
-    pub fn sumo(&mut self) -> &mut SumoProcess {
-        &mut self.sumo
+    pub fn sumo(&mut self) -> &mut dyn Backend {
+        self.sumo.as_mut()
     }
 
     /// Simulation time after the last step, seconds.
@@ -359,7 +360,7 @@ impl<'a> Driver<'a> {
         if self.schedule.is_empty() {
             return Ok(());
         }
-        let end_s = match self.sumo.conn.simulation().end_time_s() {
+        let end_s = match self.sumo.end_time_s() {
             Ok(t) => t,
             Err(e) => return Err(DriverError::Sumo(self.sumo.explain(e))),
         };
@@ -534,7 +535,7 @@ impl<'a> Driver<'a> {
         }
         let events = match self
             .engine
-            .update(self.time_s, &obs.vehicles, &mut self.sumo.conn)
+            .update(self.time_s, &obs.vehicles, self.sumo.as_mut())
         {
             Ok(ev) => ev,
             Err(BehaviourError::Traci(e)) if e.is_fatal() => {

@@ -83,7 +83,7 @@ fn inject(
     };
     let mut engine = BehaviourEngine::new(vec![spec]);
     let mut events = engine
-        .update(obs.time_s, &obs.vehicles, &mut sumo.conn)
+        .update(obs.time_s, &obs.vehicles, sumo)
         .expect("engine update");
     let vehicle = engine
         .injections()
@@ -103,7 +103,7 @@ fn inject(
         let o = sumo.step().expect("step");
         events.extend(
             engine
-                .update(o.time_s, &o.vehicles, &mut sumo.conn)
+                .update(o.time_s, &o.vehicles, &mut *sumo)
                 .expect("engine update"),
         );
         let Some(v) = o.vehicles.iter().find(|v| v.id == vehicle) else {

@@ -44,6 +44,8 @@ fn harvest(dir: &Path, window: WindowConfig) -> (PathBuf, HarvestSummary) {
     let out = dir.join("data");
     let opts = HarvestOptions {
         window,
+        // Tests of this file harvest side by side: one libsumo per process.
+        backend: destine_sim::backend::BackendKind::Traci,
         ..HarvestOptions::default()
     };
     let summary = harvest_suite(&suite, &out, &opts).unwrap();

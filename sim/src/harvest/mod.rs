@@ -67,13 +67,13 @@ use crate::observe::observe;
 
 mod map_catalog;
 use crate::scenario::{Suite, SuiteRun};
-use crate::sumo::{find_sumo, SumoError, SumoInstall, SumoOptions, SumoProcess};
+use crate::sumo::{find_sumo, SumoError, SumoInstall, SumoOptions};
 use map_catalog::MapCatalog;
 
 /// What went wrong harvesting. Every variant names the run or the file.
 #[derive(Debug, thiserror::Error)]
 pub enum HarvestError {
-    #[error("invalid window configuration: {0}")]
+    #[error("invalid harvest options: {0}")]
     Config(String),
     #[error("{0}")]
     FindSumo(Box<SumoError>),
@@ -191,6 +191,9 @@ pub struct HarvestOptions {
     pub jobs: usize,
     /// Draw a progress bar on stderr.
     pub progress: bool,
+    /// libsumo or traci. libsumo holds one simulation per process: with
+    /// `jobs > 1` it is refused.
+    pub backend: crate::backend::BackendKind,
 }
 
 /// What one run produced.
@@ -341,6 +344,13 @@ pub fn harvest_runs(
     opts: &HarvestOptions,
 ) -> Result<HarvestSummary, HarvestError> {
     opts.window.validate()?;
+    if opts.backend == crate::backend::BackendKind::Libsumo && opts.jobs > 1 {
+        return Err(HarvestError::Config(format!(
+            "--backend libsumo runs one simulation per process: use --jobs 1, or --backend traci \
+             for --jobs {}",
+            opts.jobs
+        )));
+    }
     let install =
         find_sumo(opts.sumo.as_deref()).map_err(|e| HarvestError::FindSumo(Box::new(e)))?;
     std::fs::create_dir_all(out_dir).map_err(|source| HarvestError::Io {
@@ -373,7 +383,15 @@ pub fn harvest_runs(
         }
         let i = next.fetch_add(1, Ordering::Relaxed);
         let Some(run) = runs.get(i) else { break };
-        let r = harvest_run(run, &install, out_dir, &opts.window, &bar, &windows_done);
+        let r = harvest_run(
+            run,
+            &install,
+            opts.backend,
+            out_dir,
+            &opts.window,
+            &bar,
+            &windows_done,
+        );
         if r.is_err() {
             failed.store(true, Ordering::Relaxed);
         }
@@ -432,6 +450,7 @@ struct Frame {
 fn harvest_run(
     run: &SuiteRun,
     install: &SumoInstall,
+    backend: crate::backend::BackendKind,
     out_dir: &Path,
     window: &WindowConfig,
     bar: &indicatif::ProgressBar,
@@ -459,7 +478,7 @@ fn harvest_run(
     };
     let mut sumo_opts = SumoOptions::new(&run.scenario.sumocfg, run.seed);
     sumo_opts.extra_args = vec!["--end".into(), span.end_s.to_string()];
-    let mut sumo = SumoProcess::launch(install, &sumo_opts).map_err(sumo_err)?;
+    let mut sumo = crate::backend::launch(backend, install, &sumo_opts).map_err(sumo_err)?;
     let steps = span.steps(DT_S);
     let warmup_steps = (run.warmup_s / DT_S).round().max(0.0) as u64;
     let first_start = warmup_steps + 1;

@@ -325,6 +325,11 @@ impl LibsumoSim {
         self.get_double(tc::CMD_GET_SIM_VARIABLE, tc::VAR_DELTA_T, "")
     }
 
+    /// The configured end time (`--end`), seconds; negative when none.
+    pub fn end_time_s(&mut self) -> Result<f64, TraciError> {
+        self.get_double(tc::CMD_GET_SIM_VARIABLE, tc::VAR_END, "")
+    }
+
     /// Vehicles in the network plus those waiting to depart.
     pub fn min_expected_vehicles(&mut self) -> Result<i32, TraciError> {
         self.get_int(tc::CMD_GET_SIM_VARIABLE, tc::VAR_MIN_EXPECTED_VEHICLES, "")
