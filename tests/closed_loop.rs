@@ -3,15 +3,14 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::collections::BTreeSet;
-use std::path::{Path, PathBuf};
+
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
+mod common;
+use common::{children_named, read_json, rerun_verify, root};
 
 fn destine(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_destine"))
@@ -26,11 +25,6 @@ fn grid4() -> String {
         .join("scenarios/grid4/scenario.toml")
         .display()
         .to_string()
-}
-
-fn read_json(p: &Path) -> Value {
-    let text = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-    serde_json::from_str(&text).unwrap()
 }
 
 fn ok(out: &Output) {
@@ -117,26 +111,7 @@ fn run_records_and_inspect_reproduces_the_summary() {
     );
 
     // The viewer's own tooling (rerun-sdk 0.36.3, the crate's version) accepts it.
-    let python =
-        destine_sim::sumo::venv_python().expect("the project .venv is missing: run `make setup`");
-    let rerun = python.with_file_name("rerun");
-    assert!(
-        rerun.is_file(),
-        "{} missing: run `make setup`",
-        rerun.display()
-    );
-    let verify = Command::new(&rerun)
-        .args(["rrd", "verify"])
-        .arg(&rrd)
-        .env("RERUN_TELEMETRY_ENABLED", "false")
-        .output()
-        .unwrap();
-    assert!(
-        verify.status.success(),
-        "rerun rrd verify failed: {}{}",
-        String::from_utf8_lossy(&verify.stdout),
-        String::from_utf8_lossy(&verify.stderr)
-    );
+    rerun_verify(&rrd);
 
     // The recording, read back from the file.
     let contents = destine_sim::rrd_read::read_recording(&rrd).unwrap();
@@ -177,32 +152,6 @@ fn run_records_and_inspect_reproduces_the_summary() {
     }
     assert_eq!(report["complete"], true);
     assert!(!report["worst"].as_array().unwrap().is_empty());
-}
-
-/// The pids of `pid`'s children named `name`.
-fn children_named(pid: u32, name: &str) -> Vec<u32> {
-    let mut out = Vec::new();
-    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Ok(child) = entry.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        let Ok(stat) = std::fs::read_to_string(format!("/proc/{child}/stat")) else {
-            continue;
-        };
-        // pid (comm) state ppid ...
-        let Some(close) = stat.rfind(')') else {
-            continue;
-        };
-        let comm = &stat[stat.find('(').map_or(0, |i| i + 1)..close];
-        let ppid: Option<u32> = stat[close + 1..]
-            .split_whitespace()
-            .nth(1)
-            .and_then(|p| p.parse().ok());
-        if ppid == Some(pid) && comm == name {
-            out.push(child);
-        }
-    }
-    out
 }
 
 #[test]

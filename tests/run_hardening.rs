@@ -4,15 +4,14 @@
 //! summaries that say what predicted.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
+mod common;
+use common::{children_named, read_json, rerun_verify, root, scenario};
 
 fn destine() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_destine"));
@@ -24,72 +23,12 @@ fn run(args: &[&str]) -> Output {
     destine().args(args).output().expect("running destine")
 }
 
-fn scenario(name: &str) -> String {
-    root()
-        .join(format!("scenarios/{name}/scenario.toml"))
-        .display()
-        .to_string()
-}
-
-fn read_json(p: &Path) -> Value {
-    let text = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-    serde_json::from_str(&text).unwrap()
-}
-
 fn text(out: &Output) -> String {
     format!(
         "stdout: {}\nstderr: {}",
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     )
-}
-
-fn rerun_verify(rrd: &Path) {
-    let python =
-        destine_sim::sumo::venv_python().expect("the project .venv is missing: run `make setup`");
-    let rerun = python.with_file_name("rerun");
-    assert!(
-        rerun.is_file(),
-        "{} missing: run `make setup`",
-        rerun.display()
-    );
-    let verify = Command::new(&rerun)
-        .args(["rrd", "verify"])
-        .arg(rrd)
-        .env("RERUN_TELEMETRY_ENABLED", "false")
-        .output()
-        .unwrap();
-    assert!(
-        verify.status.success(),
-        "rerun rrd verify {} failed: {}",
-        rrd.display(),
-        text(&verify)
-    );
-}
-
-/// The pids of `pid`'s children named `name`.
-fn children_named(pid: u32, name: &str) -> Vec<u32> {
-    let mut out = Vec::new();
-    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Ok(child) = entry.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        let Ok(stat) = std::fs::read_to_string(format!("/proc/{child}/stat")) else {
-            continue;
-        };
-        let Some(close) = stat.rfind(')') else {
-            continue;
-        };
-        let comm = &stat[stat.find('(').map_or(0, |i| i + 1)..close];
-        let ppid: Option<u32> = stat[close + 1..]
-            .split_whitespace()
-            .nth(1)
-            .and_then(|p| p.parse().ok());
-        if ppid == Some(pid) && comm == name {
-            out.push(child);
-        }
-    }
-    out
 }
 
 /// Wait for `child`'s sumo, then `after` more.
