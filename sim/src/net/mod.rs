@@ -87,6 +87,21 @@ pub enum NetError {
     DuplicateLane { path: PathBuf, id: String },
     #[error("{path}: the network has no lanes")]
     NoLanes { path: PathBuf },
+    #[error(
+        "{path}: the file ends inside <{element}{}> (opened near byte {position}; {depth} element(s) \
+         left unclosed): the file is truncated",
+        id_suffix(.id)
+    )]
+    Unclosed {
+        path: PathBuf,
+        /// The innermost element left open.
+        element: Box<str>,
+        id: Option<Box<str>>,
+        /// Byte offset just after its start tag.
+        position: u64,
+        /// How many elements were open at the end of the file.
+        depth: usize,
+    },
 }
 
 fn id_suffix(id: &Option<Box<str>>) -> String {
@@ -554,6 +569,65 @@ mod tests {
         assert!(close(left[1], [9.0, 1.0]));
         assert!(close(left[2], [9.0, 10.0]));
         assert!(close(right[1], [11.0, -1.0]));
+    }
+
+    /// A real network cut at a line boundary (every tag whole, some left
+    /// open) is an error naming the file and the innermost open element; the
+    /// whole file reads.
+    #[test]
+    fn a_network_cut_at_a_line_is_an_error_naming_the_unclosed_element() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/grid4/grid4.net.xml");
+        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{e}"));
+        let whole = RoadMap::from_reader(text.as_bytes(), "grid4.net.xml");
+        assert!(whole.is_ok(), "{:?}", whole.err());
+
+        let lines: Vec<&str> = text.lines().collect();
+        let cut_before = |n: usize| lines[..n].join("\n") + "\n";
+        // Cut before a `<lane` line in the middle of the file: its `<edge>`
+        // (the nearest `<edge` line above it) is left open.
+        let lane_line = (lines.len() / 2..lines.len())
+            .find(|&i| {
+                lines[i].trim_start().starts_with("<lane ") && lines[i - 1].contains("<edge ")
+            })
+            .unwrap_or_else(|| panic!("no <lane> after an <edge> line in the second half"));
+        let edge_id = lines[lane_line - 1]
+            .split("id=\"")
+            .nth(1)
+            .and_then(|r| r.split('"').next())
+            .unwrap_or_else(|| panic!("no id in {}", lines[lane_line - 1]));
+        match RoadMap::from_reader(cut_before(lane_line).as_bytes(), "cut.net.xml") {
+            Err(e @ NetError::Unclosed { .. }) => {
+                let msg = e.to_string();
+                let want = format!("<edge id=\"{edge_id}\">");
+                assert!(msg.contains("cut.net.xml") && msg.contains(&want), "{msg}");
+                assert!(msg.contains("2 element(s) left unclosed"), "{msg}");
+            }
+            other => panic!("expected an unclosed <edge>, got {other:?}"),
+        }
+        // Cut between two top-level elements (after a `</edge>` line): only
+        // the root `<net>` is open.
+        let after_edge = (lines.len() / 2..lines.len())
+            .find(|&i| lines[i].trim() == "</edge>")
+            .unwrap_or_else(|| panic!("no </edge> line in the second half"));
+        match RoadMap::from_reader(cut_before(after_edge + 1).as_bytes(), "cut.net.xml") {
+            Err(e @ NetError::Unclosed { .. }) => {
+                let msg = e.to_string();
+                assert!(
+                    msg.contains("cut.net.xml") && msg.contains("inside <net>"),
+                    "{msg}"
+                );
+            }
+            other => panic!("expected an unclosed <net>, got {other:?}"),
+        }
+        // Everything but the closing `</net>` line.
+        let last = lines
+            .iter()
+            .rposition(|l| l.trim() == "</net>")
+            .unwrap_or_else(|| panic!("no </net>"));
+        assert!(matches!(
+            RoadMap::from_reader(cut_before(last).as_bytes(), "cut.net.xml"),
+            Err(NetError::Unclosed { .. })
+        ));
     }
 
     #[test]

@@ -55,6 +55,7 @@ pub(super) fn read(input: impl BufRead, path: &Path) -> Result<ParsedNet, NetErr
             connections: Vec::new(),
         },
         edge: None,
+        open: Vec::new(),
     };
     parser.run()?;
     Ok(parser.net)
@@ -70,6 +71,17 @@ struct Parser<'p, R> {
     reader: Reader<R>,
     net: ParsedNet,
     edge: Option<CurrentEdge>,
+    /// The elements opened and not yet closed, outermost first: a file that
+    /// ends while this is not empty was cut short.
+    open: Vec<OpenElement>,
+}
+
+/// An element whose end tag has not been read yet.
+struct OpenElement {
+    name: Box<str>,
+    id: Option<Box<str>>,
+    /// Byte offset of its start tag.
+    position: u64,
 }
 
 /// The attributes of one element, values unescaped.
@@ -101,22 +113,33 @@ impl<R: BufRead> Parser<'_, R> {
                 Ok(event) => event,
                 Err(source) => return Err(self.xml_error(source)),
             };
+            let is_start = matches!(event, Event::Start(_));
             match event {
                 Event::Start(e) | Event::Empty(e) if !seen_root => {
                     if e.local_name().as_ref() != "net" {
                         return Err(self.not_a_network());
                     }
                     seen_root = true;
+                    if is_start {
+                        self.open_element(&e);
+                    }
                 }
                 Event::Start(e) => {
                     let e = e.into_owned();
+                    self.open_element(&e);
                     self.element(&e, true)?;
                 }
                 Event::Empty(e) => {
                     let e = e.into_owned();
                     self.element(&e, false)?;
                 }
-                Event::End(e) if e.local_name().as_ref() == "edge" => self.edge = None,
+                Event::End(e) => {
+                    // quick-xml checks that end tags match their start tags.
+                    self.open.pop();
+                    if e.local_name().as_ref() == "edge" {
+                        self.edge = None;
+                    }
+                }
                 Event::Eof => break,
                 _ => {}
             }
@@ -125,7 +148,30 @@ impl<R: BufRead> Parser<'_, R> {
         if !seen_root {
             return Err(self.not_a_network());
         }
+        // The innermost open element is where the file was cut.
+        if let Some(open) = self.open.pop() {
+            return Err(NetError::Unclosed {
+                path: self.path.to_owned(),
+                element: open.name,
+                id: open.id,
+                position: open.position,
+                depth: self.open.len() + 1,
+            });
+        }
         Ok(())
+    }
+
+    /// Remembers a start tag until its end tag is read.
+    fn open_element(&mut self, e: &BytesStart<'_>) {
+        let name = Box::from(e.local_name().as_ref());
+        let id = e
+            .try_get_attribute("id")
+            .ok()
+            .flatten()
+            .map(|a| Box::from(a.value.as_ref()));
+        // The reader stands just after the start tag.
+        let position = self.reader.buffer_position();
+        self.open.push(OpenElement { name, id, position });
     }
 
     fn element(&mut self, e: &BytesStart<'_>, has_children: bool) -> Result<(), NetError> {
