@@ -4,12 +4,14 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use arrow::array::{ArrayRef, Float64Array, RecordBatch, StringArray};
-use arrow::datatypes::{Field, Schema};
+use arrow::array::{
+    ArrayRef, Float64Array, ListArray, ListBuilder, RecordBatch, StringArray, StringBuilder,
+};
+use arrow::datatypes::{DataType, Field, Float64Type, Schema};
 use destine_predictor::baseline::{ConstantVelocity, Physics6};
 use destine_predictor::dataset::{
-    load_sample, read_scenario_dir, read_submission, write_submission, DatasetError,
-    DrivablePolygons,
+    check_trajectory_horizon, load_sample, read_scenario_dir, read_submission, write_submission,
+    DatasetError, DrivablePolygons,
 };
 use destine_predictor::metrics::{metric_names, MetricsAccumulator};
 use destine_predictor::{Prediction, Predictor};
@@ -171,4 +173,285 @@ print("ok", t.num_rows)
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
+}
+
+/// A list column of `[T]` float points per row (`None`: a null point).
+fn points(rows: &[Vec<Option<f64>>]) -> ArrayRef {
+    Arc::new(ListArray::from_iter_primitive::<Float64Type, _, _>(
+        rows.iter().map(|r| Some(r.clone())),
+    ))
+}
+
+/// Writes a two-row submission (scenario `s`, track `t`, two modes) with the
+/// given columns and returns its path.
+fn write_rows(dir: &Path, name: &str, prob: ArrayRef, xs: ArrayRef, ys: ArrayRef) -> PathBuf {
+    let schema = Schema::new(vec![
+        Field::new("scenario_id", DataType::Utf8, true),
+        Field::new("track_id", DataType::Utf8, true),
+        Field::new("probability", prob.data_type().clone(), true),
+        Field::new("predicted_trajectory_x", xs.data_type().clone(), true),
+        Field::new("predicted_trajectory_y", ys.data_type().clone(), true),
+    ]);
+    let batch = RecordBatch::try_new(
+        Arc::new(schema),
+        vec![
+            Arc::new(StringArray::from(vec!["s", "s"])) as ArrayRef,
+            Arc::new(StringArray::from(vec!["t", "t"])),
+            prob,
+            xs,
+            ys,
+        ],
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let path = dir.join(name);
+    let file = std::fs::File::create(&path).unwrap_or_else(|e| panic!("{e}"));
+    let mut w = parquet::arrow::ArrowWriter::try_new(file, batch.schema(), None)
+        .unwrap_or_else(|e| panic!("{e}"));
+    w.write(&batch).unwrap_or_else(|e| panic!("{e}"));
+    w.close().unwrap_or_else(|e| panic!("{e}"));
+    path
+}
+
+fn good_points() -> ArrayRef {
+    points(&[vec![Some(1.0), Some(2.0)], vec![Some(1.5), Some(2.5)]])
+}
+
+fn probs(p: [f64; 2]) -> ArrayRef {
+    Arc::new(Float64Array::from(p.to_vec()))
+}
+
+/// The error of reading `path`, as text, after checking it names the file.
+fn read_error(path: &Path) -> String {
+    match read_submission(path) {
+        Ok(sub) => panic!("{} was accepted: {sub:?}", path.display()),
+        Err(e) => {
+            let msg = e.to_string();
+            let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("?");
+            assert!(msg.contains(name), "error does not name the file: {msg}");
+            msg
+        }
+    }
+}
+
+#[test]
+fn a_well_formed_two_mode_file_reads() {
+    let dir = tempdir();
+    let path = write_rows(
+        dir.path(),
+        "good.parquet",
+        probs([0.25, 0.75]),
+        good_points(),
+        good_points(),
+    );
+    let sub = ok(read_submission(&path));
+    let t = &sub["s"]["t"];
+    assert_eq!(t.probabilities, vec![0.75, 0.25]);
+    assert_eq!(t.modes[0], vec![[1.5, 1.5], [2.5, 2.5]]);
+}
+
+/// A probability given as text is refused, not read as 0 (which changed
+/// K = 1 minFDE from 5.19 to 7.27 m on real data).
+#[test]
+fn probabilities_given_as_text_are_refused() {
+    let dir = tempdir();
+    for (name, values) in [
+        ("words.parquet", ["abc", "high"]),
+        ("numbers_as_text.parquet", ["0.25", "0.75"]),
+    ] {
+        let path = write_rows(
+            dir.path(),
+            name,
+            Arc::new(StringArray::from(values.to_vec())),
+            good_points(),
+            good_points(),
+        );
+        let msg = read_error(&path);
+        assert!(
+            msg.contains("`probability`") && msg.contains("Utf8"),
+            "{name}: {msg}"
+        );
+    }
+    // Coordinates given as text, likewise.
+    let text_points: ArrayRef = {
+        let mut b = ListBuilder::new(StringBuilder::new());
+        for _ in 0..2 {
+            b.values().append_value("1.0");
+            b.values().append_value("north");
+            b.append(true);
+        }
+        Arc::new(b.finish())
+    };
+    let path = write_rows(
+        dir.path(),
+        "text_x.parquet",
+        probs([0.5, 0.5]),
+        text_points,
+        good_points(),
+    );
+    let msg = read_error(&path);
+    assert!(msg.contains("`predicted_trajectory_x`"), "{msg}");
+}
+
+/// An empty trajectory is an error (it used to drop the agent silently,
+/// counted neither in the metrics nor in `agents_missing`).
+#[test]
+fn empty_trajectories_are_refused() {
+    let dir = tempdir();
+    let empty_second = points(&[vec![Some(1.0), Some(2.0)], vec![]]);
+    let path = write_rows(
+        dir.path(),
+        "empty.parquet",
+        probs([0.5, 0.5]),
+        empty_second.clone(),
+        empty_second,
+    );
+    let msg = read_error(&path);
+    assert!(
+        msg.contains("`predicted_trajectory_x`") && msg.contains("row 1") && msg.contains("empty"),
+        "{msg}"
+    );
+}
+
+/// Each problem is reported on the column that has it.
+#[test]
+fn errors_name_the_column_at_fault() {
+    let dir = tempdir();
+    let with_inf = points(&[vec![Some(1.0), Some(f64::INFINITY)], vec![Some(1.0), Some(2.0)]]);
+    let path = write_rows(
+        dir.path(),
+        "inf_in_y.parquet",
+        probs([0.5, 0.5]),
+        good_points(),
+        with_inf,
+    );
+    let msg = read_error(&path);
+    assert!(
+        msg.contains("`predicted_trajectory_y`, row 0") && msg.contains("point 1"),
+        "{msg}"
+    );
+    let path = write_rows(
+        dir.path(),
+        "nan_in_x.parquet",
+        probs([0.5, 0.5]),
+        points(&[vec![Some(1.0), Some(2.0)], vec![Some(f64::NAN), Some(2.0)]]),
+        good_points(),
+    );
+    let msg = read_error(&path);
+    assert!(
+        msg.contains("`predicted_trajectory_x`, row 1") && msg.contains("point 0"),
+        "{msg}"
+    );
+
+    let with_null = points(&[vec![Some(1.0), None], vec![Some(1.0), Some(2.0)]]);
+    let path = write_rows(
+        dir.path(),
+        "null_in_x.parquet",
+        probs([0.5, 0.5]),
+        with_null.clone(),
+        good_points(),
+    );
+    let msg = read_error(&path);
+    assert!(
+        msg.contains("`predicted_trajectory_x`, row 0") && msg.contains("null"),
+        "{msg}"
+    );
+    let path = write_rows(
+        dir.path(),
+        "null_in_y.parquet",
+        probs([0.5, 0.5]),
+        good_points(),
+        with_null,
+    );
+    let msg = read_error(&path);
+    assert!(msg.contains("`predicted_trajectory_y`, row 0"), "{msg}");
+
+    let short_y = points(&[vec![Some(1.0), Some(2.0)], vec![Some(1.0)]]);
+    let path = write_rows(
+        dir.path(),
+        "short_y.parquet",
+        probs([0.5, 0.5]),
+        good_points(),
+        short_y,
+    );
+    let msg = read_error(&path);
+    assert!(
+        msg.contains("`predicted_trajectory_y`, row 1") && msg.contains("1 points"),
+        "{msg}"
+    );
+}
+
+/// Probabilities lie in [0, 1] and sum to 1 per track, as the `av2`
+/// package's submission check requires.
+#[test]
+fn probabilities_must_sum_to_one_per_track() {
+    let dir = tempdir();
+    let path = write_rows(
+        dir.path(),
+        "sum.parquet",
+        probs([0.5, 0.4]),
+        good_points(),
+        good_points(),
+    );
+    let msg = read_error(&path);
+    assert!(
+        msg.contains("`probability`")
+            && msg.contains("scenario s")
+            && msg.contains("track t")
+            && msg.contains("0.9"),
+        "{msg}"
+    );
+    let path = write_rows(
+        dir.path(),
+        "above_one.parquet",
+        probs([1.5, -0.5]),
+        good_points(),
+        good_points(),
+    );
+    let msg = read_error(&path);
+    assert!(
+        msg.contains("`probability`, row 0") && msg.contains("1.5"),
+        "{msg}"
+    );
+    // Within numpy.isclose's tolerance of 1: accepted.
+    let path = write_rows(
+        dir.path(),
+        "close.parquet",
+        probs([0.5, 0.5 + 5e-6]),
+        good_points(),
+        good_points(),
+    );
+    assert!(read_submission(&path).is_ok());
+}
+
+/// A trajectory shorter than the scored horizon is an error naming the file,
+/// column, scenario and track; one at least as long passes.
+#[test]
+fn trajectories_shorter_than_the_horizon_are_refused() {
+    let dir = tempdir();
+    let path = write_rows(
+        dir.path(),
+        "two_points.parquet",
+        probs([0.5, 0.5]),
+        good_points(),
+        good_points(),
+    );
+    let sub = ok(read_submission(&path));
+    let pred = &sub["s"]["t"];
+    assert!(check_trajectory_horizon(&path, "s", pred, 2).is_ok());
+    assert!(check_trajectory_horizon(&path, "s", pred, 1).is_ok());
+    match check_trajectory_horizon(&path, "s", pred, 3) {
+        Err(e @ DatasetError::SubmissionTrack { .. }) => {
+            let msg = e.to_string();
+            assert!(
+                msg.contains("two_points.parquet")
+                    && msg.contains("`predicted_trajectory_x`")
+                    && msg.contains("scenario s")
+                    && msg.contains("track t")
+                    && msg.contains("2 points")
+                    && msg.contains("3 steps"),
+                "{msg}"
+            );
+        }
+        other => panic!("{other:?}"),
+    }
 }

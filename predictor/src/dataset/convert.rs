@@ -184,6 +184,21 @@ pub fn observed_current_timestep(scenario: &Av2Scenario) -> Option<usize> {
         .max()
 }
 
+/// How many steps follow `current_timestep` in the scenario's files (AV2:
+/// 110 - 1 - 49 = 60, the whole 6 s future).
+pub fn future_steps_in_file(scenario: &Av2Scenario, current_timestep: usize) -> usize {
+    scenario
+        .num_timestamps
+        .saturating_sub(current_timestep.saturating_add(1))
+}
+
+/// `[steps]` realized states of a track after `current_timestep` (the first
+/// 0.1 s after it), invalid where the track has no state; the truth of any
+/// horizon, where [`sample_from_scenario`]'s `future` holds [`T_PRED`] steps.
+pub fn track_future(track: &Av2Track, current_timestep: usize, steps: usize) -> Vec<AgentState> {
+    states_over(track, current_timestep as isize + 1, steps)
+}
+
 /// `[len]` states of a track at timesteps `first, first + 1, ...`; invalid
 /// where the track has no state (before 0 included).
 fn states_over(track: &Av2Track, first: isize, len: usize) -> Vec<AgentState> {

@@ -27,8 +27,9 @@ pub mod submission;
 use std::path::{Path, PathBuf};
 
 pub use convert::{
-    agent_kind_from_object_type, centerline_from_boundaries, lanes_from_map,
-    object_type_from_agent_kind, observed_current_timestep, sample_from_scenario, CenterlineSource,
+    agent_kind_from_object_type, centerline_from_boundaries, future_steps_in_file, lanes_from_map,
+    object_type_from_agent_kind, observed_current_timestep, sample_from_scenario, track_future,
+    CenterlineSource,
 };
 pub use drivable::DrivablePolygons;
 pub use map::{
@@ -39,7 +40,10 @@ pub use scenario::{
     read_scenario, write_scenario_parquet, Av2ObjectState, Av2ObjectType, Av2Scenario, Av2Track,
     Av2TrackCategory,
 };
-pub use submission::{read_submission, write_submission, Submission};
+pub use submission::{
+    check_trajectory_horizon, read_submission, write_submission, Submission,
+    PROBABILITY_SUM_TOLERANCE,
+};
 
 /// Why a dataset file could not be read, written or converted. Every variant
 /// names the file (or the scenario) and the problem.
@@ -90,6 +94,14 @@ pub enum DatasetError {
     NoLanes { path: PathBuf },
     #[error("{path}: {problem}")]
     Invalid { path: PathBuf, problem: String },
+    #[error("{path}: column `{column}`, scenario {scenario_id}, track {track_id}: {problem}")]
+    SubmissionTrack {
+        path: PathBuf,
+        column: String,
+        scenario_id: String,
+        track_id: String,
+        problem: String,
+    },
     #[error("scenario {scenario_id}: {problem}")]
     Scenario {
         scenario_id: String,

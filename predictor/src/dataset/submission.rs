@@ -15,12 +15,23 @@
 //!
 //! This is what the `av2` package's `ChallengeSubmission.to_parquet` writes.
 //! The points are at 10 Hz starting 0.1 s after the current timestep; AV2
-//! submissions carry 60 points (6 s), ours 30 (3 s): the metrics compare the
-//! steps both the prediction and the truth have. A track's modes are ordered
-//! by descending probability (ties: file order), as the `av2` reader sorts
-//! them; probabilities are kept as given (the metrics renormalize over the
-//! modes they evaluate). Other columns are ignored; string columns may be
-//! dictionary-encoded; any float or integer width and list flavour is accepted.
+//! submissions carry 60 points (6 s), ours 30 (3 s). `destine eval` scores a
+//! fixed horizon and refuses a trajectory shorter than it
+//! ([`check_trajectory_horizon`]). A track's modes are ordered by descending
+//! probability (ties: file order), as the `av2` reader sorts them;
+//! probabilities are kept as given (the metrics renormalize over the modes
+//! they evaluate). Other columns are ignored; string columns may be
+//! dictionary-encoded; any float or integer width and list flavour is accepted
+//! for the numbers, but not text.
+//!
+//! # What is refused
+//!
+//! Every error names the file, the column and the row (or the scenario and
+//! track): a missing column; a column of the wrong type (a probability or a
+//! coordinate given as text); a null; a non-finite number; a probability
+//! outside `[0, 1]`; a track whose probabilities do not sum to 1 (within
+//! `1e-5`, as `numpy.isclose` in the `av2` package's check); an empty
+//! trajectory; x and y of different lengths.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -51,10 +62,43 @@ pub fn submission_schema() -> Schema {
     ])
 }
 
+/// How far two probabilities of one track may sum from 1 (`numpy.isclose`'s
+/// default tolerances at 1, which the `av2` package's submission check uses).
+pub const PROBABILITY_SUM_TOLERANCE: f64 = 1e-5 + 1e-8;
+
+/// What a column's values must be before they are converted.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum ColumnKind {
+    /// Anything that converts to text (ids).
+    Text,
+    /// Numbers: integers, floats, decimals; never text.
+    Number,
+    /// Lists of numbers.
+    NumberList,
+}
+
+impl ColumnKind {
+    fn accepts(self, t: &DataType) -> bool {
+        match self {
+            ColumnKind::Text => true,
+            ColumnKind::Number => t.is_numeric(),
+            ColumnKind::NumberList => match t {
+                DataType::List(f)
+                | DataType::LargeList(f)
+                | DataType::ListView(f)
+                | DataType::LargeListView(f)
+                | DataType::FixedSizeList(f, _) => f.data_type().is_numeric(),
+                _ => false,
+            },
+        }
+    }
+}
+
 fn get_column(
     path: &Path,
     batch: &RecordBatch,
     name: &str,
+    kind: ColumnKind,
     to: &DataType,
     row_offset: usize,
 ) -> Result<ArrayRef, DatasetError> {
@@ -64,15 +108,17 @@ fn get_column(
             path: path.to_owned(),
             column: name.to_owned(),
         })?;
+    let bad = |row: usize, problem: String| DatasetError::BadValue {
+        path: path.to_owned(),
+        column: name.to_owned(),
+        row: row_offset + row,
+        problem,
+    };
     if let Some(row) = (0..array.len()).find(|&i| array.is_null(i)) {
-        return Err(DatasetError::BadValue {
-            path: path.to_owned(),
-            column: name.to_owned(),
-            row: row_offset + row,
-            problem: "null value".to_owned(),
-        });
+        return Err(bad(row, "null value".to_owned()));
     }
-    if !arrow::compute::can_cast_types(array.data_type(), to) {
+    if !kind.accepts(array.data_type()) || !arrow::compute::can_cast_types(array.data_type(), to)
+    {
         return Err(DatasetError::WrongType {
             path: path.to_owned(),
             column: name.to_owned(),
@@ -80,12 +126,16 @@ fn get_column(
             found: array.data_type().to_string(),
         });
     }
-    arrow::compute::cast(array, to).map_err(|e| DatasetError::BadValue {
-        path: path.to_owned(),
-        column: name.to_owned(),
-        row: row_offset,
-        problem: format!("cannot convert to {to}: {e}"),
-    })
+    let cast = arrow::compute::cast(array, to)
+        .map_err(|e| bad(0, format!("cannot convert to {to}: {e}")))?;
+    // A value the conversion could not represent comes out null: never read
+    // it as 0.
+    if let Some(row) = (0..cast.len()).find(|&i| cast.is_null(i)) {
+        let value = arrow::util::display::array_value_to_string(array, row)
+            .unwrap_or_else(|_| "?".to_owned());
+        return Err(bad(row, format!("`{value}` cannot be read as {to}")));
+    }
+    Ok(cast)
 }
 
 fn downcast_err(path: &Path, name: &str) -> DatasetError {
@@ -114,12 +164,14 @@ pub fn read_submission(path: &Path) -> Result<Submission, DatasetError> {
             path: path.to_owned(),
             source,
         })?;
-        let col = |name: &str, to: &DataType| get_column(path, &batch, name, to, offset);
-        let scenario = col("scenario_id", &DataType::Utf8)?;
-        let track = col("track_id", &DataType::Utf8)?;
-        let prob = col("probability", &DataType::Float64)?;
-        let xs = col("predicted_trajectory_x", &list_of_f64())?;
-        let ys = col("predicted_trajectory_y", &list_of_f64())?;
+        let col = |name: &str, kind: ColumnKind, to: &DataType| {
+            get_column(path, &batch, name, kind, to, offset)
+        };
+        let scenario = col("scenario_id", ColumnKind::Text, &DataType::Utf8)?;
+        let track = col("track_id", ColumnKind::Text, &DataType::Utf8)?;
+        let prob = col("probability", ColumnKind::Number, &DataType::Float64)?;
+        let xs = col("predicted_trajectory_x", ColumnKind::NumberList, &list_of_f64())?;
+        let ys = col("predicted_trajectory_y", ColumnKind::NumberList, &list_of_f64())?;
         let scenario = scenario
             .as_any()
             .downcast_ref::<StringArray>()
@@ -158,15 +210,27 @@ pub fn read_submission(path: &Path) -> Result<Submission, DatasetError> {
                 .as_any()
                 .downcast_ref::<Float64Array>()
                 .ok_or_else(|| downcast_err(path, "predicted_trajectory_y"))?;
-            if x.len() != y.len() || x.null_count() > 0 || y.null_count() > 0 {
+            for (column, values) in [("predicted_trajectory_x", x), ("predicted_trajectory_y", y)] {
+                if values.is_empty() {
+                    return Err(bad(column, "empty trajectory (no points)".to_owned()));
+                }
+                if let Some(t) = (0..values.len()).find(|&t| values.is_null(t)) {
+                    return Err(bad(column, format!("null at point {t}")));
+                }
+                if let Some(t) = values.values().iter().position(|v| !v.is_finite()) {
+                    return Err(bad(
+                        column,
+                        format!("non-finite value {} at point {t}", values.value(t)),
+                    ));
+                }
+            }
+            if x.len() != y.len() {
                 return Err(bad(
                     "predicted_trajectory_y",
                     format!(
-                        "x has {} points, y {} (nulls: {}, {})",
-                        x.len(),
+                        "{} points, but predicted_trajectory_x has {}",
                         y.len(),
-                        x.null_count(),
-                        y.null_count()
+                        x.len()
                     ),
                 ));
             }
@@ -176,12 +240,12 @@ pub fn read_submission(path: &Path) -> Result<Submission, DatasetError> {
                 .zip(y.values())
                 .map(|(&a, &b)| [a, b])
                 .collect();
-            if traj.iter().any(|p| !(p[0].is_finite() && p[1].is_finite())) {
-                return Err(bad("predicted_trajectory_x", "non-finite point".to_owned()));
-            }
             let p = prob.value(i);
-            if !p.is_finite() || p < 0.0 {
-                return Err(bad("probability", format!("invalid probability {p}")));
+            if !(0.0..=1.0).contains(&p) {
+                return Err(bad(
+                    "probability",
+                    format!("{p} is not a probability (0 to 1)"),
+                ));
             }
             rows.entry((scenario.value(i).to_owned(), track.value(i).to_owned()))
                 .or_default()
@@ -191,6 +255,21 @@ pub fn read_submission(path: &Path) -> Result<Submission, DatasetError> {
     }
     let mut out = Submission::new();
     for ((scenario_id, track_id), mut modes) in rows {
+        let sum: f64 = modes.iter().map(|m| m.0).sum();
+        if (sum - 1.0).abs() > PROBABILITY_SUM_TOLERANCE {
+            let rows: Vec<String> = modes.iter().map(|m| m.1.to_string()).collect();
+            return Err(DatasetError::SubmissionTrack {
+                path: path.to_owned(),
+                column: "probability".to_owned(),
+                scenario_id,
+                track_id,
+                problem: format!(
+                    "the {} modes' probabilities sum to {sum}, not 1 (rows {})",
+                    modes.len(),
+                    rows.join(", ")
+                ),
+            });
+        }
         modes.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
         let probabilities = modes.iter().map(|m| m.0).collect();
         let modes: Vec<Vec<[f64; 2]>> = modes.into_iter().map(|m| m.2).collect();
@@ -208,6 +287,38 @@ pub fn read_submission(path: &Path) -> Result<Submission, DatasetError> {
         );
     }
     Ok(out)
+}
+
+/// Checks that every mode of one submitted track covers `horizon_steps`
+/// steps: a shorter trajectory would be scored on the steps it has, which
+/// lowers its error. The error names the file, the column, the scenario, the
+/// track and the mode (0 = the most probable).
+pub fn check_trajectory_horizon(
+    path: &Path,
+    scenario_id: &str,
+    prediction: &AgentPrediction,
+    horizon_steps: usize,
+) -> Result<(), DatasetError> {
+    match prediction
+        .modes
+        .iter()
+        .enumerate()
+        .find(|(_, m)| m.len() < horizon_steps)
+    {
+        None => Ok(()),
+        Some((k, mode)) => Err(DatasetError::SubmissionTrack {
+            path: path.to_owned(),
+            column: "predicted_trajectory_x".to_owned(),
+            scenario_id: scenario_id.to_owned(),
+            track_id: prediction.id.clone(),
+            problem: format!(
+                "mode {k} (by probability) has {} points, the scored horizon is {horizon_steps} \
+                 steps ({:.1} s)",
+                mode.len(),
+                horizon_steps as f64 * crate::DT_S
+            ),
+        }),
+    }
 }
 
 /// Writes predictions as a submission parquet: for each `(scenario_id,
