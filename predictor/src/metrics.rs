@@ -22,9 +22,16 @@
 //!   probability 1, so brier-minFDE@1 equals minFDE@1.
 //! - **Miss**: minFDE > [`MISS_THRESHOLD_M`] (2 m).
 //! - **brier-minFDE** = minFDE + (1 - p_best)^2.
-//! - **minDE@1s/2s/3s**: the best mode's error at steps 10, 20, 30 (1-based, so
-//!   indices 9, 19, 29); undefined (not counted) when that step is masked, even
-//!   if the FDE is defined through an earlier step.
+//! - **minDE@1s..6s**: the best mode's error at steps 10, 20, ..., 60 (1-based,
+//!   so indices 9, 19, ..., 59); undefined (not counted) when that step is
+//!   masked or past the scored horizon, even if the FDE is defined through an
+//!   earlier step.
+//! - **The horizon** is the length of the truth arrays: the closed loop scores
+//!   the predictor's 3 s (30 steps), `destine eval` the horizon it reports
+//!   (AV2's whole 6 s future for submissions). The caller cuts predictions and
+//!   truth to it; a prediction shorter than the truth is compared on the
+//!   steps it has, so callers that take user input must refuse one
+//!   (`dataset::check_trajectory_horizon`).
 //! - **Off-road** (HOR, SOR): on the top-1 (most probable) trajectory, over its
 //!   points at valid truth steps, whatever `k` is. An agent is off-road when any
 //!   such point is outside the drivable area (HOR = share of agents, percent);
@@ -39,8 +46,61 @@ use crate::scene::{AgentPrediction, AgentState};
 
 /// A miss is a minFDE above this, metres (Argoverse).
 pub const MISS_THRESHOLD_M: f64 = 2.0;
-/// 0-based step indices of minDE@1s, @2s, @3s (steps 10, 20, 30 at 10 Hz).
-pub const DE_STEP_INDICES: [usize; 3] = [9, 19, 29];
+/// How many whole seconds minDE is reported at (1 s .. 6 s, AV2's horizon).
+pub const DE_SECONDS: usize = 6;
+/// 0-based step indices of minDE@1s .. @6s (steps 10, 20, ..., 60 at 10 Hz).
+pub const DE_STEP_INDICES: [usize; DE_SECONDS] = [9, 19, 29, 39, 49, 59];
+/// minDE@1s..3s (the predictor's 3 s) are always written; later seconds only
+/// where defined, so 3 s recordings, shard files and summaries keep their
+/// keys.
+const DE_SECONDS_ALWAYS_WRITTEN: usize = 3;
+
+/// `[DE_SECONDS]` values serialized as a list with the undefined ones after
+/// [`DE_SECONDS_ALWAYS_WRITTEN`] left off the end (and read back from a list
+/// of any length up to [`DE_SECONDS`], missing entries undefined).
+mod de_list {
+    use serde::de::Error as _;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    use super::{DE_SECONDS, DE_SECONDS_ALWAYS_WRITTEN};
+
+    /// Whether an entry holds something (a defined value, a non-empty mean).
+    pub trait Present {
+        fn present(&self) -> bool;
+        fn absent() -> Self;
+    }
+
+    pub fn serialize<T: Serialize + Present, S: Serializer>(
+        values: &[T; DE_SECONDS],
+        s: S,
+    ) -> Result<S::Ok, S::Error> {
+        let len = values
+            .iter()
+            .rposition(Present::present)
+            .map_or(0, |i| i + 1)
+            .max(DE_SECONDS_ALWAYS_WRITTEN);
+        values[..len].serialize(s)
+    }
+
+    pub fn deserialize<'de, T, D>(d: D) -> Result<[T; DE_SECONDS], D::Error>
+    where
+        T: Deserialize<'de> + Present,
+        D: Deserializer<'de>,
+    {
+        let list = Vec::<T>::deserialize(d)?;
+        if list.len() > DE_SECONDS {
+            return Err(D::Error::invalid_length(
+                list.len(),
+                &"at most 6 minDE entries (1 s .. 6 s)",
+            ));
+        }
+        let mut out: [T; DE_SECONDS] = std::array::from_fn(|_| T::absent());
+        for (slot, v) in out.iter_mut().zip(list) {
+            *slot = v;
+        }
+        Ok(out)
+    }
+}
 
 /// A metric's value and whether it is defined. An undefined metric (no valid
 /// step to compare, a masked horizon, no drivable area) must not be averaged.
@@ -72,6 +132,15 @@ impl MetricResult {
     /// The value, if defined.
     pub fn get(self) -> Option<f64> {
         self.valid.then_some(self.value)
+    }
+}
+
+impl de_list::Present for MetricResult {
+    fn present(&self) -> bool {
+        self.valid
+    }
+    fn absent() -> Self {
+        MetricResult::UNDEFINED
     }
 }
 
@@ -309,8 +378,9 @@ pub struct AgentScore {
     /// 1.0 for a miss, 0.0 otherwise.
     pub miss: MetricResult,
     pub brier_min_fde_m: MetricResult,
-    /// `[3]` minDE at 1 s, 2 s, 3 s.
-    pub min_de_m: [MetricResult; 3],
+    /// `[DE_SECONDS]` minDE at 1 s, 2 s, ..., 6 s (undefined past the horizon).
+    #[serde(with = "de_list")]
+    pub min_de_m: [MetricResult; DE_SECONDS],
     /// Off-road counts of the top-1 trajectory; `None` without a drivable area.
     pub offroad: Option<OffroadCounts>,
 }
@@ -340,7 +410,7 @@ pub fn score_agent(input: &MetricInput<'_>) -> AgentScore {
             min_fde_m: MetricResult::UNDEFINED,
             miss: MetricResult::UNDEFINED,
             brier_min_fde_m: MetricResult::UNDEFINED,
-            min_de_m: [MetricResult::UNDEFINED; 3],
+            min_de_m: [MetricResult::UNDEFINED; DE_SECONDS],
             offroad,
         };
     };
@@ -387,6 +457,15 @@ fn metric_de_2s(i: &MetricInput<'_>) -> MetricResult {
 fn metric_de_3s(i: &MetricInput<'_>) -> MetricResult {
     score_agent(i).min_de_m[2]
 }
+fn metric_de_4s(i: &MetricInput<'_>) -> MetricResult {
+    score_agent(i).min_de_m[3]
+}
+fn metric_de_5s(i: &MetricInput<'_>) -> MetricResult {
+    score_agent(i).min_de_m[4]
+}
+fn metric_de_6s(i: &MetricInput<'_>) -> MetricResult {
+    score_agent(i).min_de_m[5]
+}
 /// Per agent: 100 when the top-1 trajectory leaves the drivable area, else 0.
 fn metric_hor(i: &MetricInput<'_>) -> MetricResult {
     match score_agent(i).offroad {
@@ -409,7 +488,7 @@ fn metric_sor(i: &MetricInput<'_>) -> MetricResult {
 
 /// The registry: metric names (the summary keys, with "miss_rate" per agent
 /// being 1 for a miss) and their per-agent functions.
-const REGISTRY: [(&str, MetricFn); 9] = [
+const REGISTRY: [(&str, MetricFn); 12] = [
     ("min_ade_m", metric_min_ade),
     ("min_fde_m", metric_min_fde),
     ("miss_rate", metric_miss),
@@ -417,6 +496,9 @@ const REGISTRY: [(&str, MetricFn); 9] = [
     ("min_de_1s_m", metric_de_1s),
     ("min_de_2s_m", metric_de_2s),
     ("min_de_3s_m", metric_de_3s),
+    ("min_de_4s_m", metric_de_4s),
+    ("min_de_5s_m", metric_de_5s),
+    ("min_de_6s_m", metric_de_6s),
     ("hor_pct", metric_hor),
     ("sor_pct", metric_sor),
 ];
@@ -463,6 +545,15 @@ pub struct MeanAccumulator {
     pub count: usize,
 }
 
+impl de_list::Present for MeanAccumulator {
+    fn present(&self) -> bool {
+        self.count > 0
+    }
+    fn absent() -> Self {
+        MeanAccumulator::default()
+    }
+}
+
 impl MeanAccumulator {
     /// Adds a value when it is defined and finite.
     pub fn add(&mut self, r: MetricResult) {
@@ -492,7 +583,9 @@ pub struct KAccumulator {
     pub min_fde_m: MeanAccumulator,
     pub miss: MeanAccumulator,
     pub brier_min_fde_m: MeanAccumulator,
-    pub min_de_m: [MeanAccumulator; 3],
+    /// `[DE_SECONDS]` minDE at 1 s .. 6 s.
+    #[serde(with = "de_list")]
+    pub min_de_m: [MeanAccumulator; DE_SECONDS],
     /// Agents whose top-1 trajectory had a checked point.
     pub offroad_agents_checked: usize,
     /// Of those, agents with a point outside.
@@ -549,6 +642,9 @@ impl KAccumulator {
             min_de_1s_m: self.min_de_m[0].mean(),
             min_de_2s_m: self.min_de_m[1].mean(),
             min_de_3s_m: self.min_de_m[2].mean(),
+            min_de_4s_m: self.min_de_m[3].mean(),
+            min_de_5s_m: self.min_de_m[4].mean(),
+            min_de_6s_m: self.min_de_m[5].mean(),
             hor_pct: pct(self.offroad_agents_outside, self.offroad_agents_checked),
             sor_pct: pct(self.offroad_points_outside, self.offroad_points_checked),
         }
@@ -569,6 +665,15 @@ pub struct KMetrics {
     pub min_de_1s_m: Option<f64>,
     pub min_de_2s_m: Option<f64>,
     pub min_de_3s_m: Option<f64>,
+    /// minDE@4s..6s: only where the scored horizon reaches them (`destine
+    /// eval` of AV2's 6 s); left out of the JSON when undefined, so 3 s
+    /// summaries keep their keys.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_de_4s_m: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_de_5s_m: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_de_6s_m: Option<f64>,
     /// Percent of agents whose top-1 trajectory leaves the drivable area.
     pub hor_pct: Option<f64>,
     /// Percent of top-1 points (at valid truth steps) outside the drivable area.

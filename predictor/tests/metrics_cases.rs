@@ -302,25 +302,32 @@ fn registry_maps_names_and_rejects_unknown() {
     let valid = vec![true; T_PRED];
     let road = |p: [f64; 2]| p[1].abs() < 1.55;
     let input = MetricInput::new(&pred, &g, &valid, 1, Some(&road));
+    // `None`: undefined (past the 3 s horizon of this input).
     let expect = [
-        ("min_ade_m", 1.55),
-        ("min_fde_m", 3.0),
-        ("miss_rate", 1.0),
-        ("brier_min_fde_m", 3.0),
-        ("min_de_1s_m", 1.0),
-        ("min_de_2s_m", 2.0),
-        ("min_de_3s_m", 3.0),
-        ("hor_pct", 100.0),
-        ("sor_pct", 50.0),
+        ("min_ade_m", Some(1.55)),
+        ("min_fde_m", Some(3.0)),
+        ("miss_rate", Some(1.0)),
+        ("brier_min_fde_m", Some(3.0)),
+        ("min_de_1s_m", Some(1.0)),
+        ("min_de_2s_m", Some(2.0)),
+        ("min_de_3s_m", Some(3.0)),
+        ("min_de_4s_m", None),
+        ("min_de_5s_m", None),
+        ("min_de_6s_m", None),
+        ("hor_pct", Some(100.0)),
+        ("sor_pct", Some(50.0)),
     ];
     assert_eq!(metric_names().len(), expect.len());
     for (name, value) in expect {
         let f = metric_by_name(name).map_err(|e| e.to_string());
         let r = f.map(|f| f(&input));
-        assert!(
-            matches!(r, Ok(r) if r.valid && close(r.value, value)),
-            "{name}: {r:?}"
-        );
+        match value {
+            Some(value) => assert!(
+                matches!(r, Ok(r) if r.valid && close(r.value, value)),
+                "{name}: {r:?}"
+            ),
+            None => assert!(matches!(r, Ok(r) if !r.valid), "{name}: {r:?}"),
+        }
     }
     match metric_by_name("min_fde") {
         Err(MetricsError::UnknownMetric { name, known }) => {
@@ -360,4 +367,63 @@ fn add_agent_states_matches_arrays() {
     a.add_agent_states(&pred, &states, None);
     b.add_agent(&pred, &g, &valid, None);
     assert_eq!(a, b);
+}
+
+/// AV2's 6 s horizon (60 steps): minDE at every whole second, the summary
+/// keys min_de_4s_m..6s_m, which a 3 s summary leaves out; a 3 s score keeps
+/// its three minDE entries in JSON (recordings and shard files unchanged).
+#[test]
+fn a_six_second_horizon_reports_min_de_at_every_second() {
+    let t_len = 60;
+    // Error 0.1 (t + 1) m at step t: minDE@s = 0.1 x 10 s = s metres.
+    let pred = AgentPrediction {
+        id: "a".into(),
+        modes: vec![mode(t_len, |t| 0.1 * (t + 1) as f64), mode(t_len, |_| 7.0)],
+        scales_m: vec![],
+        probabilities: vec![0.6, 0.4],
+        goals: vec![],
+        waypoints: vec![],
+    };
+    let g = truth(t_len);
+    let valid = vec![true; t_len];
+    let s = score_agent(&MetricInput::new(&pred, &g, &valid, 6, None));
+    assert_eq!(s.best_mode, Some(0));
+    assert!(close(s.min_fde_m.value, 6.0));
+    // ADE: mean of 0.1 (t + 1) over t = 0..59 = 0.1 x 30.5.
+    assert!(close(s.min_ade_m.value, 3.05));
+    for (i, r) in s.min_de_m.iter().enumerate() {
+        assert!(r.valid && close(r.value, (i + 1) as f64), "{i}: {r:?}");
+    }
+    let mut acc = MetricsAccumulator::new();
+    acc.add_agent(&pred, &g, &valid, None);
+    let v = serde_json::to_value(acc.summary()).unwrap_or_default();
+    for (sec, key) in [
+        (4.0, "min_de_4s_m"),
+        (5.0, "min_de_5s_m"),
+        (6.0, "min_de_6s_m"),
+    ] {
+        assert!(
+            close(v["k6"][key].as_f64().unwrap_or(f64::NAN), sec),
+            "{key}: {v}"
+        );
+    }
+    let json = serde_json::to_string(&acc).unwrap_or_default();
+    let back: MetricsAccumulator = serde_json::from_str(&json).unwrap_or_default();
+    assert_eq!(back, acc);
+    let score_json = serde_json::to_value(s).unwrap_or_default();
+    assert_eq!(score_json["min_de_m"].as_array().map(Vec::len), Some(6));
+
+    // The same prediction scored over its first 3 s.
+    let s3 = score_agent(&MetricInput::new(&pred, &g[..30], &valid[..30], 6, None));
+    let score_json = serde_json::to_value(s3).unwrap_or_default();
+    assert_eq!(score_json["min_de_m"].as_array().map(Vec::len), Some(3));
+    let back: destine_predictor::metrics::AgentScore =
+        serde_json::from_value(score_json).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(format!("{back:?}"), format!("{s3:?}"));
+    let mut acc3 = MetricsAccumulator::new();
+    acc3.add_scores(&s3, &s3);
+    let v = serde_json::to_value(acc3.summary()).unwrap_or_default();
+    assert!(v["k6"].get("min_de_4s_m").is_none(), "{v}");
+    let v = serde_json::to_value(acc3).unwrap_or_default();
+    assert_eq!(v["k6"]["min_de_m"].as_array().map(Vec::len), Some(3));
 }

@@ -15,7 +15,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
 
 use destine_predictor::metrics::{
-    AgentScore, MetricResult, MetricsAccumulator, MetricsSummary, OffroadCounts,
+    AgentScore, MetricResult, MetricsAccumulator, MetricsSummary, OffroadCounts, DE_SECONDS,
 };
 use rerun::external::arrow::array::{Array, ArrayRef, AsArray, ListArray};
 use rerun::external::arrow::datatypes::{Float32Type, Float64Type, UInt32Type};
@@ -520,13 +520,18 @@ struct JsonScore {
     min_fde_m: JsonMetric,
     miss: JsonMetric,
     brier_min_fde_m: JsonMetric,
-    min_de_m: [JsonMetric; 3],
+    /// minDE at 1 s, 2 s, ...: 3 entries for the predictor's 3 s, up to
+    /// [`DE_SECONDS`].
+    min_de_m: Vec<JsonMetric>,
     offroad: Option<OffroadCounts>,
 }
 
 impl From<JsonScore> for AgentScore {
     fn from(s: JsonScore) -> Self {
-        let [a, b, c] = s.min_de_m;
+        let mut min_de_m = [MetricResult::UNDEFINED; DE_SECONDS];
+        for (slot, m) in min_de_m.iter_mut().zip(s.min_de_m) {
+            *slot = m.into();
+        }
         AgentScore {
             best_mode: s.best_mode,
             p_best: s.p_best.unwrap_or(f64::NAN),
@@ -534,7 +539,7 @@ impl From<JsonScore> for AgentScore {
             min_fde_m: s.min_fde_m.into(),
             miss: s.miss.into(),
             brier_min_fde_m: s.brier_min_fde_m.into(),
-            min_de_m: [a.into(), b.into(), c.into()],
+            min_de_m,
             offroad: s.offroad,
         }
     }
