@@ -316,7 +316,10 @@ fn empty_trajectories_are_refused() {
 #[test]
 fn errors_name_the_column_at_fault() {
     let dir = tempdir();
-    let with_inf = points(&[vec![Some(1.0), Some(f64::INFINITY)], vec![Some(1.0), Some(2.0)]]);
+    let with_inf = points(&[
+        vec![Some(1.0), Some(f64::INFINITY)],
+        vec![Some(1.0), Some(2.0)],
+    ]);
     let path = write_rows(
         dir.path(),
         "inf_in_y.parquet",

@@ -117,8 +117,7 @@ fn get_column(
     if let Some(row) = (0..array.len()).find(|&i| array.is_null(i)) {
         return Err(bad(row, "null value".to_owned()));
     }
-    if !kind.accepts(array.data_type()) || !arrow::compute::can_cast_types(array.data_type(), to)
-    {
+    if !kind.accepts(array.data_type()) || !arrow::compute::can_cast_types(array.data_type(), to) {
         return Err(DatasetError::WrongType {
             path: path.to_owned(),
             column: name.to_owned(),
@@ -170,8 +169,16 @@ pub fn read_submission(path: &Path) -> Result<Submission, DatasetError> {
         let scenario = col("scenario_id", ColumnKind::Text, &DataType::Utf8)?;
         let track = col("track_id", ColumnKind::Text, &DataType::Utf8)?;
         let prob = col("probability", ColumnKind::Number, &DataType::Float64)?;
-        let xs = col("predicted_trajectory_x", ColumnKind::NumberList, &list_of_f64())?;
-        let ys = col("predicted_trajectory_y", ColumnKind::NumberList, &list_of_f64())?;
+        let xs = col(
+            "predicted_trajectory_x",
+            ColumnKind::NumberList,
+            &list_of_f64(),
+        )?;
+        let ys = col(
+            "predicted_trajectory_y",
+            ColumnKind::NumberList,
+            &list_of_f64(),
+        )?;
         let scenario = scenario
             .as_any()
             .downcast_ref::<StringArray>()
