@@ -38,7 +38,7 @@ pub struct InspectArgs {
 }
 
 pub fn run(args: &InspectArgs) -> anyhow::Result<()> {
-    let contents = rrd_read::read_recording(&args.recording)?;
+    let contents = rrd_read::read_recording_with_steps(&args.recording)?;
     let report = rrd_read::inspect_contents(&contents);
     let pngs = match &args.png {
         Some(dir) => rrd_read::render_worst_pngs(&contents, &report, dir)?,

@@ -40,6 +40,10 @@ pub enum RrdReadError {
     NotRrd { path: String, message: String },
     #[error("{path}: {message}")]
     Render { path: String, message: String },
+    #[error("{path}: the file is empty (0 bytes), not a recording")]
+    Empty { path: String },
+    #[error("{path}: the recording has no steps ({message})")]
+    NoSteps { path: String, message: String },
 }
 
 fn io_err(path: &Path, error: std::io::Error) -> RrdReadError {
@@ -887,9 +891,64 @@ pub fn inspect_contents(contents: &RecordingContents) -> InspectReport {
     }
 }
 
-/// Reads a recording and reviews it (see [`InspectReport`]).
+/// Checks that what [`read_recording`] got out of a file can be reviewed:
+/// the file is not empty, at least one rerun message decoded, and at least
+/// one row sits on the `step` timeline. [`read_recording`] itself reads any
+/// prefix of a recording without an error (as far as it is whole); a review
+/// of a file with no step is an error.
+pub fn check_has_steps(contents: &RecordingContents) -> Result<(), RrdReadError> {
+    let path = contents.path.display().to_string();
+    let stream = &contents.stream;
+    if stream.file_bytes == 0 {
+        return Err(RrdReadError::Empty { path });
+    }
+    if stream.messages == 0 {
+        return Err(RrdReadError::NotRrd {
+            path,
+            message: format!(
+                "none of its {} bytes decode as a rerun message (not an .rrd, or cut before \
+                 its first message)",
+                stream.file_bytes
+            ),
+        });
+    }
+    if contents.step_range.is_none() {
+        let what = if contents.run_json.is_some() {
+            "it holds the run's static data only: the run stopped before its first step"
+        } else {
+            "nothing is logged on the `step` timeline: not a destine run recording, or cut \
+             before its first step"
+        };
+        return Err(RrdReadError::NoSteps {
+            path,
+            message: format!(
+                "{what}; {} messages, {} of {} bytes decoded{}",
+                stream.messages,
+                stream.bytes_decoded,
+                stream.file_bytes,
+                if contents.truncated {
+                    ", truncated"
+                } else {
+                    ""
+                }
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// [`read_recording`] and [`check_has_steps`]: a recording that can be
+/// reviewed.
+pub fn read_recording_with_steps(path: &Path) -> Result<RecordingContents, RrdReadError> {
+    let contents = read_recording(path)?;
+    check_has_steps(&contents)?;
+    Ok(contents)
+}
+
+/// Reads a recording and reviews it (see [`InspectReport`]); a file with no
+/// step is an error ([`check_has_steps`]).
 pub fn inspect(path: &Path) -> Result<InspectReport, RrdReadError> {
-    read_recording(path).map(|c| inspect_contents(&c))
+    read_recording_with_steps(path).map(|c| inspect_contents(&c))
 }
 
 // ---------------------------------------------------------------------------

@@ -545,3 +545,59 @@ fn worst_cases_render_to_png() {
         std::fs::copy(&files[0], keep).unwrap();
     }
 }
+
+/// A file with no step cannot be reviewed: an empty file, the first 100
+/// bytes of a recording, a recording of the static run data only. Each error
+/// names the file and says what is wrong; the whole recording reviews.
+#[test]
+fn files_without_steps_are_errors_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = write_recording(dir.path(), "full.rrd", true, false);
+    let r = rrd_read::inspect(&w.path).unwrap();
+    assert_eq!(r.steps, STEPS);
+
+    let empty = dir.path().join("empty.rrd");
+    std::fs::write(&empty, b"").unwrap();
+    match rrd_read::inspect(&empty) {
+        Err(e @ RrdReadError::Empty { .. }) => {
+            let msg = e.to_string();
+            assert!(msg.contains("empty.rrd") && msg.contains("empty"), "{msg}");
+        }
+        other => panic!("empty file: {other:?}"),
+    }
+
+    let bytes = std::fs::read(&w.path).unwrap();
+    let head = dir.path().join("head100.rrd");
+    std::fs::write(&head, &bytes[..100]).unwrap();
+    // Read leniently it is a (truncated) prefix; reviewed, an error.
+    assert!(rrd_read::read_recording(&head).unwrap().truncated);
+    match rrd_read::inspect(&head) {
+        Err(e @ (RrdReadError::NotRrd { .. } | RrdReadError::NoSteps { .. })) => {
+            let msg = e.to_string();
+            assert!(msg.contains("head100.rrd"), "{msg}");
+            assert!(
+                msg.contains("no steps") || msg.contains("not a rerun recording"),
+                "{msg}"
+            );
+        }
+        other => panic!("100-byte prefix: {other:?}"),
+    }
+
+    let static_only = dir.path().join("static_only.rrd");
+    let rec = Recorder::create(&static_only, "no steps").unwrap();
+    rec.log_json_static("run", r#"{"scenario":"unit"}"#)
+        .unwrap();
+    rec.log_map(&[vec![[0.0, 0.0], [10.0, 0.0]]], &[]).unwrap();
+    rec.flush().unwrap();
+    drop(rec);
+    match rrd_read::inspect(&static_only) {
+        Err(e @ RrdReadError::NoSteps { .. }) => {
+            let msg = e.to_string();
+            assert!(
+                msg.contains("static_only.rrd") && msg.contains("no steps"),
+                "{msg}"
+            );
+        }
+        other => panic!("static-only recording: {other:?}"),
+    }
+}
