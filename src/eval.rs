@@ -1,17 +1,31 @@
 //! `destine eval`: open-loop scoring of Argoverse 2 scenario folders (real AV2
 //! data or a `destine harvest` dataset), either with one of our predictors or
 //! with another tool's predictions in the AV2 submission layout.
+//!
+//! # The horizon
+//!
+//! One horizon is scored for every agent, and the report says which
+//! (`horizon_s`, `horizon_steps`, `horizon_from`):
+//! - `--horizon-s S`: the first `S` seconds (a multiple of 0.1 s);
+//! - else, for `--predictions`: the whole future of the files (AV2: 60 steps,
+//!   6 s, as the official evaluation), the same in every scenario;
+//! - else, for `--predictor`: the predictor's own 3 s ([`T_PRED`] steps).
+//!
+//! A scenario with fewer future steps than the horizon, and a predicted
+//! trajectory shorter than it, are errors (never scored on what is there).
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context};
 use destine_predictor::dataset::{
-    find_scenario_dirs, observed_current_timestep, read_scenario_dir, read_submission,
-    sample_from_scenario, CenterlineSource, DrivablePolygons,
+    check_trajectory_horizon, find_scenario_dirs, future_steps_in_file, observed_current_timestep,
+    read_scenario_dir, read_submission, sample_from_scenario, track_future, CenterlineSource,
+    DrivablePolygons,
 };
-use destine_predictor::metrics::{KMetrics, MetricsAccumulator, MetricsSummary};
-use destine_predictor::Predictor;
+use destine_predictor::metrics::{KMetrics, MetricsAccumulator, MetricsSummary, DE_SECONDS};
+use destine_predictor::{AgentPrediction, Predictor, DT_S, T_PRED};
 use serde::Serialize;
 
 /// The arguments of `destine eval`.
@@ -30,9 +44,36 @@ pub struct EvalArgs {
     /// a predictor.
     #[arg(long, conflicts_with_all = ["predictor", "weights"])]
     pub predictions: Option<PathBuf>,
+    /// Score the first S seconds after t = 0 (a multiple of 0.1 s). Default:
+    /// the whole future of the files with `--predictions` (AV2: 6 s), the
+    /// predictor's own 3 s with `--predictor`.
+    #[arg(long, value_name = "S")]
+    pub horizon_s: Option<f64>,
     /// Write the result as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+}
+
+/// Where the scored horizon came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum HorizonFrom {
+    /// The whole future of the scenario files (`--predictions`).
+    Data,
+    /// The predictor's own horizon (`--predictor`).
+    Predictor,
+    /// `--horizon-s`.
+    HorizonS,
+}
+
+/// `--horizon-s S` as a step count: `S` must be a positive multiple of
+/// [`DT_S`].
+pub fn horizon_steps_from_s(horizon_s: f64) -> anyhow::Result<usize> {
+    let steps = horizon_s / DT_S;
+    if !(horizon_s.is_finite() && horizon_s > 0.0) || (steps - steps.round()).abs() > 1e-6 {
+        bail!("--horizon-s {horizon_s}: must be a positive multiple of {DT_S} s");
+    }
+    Ok(steps.round() as usize)
 }
 
 /// The JSON `destine eval --json F` writes.
@@ -49,6 +90,13 @@ pub struct EvalReport {
     pub agents: usize,
     /// Scored agents the predictions had no entry for (not counted in the metrics).
     pub agents_missing: usize,
+    /// The scored horizon, seconds after t = 0 (`horizon_steps` x 0.1 s).
+    pub horizon_s: f64,
+    /// The scored horizon, steps at 10 Hz (AV2 submissions: 60).
+    pub horizon_steps: usize,
+    /// What set the horizon: `data` (the files' whole future), `predictor`
+    /// (its own 3 s) or `horizon-s` (`--horizon-s`).
+    pub horizon_from: HorizonFrom,
     pub metrics: MetricsSummary,
     pub wall_s: f64,
 }
@@ -74,12 +122,41 @@ fn make_predictor(name: &str, weights: Option<&Path>) -> anyhow::Result<Box<dyn 
     }
 }
 
+/// `pred` with every mode cut to its first `steps` points (the metrics read
+/// only the modes and probabilities).
+fn cut_to_horizon(pred: &AgentPrediction, steps: usize) -> AgentPrediction {
+    AgentPrediction {
+        id: pred.id.clone(),
+        modes: pred
+            .modes
+            .iter()
+            .map(|m| m[..steps.min(m.len())].to_vec())
+            .collect(),
+        scales_m: Vec::new(),
+        probabilities: pred.probabilities.clone(),
+        goals: Vec::new(),
+        waypoints: Vec::new(),
+    }
+}
+
 /// Scores every scored agent of every scenario under `args.data`.
 pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     let started = Instant::now();
+    let given_steps = args.horizon_s.map(horizon_steps_from_s).transpose()?;
     let source = match &args.predictions {
         Some(p) => Source::Submission(read_submission(p)?),
         None => Source::Model(make_predictor(&args.predictor, args.weights.as_deref())?),
+    };
+    let horizon_from = match (given_steps, &source) {
+        (Some(_), _) => HorizonFrom::HorizonS,
+        (None, Source::Submission(_)) => HorizonFrom::Data,
+        (None, Source::Model(_)) => HorizonFrom::Predictor,
+    };
+    // (steps, the folder that set them)
+    let mut horizon: Option<(usize, PathBuf)> = match (given_steps, &source) {
+        (Some(n), _) => Some((n, PathBuf::from("--horizon-s"))),
+        (None, Source::Model(_)) => Some((T_PRED, PathBuf::from("the predictor"))),
+        (None, Source::Submission(_)) => None,
     };
     let dirs = find_scenario_dirs(&args.data)
         .with_context(|| format!("searching {} for scenarios", args.data.display()))?;
@@ -97,38 +174,109 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         let current = observed_current_timestep(&scenario)
             .with_context(|| format!("{}: focal track has no observed state", dir.display()))?;
         let sample = sample_from_scenario(&scenario, &map, current, CenterlineSource::default())?;
+        let in_file = future_steps_in_file(&scenario, current);
+        let steps = match &horizon {
+            Some((steps, from)) => {
+                if in_file < *steps {
+                    bail!(
+                        "{}: scenario {} has {in_file} steps ({:.1} s) after its current \
+                         timestep {current}, fewer than the horizon of {steps} steps ({:.1} s) \
+                         set by {}; pass a shorter --horizon-s",
+                        dir.display(),
+                        scenario.scenario_id,
+                        in_file as f64 * DT_S,
+                        *steps as f64 * DT_S,
+                        from.display()
+                    );
+                }
+                *steps
+            }
+            None => {
+                if in_file == 0 {
+                    bail!(
+                        "{}: scenario {} has no step after its current timestep {current} to \
+                         score",
+                        dir.display(),
+                        scenario.scenario_id
+                    );
+                }
+                horizon = Some((in_file, dir.clone()));
+                in_file
+            }
+        };
+        if horizon_from == HorizonFrom::Data && in_file != steps {
+            let first = horizon.as_ref().map(|h| h.1.display().to_string());
+            bail!(
+                "{}: scenario {} has {in_file} future steps, {} has {steps}: the horizon \
+                 follows the data only where every scenario has the same future; pass \
+                 --horizon-s to score a common horizon",
+                dir.display(),
+                scenario.scenario_id,
+                first.unwrap_or_default()
+            );
+        }
+        let tracks: HashMap<&str, &destine_predictor::dataset::Av2Track> = scenario
+            .tracks
+            .iter()
+            .map(|t| (t.track_id.as_str(), t))
+            .collect();
         let drivable = DrivablePolygons::from_av2_map(&map);
         let scored: Vec<usize> = (0..sample.scene.agents.len())
             .filter(|&i| sample.scored[i])
             .collect();
-        match &source {
-            Source::Model(p) => {
-                let prediction = p.predict(&sample.scene).with_context(|| {
-                    format!("{}: predicting scenario {}", p.name(), scenario.scenario_id)
-                })?;
-                for &i in &scored {
-                    let Some(pred) = prediction.agents.get(i) else {
-                        missing += 1;
-                        continue;
-                    };
-                    acc.add_agent_states(pred, &sample.future[i], Some(&drivable));
-                    agents += 1;
+        let model_prediction = match &source {
+            Source::Model(p) => Some(p.predict(&sample.scene).with_context(|| {
+                format!("{}: predicting scenario {}", p.name(), scenario.scenario_id)
+            })?),
+            Source::Submission(_) => None,
+        };
+        for &i in &scored {
+            let id = sample.scene.agents[i].id.as_str();
+            let pred = match (&source, &model_prediction) {
+                (Source::Model(_), Some(prediction)) => prediction.agents.get(i),
+                (Source::Submission(sub), _) => sub
+                    .get(&scenario.scenario_id)
+                    .and_then(|tracks| tracks.get(id)),
+                (Source::Model(_), None) => None,
+            };
+            let Some(pred) = pred else {
+                missing += 1;
+                continue;
+            };
+            match (&source, &args.predictions) {
+                (Source::Submission(_), Some(path)) => {
+                    check_trajectory_horizon(path, &scenario.scenario_id, pred, steps)?;
                 }
-            }
-            Source::Submission(sub) => {
-                let by_track = sub.get(&scenario.scenario_id);
-                for &i in &scored {
-                    let id = &sample.scene.agents[i].id;
-                    let Some(pred) = by_track.and_then(|m| m.get(id)) else {
-                        missing += 1;
-                        continue;
-                    };
-                    acc.add_agent_states(pred, &sample.future[i], Some(&drivable));
-                    agents += 1;
+                (Source::Model(p), _) => {
+                    if let Some((k, mode)) =
+                        pred.modes.iter().enumerate().find(|(_, m)| m.len() < steps)
+                    {
+                        bail!(
+                            "{}: predictor {} gave agent {id} of scenario {} a mode {k} of {} \
+                             points, the scored horizon is {steps} steps ({:.1} s)",
+                            dir.display(),
+                            p.name(),
+                            scenario.scenario_id,
+                            mode.len(),
+                            steps as f64 * DT_S
+                        );
+                    }
                 }
+                (Source::Submission(_), None) => {}
             }
+            let track = tracks.get(id).with_context(|| {
+                format!(
+                    "{}: scenario {}: no track {id} (a scene agent)",
+                    dir.display(),
+                    scenario.scenario_id
+                )
+            })?;
+            let truth = track_future(track, current, steps);
+            acc.add_agent_states(&cut_to_horizon(pred, steps), &truth, Some(&drivable));
+            agents += 1;
         }
     }
+    let horizon_steps = horizon.map_or(0, |h| h.0);
     if missing > 0 {
         eprintln!("warning: {missing} scored agents have no prediction and are not counted");
     }
@@ -143,6 +291,9 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         scenarios: dirs.len(),
         agents,
         agents_missing: missing,
+        horizon_s: (horizon_steps as f64 * DT_S * 1e6).round() / 1e6,
+        horizon_steps,
+        horizon_from,
         metrics: acc.summary(),
         wall_s: started.elapsed().as_secs_f64(),
     })
@@ -158,26 +309,42 @@ fn cell(v: Option<f64>) -> String {
     }
 }
 
-/// The metrics as a two-column table (K = 1, K = 6).
+/// The metrics as a two-column table (K = 1, K = 6); minDE at every whole
+/// second of the horizon.
 pub fn table(r: &EvalReport) -> String {
-    let rows: [(&str, MetricGetter); 9] = [
+    let de: [(&str, MetricGetter); DE_SECONDS] = [
+        ("minDE@1s (m)", |m| m.min_de_1s_m),
+        ("minDE@2s (m)", |m| m.min_de_2s_m),
+        ("minDE@3s (m)", |m| m.min_de_3s_m),
+        ("minDE@4s (m)", |m| m.min_de_4s_m),
+        ("minDE@5s (m)", |m| m.min_de_5s_m),
+        ("minDE@6s (m)", |m| m.min_de_6s_m),
+    ];
+    let whole_seconds = (r.horizon_steps / 10).clamp(1, DE_SECONDS);
+    let mut rows: Vec<(&str, MetricGetter)> = vec![
         ("minADE (m)", |m| m.min_ade_m),
         ("minFDE (m)", |m| m.min_fde_m),
         ("miss rate", |m| m.miss_rate),
         ("brier-minFDE (m)", |m| m.brier_min_fde_m),
-        ("minDE@1s (m)", |m| m.min_de_1s_m),
-        ("minDE@2s (m)", |m| m.min_de_2s_m),
-        ("minDE@3s (m)", |m| m.min_de_3s_m),
-        ("HOR (%)", |m| m.hor_pct),
-        ("SOR (%)", |m| m.sor_pct),
     ];
+    rows.extend_from_slice(&de[..whole_seconds]);
+    rows.push(("HOR (%)", |m| m.hor_pct));
+    rows.push(("SOR (%)", |m| m.sor_pct));
     let mut s = format!(
-        "{}: {} scenarios, {} scored agents ({} without prediction), predictor {}\n",
+        "{}: {} scenarios, {} scored agents ({} without prediction), predictor {}, \
+         horizon {:.1} s ({} steps, from {})\n",
         r.data.display(),
         r.scenarios,
         r.agents,
         r.agents_missing,
-        r.predictor
+        r.predictor,
+        r.horizon_s,
+        r.horizon_steps,
+        match r.horizon_from {
+            HorizonFrom::Data => "the data",
+            HorizonFrom::Predictor => "the predictor",
+            HorizonFrom::HorizonS => "--horizon-s",
+        }
     );
     s.push_str(&format!("{:<18}{:>10}{:>10}\n", "metric", "K=1", "K=6"));
     for (name, f) in rows {

@@ -7,6 +7,7 @@ use std::process::Command;
 
 use destine_predictor::baseline::baseline_by_name;
 use destine_predictor::dataset::{find_scenario_dirs, load_sample, write_submission};
+use destine_predictor::{AgentPrediction, Prediction, DT_S};
 use serde_json::Value;
 
 const AV2_ID: &str = "0a1e6f0a-1817-4a98-b02e-db8c9327d151";
@@ -29,6 +30,9 @@ fn av2_dataset(root: &Path) -> PathBuf {
     }
     dir
 }
+
+/// The steps AV2 scenarios have after their current timestep 49 (110 in all).
+const AV2_FUTURE_STEPS: usize = 60;
 
 fn destine(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_destine"))
@@ -95,6 +99,11 @@ fn eval_cv_on_the_real_av2_sample_gives_finite_metrics() {
     assert!(agents >= 1, "{v}");
     assert_eq!(v["agents_missing"], 0);
     assert_eq!(v["metrics"]["k1"]["count"].as_u64(), Some(agents));
+    // A predictor is scored over its own 3 s unless asked otherwise.
+    assert_eq!(v["horizon_steps"], 30);
+    assert_eq!(v["horizon_s"], 3.0);
+    assert_eq!(v["horizon_from"], "predictor");
+    assert!(v["metrics"]["k1"].get("min_de_4s_m").is_none(), "{v}");
     assert_finite_metrics(&v);
     // A constant-velocity guess 3 s ahead in city traffic: metres, not km.
     let fde = v["metrics"]["k1"]["min_fde_m"].as_f64().unwrap();
@@ -106,7 +115,9 @@ fn eval_cv_on_the_real_av2_sample_gives_finite_metrics() {
 }
 
 /// Predictions made inside the project, written as an AV2 submission and
-/// scored with `--predictions`, give the same numbers as `--predictor`.
+/// scored with `--predictions --horizon-s 3`, give the same numbers as
+/// `--predictor`; without `--horizon-s` the 3 s trajectories are shorter than
+/// AV2's 6 s future, an error.
 #[test]
 fn external_predictions_score_like_the_same_predictor() {
     let tmp = tempfile::tempdir().unwrap();
@@ -128,10 +139,35 @@ fn external_predictions_score_like_the_same_predictor() {
                 data.to_str().unwrap(),
                 "--predictions",
                 sub.to_str().unwrap(),
+                "--horizon-s",
+                "3",
             ],
             &tmp.path().join(format!("{name}_ext.json")),
         );
         assert_eq!(outside["predictor"], "predictions");
+        assert_eq!(outside["horizon_steps"], 30);
+        assert_eq!(outside["horizon_from"], "horizon-s");
+        assert_eq!(inside["horizon_steps"], 30);
+
+        let out = destine(&[
+            "eval",
+            "--data",
+            data.to_str().unwrap(),
+            "--predictions",
+            sub.to_str().unwrap(),
+        ]);
+        assert!(!out.status.success(), "a 3 s submission scored on 6 s");
+        let err = String::from_utf8_lossy(&out.stderr);
+        let focal = &sample.scene.agents[0].id;
+        assert!(
+            err.contains(&format!("{name}_submission.parquet"))
+                && err.contains("predicted_trajectory_x")
+                && err.contains(AV2_ID)
+                && err.contains(&format!("track {focal}"))
+                && err.contains("30 points")
+                && err.contains("60 steps"),
+            "{err}"
+        );
         assert_eq!(inside["agents"], outside["agents"], "{name}");
         assert_eq!(outside["agents_missing"], 0);
         assert_eq!(
@@ -219,4 +255,181 @@ fn harvest_cli_then_eval() {
     // Harvested agents drive on the network's lanes: most CTRV points stay on it.
     let sor = v["metrics"]["k1"]["sor_pct"].as_f64().unwrap();
     assert!(sor < 50.0, "{sor}");
+}
+
+/// `[7]` modes of 60 steps from the agent's last observed state: constant
+/// speed x factor and yaw rate, in a file order that is not the probability
+/// order (the probabilities sum to 1 over all seven; K = 6 keeps six).
+fn seven_mode_prediction(agent: &destine_predictor::SceneAgent) -> AgentPrediction {
+    let last = agent.history.iter().rev().find(|s| s.valid).unwrap();
+    let factors = [1.0, 0.7, 1.25, 0.9, 1.1, 0.5, 1.4];
+    let yaw_rates = [0.0, 0.02, -0.03, 0.08, -0.08, 0.0, 0.15];
+    let probabilities = vec![0.12, 0.28, 0.05, 0.22, 0.16, 0.07, 0.10];
+    let modes = factors
+        .iter()
+        .zip(yaw_rates)
+        .map(|(f, w)| {
+            let (mut x, mut y, mut h) = (last.x_m, last.y_m, last.heading_rad);
+            (0..AV2_FUTURE_STEPS)
+                .map(|_| {
+                    h += w * DT_S;
+                    x += last.speed_mps * f * DT_S * h.cos();
+                    y += last.speed_mps * f * DT_S * h.sin();
+                    [x, y]
+                })
+                .collect()
+        })
+        .collect();
+    AgentPrediction {
+        id: agent.id.clone(),
+        modes,
+        scales_m: vec![],
+        probabilities,
+        goals: vec![],
+        waypoints: vec![],
+    }
+}
+
+/// Runs `tools/av2_score.py` (the independent scorer) and reads its JSON.
+fn python_score(data: &Path, sub: &Path, horizon_steps: Option<usize>, json: &Path) -> Value {
+    let py = repo_root().join(".venv/bin/python");
+    let mut cmd = Command::new(&py);
+    cmd.arg(repo_root().join("tools/av2_score.py"))
+        .args(["--data", data.to_str().unwrap()])
+        .args(["--predictions", sub.to_str().unwrap()])
+        .args(["--json", json.to_str().unwrap()]);
+    if let Some(n) = horizon_steps {
+        cmd.args(["--horizon-steps", &n.to_string()]);
+    }
+    let out = cmd
+        .output()
+        .unwrap_or_else(|e| panic!("{}: {e} (run `make setup`)", py.display()));
+    assert!(
+        out.status.success(),
+        "av2_score.py failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap()
+}
+
+/// Every metric the Python scorer reports, against ours, to 1e-6.
+fn assert_agrees(ours: &Value, theirs: &Value, what: &str) {
+    assert_eq!(ours["horizon_steps"], theirs["horizon_steps"], "{what}");
+    assert_eq!(ours["agents"], theirs["agents"], "{what}");
+    assert_eq!(ours["agents_missing"], theirs["agents_missing"], "{what}");
+    for k in ["k1", "k6"] {
+        let entry = theirs[k].as_object().unwrap();
+        assert!(entry.len() >= 5, "{what}: {theirs}");
+        for (name, value) in entry {
+            let (a, b) = (&ours["metrics"][k][name], value);
+            match (a.as_f64(), b.as_f64()) {
+                (Some(a), Some(b)) => assert!(
+                    (a - b).abs() < 1e-6,
+                    "{what}: {k}.{name}: destine {a}, av2_score.py {b}"
+                ),
+                _ => panic!("{what}: {k}.{name}: destine {a}, av2_score.py {b}"),
+            }
+        }
+    }
+}
+
+/// A 7-mode, 60-step submission for the real sample scored by `destine eval
+/// --predictions` over AV2's whole 6 s future, and by the independent Python
+/// scorer written from the av2-api conventions: the same numbers. The same
+/// at `--horizon-s 3`, and for `--predictor cv` against its own predictions
+/// written out.
+#[test]
+fn the_independent_av2_scorer_agrees() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    let dir = av2_dataset(&data);
+    let sample = load_sample(&dir).unwrap();
+    let prediction = Prediction {
+        agents: sample
+            .scene
+            .agents
+            .iter()
+            .map(seven_mode_prediction)
+            .collect(),
+    };
+    let sub = tmp.path().join("seven_modes.parquet");
+    write_submission(&sub, &[(AV2_ID, &prediction, &sample.scored)]).unwrap();
+    let d = data.to_str().unwrap();
+    let s = sub.to_str().unwrap();
+
+    let ours = eval_json(
+        &["--data", d, "--predictions", s],
+        &tmp.path().join("6s.json"),
+    );
+    assert_eq!(ours["horizon_steps"], AV2_FUTURE_STEPS);
+    assert_eq!(ours["horizon_s"], 6.0);
+    assert_eq!(ours["horizon_from"], "data");
+    let theirs = python_score(&data, &sub, None, &tmp.path().join("6s_py.json"));
+    assert_eq!(theirs["horizon_steps"], AV2_FUTURE_STEPS);
+    assert!(theirs["k6"]["min_de_6s_m"].is_f64(), "{theirs}");
+    assert_agrees(&ours, &theirs, "6 s");
+    // The modes are far enough apart that K = 6 and K = 1 differ, and the
+    // 6 s errors are not the 3 s ones.
+    assert_ne!(
+        ours["metrics"]["k1"]["min_fde_m"],
+        ours["metrics"]["k6"]["min_fde_m"]
+    );
+
+    let ours3 = eval_json(
+        &["--data", d, "--predictions", s, "--horizon-s", "3"],
+        &tmp.path().join("3s.json"),
+    );
+    let theirs3 = python_score(&data, &sub, Some(30), &tmp.path().join("3s_py.json"));
+    assert_agrees(&ours3, &theirs3, "3 s");
+    assert!(ours3["metrics"]["k6"].get("min_de_4s_m").is_none());
+    assert_ne!(
+        ours["metrics"]["k6"]["min_fde_m"],
+        ours3["metrics"]["k6"]["min_fde_m"]
+    );
+
+    // `--predictor cv --horizon-s 2` against cv's predictions written out.
+    let cv = baseline_by_name("cv")
+        .unwrap()
+        .predict(&sample.scene)
+        .unwrap();
+    let cv_sub = tmp.path().join("cv.parquet");
+    write_submission(&cv_sub, &[(AV2_ID, &cv, &sample.scored)]).unwrap();
+    let ours_cv = eval_json(
+        &["--data", d, "--predictor", "cv", "--horizon-s", "2"],
+        &tmp.path().join("cv2.json"),
+    );
+    assert_eq!(ours_cv["horizon_from"], "horizon-s");
+    let theirs_cv = python_score(&data, &cv_sub, Some(20), &tmp.path().join("cv2_py.json"));
+    assert_agrees(&ours_cv, &theirs_cv, "cv 2 s");
+}
+
+/// A horizon the predictor or the data cannot cover is an error.
+#[test]
+fn horizons_beyond_the_predictions_or_the_data_are_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    av2_dataset(&data);
+    let d = data.to_str().unwrap();
+    let out = destine(&["eval", "--data", d, "--predictor", "cv", "--horizon-s", "6"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("predictor cv") && err.contains("30 points") && err.contains("60 steps"),
+        "{err}"
+    );
+    let out = destine(&["eval", "--data", d, "--predictor", "cv", "--horizon-s", "7"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(AV2_ID) && err.contains("has 60 steps"),
+        "{err}"
+    );
+    for bad in ["0", "-1", "0.25", "nan"] {
+        let arg = format!("--horizon-s={bad}");
+        let out = destine(&["eval", "--data", d, "--predictor", "cv", &arg]);
+        assert!(!out.status.success(), "--horizon-s {bad} accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("--horizon-s"), "{bad}: {err}");
+    }
 }
