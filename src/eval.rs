@@ -103,7 +103,8 @@ pub struct EvalReport {
 
 enum Source {
     Model(Box<dyn Predictor>),
-    Submission(destine_predictor::dataset::Submission),
+    /// The predictions of a submission file, and the file.
+    Submission(destine_predictor::dataset::Submission, PathBuf),
 }
 
 /// `--predictor NAME [--weights F]` -> a predictor (through the CLI's shared
@@ -144,19 +145,19 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     let started = Instant::now();
     let given_steps = args.horizon_s.map(horizon_steps_from_s).transpose()?;
     let source = match &args.predictions {
-        Some(p) => Source::Submission(read_submission(p)?),
+        Some(p) => Source::Submission(read_submission(p)?, p.clone()),
         None => Source::Model(make_predictor(&args.predictor, args.weights.as_deref())?),
     };
     let horizon_from = match (given_steps, &source) {
         (Some(_), _) => HorizonFrom::HorizonS,
-        (None, Source::Submission(_)) => HorizonFrom::Data,
+        (None, Source::Submission(..)) => HorizonFrom::Data,
         (None, Source::Model(_)) => HorizonFrom::Predictor,
     };
     // (steps, the folder that set them)
     let mut horizon: Option<(usize, PathBuf)> = match (given_steps, &source) {
         (Some(n), _) => Some((n, PathBuf::from("--horizon-s"))),
         (None, Source::Model(_)) => Some((T_PRED, PathBuf::from("the predictor"))),
-        (None, Source::Submission(_)) => None,
+        (None, Source::Submission(..)) => None,
     };
     let dirs = find_scenario_dirs(&args.data)
         .with_context(|| format!("searching {} for scenarios", args.data.display()))?;
@@ -228,13 +229,13 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
             Source::Model(p) => Some(p.predict(&sample.scene).with_context(|| {
                 format!("{}: predicting scenario {}", p.name(), scenario.scenario_id)
             })?),
-            Source::Submission(_) => None,
+            Source::Submission(..) => None,
         };
         for &i in &scored {
             let id = sample.scene.agents[i].id.as_str();
             let pred = match (&source, &model_prediction) {
                 (Source::Model(_), Some(prediction)) => prediction.agents.get(i),
-                (Source::Submission(sub), _) => sub
+                (Source::Submission(sub, _), _) => sub
                     .get(&scenario.scenario_id)
                     .and_then(|tracks| tracks.get(id)),
                 (Source::Model(_), None) => None,
@@ -243,11 +244,11 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
                 missing += 1;
                 continue;
             };
-            match (&source, &args.predictions) {
-                (Source::Submission(_), Some(path)) => {
+            match &source {
+                Source::Submission(_, path) => {
                     check_trajectory_horizon(path, &scenario.scenario_id, pred, steps)?;
                 }
-                (Source::Model(p), _) => {
+                Source::Model(p) => {
                     if let Some((k, mode)) =
                         pred.modes.iter().enumerate().find(|(_, m)| m.len() < steps)
                     {
@@ -262,7 +263,6 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
                         );
                     }
                 }
-                (Source::Submission(_), None) => {}
             }
             let track = tracks.get(id).with_context(|| {
                 format!(
@@ -282,7 +282,7 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     }
     let predictor = match &source {
         Source::Model(p) => p.name().to_owned(),
-        Source::Submission(_) => "predictions".to_owned(),
+        Source::Submission(..) => "predictions".to_owned(),
     };
     Ok(EvalReport {
         data: args.data.clone(),
