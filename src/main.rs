@@ -111,13 +111,37 @@ enum Command {
         /// Do not write .rrd recordings (summaries only).
         #[arg(long)]
         no_record: bool,
-        /// libsumo or traci (default: libsumo with --jobs 1, traci with more:
-        /// libsumo holds one simulation per process).
+        /// libsumo (default; with --jobs N each run in a child process) or traci.
         #[arg(long)]
         backend: Option<destine_sim::backend::BackendKind>,
         /// The `sumo` binary.
         #[arg(long)]
         sumo: Option<PathBuf>,
+    },
+    /// One run of a suite in this process: the child side of `suite --jobs N`
+    /// with libsumo (one simulation per process).
+    #[command(hide = true)]
+    SuiteJob {
+        suite: PathBuf,
+        #[arg(long)]
+        run_index: usize,
+        #[arg(long)]
+        predictor: String,
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        #[arg(long)]
+        allow_untrained: bool,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 1, value_parser = at_least_one_u64)]
+        predict_every: u64,
+        #[arg(long)]
+        no_record: bool,
+        #[arg(long)]
+        sumo: Option<PathBuf>,
+        /// Where the run's suite entry (JSON) goes.
+        #[arg(long)]
+        result: PathBuf,
     },
     /// Merge suite shard results (suite_*_shard_*.json) into one. Refuses
     /// files of different suites or shard counts, and missing shards.
@@ -317,6 +341,35 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
             };
             suite::run_suite(&opts)?.print();
             Ok(())
+        }
+        Command::SuiteJob {
+            suite,
+            run_index,
+            predictor,
+            weights,
+            allow_untrained,
+            out,
+            predict_every,
+            no_record,
+            sumo,
+            result,
+        } => {
+            let opts = suite::SuiteOptions {
+                suite,
+                out,
+                predictors: vec![predictor.clone()],
+                request: predictors::PredictorRequest {
+                    weights,
+                    allow_untrained,
+                },
+                jobs: 1,
+                shard: None,
+                predict_every,
+                sumo,
+                backend: Some(destine_sim::backend::BackendKind::Libsumo),
+                record: !no_record,
+            };
+            suite::run_suite_job(&opts, run_index, &predictor, &result)
         }
         Command::Merge {
             files,

@@ -10,8 +10,9 @@ use std::sync::Mutex;
 use anyhow::{bail, Context};
 use destine_predictor::metrics::MetricsSummary;
 use destine_predictor::Predictor;
+use destine_sim::backend::BackendKind;
 use destine_sim::driver::{Accumulators, RunSummary};
-use destine_sim::scenario::Suite;
+use destine_sim::scenario::{Suite, SuiteRun};
 use serde::{Deserialize, Serialize};
 
 use crate::run::{print_summary_table, run_plan, write_json, RunPlan};
@@ -236,28 +237,194 @@ pub struct SuiteOptions {
     pub record: bool,
 }
 
-/// The backend of a suite's runs: libsumo holds one simulation per process,
-/// so runs side by side (`--jobs N`) go over TCP.
-fn suite_backend(
-    backend: Option<destine_sim::backend::BackendKind>,
-    jobs: usize,
-) -> anyhow::Result<destine_sim::backend::BackendKind> {
-    use destine_sim::backend::BackendKind;
-    match backend {
-        None if jobs > 1 => Ok(BackendKind::Traci),
-        None => Ok(BackendKind::Libsumo),
-        Some(BackendKind::Libsumo) if jobs > 1 => bail!(
-            "--backend libsumo runs one simulation per process: use --jobs 1, or --backend \
-             traci for --jobs {jobs}"
-        ),
-        Some(kind) => Ok(kind),
+/// The plan of run `r` of a suite under the id `id`.
+fn plan_for(
+    opts: &SuiteOptions,
+    r: &SuiteRun,
+    id: &str,
+    behaviours: Vec<destine_sim::behaviour::BehaviourSpec>,
+    backend: BackendKind,
+) -> RunPlan {
+    RunPlan {
+        scenario: r.scenario.clone(),
+        seed: r.seed,
+        duration_s: r.duration_s,
+        warmup_s: r.warmup_s,
+        predict_every: opts.predict_every,
+        record: opts.record.then(|| opts.out.join(format!("{id}.rrd"))),
+        summary: Some(opts.out.join(format!("{id}.json"))),
+        sumo: opts.sumo.clone(),
+        backend,
+        sumo_timeout_s: None,
+        progress: false,
+        behaviours,
     }
+}
+
+/// The suite entry of a run from what [`run_plan`] returned.
+fn entry_of(
+    id: &str,
+    label: &str,
+    plan: &RunPlan,
+    outcome: anyhow::Result<(RunSummary, Option<anyhow::Error>)>,
+) -> SuiteRunResult {
+    match outcome {
+        Ok((summary, failure)) => {
+            let error = failure
+                .map(|e| crate::run::error_text(&e))
+                .or_else(|| summary.error.clone());
+            SuiteRunResult {
+                id: id.to_string(),
+                scenario: summary.scenario.clone(),
+                seed: summary.seed,
+                predictor: summary.predictor.clone(),
+                complete: summary.complete && error.is_none(),
+                error,
+                accumulators: Some(summary.accumulators.clone()),
+                summary: Some(summary),
+                recording: plan.record.clone(),
+            }
+        }
+        Err(e) => failed_entry(id, label, plan, crate::run::error_text(&e)),
+    }
+}
+
+/// The entry of a run that produced no summary.
+fn failed_entry(id: &str, label: &str, plan: &RunPlan, error: String) -> SuiteRunResult {
+    SuiteRunResult {
+        id: id.to_string(),
+        scenario: plan.scenario.name.clone(),
+        seed: plan.seed,
+        predictor: label.to_string(),
+        complete: false,
+        error: Some(error),
+        summary: None,
+        accumulators: None,
+        recording: None,
+    }
+}
+
+/// Run job `ri` x `predictor` in a child `destine suite-job` (libsumo: one
+/// simulation per process) and read back its entry. A signal this process
+/// received is passed on to the child, which then ends its run as `run`
+/// does (summary marked incomplete, recording finished).
+fn run_in_child(
+    opts: &SuiteOptions,
+    ri: usize,
+    predictor: &str,
+    id: &str,
+    label: &str,
+    plan: &RunPlan,
+) -> SuiteRunResult {
+    let result = opts.out.join(format!("{id}.job.json"));
+    let _ = std::fs::remove_file(&result);
+    let exe = match std::env::current_exe() {
+        Ok(e) => e,
+        Err(e) => return failed_entry(id, label, plan, format!("finding destine itself: {e}")),
+    };
+    let mut cmd = std::process::Command::new(exe);
+    cmd.arg("suite-job")
+        .arg(&opts.suite)
+        .arg("--run-index")
+        .arg(ri.to_string())
+        .arg("--predictor")
+        .arg(predictor)
+        .arg("--out")
+        .arg(&opts.out)
+        .arg("--predict-every")
+        .arg(opts.predict_every.to_string())
+        .arg("--result")
+        .arg(&result)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null());
+    if let Some(w) = &opts.request.weights {
+        cmd.arg("--weights").arg(w);
+    }
+    if opts.request.allow_untrained {
+        cmd.arg("--allow-untrained");
+    }
+    if !opts.record {
+        cmd.arg("--no-record");
+    }
+    if let Some(s) = &opts.sumo {
+        cmd.arg("--sumo").arg(s);
+    }
+    let mut child = match cmd.spawn() {
+        Ok(c) => c,
+        Err(e) => return failed_entry(id, label, plan, format!("starting its process: {e}")),
+    };
+    let mut forwarded = false;
+    let status = loop {
+        match child.try_wait() {
+            Ok(Some(status)) => break Some(status),
+            Ok(None) => {}
+            Err(_) => break None,
+        }
+        if let (Some(sig), false) = (crate::signals::received(), forwarded) {
+            forwarded = true;
+            let _ = std::process::Command::new("kill")
+                .arg(format!("-{sig}"))
+                .arg(child.id().to_string())
+                .status();
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    let read = std::fs::read_to_string(&result)
+        .map_err(|e| e.to_string())
+        .and_then(|t| serde_json::from_str::<SuiteRunResult>(&t).map_err(|e| e.to_string()));
+    let _ = std::fs::remove_file(&result);
+    match read {
+        Ok(entry) => entry,
+        Err(e) => failed_entry(
+            id,
+            label,
+            plan,
+            format!(
+                "its process ({}) left no result ({e})",
+                status.map_or_else(|| "status unknown".to_string(), |s| s.to_string())
+            ),
+        ),
+    }
+}
+
+/// `destine suite-job`: one run of a suite in this process (the child side
+/// of [`run_in_child`]); its entry goes to `result` as JSON.
+pub fn run_suite_job(
+    opts: &SuiteOptions,
+    ri: usize,
+    predictor: &str,
+    result: &Path,
+) -> anyhow::Result<()> {
+    let suite = Suite::load(&opts.suite)?;
+    let r = suite.runs.get(ri).with_context(|| {
+        format!(
+            "{}: no run {ri} (it has {})",
+            opts.suite.display(),
+            suite.runs.len()
+        )
+    })?;
+    let behaviours = match &r.behaviours {
+        Some(v) => destine_sim::behaviour::parse_schedule(v)
+            .with_context(|| format!("{}: run {} ({})", opts.suite.display(), ri + 1, r.id()))?,
+        None => Vec::new(),
+    };
+    let model = crate::predictors::make_with(predictor, &opts.request)?;
+    let label = model
+        .as_deref()
+        .map_or_else(|| predictor.to_string(), |p| p.name().to_string());
+    let id = format!("{}_{}", r.id(), file_safe(&label));
+    let plan = plan_for(opts, r, &id, behaviours, BackendKind::Libsumo);
+    let entry = entry_of(&id, &label, &plan, run_plan(&plan, model.as_deref()));
+    write_json(result, &entry)
 }
 
 pub fn run_suite(opts: &SuiteOptions) -> anyhow::Result<SuiteResult> {
     let suite = Suite::load(&opts.suite)?;
     opts.request.check_against(&opts.predictors)?;
-    let backend = suite_backend(opts.backend, opts.jobs)?;
+    // libsumo holds one simulation per process: with --jobs N > 1 each run
+    // is a child process (`destine suite-job`), over TCP they share this one.
+    let backend = opts.backend.unwrap_or_default();
+    let in_children = backend == BackendKind::Libsumo && opts.jobs > 1;
     let mut predictors: Vec<(String, Option<Box<dyn Predictor>>)> = Vec::new();
     for name in &opts.predictors {
         predictors.push((
@@ -288,23 +455,10 @@ pub fn run_suite(opts: &SuiteOptions) -> anyhow::Result<SuiteResult> {
             if !mine {
                 continue;
             }
-            let plan = RunPlan {
-                scenario: r.scenario.clone(),
-                seed: r.seed,
-                duration_s: r.duration_s,
-                warmup_s: r.warmup_s,
-                predict_every: opts.predict_every,
-                record: opts.record.then(|| opts.out.join(format!("{id}.rrd"))),
-                summary: Some(opts.out.join(format!("{id}.json"))),
-                sumo: opts.sumo.clone(),
-                backend,
-                sumo_timeout_s: None,
-                progress: false,
-                behaviours: behaviours.clone(),
-            };
+            let plan = plan_for(opts, r, &id, behaviours.clone(), backend);
             // Every run's time span is checked before the first one starts.
             plan.window()?;
-            jobs.push((id, pi, label, plan));
+            jobs.push((id, pi, ri, label, plan));
         }
     }
     let mut seen = BTreeSet::new();
@@ -329,47 +483,23 @@ pub fn run_suite(opts: &SuiteOptions) -> anyhow::Result<SuiteResult> {
                     break;
                 }
                 let i = next.fetch_add(1, Ordering::SeqCst);
-                let Some((id, pi, label, plan)) = jobs.get(i) else {
+                let Some((id, pi, ri, label, plan)) = jobs.get(i) else {
                     break;
                 };
-                let predictor = predictors[*pi].1.as_deref();
-                let outcome = run_plan(plan, predictor);
-                bar.inc(1);
-                let entry = match outcome {
-                    Ok((summary, failure)) => {
-                        let error = failure
-                            .map(|e| crate::run::error_text(&e))
-                            .or_else(|| summary.error.clone());
-                        if let Some(e) = &error {
-                            bar.println(format!("{id}: cut short: {e}"));
-                        }
-                        SuiteRunResult {
-                            id: id.clone(),
-                            scenario: summary.scenario.clone(),
-                            seed: summary.seed,
-                            predictor: summary.predictor.clone(),
-                            complete: summary.complete && error.is_none(),
-                            error,
-                            accumulators: Some(summary.accumulators.clone()),
-                            summary: Some(summary),
-                            recording: plan.record.clone(),
-                        }
-                    }
-                    Err(e) => {
-                        bar.println(format!("{id}: failed: {}", crate::run::error_text(&e)));
-                        SuiteRunResult {
-                            id: id.clone(),
-                            scenario: plan.scenario.name.clone(),
-                            seed: plan.seed,
-                            predictor: label.clone(),
-                            complete: false,
-                            error: Some(crate::run::error_text(&e)),
-                            summary: None,
-                            accumulators: None,
-                            recording: None,
-                        }
-                    }
+                let entry = if in_children {
+                    run_in_child(opts, *ri, &predictors[*pi].0, id, label, plan)
+                } else {
+                    entry_of(
+                        id,
+                        label,
+                        plan,
+                        run_plan(plan, predictors[*pi].1.as_deref()),
+                    )
                 };
+                bar.inc(1);
+                if let Some(e) = &entry.error {
+                    bar.println(format!("{id}: {e}"));
+                }
                 if let Ok(mut r) = results.lock() {
                     r.push(entry);
                 }
@@ -384,7 +514,7 @@ pub fn run_suite(opts: &SuiteOptions) -> anyhow::Result<SuiteResult> {
         let not_started: Vec<SuiteRunResult> = jobs
             .iter()
             .filter(|(id, ..)| !started.contains(id.as_str()))
-            .map(|(id, _, label, plan)| SuiteRunResult {
+            .map(|(id, _, _, label, plan)| SuiteRunResult {
                 id: id.clone(),
                 scenario: plan.scenario.name.clone(),
                 seed: plan.seed,

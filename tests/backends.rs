@@ -85,3 +85,55 @@ fn libsumo_and_traci_runs_give_the_same_summary() {
     assert!(summaries[0]["scored"].as_u64().unwrap() > 100);
     assert_eq!(summaries[0], summaries[1]);
 }
+
+fn write_suite(dir: &std::path::Path) -> PathBuf {
+    let suite = dir.join("pair.toml");
+    std::fs::write(
+        &suite,
+        format!(
+            "name = \"pair\"\nduration_s = 40\nwarmup_s = 10\n[[run]]\nscenario = \"{}\"\nseeds = [1, 2]\n",
+            grid4()
+        ),
+    )
+    .unwrap();
+    suite
+}
+
+/// `suite --jobs 2` with libsumo runs each job in a child process; its
+/// results equal one process running them in turn, and TCP side by side.
+#[test]
+fn suite_jobs_in_child_processes_give_the_same_results() {
+    let dir = tempfile::tempdir().unwrap();
+    let suite = write_suite(dir.path());
+    let mut results = Vec::new();
+    for (name, extra) in [
+        ("children", vec!["--jobs", "2"]),
+        ("inline", vec!["--jobs", "1"]),
+        ("tcp", vec!["--jobs", "2", "--backend", "traci"]),
+    ] {
+        let out = dir.path().join(name);
+        let mut args = vec![
+            "suite",
+            suite.to_str().unwrap(),
+            "--predictor",
+            "cv",
+            "--no-record",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend(extra);
+        destine(&args);
+        let v: Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("suite_pair.json")).unwrap())
+                .unwrap();
+        assert_eq!(v["complete"], true, "{name}: {v}");
+        assert!(
+            !out.join("grid4_s1_cv.job.json").exists(),
+            "{name}: the job's result file stays behind"
+        );
+        results.push(v["by_predictor"].clone());
+    }
+    assert!(results[0]["cv"]["scored"].as_u64().unwrap() > 100);
+    assert_eq!(results[0], results[1], "children against one process");
+    assert_eq!(results[0], results[2], "libsumo children against TCP");
+}

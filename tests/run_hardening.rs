@@ -456,8 +456,10 @@ fn summaries_and_recordings_say_what_predicted() {
     );
 }
 
-#[test]
-fn sigterm_stops_a_suite_and_its_summary_lists_every_run() {
+/// SIGTERM to `destine suite --jobs N` (libsumo: N > 1 runs each job in a
+/// child process): the runs in flight end as `run` does, the others never
+/// start, and the suite summary lists all of them.
+fn interrupted_suite(jobs: usize) {
     let dir = tempfile::tempdir().unwrap();
     let suite = dir.path().join("three.toml");
     std::fs::write(
@@ -477,6 +479,8 @@ fn sigterm_stops_a_suite_and_its_summary_lists_every_run() {
             "cv",
             "--out",
             out_dir.to_str().unwrap(),
+            "--jobs",
+            &jobs.to_string(),
         ])
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -497,7 +501,7 @@ fn sigterm_stops_a_suite_and_its_summary_lists_every_run() {
             .iter()
             .filter(|e| **e == "interrupted by SIGTERM")
             .count(),
-        1,
+        jobs,
         "{errors:?}"
     );
     assert_eq!(
@@ -505,10 +509,21 @@ fn sigterm_stops_a_suite_and_its_summary_lists_every_run() {
             .iter()
             .filter(|e| **e == "not started: interrupted by SIGTERM")
             .count(),
-        2,
+        3 - jobs,
         "{errors:?}"
     );
-    let cut = runs.iter().find(|r| r["summary"].is_object()).unwrap();
-    assert_eq!(cut["summary"]["complete"], false);
-    rerun_verify(Path::new(cut["recording"].as_str().unwrap()));
+    for cut in runs.iter().filter(|r| r["summary"].is_object()) {
+        assert_eq!(cut["summary"]["complete"], false);
+        rerun_verify(Path::new(cut["recording"].as_str().unwrap()));
+    }
+}
+
+#[test]
+fn sigterm_stops_a_suite_and_its_summary_lists_every_run() {
+    interrupted_suite(1);
+}
+
+#[test]
+fn sigterm_stops_a_suite_of_child_processes() {
+    interrupted_suite(2);
 }
