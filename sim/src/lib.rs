@@ -10,7 +10,13 @@ pub mod libsumo;
 pub mod net;
 pub mod observe;
 pub mod record;
-pub mod rrd_read;
+/// Reading recordings back, their review and renderings under their former
+/// path: [`record::read`], [`record::inspect`] and [`record::render`].
+pub mod rrd_read {
+    pub use crate::record::inspect::*;
+    pub use crate::record::read::*;
+    pub use crate::record::render::*;
+}
 pub mod scenario;
 pub mod sumo;
 pub mod traci;

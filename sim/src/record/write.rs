@@ -1,19 +1,13 @@
-//! Rerun recordings: one `log_<entity>` function per kind of thing logged.
-//!
-//! Entity layout (see DESIGN.md): static `run` (run info, JSON text) and
-//! `map/lanes`, `map/drivable`; per step on the `step` and `sim_time`
-//! timelines: `agents/<id>` (oriented box as a closed line strip),
-//! `agents/<id>/history`, `agents/<id>/modes` (all K modes in one entity,
-//! opacity by probability), `agents/<id>/goals`; when a prediction matures
-//! `agents/<id>/realized` and one `scores` text-log row (JSON: agent, time,
-//! behaviour, K = 1 and K = 6 scores); `metrics/k1/*`, `metrics/k6/*`
-//! running scalars; `events`; and at the end a static `summary` (JSON).
+//! Writing recordings: [`Recorder`], one `log_<entity>` function per kind
+//! of thing logged (the entity layout is in [`super`]).
 
 use std::path::Path;
 
 use destine_predictor::metrics::MetricsSummary;
 use destine_predictor::{AgentKind, AgentPrediction, AgentState};
 use rerun::{Color, LineStrips2D, Points2D, RecordingStream, Scalars, TextDocument, TextLog};
+
+use super::read::{SIM_TIME_TIMELINE, STEP_TIMELINE};
 
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
@@ -97,8 +91,8 @@ impl Recorder {
     /// Set the `step` and `sim_time` timelines for what follows.
     pub fn set_step(&self, step: u64, time_s: f64) {
         self.rec
-            .set_time_sequence("step", i64::try_from(step).unwrap_or(i64::MAX));
-        self.rec.set_duration_secs("sim_time", time_s);
+            .set_time_sequence(STEP_TIMELINE, i64::try_from(step).unwrap_or(i64::MAX));
+        self.rec.set_duration_secs(SIM_TIME_TIMELINE, time_s);
     }
 
     /// Static JSON text under `path` (`run`, `summary`).
