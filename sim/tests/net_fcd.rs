@@ -112,16 +112,19 @@ fn sumo_vehicle_positions_lie_on_their_lanes_and_the_drivable_area() {
     for config in scenario_configs() {
         let name = config.file_stem().unwrap().to_string_lossy().into_owned();
         let fcd = out.path().join(format!("{name}.fcd.xml"));
+        // 60 s from the configuration's begin (scenarios/morning starts at 25200 s).
+        let scenario = destine_sim::scenario::Scenario::load(&config).unwrap();
+        let end_s = scenario.run_window(60.0).unwrap().end_s.to_string();
         let status = Command::new(&sumo)
             .arg("-c")
             .arg(&config)
-            .args(["--end", "60", "--precision", "6", "--no-warnings", "true"])
+            .args(["--end", &end_s, "--precision", "6", "--no-warnings", "true"])
             .arg("--fcd-output")
             .arg(&fcd)
             .status()
             .unwrap();
         assert!(status.success(), "{}: sumo failed", config.display());
-        let net = config.with_file_name(format!("{name}.net.xml"));
+        let net = scenario.net_file().unwrap();
         let map = RoadMap::from_file(&net).unwrap();
         let samples = read_fcd(&fcd);
         assert!(

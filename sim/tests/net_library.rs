@@ -53,18 +53,18 @@ fn every_manifest_is_complete_and_its_files_exist() {
 
         let config_path = dir.join(m["sumocfg"].as_str().unwrap());
         let config = std::fs::read_to_string(&config_path).unwrap();
-        assert_eq!(
-            sumocfg_value(&config, "step-length").as_deref(),
-            Some("0.1")
-        );
-        assert_eq!(sumocfg_value(&config, "begin").as_deref(), Some("0"));
-        let end_s: f64 = sumocfg_value(&config, "end").unwrap().parse().unwrap();
+        // 0.1 s, or none at all (scenarios/morning: destine steps at 0.1 s
+        // whatever the configuration says).
+        let step = sumocfg_value(&config, "step-length");
         assert!(
-            end_s >= duration_s as f64,
-            "{name}: demand ends before the run"
+            matches!(step.as_deref(), None | Some("0.1")),
+            "{name}: {step:?}"
         );
-        let net = dir.join(sumocfg_value(&config, "net-file").unwrap());
-        assert_eq!(net, dir.join(format!("{name}.net.xml")));
+        let scenario = destine_sim::scenario::Scenario::load(&manifest).unwrap();
+        let window = scenario.run_window(duration_s as f64).unwrap();
+        assert!(!window.cut_by_config, "{name}: demand ends before the run");
+        let net = scenario.net_file().unwrap();
+        assert!(net.exists(), "{}", net.display());
         let routes = dir.join(sumocfg_value(&config, "route-files").unwrap());
         assert_eq!(routes, dir.join(format!("{name}.rou.xml")));
         assert!(routes.exists(), "{}", routes.display());
