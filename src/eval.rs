@@ -112,6 +112,7 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
                         continue;
                     };
                     acc.add_agent_states(pred, &sample.future[i], Some(&drivable));
+                    acc.add_diversity(pred);
                     agents += 1;
                 }
             }
@@ -124,6 +125,7 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
                         continue;
                     };
                     acc.add_agent_states(pred, &sample.future[i], Some(&drivable));
+                    acc.add_diversity(pred);
                     agents += 1;
                 }
             }
@@ -185,6 +187,15 @@ pub fn table(r: &EvalReport) -> String {
             "{name:<18}{}{}\n",
             cell(f(&r.metrics.k1)),
             cell(f(&r.metrics.k6))
+        ));
+    }
+    // Mean pairwise endpoint distance over all K modes (absent for one mode).
+    if let Some(d) = r.metrics.diversity_m {
+        s.push_str(&format!(
+            "{:<18}{:>10}{}\n",
+            "diversity (m)",
+            "-",
+            cell(Some(d))
         ));
     }
     s

@@ -17,7 +17,9 @@ pub struct TrainArgs {
     /// Validation data, same layout.
     #[arg(long)]
     pub val: PathBuf,
-    /// Model size preset: cpu or paper.
+    /// Model preset: cpu, cpu2 (cpu with the input and training fixes of
+    /// issue #13: lanes ahead, topology, dropout; scheduled teacher forcing,
+    /// goal winner-take-all by goal distance, mirroring, ...) or paper.
     #[arg(long, default_value = "cpu")]
     pub preset: String,
     #[arg(long, default_value_t = 20)]
@@ -77,7 +79,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         epochs: args.epochs,
         batch_size: args.batch_size,
         seed: args.seed,
-        ..TrainConfig::default()
+        ..TrainConfig::for_preset(&args.preset)
     };
     let train_set = load_all(&args.train, args.limit)?;
     let val_set = load_all(&args.val, None)?;

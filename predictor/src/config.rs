@@ -50,7 +50,67 @@ pub struct TtaConfig {
     pub num_heads: usize,
 }
 
+/// How the lane vectors an agent attends to are chosen among those whose
+/// midpoints lie within the local radius r (issue #13: the nearest 16 of a
+/// busy junction cover ~10 m around the agent, half of it behind, while a
+/// car drives ~42 m in the 3 s horizon).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum LaneSelection {
+    /// Nearest midpoints to the agent first (ties by index): the shipped model.
+    Nearest,
+    /// Nearest midpoints to a point ahead of the agent first: its position at
+    /// t = 0 moved along its heading by `lead_s` seconds at its current speed,
+    /// clamped to `min_lead_m ..= max_lead_m` metres (the middle of the
+    /// distance it can cover in the horizon). Vectors behind the agent rank
+    /// last; the candidates are still those within r of the agent.
+    Ahead {
+        lead_s: f64,
+        min_lead_m: f64,
+        max_lead_m: f64,
+    },
+}
+
+impl LaneSelection {
+    /// `lead_s = 1.5` (half the 3 s horizon), 5 m ..= 25 m: with r = 50 m the
+    /// preferred region reaches 50 m ahead of a car at 17 m/s.
+    pub const AHEAD: LaneSelection = LaneSelection::Ahead {
+        lead_s: 1.5,
+        min_lead_m: 5.0,
+        max_lead_m: 25.0,
+    };
+}
+
+/// Optional per-vector lane features beyond the centre line, width and
+/// intersection flag (issue #13). Both off is the shipped model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct LaneFeatureConfig {
+    /// Lane type, left/right neighbours, successor/predecessor counts, the
+    /// lane's turn direction and those of its successors, the distance to
+    /// the lane's end ([`crate::features::LANE_TOPOLOGY_FEATURES`] values;
+    /// zero where the scene does not say).
+    #[serde(default)]
+    pub topology: bool,
+    /// The state of the lane's traffic signal, one-hot red / yellow / green
+    /// ([`crate::features::LANE_SIGNAL_FEATURES`] values; zero where the
+    /// scene has none: Argoverse 2 never has it). An ablation switch.
+    #[serde(default)]
+    pub signals: bool,
+}
+
+fn default_lane_selection() -> LaneSelection {
+    LaneSelection::Nearest
+}
+
+fn default_dropout() -> f64 {
+    0.0
+}
+
 /// Every hyperparameter of the DESTINE model and its loss.
+///
+/// Fields added after the shipped weights were made carry serde defaults
+/// that give the old behaviour, so the shipped `destine_cpu.config.json`
+/// reads back as [`PredictorConfig::cpu`] and predicts as before.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PredictorConfig {
     /// Name of the preset this config came from (informational).
@@ -71,10 +131,27 @@ pub struct PredictorConfig {
     pub local_radius_m: f64,
     /// Most neighbours per agent inside r (the nearest at t = 0 are kept).
     pub max_neighbors: usize,
-    /// Most lane segments per agent inside r (the nearest are kept).
+    /// Most lane vectors per agent inside r (ranked by `lane_selection`).
     pub max_lane_segments: usize,
     /// Lane centre lines are cut into vectors at most this long, metres.
     pub lane_segment_m: f64,
+    /// Which lane vectors within r are kept when there are more than
+    /// `max_lane_segments`.
+    #[serde(default = "default_lane_selection")]
+    pub lane_selection: LaneSelection,
+    /// Leave out lanes that carry no vehicles (`LaneType::Pedestrian`: the
+    /// sidewalks and crossings a closed-loop scene holds and a harvested map
+    /// archive does not).
+    #[serde(default)]
+    pub lanes_drivable_only: bool,
+    /// Extra lane features (topology, signals).
+    #[serde(default)]
+    pub lane_features: LaneFeatureConfig,
+    /// Drop probability applied, in training only, to the encoder's outputs
+    /// h_l and h_g `[A, C]` (inverted dropout, seeded per optimizer step);
+    /// 0 disables it (the shipped model).
+    #[serde(default = "default_dropout")]
+    pub dropout: f64,
     /// Temporal transformer layers of the local encoder.
     pub temporal_layers: usize,
     /// Global interaction layers.
@@ -98,7 +175,7 @@ pub struct PredictorConfig {
 /// A config that cannot build a model.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ConfigError {
-    #[error("unknown preset {0:?} (expected paper or cpu)")]
+    #[error("unknown preset {0:?} (expected paper, cpu or cpu2)")]
     UnknownPreset(String),
     #[error("unknown variant {0:?} (expected traj, goal, goal+wp, full, learned-goal or an ablation name such as goal=learned4, wp=2hz, tta=nomask1)")]
     UnknownVariant(String),
@@ -129,6 +206,10 @@ impl PredictorConfig {
             max_neighbors: 32,
             max_lane_segments: 64,
             lane_segment_m: 5.0,
+            lane_selection: LaneSelection::Nearest,
+            lanes_drivable_only: false,
+            lane_features: LaneFeatureConfig::default(),
+            dropout: 0.0,
             temporal_layers: 4,
             global_layers: 4,
             decoder_layers: 4,
@@ -175,11 +256,35 @@ impl PredictorConfig {
         }
     }
 
-    /// A preset by name (`paper` or `cpu`).
+    /// The `cpu` model with the input fixes of issue #13: up to 128 lane
+    /// vectors chosen ahead of the agent ([`LaneSelection::AHEAD`]), only
+    /// lanes that carry vehicles, the topology features, and dropout 0.1 on
+    /// the encoder outputs. Its
+    /// training recipe is [`crate::train::TrainConfig::for_preset`]`("cpu2")`.
+    pub fn cpu2() -> Self {
+        Self {
+            preset: "cpu2".into(),
+            max_lane_segments: 128,
+            lane_selection: LaneSelection::AHEAD,
+            lanes_drivable_only: true,
+            lane_features: LaneFeatureConfig {
+                topology: true,
+                signals: false,
+            },
+            dropout: 0.1,
+            ..Self::cpu()
+        }
+    }
+
+    /// Every preset name, in the order of [`Self::preset`].
+    pub const PRESETS: [&'static str; 3] = ["paper", "cpu", "cpu2"];
+
+    /// A preset by name (`paper`, `cpu` or `cpu2`).
     pub fn preset(name: &str) -> Result<Self, ConfigError> {
         match name {
             "paper" => Ok(Self::paper()),
             "cpu" => Ok(Self::cpu()),
+            "cpu2" => Ok(Self::cpu2()),
             other => Err(ConfigError::UnknownPreset(other.to_string())),
         }
     }
@@ -256,6 +361,30 @@ impl PredictorConfig {
         }
         if !(self.lane_segment_m.is_finite() && self.lane_segment_m > 0.0) {
             return bad("lane_segment_m", format!("{}", self.lane_segment_m));
+        }
+        if let LaneSelection::Ahead {
+            lead_s,
+            min_lead_m,
+            max_lead_m,
+        } = self.lane_selection
+        {
+            let ok = lead_s.is_finite()
+                && lead_s >= 0.0
+                && min_lead_m.is_finite()
+                && min_lead_m >= 0.0
+                && max_lead_m.is_finite()
+                && max_lead_m >= min_lead_m;
+            if !ok {
+                return bad(
+                    "lane_selection",
+                    format!(
+                        "ahead: lead_s {lead_s} must be >= 0 and 0 <= min_lead_m {min_lead_m} <= max_lead_m {max_lead_m}"
+                    ),
+                );
+            }
+        }
+        if !(self.dropout.is_finite() && (0.0..1.0).contains(&self.dropout)) {
+            return bad("dropout", format!("{} not in [0, 1)", self.dropout));
         }
         match self.goal {
             GoalVariant::None => {}

@@ -9,11 +9,13 @@
 //! with padding masks, and neighbours never cross scene boundaries, so the
 //! cost grows linearly with the number of agents at fixed density.
 
+use std::collections::HashMap;
+
 use candle_core::{Device, Result, Tensor};
 
-use crate::config::PredictorConfig;
+use crate::config::{LaneSelection, PredictorConfig};
 use crate::nn::MASK_BIAS;
-use crate::{AgentKind, AgentState, PredictError, Scene, T_OBS, T_PRED};
+use crate::{AgentKind, AgentState, LaneType, PredictError, Scene, SignalState, T_OBS, T_PRED};
 
 /// Positions and displacements enter the network in units of 10 m.
 pub const POS_SCALE: f64 = 0.1;
@@ -25,8 +27,87 @@ pub const NEIGHBOR_FEATURES: usize = 6 + AgentKind::ALL.len();
 /// Global edge features: relative position (2), relative heading cos/sin (2).
 pub const GLOBAL_FEATURES: usize = 4;
 /// Lane vector features: midpoint (2), direction vector (2), width (1),
-/// intersection flag (1).
+/// intersection flag (1). With the optional groups of
+/// [`crate::config::LaneFeatureConfig`] the vector is longer, see
+/// [`lane_feature_dim`].
 pub const LANE_FEATURES: usize = 6;
+/// Topology features of a lane vector (after the basic ones): lane type
+/// one-hot in [`LaneType::ALL`] order (4), a drivable left / right neighbour
+/// in the scene (2), drivable successors and predecessors in the scene / 3,
+/// at most 1 (2), the lane's turn one-hot straight / left / right / U-turn
+/// (4), whether some successor turns left (U-turns included) / goes straight
+/// / turns right (3), the distance from the vector's end to the lane's end
+/// / 50 m, at most 1 (1).
+pub const LANE_TOPOLOGY_FEATURES: usize = 16;
+/// Signal features of a lane vector (after the topology ones, if any): the
+/// lane's signal one-hot red / yellow / green, all zero without a signal.
+pub const LANE_SIGNAL_FEATURES: usize = 3;
+/// Distance to the lane's end at which its feature saturates, metres.
+const LANE_END_SCALE_M: f64 = 50.0;
+
+/// Values per lane vector under `cfg`: [`LANE_FEATURES`] plus the optional
+/// topology and signal groups.
+pub fn lane_feature_dim(cfg: &PredictorConfig) -> usize {
+    LANE_FEATURES
+        + if cfg.lane_features.topology {
+            LANE_TOPOLOGY_FEATURES
+        } else {
+            0
+        }
+        + if cfg.lane_features.signals {
+            LANE_SIGNAL_FEATURES
+        } else {
+            0
+        }
+}
+
+/// How a lane turns overall: from the signed heading change along its centre
+/// line (counter-clockwise positive): within 30 degrees straight, beyond 150
+/// degrees a U-turn, else left or right.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LaneTurn {
+    Straight,
+    Left,
+    Right,
+    UTurn,
+}
+
+impl LaneTurn {
+    /// The turn of a centre line `[P, 2]` (straight with fewer than 3 points).
+    pub fn of_centerline(line: &[[f64; 2]]) -> LaneTurn {
+        let headings: Vec<f64> = line
+            .windows(2)
+            .filter(|w| dist2(w[0], w[1]) > 1e-12)
+            .map(|w| (w[1][1] - w[0][1]).atan2(w[1][0] - w[0][0]))
+            .collect();
+        let total_rad: f64 = headings
+            .windows(2)
+            .map(|h| {
+                let d = h[1] - h[0];
+                d.sin().atan2(d.cos())
+            })
+            .sum();
+        let deg = total_rad.to_degrees();
+        if deg.abs() <= 30.0 {
+            LaneTurn::Straight
+        } else if deg.abs() >= 150.0 {
+            LaneTurn::UTurn
+        } else if deg > 0.0 {
+            LaneTurn::Left
+        } else {
+            LaneTurn::Right
+        }
+    }
+
+    fn index(self) -> usize {
+        match self {
+            LaneTurn::Straight => 0,
+            LaneTurn::Left => 1,
+            LaneTurn::Right => 2,
+            LaneTurn::UTurn => 3,
+        }
+    }
+}
 /// Static agent features: length, width (m / 10).
 pub const SIZE_FEATURES: usize = 2;
 
@@ -80,6 +161,109 @@ struct LaneVector {
     end: [f64; 2],
     width_m: f64,
     intersection: bool,
+    /// Index of its lane in the scene.
+    lane: usize,
+    /// Distance along the centre line from the piece's end to the lane's end, metres.
+    to_lane_end_m: f64,
+    /// The lane carries no vehicles (`LaneType::Pedestrian`).
+    pedestrian: bool,
+}
+
+/// What the topology and signal features say of one lane of a scene.
+#[derive(Debug, Clone, Copy)]
+struct LaneContext {
+    lane_type: Option<LaneType>,
+    left: bool,
+    right: bool,
+    successors: usize,
+    predecessors: usize,
+    turn: LaneTurn,
+    /// Some successor turns left (or U), goes straight, turns right.
+    leads: [bool; 3],
+    signal: Option<SignalState>,
+}
+
+/// The [`LaneContext`] of every lane of the scene, `[L]`. Neighbours,
+/// successors and predecessors count only where the scene holds them and
+/// they carry vehicles.
+fn lane_contexts(scene: &Scene) -> Vec<LaneContext> {
+    let by_id: HashMap<&str, usize> = scene
+        .lanes
+        .iter()
+        .enumerate()
+        .map(|(i, l)| (l.id.as_str(), i))
+        .collect();
+    let turns: Vec<LaneTurn> = scene
+        .lanes
+        .iter()
+        .map(|l| LaneTurn::of_centerline(&l.centerline))
+        .collect();
+    let drivable = |id: &str| -> Option<usize> {
+        by_id
+            .get(id)
+            .copied()
+            .filter(|&j| scene.lanes[j].lane_type != Some(LaneType::Pedestrian))
+    };
+    scene
+        .lanes
+        .iter()
+        .enumerate()
+        .map(|(i, l)| {
+            let succ: Vec<usize> = l.successors.iter().filter_map(|id| drivable(id)).collect();
+            let mut leads = [false; 3];
+            for &j in &succ {
+                match turns[j] {
+                    LaneTurn::Left | LaneTurn::UTurn => leads[0] = true,
+                    LaneTurn::Straight => leads[1] = true,
+                    LaneTurn::Right => leads[2] = true,
+                }
+            }
+            LaneContext {
+                lane_type: l.lane_type,
+                left: l.left_neighbor.as_deref().and_then(drivable).is_some(),
+                right: l.right_neighbor.as_deref().and_then(drivable).is_some(),
+                successors: succ.len(),
+                predecessors: l.predecessors.iter().filter_map(|id| drivable(id)).count(),
+                turn: turns[i],
+                leads,
+                signal: l.signal,
+            }
+        })
+        .collect()
+}
+
+/// The optional lane features of vector `l` (topology, then signals), as
+/// `cfg` asks for them; `[lane_feature_dim(cfg) - LANE_FEATURES]`.
+fn lane_extra_features(cfg: &PredictorConfig, l: &LaneVector, ctx: &LaneContext) -> Vec<f64> {
+    let mut f = Vec::with_capacity(LANE_TOPOLOGY_FEATURES + LANE_SIGNAL_FEATURES);
+    let flag = |b: bool| if b { 1.0 } else { 0.0 };
+    if cfg.lane_features.topology {
+        let mut ty = [0.0; 4];
+        if let Some(t) = ctx.lane_type {
+            ty[t.index()] = 1.0;
+        }
+        f.extend_from_slice(&ty);
+        f.push(flag(ctx.left));
+        f.push(flag(ctx.right));
+        f.push((ctx.successors as f64 / 3.0).min(1.0));
+        f.push((ctx.predecessors as f64 / 3.0).min(1.0));
+        let mut turn = [0.0; 4];
+        turn[ctx.turn.index()] = 1.0;
+        f.extend_from_slice(&turn);
+        f.extend(ctx.leads.iter().map(|b| flag(*b)));
+        f.push((l.to_lane_end_m / LANE_END_SCALE_M).clamp(0.0, 1.0));
+    }
+    if cfg.lane_features.signals {
+        let mut sig = [0.0; 3];
+        match ctx.signal {
+            Some(SignalState::Red) => sig[0] = 1.0,
+            Some(SignalState::Yellow) => sig[1] = 1.0,
+            Some(SignalState::Green) => sig[2] = 1.0,
+            None => {}
+        }
+        f.extend_from_slice(&sig);
+    }
+    f
 }
 
 /// The network's input for a batch of scenes (`A` agents over all scenes,
@@ -117,7 +301,9 @@ pub struct FeatureBatch {
     pub glob_bias: Tensor,
     /// `[A, 1, 1]` 1 where at least one neighbour exists at t = 0.
     pub glob_any: Tensor,
-    /// `[A, Ml, 6]` nearest lane vectors within r.
+    /// `[A, Ml, F]` lane vectors within r, ranked by the config's
+    /// [`LaneSelection`] (`F` = [`lane_feature_dim`], 6 without the optional
+    /// groups).
     pub lane_feat: Tensor,
     /// `[A, 1, 1, Ml]` additive key mask.
     pub lane_bias: Tensor,
@@ -160,11 +346,19 @@ impl LaneVector {
 /// Lane centre lines cut into vectors at most `max_len_m` long.
 fn lane_vectors(scene: &Scene, max_len_m: f64) -> Vec<LaneVector> {
     let mut out = Vec::new();
-    for lane in &scene.lanes {
+    for (lane_index, lane) in scene.lanes.iter().enumerate() {
+        let total_m: f64 = lane
+            .centerline
+            .windows(2)
+            .map(|w| dist2(w[0], w[1]).sqrt())
+            .filter(|l| l.is_finite())
+            .sum();
+        let mut along_m = 0.0;
         for w in lane.centerline.windows(2) {
             let (a, b) = (w[0], w[1]);
             let len = dist2(a, b).sqrt();
             if !len.is_finite() || len <= 1e-6 {
+                along_m += if len.is_finite() { len } else { 0.0 };
                 continue;
             }
             // The tolerance keeps the cut count stable under rigid transforms of
@@ -179,8 +373,12 @@ fn lane_vectors(scene: &Scene, max_len_m: f64) -> Vec<LaneVector> {
                     end: lerp(f1),
                     width_m: lane.width_m,
                     intersection: lane.is_intersection,
+                    lane: lane_index,
+                    to_lane_end_m: (total_m - (along_m + f1 * len)).max(0.0),
+                    pedestrian: lane.lane_type == Some(LaneType::Pedestrian),
                 });
             }
+            along_m += len;
         }
     }
     out
@@ -208,17 +406,92 @@ fn neighbours_near(scene: &Scene, ai: usize, p0: [f64; 2], r2: f64, cap: usize) 
 /// Indices of the lane vectors whose midpoints lie within r of `p0`, the
 /// nearest first (ties by index), at most `cap`.
 fn lanes_near(lanes: &[LaneVector], p0: [f64; 2], r2: f64, cap: usize) -> Vec<usize> {
+    lanes_ranked(lanes, p0, p0, r2, cap, false)
+}
+
+/// Indices of the lane vectors whose midpoints lie within r of `p0` (and
+/// carry vehicles, with `drivable_only`), nearest to `focus` first (ties by
+/// index), at most `cap`.
+fn lanes_ranked(
+    lanes: &[LaneVector],
+    p0: [f64; 2],
+    focus: [f64; 2],
+    r2: f64,
+    cap: usize,
+    drivable_only: bool,
+) -> Vec<usize> {
     let mut lc: Vec<(f64, usize)> = lanes
         .iter()
         .enumerate()
+        .filter(|(_, l)| !(drivable_only && l.pedestrian))
         .filter_map(|(li, l)| {
-            let d2 = dist2(p0, l.midpoint());
-            (d2 <= r2).then_some((d2, li))
+            let m = l.midpoint();
+            (dist2(p0, m) <= r2).then_some((dist2(focus, m), li))
         })
         .collect();
     lc.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
     lc.truncate(cap);
     lc.into_iter().map(|(_, li)| li).collect()
+}
+
+/// The lane vectors agent `s` (its state at t = 0, frame `fr`) attends to,
+/// as `cfg.lane_selection` ranks them.
+fn lanes_for_agent(
+    cfg: &PredictorConfig,
+    lanes: &[LaneVector],
+    fr: AgentFrame,
+    s: &AgentState,
+    r2: f64,
+) -> Vec<usize> {
+    let p0 = [fr.x_m, fr.y_m];
+    match cfg.lane_selection {
+        LaneSelection::Nearest if !cfg.lanes_drivable_only => {
+            lanes_near(lanes, p0, r2, cfg.max_lane_segments)
+        }
+        LaneSelection::Nearest => lanes_ranked(lanes, p0, p0, r2, cfg.max_lane_segments, true),
+        LaneSelection::Ahead {
+            lead_s,
+            min_lead_m,
+            max_lead_m,
+        } => {
+            let speed = if s.speed_mps.is_finite() {
+                s.speed_mps.max(0.0)
+            } else {
+                0.0
+            };
+            let lead_m = (lead_s * speed).clamp(min_lead_m, max_lead_m);
+            let focus = fr.world_from_agent([lead_m, 0.0]);
+            lanes_ranked(
+                lanes,
+                p0,
+                focus,
+                r2,
+                cfg.max_lane_segments,
+                cfg.lanes_drivable_only,
+            )
+        }
+    }
+}
+
+/// Per agent of `scene` with a state at t = 0 (scene order), how many lane
+/// vectors it attends to under `cfg` (see [`PredictorConfig::lane_selection`]):
+/// for diagnostics of how much road a config shows the model.
+pub fn lane_vectors_per_agent(cfg: &PredictorConfig, scene: &Scene) -> Vec<usize> {
+    let lanes = lane_vectors(scene, cfg.lane_segment_m);
+    let r2 = cfg.local_radius_m * cfg.local_radius_m;
+    scene
+        .agents
+        .iter()
+        .filter_map(|a| a.current())
+        .map(|s| {
+            let fr = AgentFrame {
+                x_m: s.x_m,
+                y_m: s.y_m,
+                heading_rad: s.heading_rad,
+            };
+            lanes_for_agent(cfg, &lanes, fr, s, r2).len()
+        })
+        .collect()
 }
 
 /// Checks the scene's shape: `T_OBS` states per agent, valid at t = 0.
@@ -286,20 +559,30 @@ fn build_with_frames(
     // has (at most the config's caps): slots no agent fills cost work and
     // change nothing (they are masked).
     let mut lanes_of = Vec::with_capacity(scenes.len());
+    let mut contexts_of = Vec::with_capacity(scenes.len());
     let mut near = Vec::with_capacity(n_total);
     let mut base = 0usize;
     for scene in scenes {
         let lanes = lane_vectors(scene, cfg.lane_segment_m);
-        for ai in 0..scene.agents.len() {
+        for (ai, agent) in scene.agents.iter().enumerate() {
             let fr = frames[base + ai];
             let p0 = [fr.x_m, fr.y_m];
             let nb = neighbours_near(scene, ai, p0, r2, cfg.max_neighbors);
-            let ln = lanes_near(&lanes, p0, r2, cfg.max_lane_segments);
+            let ln = match agent.current() {
+                Some(s) => lanes_for_agent(cfg, &lanes, fr, s, r2),
+                None => Vec::new(),
+            };
             near.push((nb, ln));
         }
         base += scene.agents.len();
         lanes_of.push(lanes);
+        contexts_of.push(if cfg.lane_features == Default::default() {
+            Vec::new()
+        } else {
+            lane_contexts(scene)
+        });
     }
+    let lane_dim = lane_feature_dim(cfg);
     let most = |len: fn(&(Vec<usize>, Vec<usize>)) -> usize| {
         near.iter().map(len).max().unwrap_or(0).max(1)
     };
@@ -317,7 +600,7 @@ fn build_with_frames(
     let mut glob_feat = vec![0f32; n_total * m * GLOBAL_FEATURES];
     let mut glob_bias = vec![MASK_BIAS as f32; n_total * m];
     let mut glob_any = vec![0f32; n_total];
-    let mut lane_feat = vec![0f32; n_total * ml * LANE_FEATURES];
+    let mut lane_feat = vec![0f32; n_total * ml * lane_dim];
     let mut lane_bias = vec![MASK_BIAS as f32; n_total * ml];
     let mut lane_any = vec![0f32; n_total];
     let mut history_m = vec![0f32; n_total * t_obs * 2];
@@ -330,6 +613,7 @@ fn build_with_frames(
         let n = scene.agents.len();
         agents_per_scene.push(n);
         let lanes = &lanes_of[si];
+        let contexts = &contexts_of[si];
         let pos = |s: &AgentState| [s.x_m, s.y_m];
         for (ai, agent) in scene.agents.iter().enumerate() {
             let gi = base + ai;
@@ -422,7 +706,7 @@ fn build_with_frames(
                 }
             }
 
-            // Lane vectors: the nearest midpoints within r.
+            // Lane vectors: midpoints within r, as the config ranks them.
             if !lc.is_empty() {
                 lane_any[gi] = 1.0;
             }
@@ -438,9 +722,14 @@ fn build_with_frames(
                     l.width_m * 2.0 * POS_SCALE,
                     if l.intersection { 1.0 } else { 0.0 },
                 ];
-                let o = (gi * ml + slot) * LANE_FEATURES;
+                let o = (gi * ml + slot) * lane_dim;
                 for (k, x) in f.iter().enumerate() {
                     lane_feat[o + k] = *x as f32;
+                }
+                if let Some(ctx) = contexts.get(l.lane) {
+                    for (k, x) in lane_extra_features(cfg, &l, ctx).iter().enumerate() {
+                        lane_feat[o + LANE_FEATURES + k] = *x as f32;
+                    }
                 }
                 lane_bias[gi * ml + slot] = 0.0;
             }
@@ -464,7 +753,7 @@ fn build_with_frames(
         glob_feat: Tensor::from_vec(glob_feat, (a, m, GLOBAL_FEATURES), dev)?,
         glob_bias: Tensor::from_vec(glob_bias, (a, 1, 1, m), dev)?,
         glob_any: Tensor::from_vec(glob_any, (a, 1, 1), dev)?,
-        lane_feat: Tensor::from_vec(lane_feat, (a, ml, LANE_FEATURES), dev)?,
+        lane_feat: Tensor::from_vec(lane_feat, (a, ml, lane_dim), dev)?,
         lane_bias: Tensor::from_vec(lane_bias, (a, 1, 1, ml), dev)?,
         lane_any: Tensor::from_vec(lane_any, (a, 1, 1), dev)?,
         history_m: Tensor::from_vec(history_m, (a, t_obs, 2), dev)?,

@@ -7,8 +7,8 @@ pub mod metrics;
 pub mod scene;
 
 pub use scene::{
-    AgentKind, AgentPrediction, AgentState, PredictError, Prediction, Predictor, PredictorInfo,
-    Scene, SceneAgent, SceneLane,
+    AgentKind, AgentPrediction, AgentState, LaneType, PredictError, Prediction, Predictor,
+    PredictorInfo, Scene, SceneAgent, SceneLane, SignalState,
 };
 
 /// Observed steps per scene (2 s at 10 Hz).

@@ -2,14 +2,78 @@
 //! `L = alpha L_goal + gamma L_wp + beta L_traj`, with
 //! L_goal = Gaussian NLL + Huber, L_wp = Huber, L_traj = Laplace NLL + Huber +
 //! cross-entropy on the mode confidences. NLL and Huber use only the best
-//! mode by FDE (error at the last observed future step).
+//! mode by FDE (error at the last observed future step); with
+//! [`GoalWta::Goal`] the goal loss uses the mode whose goal is nearest the
+//! true one instead (see [`LossOptions`]).
 
 use candle_core::{Result, Tensor, D};
+use serde::{Deserialize, Serialize};
 
 use crate::config::PredictorConfig;
 use crate::features::TargetBatch;
 use crate::model::ModelOutput;
 use crate::T_PRED;
+
+/// Which mode the goal loss (and, under teacher forcing, the confidence
+/// target) trains: the winner-take-all choice of the goal predictor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GoalWta {
+    /// The mode with the lowest trajectory FDE (the shipped model). Under
+    /// teacher forcing every mode's decoders see the same true goal, so this
+    /// choice says nothing about the goals: they regress to their mean.
+    #[default]
+    Trajectory,
+    /// The mode whose predicted goal is nearest the true goal (where the
+    /// last future step is observed; the trajectory's choice elsewhere).
+    /// In teacher-forced batches it is also the confidence target, since
+    /// the trajectories then differ only by mode index.
+    Goal,
+}
+
+/// Training options of the loss; the default is the shipped model's loss.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LossOptions {
+    pub goal_wta: GoalWta,
+    /// Label smoothing epsilon of the mode classification: the target is
+    /// `(1 - eps)` on the chosen mode plus `eps / K` on every mode; 0 is a
+    /// hard target.
+    pub label_smoothing: f64,
+    /// Whether the batch ran with ground-truth goals (see [`GoalWta::Goal`]).
+    pub teacher_forced: bool,
+}
+
+/// `[A]` per agent, the mode whose goal `goal_m` `[A, K, 2]` is nearest the
+/// true goal `truth_m` `[A, 2]`, where `valid` `[A]`; `None` elsewhere (ties:
+/// the lower index).
+pub fn nearest_goal_modes(
+    goal_m: &Tensor,
+    truth_m: &Tensor,
+    valid: &Tensor,
+) -> Result<Vec<Option<usize>>> {
+    let (a, k, _) = goal_m.dims3()?;
+    let g: Vec<f32> = goal_m.detach().flatten_all()?.to_vec1()?;
+    let t: Vec<f32> = truth_m.detach().flatten_all()?.to_vec1()?;
+    let v: Vec<f32> = valid.detach().flatten_all()?.to_vec1()?;
+    Ok((0..a)
+        .map(|i| {
+            if v[i] <= 0.0 {
+                return None;
+            }
+            let mut best = (0usize, f64::INFINITY);
+            for m in 0..k {
+                let o = (i * k + m) * 2;
+                let dx = f64::from(g[o]) - f64::from(t[i * 2]);
+                let dy = f64::from(g[o + 1]) - f64::from(t[i * 2 + 1]);
+                let d = dx.hypot(dy);
+                if d < best.1 {
+                    best = (m, d);
+                }
+            }
+            Some(best.0)
+        })
+        .collect())
+}
 
 /// The loss and its parts for one batch.
 #[derive(Debug, Clone)]
@@ -41,12 +105,23 @@ fn pick(per_mode: &Tensor, best_onehot: &Tensor) -> Result<Tensor> {
     (per_mode * best_onehot)?.sum(1)
 }
 
-/// Computes the loss. Agents whose future is entirely unobserved (or that
-/// are not scored) contribute nothing.
+/// Computes the loss of the shipped model (`LossOptions::default()`).
+/// Agents whose future is entirely unobserved (or that are not scored)
+/// contribute nothing.
 pub fn destine_loss(
     cfg: &PredictorConfig,
     out: &ModelOutput,
     tgt: &TargetBatch,
+) -> Result<LossParts> {
+    destine_loss_with(cfg, out, tgt, &LossOptions::default())
+}
+
+/// Computes the loss under `opts`.
+pub fn destine_loss_with(
+    cfg: &PredictorConfig,
+    out: &ModelOutput,
+    tgt: &TargetBatch,
+    opts: &LossOptions,
 ) -> Result<LossParts> {
     let dev = out.traj_m.device();
     let (a, k, t, _) = out.traj_m.dims4()?;
@@ -92,7 +167,44 @@ pub fn destine_loss(
             / nv as f64;
     }
     let denom = n.max(1) as f64;
+    // The goal's mode: by goal distance under GoalWta::Goal (where the goal
+    // is observed), else the trajectory's.
+    let goal_modes = match (&out.goal, opts.goal_wta) {
+        (Some(goal), GoalWta::Goal) => Some(nearest_goal_modes(
+            &goal.mean_m,
+            &tgt.goal_m,
+            &tgt.goal_valid,
+        )?),
+        _ => None,
+    };
+    let goal_onehot = match &goal_modes {
+        Some(modes) => {
+            let mut v = best_onehot.clone();
+            for (i, m) in modes.iter().enumerate() {
+                if let Some(m) = m {
+                    v[i * k..(i + 1) * k].fill(0.0);
+                    v[i * k + m] = 1.0;
+                }
+            }
+            Some(Tensor::from_vec(v, (a, k), dev)?)
+        }
+        None => None,
+    };
     let best_onehot = Tensor::from_vec(best_onehot, (a, k), dev)?;
+    let goal_onehot = goal_onehot.unwrap_or_else(|| best_onehot.clone());
+    // The confidence target: the goal's mode in teacher-forced batches under
+    // GoalWta::Goal, else the trajectory's; smoothed by label_smoothing.
+    let class_onehot = if opts.teacher_forced && opts.goal_wta == GoalWta::Goal {
+        &goal_onehot
+    } else {
+        &best_onehot
+    };
+    let eps = opts.label_smoothing;
+    let class_target = if eps > 0.0 {
+        ((class_onehot * (1.0 - eps))? + eps / k as f64)?
+    } else {
+        class_onehot.clone()
+    };
     let agent_w = (Tensor::from_vec(agent_w, a, dev)? / denom)?;
     // [A, 1, T]
     let step_w = Tensor::from_vec(step_w, (a, 1, t), dev)?;
@@ -111,7 +223,7 @@ pub fn destine_loss(
     let traj_huber = (pick(&hub, &best_onehot)? * &agent_w)?.sum_all()?;
     // Cross-entropy on the confidences.
     let logp = candle_nn::ops::log_softmax(&out.logits, D::Minus1)?;
-    let ce = (pick(&logp, &best_onehot)?.neg()? * &agent_w)?.sum_all()?;
+    let ce = (pick(&logp, &class_target)?.neg()? * &agent_w)?.sum_all()?;
     let mut total = ((&traj_nll + &traj_huber)? + &ce)?.affine(cfg.loss_traj_weight, 0.0)?;
 
     let mut goal_v = 0.0;
@@ -123,7 +235,7 @@ pub fn destine_loss(
         let s = &goal.scale_m;
         let gnll = (s.log()? + (d.div(s)?.sqr()? * 0.5)?)?.sum(D::Minus1)?;
         let ghub = huber(&d)?.sum(D::Minus1)?;
-        let lg = (pick(&(gnll + ghub)?, &best_onehot)? * gw)?.sum_all()?;
+        let lg = (pick(&(gnll + ghub)?, &goal_onehot)? * gw)?.sum_all()?;
         goal_v = f64::from(lg.to_scalar::<f32>()?);
         total = (total + lg.affine(cfg.loss_goal_weight, 0.0)?)?;
     }

@@ -477,6 +477,11 @@ impl MeanAccumulator {
         self.count += other.count;
     }
 
+    /// True with no value added.
+    pub fn is_empty(&self) -> bool {
+        self.count == 0
+    }
+
     /// The mean; `None` with no value.
     pub fn mean(&self) -> Option<f64> {
         (self.count > 0).then(|| self.sum / self.count as f64)
@@ -575,11 +580,46 @@ pub struct KMetrics {
     pub sor_pct: Option<f64>,
 }
 
-/// `metrics.k1` and `metrics.k6` of a run summary.
+/// `metrics.k1` and `metrics.k6` of a run summary, and the mode diversity.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct MetricsSummary {
     pub k1: KMetrics,
     pub k6: KMetrics,
+    /// Mean over predictions of the mean pairwise distance between the K
+    /// modes' endpoints, metres ([`mode_diversity`]); absent where not
+    /// measured (closed-loop runs) or no prediction had two modes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diversity_m: Option<f64>,
+}
+
+/// Mode diversity of one prediction: the mean distance between the
+/// endpoints `[K, 2]` (metres) of every pair of its modes; undefined with
+/// fewer than two modes. Near 0 when the modes collapse onto one.
+pub fn mode_diversity(endpoints: &[[f64; 2]]) -> MetricResult {
+    let k = endpoints.len();
+    if k < 2 {
+        return MetricResult::UNDEFINED;
+    }
+    let mut sum_m = 0.0;
+    for i in 0..k {
+        for j in i + 1..k {
+            sum_m += distance_m(endpoints[i], endpoints[j]);
+        }
+    }
+    MetricResult::defined(sum_m / (k * (k - 1) / 2) as f64)
+}
+
+/// [`mode_diversity`] of a prediction's modes (the last point of each).
+pub fn prediction_diversity(pred: &AgentPrediction) -> MetricResult {
+    let ends: Vec<[f64; 2]> = pred
+        .modes
+        .iter()
+        .filter_map(|m| m.last().copied())
+        .collect();
+    if ends.len() < pred.modes.len() {
+        return MetricResult::UNDEFINED;
+    }
+    mode_diversity(&ends)
 }
 
 /// Sums per-agent metrics at K = 1 and K = 6 over agents, scenes, runs and
@@ -589,6 +629,12 @@ pub struct MetricsSummary {
 pub struct MetricsAccumulator {
     pub k1: KAccumulator,
     pub k6: KAccumulator,
+    /// Mode diversity over all K modes, per prediction
+    /// ([`MetricsAccumulator::add_diversity`]); empty (and left out of the
+    /// JSON) where nobody added it, so older accumulators read and write as
+    /// before.
+    #[serde(default, skip_serializing_if = "MeanAccumulator::is_empty")]
+    pub diversity_m: MeanAccumulator,
 }
 
 impl MetricsAccumulator {
@@ -630,15 +676,25 @@ impl MetricsAccumulator {
         self.k6.add(k6);
     }
 
+    /// Adds the mode diversity of one prediction ([`prediction_diversity`]).
+    /// Separate from [`MetricsAccumulator::add_agent`], so that summaries
+    /// recomputed from per-agent scores (which do not carry it) still equal
+    /// the ones made while predicting.
+    pub fn add_diversity(&mut self, pred: &AgentPrediction) {
+        self.diversity_m.add(prediction_diversity(pred));
+    }
+
     pub fn merge(&mut self, other: &MetricsAccumulator) {
         self.k1.merge(&other.k1);
         self.k6.merge(&other.k6);
+        self.diversity_m.merge(&other.diversity_m);
     }
 
     pub fn summary(&self) -> MetricsSummary {
         MetricsSummary {
             k1: self.k1.summary(),
             k6: self.k6.summary(),
+            diversity_m: self.diversity_m.mean(),
         }
     }
 }

@@ -154,6 +154,21 @@ impl ModelOutput {
     }
 }
 
+/// What a training forward pass adds to an inference one.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ForwardOptions<'a> {
+    /// `[A, 2]` ground-truth goals (agent frame, metres) fed to the waypoint
+    /// decoder (and through the anchor path the fine one) instead of the
+    /// predicted ones: teacher forcing.
+    pub teacher_goal_m: Option<&'a Tensor>,
+    /// Seed of the dropout masks of [`PredictorConfig::dropout`]; `None`:
+    /// no dropout (inference, validation).
+    pub dropout_seed: Option<u64>,
+}
+
+/// Decorrelates the dropout masks of h_l and h_g drawn from one seed.
+const GLOBAL_DROPOUT_SALT: u64 = 0x6a09_e667_f3bc_c908;
+
 /// The network, built from a [`VarBuilder`].
 #[derive(Debug, Clone)]
 pub struct DestineNet {
@@ -165,6 +180,8 @@ pub struct DestineNet {
     tta: Option<Tta>,
     /// Future steps (1-based) of the waypoints.
     waypoint_steps: Vec<usize>,
+    /// Dropout rate on h_l and h_g in training passes.
+    dropout: f64,
 }
 
 impl DestineNet {
@@ -189,18 +206,41 @@ impl DestineNet {
             fine: FineDecoder::new(cfg, cond, vb.pp("fine"))?,
             tta: Tta::new(cfg, vb.pp("tta"))?,
             waypoint_steps: cfg.waypoint_steps(),
+            dropout: cfg.dropout,
         })
     }
 
-    /// One forward pass. `teacher_goal_m` `[A, 2]` (agent frame): ground-truth
-    /// goals fed to the waypoint decoder instead of the predicted ones
-    /// (teacher forcing).
+    /// One forward pass without dropout. `teacher_goal_m` `[A, 2]` (agent
+    /// frame): ground-truth goals fed to the waypoint decoder instead of the
+    /// predicted ones (teacher forcing).
     pub fn forward(
         &self,
         fb: &FeatureBatch,
         teacher_goal_m: Option<&Tensor>,
     ) -> candle_core::Result<ModelOutput> {
-        let enc = self.encoder.forward(fb)?;
+        self.forward_with(
+            fb,
+            &ForwardOptions {
+                teacher_goal_m,
+                dropout_seed: None,
+            },
+        )
+    }
+
+    /// One forward pass with the training options of `opts`.
+    pub fn forward_with(
+        &self,
+        fb: &FeatureBatch,
+        opts: &ForwardOptions<'_>,
+    ) -> candle_core::Result<ModelOutput> {
+        let teacher_goal_m = opts.teacher_goal_m;
+        let mut enc = self.encoder.forward(fb)?;
+        if let Some(seed) = opts.dropout_seed.filter(|_| self.dropout > 0.0) {
+            enc = Encoding {
+                local: crate::nn::dropout(&enc.local, self.dropout, seed)?,
+                global: crate::nn::dropout(&enc.global, self.dropout, seed ^ GLOBAL_DROPOUT_SALT)?,
+            };
+        }
         let a = fb.num_agents();
         if crate::split_for_threads(a, &enc.local) && teacher_goal_m.is_none() {
             let (x, y) = crate::in_halves(a, |start, n| self.decode(&enc, fb, start, n, None))?;

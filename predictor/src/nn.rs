@@ -120,6 +120,34 @@ pub fn softmax_last(x: &Tensor) -> Result<Tensor> {
     }
 }
 
+/// Inverted dropout with a seeded mask: each element of `x` is zeroed with
+/// probability `rate` and the others scaled by `1 / (1 - rate)`, the mask
+/// drawn from a ChaCha8 generator seeded by `seed` (candle's own CPU
+/// generator cannot be seeded), so the same seed drops the same elements.
+/// `rate <= 0` returns `x` itself. Any shape; gradients flow through the
+/// kept elements.
+pub fn dropout(x: &Tensor, rate: f64, seed: u64) -> Result<Tensor> {
+    if rate <= 0.0 {
+        return Ok(x.clone());
+    }
+    if rate >= 1.0 {
+        candle_core::bail!("dropout rate {rate} must be below 1");
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let keep = (1.0 / (1.0 - rate)) as f32;
+    let mask: Vec<f32> = (0..x.elem_count())
+        .map(|_| {
+            if rng.random::<f64>() < rate {
+                0.0
+            } else {
+                keep
+            }
+        })
+        .collect();
+    let mask = Tensor::from_vec(mask, x.shape(), x.device())?.to_dtype(x.dtype())?;
+    x * mask
+}
+
 /// `ln(1 + exp(x))`, stable for large |x|, with a backward pass.
 pub fn softplus(x: &Tensor) -> Result<Tensor> {
     // max(x, 0) + ln(1 + exp(-|x|))

@@ -57,6 +57,57 @@ impl TrainSample {
     }
 }
 
+/// A state reflected about the world x axis: `y -> -y`, heading `-> -heading`.
+fn mirror_state(s: &AgentState) -> AgentState {
+    if !s.valid {
+        return *s;
+    }
+    AgentState {
+        y_m: -s.y_m,
+        heading_rad: -s.heading_rad,
+        ..*s
+    }
+}
+
+/// The scene reflected about the world x axis (`y -> -y`, headings negated,
+/// lanes keep their driving direction and swap left and right neighbours).
+/// Every feature is computed in the agents' own frames, invariant to
+/// rigid motions, so this is the reflection of every agent's view about its
+/// own heading axis: left turns become right turns, right-hand traffic
+/// left-hand traffic.
+pub fn mirror_scene(scene: &Scene) -> Scene {
+    let mut out = scene.clone();
+    for a in &mut out.agents {
+        for s in &mut a.history {
+            *s = mirror_state(s);
+        }
+    }
+    for l in &mut out.lanes {
+        for p in &mut l.centerline {
+            p[1] = -p[1];
+        }
+        std::mem::swap(&mut l.left_neighbor, &mut l.right_neighbor);
+    }
+    out
+}
+
+impl TrainSample {
+    /// The sample reflected about the world x axis: [`mirror_scene`] and
+    /// the futures reflected alike (the augmentation of
+    /// [`crate::train::TrainConfig::mirror_prob`]).
+    pub fn mirrored(&self) -> TrainSample {
+        TrainSample {
+            scene: mirror_scene(&self.scene),
+            future: self
+                .future
+                .iter()
+                .map(|row| row.iter().map(mirror_state).collect())
+                .collect(),
+            scored: self.scored.clone(),
+        }
+    }
+}
+
 /// How a synthetic agent moves.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SyntheticMotion {
@@ -163,11 +214,24 @@ pub fn synthetic_sample(seed: u64, n_agents: usize) -> TrainSample {
             } else {
                 (350.0, -50.0)
             };
+            // Left is +y for the lanes towards +x (0, 1) and -y for the
+            // others (2, 3): 1 is left of 0, 2 is left of 3.
+            let id = |l: usize| format!("r{road}_l{l}");
+            let (left, right) = match lane {
+                0 => (Some(id(1)), None),
+                1 => (None, Some(id(0))),
+                2 => (None, Some(id(3))),
+                _ => (Some(id(2)), None),
+            };
             lanes.push(SceneLane {
-                id: format!("r{road}_l{lane}"),
+                id: id(lane),
                 centerline: vec![[x0, y], [x1, y]],
                 width_m: 3.5,
                 is_intersection: false,
+                lane_type: Some(crate::LaneType::Vehicle),
+                left_neighbor: left,
+                right_neighbor: right,
+                ..SceneLane::default()
             });
         }
     }
@@ -211,12 +275,17 @@ pub fn synthetic_sample(seed: u64, n_agents: usize) -> TrainSample {
 /// a straight four-lane road) for overfitting checks and examples.
 pub fn motion_zoo() -> Vec<TrainSample> {
     use crate::{AgentKind, SceneAgent, SceneLane};
-    let lanes: Vec<SceneLane> = (0..4)
+    let lanes: Vec<SceneLane> = (0..4usize)
         .map(|l| SceneLane {
             id: format!("lane{l}"),
             centerline: vec![[-60.0, 3.5 * l as f64], [120.0, 3.5 * l as f64]],
             width_m: 3.5,
             is_intersection: false,
+            lane_type: Some(crate::LaneType::Vehicle),
+            // Towards +x, lane l + 1 (further +y) is to the left.
+            left_neighbor: (l < 3).then(|| format!("lane{}", l + 1)),
+            right_neighbor: l.checked_sub(1).map(|r| format!("lane{r}")),
+            ..SceneLane::default()
         })
         .collect();
     type Spec = (f64, f64, f64, SyntheticMotion, f64);

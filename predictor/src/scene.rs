@@ -121,8 +121,58 @@ impl SceneAgent {
     }
 }
 
-/// One lane near the agents, as a centre line with a width.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// What may use a lane (Argoverse 2's `lane_type`, SUMO's allowed classes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LaneType {
+    /// Cars and any other motor vehicle.
+    Vehicle,
+    /// Buses only.
+    Bus,
+    /// Bicycles only.
+    Bike,
+    /// No vehicle at all (SUMO sidewalks, crossings and walking areas).
+    Pedestrian,
+}
+
+impl LaneType {
+    /// All types, in the order of the lane-type one-hot features.
+    pub const ALL: [LaneType; 4] = [
+        LaneType::Vehicle,
+        LaneType::Bus,
+        LaneType::Bike,
+        LaneType::Pedestrian,
+    ];
+
+    /// Index into [`LaneType::ALL`].
+    pub fn index(self) -> usize {
+        match self {
+            LaneType::Vehicle => 0,
+            LaneType::Bus => 1,
+            LaneType::Bike => 2,
+            LaneType::Pedestrian => 3,
+        }
+    }
+}
+
+/// The state of the traffic signal at the end of a lane (SUMO's link
+/// state; Argoverse 2 has none).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SignalState {
+    Red,
+    Yellow,
+    Green,
+}
+
+/// One lane near the agents, as a centre line with a width, and what the
+/// source knows of its topology and signal.
+///
+/// Everything after `is_intersection` is optional (serde defaults, left out
+/// of the JSON when empty), so older scenes read back unchanged. Lane ids
+/// in `successors`, `predecessors` and the neighbours refer to other lanes
+/// of the same scene; ids of lanes the scene does not hold are ignored.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct SceneLane {
     pub id: String,
     /// `[P, 2]` centre-line points, metres, world frame, in driving direction.
@@ -130,6 +180,25 @@ pub struct SceneLane {
     pub width_m: f64,
     /// True inside a junction (SUMO internal lanes, AV2 `is_intersection`).
     pub is_intersection: bool,
+    /// What may drive on it; `None` where the source does not say.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lane_type: Option<LaneType>,
+    /// Ids of the lanes a vehicle on this one can drive into next.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub successors: Vec<String>,
+    /// Ids of the lanes whose successor this one is.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub predecessors: Vec<String>,
+    /// The lane to the left (seen in driving direction), same direction.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub left_neighbor: Option<String>,
+    /// The lane to the right (seen in driving direction), same direction.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub right_neighbor: Option<String>,
+    /// The signal state at the lane's end at t = 0; `None` for lanes without
+    /// a signal or sources without signal states.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub signal: Option<SignalState>,
 }
 
 /// What a predictor sees at one instant.

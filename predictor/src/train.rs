@@ -4,6 +4,16 @@
 //! checkpoints that a later run resumes from, selection of the best epoch on
 //! validation, per-epoch curves in a CSV, a progress bar with the running
 //! loss. The same seed gives the same run.
+//!
+//! The switches of issue #13 (all off in [`TrainConfig::default`], on in
+//! [`TrainConfig::for_preset`]`("cpu2")`): a teacher-forcing schedule that
+//! decays per batch ([`TeacherForcingSchedule::LinearDecay`]), a new cosine
+//! cycle when teacher forcing ends (`lr_restart_after_tf`), the goal's
+//! winner-take-all by goal distance ([`GoalWta::Goal`]), label smoothing,
+//! mirror augmentation, no weight decay on norms, biases and embeddings,
+//! and every fully observed agent in the loss (`score_all_observed`).
+//! Every random choice is drawn from the seed and the step (or epoch and
+//! sample), never from a stream, so a resumed run continues bit for bit.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -15,8 +25,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::PredictorConfig;
 use crate::features::{build_features, build_targets, TargetBatch};
-use crate::loss::{destine_loss, LossParts};
-use crate::model::{check_same_config, read_weights_file, save_tensors_with, Destine, ModelError};
+pub use crate::loss::GoalWta;
+use crate::loss::{destine_loss_with, LossOptions, LossParts};
+use crate::model::{
+    check_same_config, read_weights_file, save_tensors_with, Destine, ForwardOptions, ModelError,
+};
 use crate::sample::TrainSample;
 
 /// File names inside the output folder.
@@ -25,7 +38,28 @@ pub const BEST_FILE: &str = "best.safetensors";
 pub const CURVES_FILE: &str = "curves.csv";
 pub(crate) const TRAIN_STATE_KEY: &str = "destine_train_state";
 
+/// When the decoders get ground-truth goals instead of predicted ones.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TeacherForcingSchedule {
+    /// Every batch of the first `floor(epochs * teacher_forcing_frac)`
+    /// epochs (the paper's and the shipped model's).
+    #[default]
+    Epochs,
+    /// Each batch with probability `1 - step / (teacher_forcing_frac *
+    /// total_steps)` (linear from 1 down to 0 at that share of the run, 0
+    /// after), drawn from the seed and the step.
+    LinearDecay,
+}
+
+fn default_true() -> bool {
+    true
+}
+
 /// Optimization settings; defaults are the paper's.
+///
+/// Fields added after the shipped model carry serde defaults that give the
+/// old behaviour, so old checkpoints resume as they were made.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
     pub epochs: usize,
@@ -39,11 +73,43 @@ pub struct TrainConfig {
     pub eps: f64,
     /// Gradients are scaled down to this global L2 norm.
     pub grad_clip_norm: f64,
-    /// Share of the epochs (the first ones) trained with ground-truth goals.
+    /// Share of the epochs (the first ones) trained with ground-truth goals;
+    /// with [`TeacherForcingSchedule::LinearDecay`] the share of the steps
+    /// over which the probability decays to 0.
     pub teacher_forcing_frac: f64,
     pub seed: u64,
     /// Show a progress bar on stderr.
     pub progress: bool,
+    /// How teacher forcing is scheduled.
+    #[serde(default)]
+    pub teacher_forcing_schedule: TeacherForcingSchedule,
+    /// Start a second cosine cycle (from `learning_rate`) at the step where
+    /// teacher forcing ends, the first cycle annealing up to it (SGDR, as
+    /// the paper's scheduler); off: one cycle over the whole run.
+    #[serde(default)]
+    pub lr_restart_after_tf: bool,
+    /// Which mode the goal loss trains.
+    #[serde(default)]
+    pub goal_wta: GoalWta,
+    /// Label smoothing of the mode classification (0: hard targets).
+    #[serde(default)]
+    pub label_smoothing: f64,
+    /// Probability that a training sample is reflected about its x axis
+    /// ([`TrainSample::mirrored`]) in an epoch, drawn from the seed, the
+    /// epoch and the sample's index (0: never).
+    #[serde(default)]
+    pub mirror_prob: f64,
+    /// Weight decay on every variable (true, the shipped model); false:
+    /// only on the weight matrices of linear layers, not on norms, biases,
+    /// embeddings and position encodings.
+    #[serde(default = "default_true")]
+    pub weight_decay_norms_and_biases: bool,
+    /// Every agent observed at all 50 steps of its window enters the loss
+    /// and the validation metrics, scored or not (the harvest scores only
+    /// tracks that moved more than 1 m, so stopped vehicles were never
+    /// learned; the closed loop scores them).
+    #[serde(default)]
+    pub score_all_observed: bool,
 }
 
 impl Default for TrainConfig {
@@ -61,8 +127,62 @@ impl Default for TrainConfig {
             teacher_forcing_frac: 0.75,
             seed: 42,
             progress: true,
+            teacher_forcing_schedule: TeacherForcingSchedule::Epochs,
+            lr_restart_after_tf: false,
+            goal_wta: GoalWta::Trajectory,
+            label_smoothing: 0.0,
+            mirror_prob: 0.0,
+            weight_decay_norms_and_biases: true,
+            score_all_observed: false,
         }
     }
+}
+
+impl TrainConfig {
+    /// The training recipe that goes with a model preset: the defaults for
+    /// `paper` and `cpu`; for `cpu2` the fixes of issue #13 (teacher forcing
+    /// decaying linearly over the first half of the steps, then a new cosine
+    /// cycle, goal winner-take-all by goal distance, label smoothing 0.1,
+    /// mirroring half the samples, no weight decay on norms, biases and
+    /// embeddings, stopped agents in the loss). Epochs, batch size and seed
+    /// are the caller's.
+    pub fn for_preset(preset: &str) -> Self {
+        match preset {
+            "cpu2" => Self {
+                teacher_forcing_frac: 0.5,
+                teacher_forcing_schedule: TeacherForcingSchedule::LinearDecay,
+                lr_restart_after_tf: true,
+                goal_wta: GoalWta::Goal,
+                label_smoothing: 0.1,
+                mirror_prob: 0.5,
+                weight_decay_norms_and_biases: false,
+                score_all_observed: true,
+                ..Self::default()
+            },
+            _ => Self::default(),
+        }
+    }
+}
+
+/// Salts of the per-step and per-sample random draws (any odd constants).
+const TEACHER_SALT: u64 = 0x5851_f42d_4c95_7f2d;
+const DROPOUT_SALT: u64 = 0xd1b5_4a32_d192_ed03;
+const MIRROR_SALT: u64 = 0x94d0_49bb_1331_11eb;
+
+/// A uniform draw in [0, 1) that depends only on `seed`, `salt` and `index`.
+fn draw(seed: u64, salt: u64, index: u64) -> f64 {
+    use rand::Rng;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+        seed ^ salt ^ index.wrapping_add(1).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+    );
+    rng.random::<f64>()
+}
+
+/// Whether the variable `name` (of `rank` dimensions) gets weight decay
+/// when norms, biases and embeddings are spared: the weight matrices of
+/// linear layers only.
+pub fn decays_without_norms_and_biases(name: &str, rank: usize) -> bool {
+    rank == 2 && name.ends_with(".weight")
 }
 
 /// Why training failed.
@@ -103,8 +223,15 @@ pub struct EpochStats {
     pub val_min_fde_m: Option<f64>,
     /// Learning rate at the end of the epoch.
     pub learning_rate: f64,
+    /// Whether any batch of the epoch had ground-truth goals.
     pub teacher_forcing: bool,
     pub wall_s: f64,
+    /// Share of the epoch's batches with ground-truth goals.
+    #[serde(default)]
+    pub teacher_forced_share: f64,
+    /// Validation: mean pairwise distance of the K modes' endpoints, metres.
+    #[serde(default)]
+    pub val_diversity_m: Option<f64>,
 }
 
 /// Losses and metrics over a set of samples.
@@ -114,6 +241,10 @@ pub struct EvalStats {
     pub min_ade_m: f64,
     pub min_fde_m: f64,
     pub num_agents: usize,
+    /// Mean over the agents of the mean pairwise distance of the K modes'
+    /// endpoints, metres (see [`crate::metrics::mode_diversity`]): near 0
+    /// when the modes collapse.
+    pub diversity_m: f64,
 }
 
 /// What a training step reports.
@@ -152,6 +283,10 @@ pub struct Trainer {
     state: TrainState,
     /// Optimizer steps of the whole run (for the cosine schedule).
     total_steps: usize,
+    /// Optimizer steps per epoch.
+    batches_per_epoch: usize,
+    /// Per variable of `vars`: whether it gets weight decay.
+    decay: Vec<bool>,
 }
 
 fn sorted_vars(model: &Destine) -> Result<Vec<(String, Var)>, TrainError> {
@@ -165,11 +300,41 @@ fn sorted_vars(model: &Destine) -> Result<Vec<(String, Var)>, TrainError> {
     Ok(v)
 }
 
-/// Features, targets and the teacher goals for a batch of samples.
+/// Features and targets for a batch of samples (scored agents only).
 pub fn batch_inputs(
     cfg: &PredictorConfig,
     batch: &[&TrainSample],
     dev: &Device,
+) -> Result<(crate::features::FeatureBatch, TargetBatch), TrainError> {
+    batch_inputs_scoring(cfg, batch, dev, false)
+}
+
+/// `[N]` which agents of `sample` enter the loss: the scored ones, and with
+/// `all_observed` also every agent observed at every history and future step.
+pub fn loss_agents(sample: &TrainSample, all_observed: bool) -> Vec<bool> {
+    sample
+        .scored
+        .iter()
+        .enumerate()
+        .map(|(i, &scored)| {
+            scored
+                || (all_observed
+                    && sample.scene.agents[i].history.iter().all(|s| s.valid)
+                    && sample
+                        .future
+                        .get(i)
+                        .is_some_and(|f| f.iter().all(|s| s.valid)))
+        })
+        .collect()
+}
+
+/// [`batch_inputs`], with every fully observed agent in the targets when
+/// `all_observed` (see [`TrainConfig::score_all_observed`]).
+pub fn batch_inputs_scoring(
+    cfg: &PredictorConfig,
+    batch: &[&TrainSample],
+    dev: &Device,
+    all_observed: bool,
 ) -> Result<(crate::features::FeatureBatch, TargetBatch), TrainError> {
     let scenes: Vec<&crate::Scene> = batch.iter().map(|s| &s.scene).collect();
     let fb = build_features(cfg, &scenes, dev)?;
@@ -179,7 +344,7 @@ pub fn batch_inputs(
         .collect();
     let scored: Vec<bool> = batch
         .iter()
-        .flat_map(|s| s.scored.iter().copied())
+        .flat_map(|s| loss_agents(s, all_observed))
         .collect();
     let tgt = build_targets(&fb.frames, &futures, &scored, dev)?;
     Ok((fb, tgt))
@@ -209,11 +374,20 @@ impl Trainer {
             moments.insert(name.clone(), (z.clone(), z));
         }
         let batches = num_train.div_ceil(tc.batch_size.max(1)).max(1);
+        let decay = vars
+            .iter()
+            .map(|(name, var)| {
+                tc.weight_decay_norms_and_biases
+                    || decays_without_norms_and_biases(name, var.rank())
+            })
+            .collect();
         Ok(Self {
             model,
             tc: tc.clone(),
             opt: AdamW { moments },
             vars,
+            batches_per_epoch: batches,
+            decay,
             state: TrainState {
                 next_epoch: 0,
                 step: 0,
@@ -312,35 +486,147 @@ impl Trainer {
         self.state.best_epoch.zip(self.state.best_score)
     }
 
-    /// Whether `epoch` uses ground-truth goals.
+    /// Whether `epoch` uses ground-truth goals under
+    /// [`TeacherForcingSchedule::Epochs`] (every batch of it).
     pub fn teacher_forcing(&self, epoch: usize) -> bool {
-        (epoch as f64) < (self.tc.epochs as f64 * self.tc.teacher_forcing_frac).floor()
+        (epoch as f64) < self.teacher_forced_epochs() as f64
     }
 
-    /// Learning rate at optimizer step `step` (cosine annealing).
+    /// The epochs with teacher forcing under [`TeacherForcingSchedule::Epochs`].
+    fn teacher_forced_epochs(&self) -> usize {
+        (self.tc.epochs as f64 * self.tc.teacher_forcing_frac)
+            .floor()
+            .max(0.0) as usize
+    }
+
+    /// Optimizer steps per epoch.
+    pub fn batches_per_epoch(&self) -> usize {
+        self.batches_per_epoch
+    }
+
+    /// Optimizer steps of the whole run.
+    pub fn total_steps(&self) -> usize {
+        self.total_steps
+    }
+
+    /// The first optimizer step without teacher forcing (from there on
+    /// none has it): the start of the second cosine cycle with
+    /// `lr_restart_after_tf`.
+    pub fn teacher_forcing_end_step(&self) -> usize {
+        match self.tc.teacher_forcing_schedule {
+            TeacherForcingSchedule::Epochs => self.batches_per_epoch * self.teacher_forced_epochs(),
+            TeacherForcingSchedule::LinearDecay => self.decay_steps(),
+        }
+        .min(self.total_steps)
+    }
+
+    /// Steps over which [`TeacherForcingSchedule::LinearDecay`] decays.
+    fn decay_steps(&self) -> usize {
+        (self.total_steps as f64 * self.tc.teacher_forcing_frac.clamp(0.0, 1.0)).round() as usize
+    }
+
+    /// The probability that the batch of optimizer step `step` (in `epoch`)
+    /// gets ground-truth goals.
+    pub fn teacher_forcing_probability(&self, epoch: usize, step: usize) -> f64 {
+        match self.tc.teacher_forcing_schedule {
+            TeacherForcingSchedule::Epochs => {
+                if self.teacher_forcing(epoch) {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+            TeacherForcingSchedule::LinearDecay => {
+                let n = self.decay_steps();
+                if n == 0 {
+                    0.0
+                } else {
+                    (1.0 - step as f64 / n as f64).max(0.0)
+                }
+            }
+        }
+    }
+
+    /// Whether the batch of optimizer step `step` (in `epoch`) gets
+    /// ground-truth goals: a draw from the seed and the step against
+    /// [`Self::teacher_forcing_probability`].
+    pub fn teacher_forcing_at(&self, epoch: usize, step: usize) -> bool {
+        let p = self.teacher_forcing_probability(epoch, step);
+        p >= 1.0 || (p > 0.0 && draw(self.tc.seed, TEACHER_SALT, step as u64) < p)
+    }
+
+    /// Whether training sample `index` is mirrored in `epoch`.
+    pub fn mirrored_in(&self, epoch: usize, index: usize) -> bool {
+        self.tc.mirror_prob > 0.0
+            && draw(
+                self.tc.seed ^ (epoch as u64).wrapping_mul(0xbf58_476d_1ce4_e5b9),
+                MIRROR_SALT,
+                index as u64,
+            ) < self.tc.mirror_prob
+    }
+
+    /// Learning rate at optimizer step `step` (cosine annealing; with
+    /// `lr_restart_after_tf` two cycles, split where teacher forcing ends).
     pub fn learning_rate_at(&self, step: usize) -> f64 {
-        let frac = (step as f64 / self.total_steps.max(1) as f64).min(1.0);
-        self.tc.min_learning_rate
-            + 0.5
-                * (self.tc.learning_rate - self.tc.min_learning_rate)
-                * (1.0 + (std::f64::consts::PI * frac).cos())
+        let cosine = |step: usize, len: usize| {
+            let frac = (step as f64 / len.max(1) as f64).min(1.0);
+            self.tc.min_learning_rate
+                + 0.5
+                    * (self.tc.learning_rate - self.tc.min_learning_rate)
+                    * (1.0 + (std::f64::consts::PI * frac).cos())
+        };
+        let end = self.teacher_forcing_end_step();
+        if self.tc.lr_restart_after_tf && end > 0 && end < self.total_steps {
+            if step < end {
+                cosine(step, end)
+            } else {
+                cosine(step - end, self.total_steps - end)
+            }
+        } else {
+            cosine(step, self.total_steps)
+        }
     }
 
-    /// Loss of a batch under the training network.
+    /// The loss options of training (`teacher_forced` as given).
+    fn loss_options(&self, teacher_forced: bool) -> LossOptions {
+        LossOptions {
+            goal_wta: self.tc.goal_wta,
+            label_smoothing: self.tc.label_smoothing,
+            teacher_forced,
+        }
+    }
+
+    /// Loss of a batch under the training network (no dropout).
     pub fn loss(
         &self,
         batch: &[&TrainSample],
         teacher_forcing: bool,
     ) -> Result<LossParts, TrainError> {
+        self.loss_with(batch, teacher_forcing, None)
+    }
+
+    /// Loss of a batch under the training network, with dropout masks from
+    /// `dropout_seed`.
+    fn loss_with(
+        &self,
+        batch: &[&TrainSample],
+        teacher_forcing: bool,
+        dropout_seed: Option<u64>,
+    ) -> Result<LossParts, TrainError> {
         let cfg = self.model.config();
-        let (fb, tgt) = batch_inputs(cfg, batch, self.model.device())?;
-        let teacher = if teacher_forcing {
-            Some(&tgt.goal_m)
-        } else {
-            None
+        let (fb, tgt) =
+            batch_inputs_scoring(cfg, batch, self.model.device(), self.tc.score_all_observed)?;
+        let opts = ForwardOptions {
+            teacher_goal_m: teacher_forcing.then_some(&tgt.goal_m),
+            dropout_seed,
         };
-        let out = self.model.net().forward(&fb, teacher)?;
-        Ok(destine_loss(cfg, &out, &tgt)?)
+        let out = self.model.net().forward_with(&fb, &opts)?;
+        Ok(destine_loss_with(
+            cfg,
+            &out,
+            &tgt,
+            &self.loss_options(teacher_forcing),
+        )?)
     }
 
     /// One optimizer step on a batch.
@@ -357,7 +643,12 @@ impl Trainer {
         batch: &[&TrainSample],
         teacher_forcing: bool,
     ) -> Result<StepStats, TrainError> {
-        let parts = self.loss(batch, teacher_forcing)?;
+        let dropout_seed = (self.model.config().dropout > 0.0).then(|| {
+            self.tc.seed
+                ^ DROPOUT_SALT
+                ^ (self.state.step as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15)
+        });
+        let parts = self.loss_with(batch, teacher_forcing, dropout_seed)?;
         let loss = f64::from(parts.total.to_scalar::<f32>()?);
         if !loss.is_finite() {
             return Err(TrainError::NonFiniteLoss(loss, self.state.step));
@@ -382,7 +673,7 @@ impl Trainer {
         let (b1, b2) = (self.tc.beta1, self.tc.beta2);
         let scale_m = 1.0 / (1.0 - b1.powi(t));
         let scale_v = 1.0 / (1.0 - b2.powi(t));
-        for (name, var) in &self.vars {
+        for ((name, var), &decays) in self.vars.iter().zip(&self.decay) {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;
             };
@@ -393,7 +684,8 @@ impl Trainer {
             let next_m = ((&*m * b1)? + (&g * (1.0 - b1))?)?;
             let next_v = ((&*v * b2)? + (g.sqr()? * (1.0 - b2))?)?;
             let step = ((&next_m * scale_m)? / ((&next_v * scale_v)?.sqrt()? + self.tc.eps)?)?;
-            let theta = (var.as_tensor() * (1.0 - lr * self.tc.weight_decay))?;
+            let wd = if decays { self.tc.weight_decay } else { 0.0 };
+            let theta = (var.as_tensor() * (1.0 - lr * wd))?;
             var.set(&(theta - (step * lr)?)?)?;
             *m = next_m;
             *v = next_v;
@@ -410,7 +702,9 @@ impl Trainer {
     pub fn evaluate(&mut self, samples: &[TrainSample]) -> Result<EvalStats, TrainError> {
         self.model.freeze()?;
         let cfg = self.model.config().clone();
+        let opts = self.loss_options(false);
         let (mut loss_sum, mut ade, mut fde, mut n) = (0.0, 0.0, 0.0, 0usize);
+        let mut diversity = crate::metrics::MeanAccumulator::default();
         for chunk in samples.chunks(self.tc.batch_size.max(1)) {
             let refs: Vec<&TrainSample> = chunk.iter().collect();
             let scenes: Vec<&crate::Scene> = refs.iter().map(|s| &s.scene).collect();
@@ -419,14 +713,32 @@ impl Trainer {
                 .iter()
                 .flat_map(|s| s.future.iter().map(|f| f.as_slice()))
                 .collect();
-            let scored: Vec<bool> = refs.iter().flat_map(|s| s.scored.iter().copied()).collect();
+            let scored: Vec<bool> = refs
+                .iter()
+                .flat_map(|s| loss_agents(s, self.tc.score_all_observed))
+                .collect();
             let tgt = build_targets(&fb.frames, &futures, &scored, self.model.device())?;
-            let parts = destine_loss(&cfg, &out, &tgt)?;
+            let parts = destine_loss_with(&cfg, &out, &tgt, &opts)?;
             let l = f64::from(parts.total.to_scalar::<f32>()?);
             loss_sum += l * parts.num_agents as f64;
             ade += parts.sum_min_ade_m;
             fde += parts.sum_min_fde_m;
             n += parts.num_agents;
+            // Diversity of the agents in the loss: endpoints [A, K, 2].
+            let (a, k, t, _) = out.traj_m.dims4()?;
+            let ends: Vec<f32> = out.traj_m.narrow(2, t - 1, 1)?.flatten_all()?.to_vec1()?;
+            for (i, valid) in tgt.valid_host.iter().enumerate().take(a) {
+                if !valid.iter().any(|v| *v) {
+                    continue;
+                }
+                let pts: Vec<[f64; 2]> = (0..k)
+                    .map(|m| {
+                        let o = (i * k + m) * 2;
+                        [f64::from(ends[o]), f64::from(ends[o + 1])]
+                    })
+                    .collect();
+                diversity.add(crate::metrics::mode_diversity(&pts));
+            }
         }
         let d = n.max(1) as f64;
         Ok(EvalStats {
@@ -434,6 +746,7 @@ impl Trainer {
             min_ade_m: ade / d,
             min_fde_m: fde / d,
             num_agents: n,
+            diversity_m: diversity.mean().unwrap_or(0.0),
         })
     }
 
@@ -449,7 +762,6 @@ impl Trainer {
             return Err(TrainError::NoSamples);
         }
         let epoch = self.state.next_epoch;
-        let teacher = self.teacher_forcing(epoch);
         let t0 = std::time::Instant::now();
         let mut order: Vec<usize> = (0..train.len()).collect();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
@@ -471,9 +783,25 @@ impl Trainer {
             indicatif::ProgressBar::hidden()
         };
         let mut loss_sum = 0.0;
+        let mut forced = 0usize;
         let mut lr = self.learning_rate_at(self.state.step);
         for (bi, idx) in order.chunks(bs).enumerate() {
-            let batch: Vec<&TrainSample> = idx.iter().map(|&i| &train[i]).collect();
+            let mirrored: Vec<(usize, TrainSample)> = idx
+                .iter()
+                .filter(|&&i| self.mirrored_in(epoch, i))
+                .map(|&i| (i, train[i].mirrored()))
+                .collect();
+            let batch: Vec<&TrainSample> = idx
+                .iter()
+                .map(|&i| {
+                    mirrored
+                        .iter()
+                        .find(|(j, _)| *j == i)
+                        .map_or(&train[i], |(_, m)| m)
+                })
+                .collect();
+            let teacher = self.teacher_forcing_at(epoch, self.state.step);
+            forced += usize::from(teacher);
             let st = self.train_step(&batch, teacher)?;
             loss_sum += st.loss;
             lr = st.learning_rate;
@@ -494,8 +822,10 @@ impl Trainer {
             val_min_ade_m: val_stats.map(|v| v.min_ade_m),
             val_min_fde_m: val_stats.map(|v| v.min_fde_m),
             learning_rate: lr,
-            teacher_forcing: teacher,
+            teacher_forcing: forced > 0,
             wall_s: t0.elapsed().as_secs_f64(),
+            teacher_forced_share: forced as f64 / batches.max(1) as f64,
+            val_diversity_m: val_stats.map(|v| v.diversity_m),
         };
         let score = stats.val_loss.unwrap_or(train_loss);
         let improved = self.state.best_score.is_none_or(|b| score < b);
@@ -568,11 +898,11 @@ impl Trainer {
 pub fn write_curves(path: &Path, history: &[EpochStats]) -> Result<(), TrainError> {
     let opt = |v: Option<f64>| v.map(|x| format!("{x:.6}")).unwrap_or_default();
     let mut s = String::from(
-        "epoch,train_loss,val_loss,val_min_ade_m,val_min_fde_m,learning_rate,teacher_forcing,wall_s\n",
+        "epoch,train_loss,val_loss,val_min_ade_m,val_min_fde_m,learning_rate,teacher_forcing,wall_s,teacher_forced_share,val_diversity_m\n",
     );
     for e in history {
         s.push_str(&format!(
-            "{},{:.6},{},{},{},{:.8},{},{:.3}\n",
+            "{},{:.6},{},{},{},{:.8},{},{:.3},{:.4},{}\n",
             e.epoch,
             e.train_loss,
             opt(e.val_loss),
@@ -580,7 +910,9 @@ pub fn write_curves(path: &Path, history: &[EpochStats]) -> Result<(), TrainErro
             opt(e.val_min_fde_m),
             e.learning_rate,
             e.teacher_forcing,
-            e.wall_s
+            e.wall_s,
+            e.teacher_forced_share,
+            opt(e.val_diversity_m)
         ));
     }
     std::fs::write(path, s).map_err(|source| TrainError::Io {

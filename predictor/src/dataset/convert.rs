@@ -2,11 +2,11 @@
 //! timestep and the realized future), and the small conversions between AV2's
 //! vocabulary and ours.
 
-use super::map::{Av2LaneSegment, Av2Map};
+use super::map::{Av2LaneSegment, Av2LaneType, Av2Map};
 use super::scenario::{Av2ObjectType, Av2Scenario, Av2Track};
 use super::DatasetError;
 use crate::sample::TrainSample;
-use crate::scene::{AgentKind, AgentState, Scene, SceneAgent, SceneLane};
+use crate::scene::{AgentKind, AgentState, LaneType, Scene, SceneAgent, SceneLane};
 use crate::{T_OBS, T_PRED};
 
 /// Target spacing of centre lines computed from boundaries, metres.
@@ -146,7 +146,9 @@ pub fn centerline_from_boundaries(
     Some((center, width_m))
 }
 
-/// One lane segment as a [`SceneLane`] (id = the segment id in decimal).
+/// One lane segment as a [`SceneLane`] (id = the segment id in decimal;
+/// lane type, successors, predecessors and neighbours from the archive, ids
+/// in decimal too; no signal state, which AV2 does not have).
 pub fn scene_lane(lane: &Av2LaneSegment, source: CenterlineSource) -> Option<SceneLane> {
     let (computed, width_m) = centerline_from_boundaries(&lane.left_xy(), &lane.right_xy())?;
     let centerline = match (&lane.centerline, source) {
@@ -155,12 +157,28 @@ pub fn scene_lane(lane: &Av2LaneSegment, source: CenterlineSource) -> Option<Sce
         }
         _ => computed,
     };
+    let ids = |v: &[u64]| v.iter().map(u64::to_string).collect();
     Some(SceneLane {
         id: lane.id.to_string(),
         centerline,
         width_m,
         is_intersection: lane.is_intersection,
+        lane_type: Some(lane_type_from_av2(lane.lane_type)),
+        successors: ids(&lane.successors),
+        predecessors: ids(&lane.predecessors),
+        left_neighbor: lane.left_neighbor_id.map(|i| i.to_string()),
+        right_neighbor: lane.right_neighbor_id.map(|i| i.to_string()),
+        signal: None,
     })
+}
+
+/// Our lane type for an AV2 `lane_type`.
+pub fn lane_type_from_av2(t: Av2LaneType) -> LaneType {
+    match t {
+        Av2LaneType::Vehicle => LaneType::Vehicle,
+        Av2LaneType::Bus => LaneType::Bus,
+        Av2LaneType::Bike => LaneType::Bike,
+    }
 }
 
 /// `[L]` every lane segment of the map, by ascending id.

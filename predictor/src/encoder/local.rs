@@ -7,7 +7,7 @@ use candle_nn::{Init, VarBuilder};
 
 use crate::config::PredictorConfig;
 use crate::features::{
-    FeatureBatch, AGENT_STEP_FEATURES, LANE_FEATURES, NEIGHBOR_FEATURES, SIZE_FEATURES,
+    lane_feature_dim, FeatureBatch, AGENT_STEP_FEATURES, NEIGHBOR_FEATURES, SIZE_FEATURES,
 };
 use crate::fused::broadcast_add;
 use crate::nn::{
@@ -96,7 +96,7 @@ impl LocalEncoder {
             temporal_pos: vb.get_with_hints((1, T_OBS + 1, c), "temporal_pos", randn)?,
             temporal,
             temporal_ln: LayerNorm::new(c, vb.pp("temporal_ln"))?,
-            lane_embed: KeyEmbed::new(LANE_FEATURES, c, vb.pp("lane_embed"))?,
+            lane_embed: KeyEmbed::new(lane_feature_dim(cfg), c, vb.pp("lane_embed"))?,
             agent_lane: SetAttention::new(cfg, vb.pp("agent_lane"))?,
         })
     }

@@ -38,7 +38,7 @@ use std::io::BufRead;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use destine_predictor::SceneLane;
+use destine_predictor::{LaneType, SceneLane};
 
 pub use vclass::{VehicleClass, VehicleClasses};
 
@@ -244,13 +244,49 @@ impl Lane {
         outline
     }
 
-    /// The lane as the predictor sees it.
+    /// What may use the lane, in the predictor's terms: no vehicle at all
+    /// (sidewalks, crossings, walking areas) is `Pedestrian`; buses or
+    /// bicycles only (no passenger cars, no trucks) `Bus` or `Bike`, as the
+    /// harvest's AV2 `lane_type`; anything else `Vehicle`.
+    pub fn lane_type(&self) -> LaneType {
+        let only = |c: VehicleClass| {
+            self.allows(c)
+                && !self.allows(VehicleClass::Passenger)
+                && !self.allows(VehicleClass::Truck)
+        };
+        if !self.is_drivable() {
+            LaneType::Pedestrian
+        } else if only(VehicleClass::Bus) {
+            LaneType::Bus
+        } else if only(VehicleClass::Bicycle) && !self.allows(VehicleClass::Bus) {
+            LaneType::Bike
+        } else {
+            LaneType::Vehicle
+        }
+    }
+
+    /// The lane as the predictor sees it: centre line, width, junction flag,
+    /// lane type, successors and predecessors, and the lanes at index +- 1
+    /// of its edge as left / right neighbours (by SUMO's `<edge>_<index>`
+    /// lane ids; the predictor ignores ids its scene does not hold). No
+    /// signal state: that is the driver's to add.
     pub fn to_scene_lane(&self) -> SceneLane {
+        let ids = |v: &[LaneId]| v.iter().map(|l| l.as_str().to_owned()).collect();
+        let edge = self.edge.as_str();
+        let by_index = self.id.as_str() == format!("{edge}_{}", self.index);
+        let neighbour =
+            |index: Option<usize>| index.filter(|_| by_index).map(|i| format!("{edge}_{i}"));
         SceneLane {
             id: self.id.as_str().to_owned(),
             centerline: self.centerline.clone(),
             width_m: self.width_m,
             is_intersection: self.function != EdgeFunction::Normal,
+            lane_type: Some(self.lane_type()),
+            successors: ids(&self.successors),
+            predecessors: ids(&self.predecessors),
+            left_neighbor: neighbour(self.index.checked_add(1)),
+            right_neighbor: neighbour(self.index.checked_sub(1)),
+            signal: None,
         }
     }
 }
