@@ -498,9 +498,75 @@ impl PredictorConfig {
 mod tests {
     use super::*;
 
+    /// The shipped weights' config, as written beside them before the
+    /// issue-13 switches existed, reads with every switch off.
+    #[test]
+    fn shipped_config_reads_with_every_new_switch_off() {
+        let text = include_str!("../weights/destine_cpu.config.json");
+        let raw: serde_json::Value = serde_json::from_str(text).unwrap();
+        for key in [
+            "lane_selection",
+            "lanes_drivable_only",
+            "lane_features",
+            "dropout",
+        ] {
+            assert!(raw.get(key).is_none(), "the shipped config predates {key}");
+        }
+        let c: PredictorConfig = serde_json::from_str(text).unwrap();
+        assert_eq!(c, PredictorConfig::cpu());
+        assert_eq!(c.lane_selection, LaneSelection::Nearest);
+        assert!(!c.lanes_drivable_only);
+        assert_eq!(c.lane_features, LaneFeatureConfig::default());
+        assert_eq!(c.dropout, 0.0);
+        assert_eq!(c.max_lane_segments, 16);
+    }
+
+    #[test]
+    fn cpu2_is_cpu_with_the_fixes() {
+        let (cpu, cpu2) = (PredictorConfig::cpu(), PredictorConfig::cpu2());
+        cpu2.validate().unwrap();
+        assert_eq!(PredictorConfig::preset("cpu2").unwrap(), cpu2);
+        assert_eq!(cpu2.max_lane_segments, 128);
+        assert_eq!(cpu2.lane_selection, LaneSelection::AHEAD);
+        assert!(cpu2.lanes_drivable_only && cpu2.lane_features.topology);
+        assert!(!cpu2.lane_features.signals);
+        // The rest of the architecture is cpu's.
+        let back = PredictorConfig {
+            preset: cpu.preset.clone(),
+            max_lane_segments: cpu.max_lane_segments,
+            lane_selection: cpu.lane_selection,
+            lanes_drivable_only: cpu.lanes_drivable_only,
+            lane_features: cpu.lane_features,
+            dropout: cpu.dropout,
+            ..cpu2.clone()
+        };
+        assert_eq!(back, cpu);
+        for name in PredictorConfig::PRESETS {
+            assert_eq!(PredictorConfig::preset(name).unwrap().preset, name);
+        }
+        let bad = |f: &dyn Fn(&mut PredictorConfig)| {
+            let mut c = cpu2.clone();
+            f(&mut c);
+            c.validate().is_err()
+        };
+        assert!(bad(&|c| c.dropout = 1.0));
+        assert!(bad(&|c| c.dropout = -0.1));
+        assert!(bad(&|c| {
+            c.lane_selection = LaneSelection::Ahead {
+                lead_s: 1.0,
+                min_lead_m: 10.0,
+                max_lead_m: 5.0,
+            }
+        }));
+    }
+
     #[test]
     fn presets_are_valid_and_roundtrip() {
-        for c in [PredictorConfig::paper(), PredictorConfig::cpu()] {
+        for c in [
+            PredictorConfig::paper(),
+            PredictorConfig::cpu(),
+            PredictorConfig::cpu2(),
+        ] {
             c.validate().unwrap();
             let s = serde_json::to_string(&c).unwrap();
             let back: PredictorConfig = serde_json::from_str(&s).unwrap();

@@ -824,3 +824,361 @@ pub fn build_targets(
         valid_host,
     })
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::config::LaneFeatureConfig;
+    use crate::sample::{mirror_scene, synthetic_track, SyntheticMotion};
+    use crate::{SceneAgent, SceneLane};
+
+    /// One agent at the origin heading +x at `speed` m/s.
+    fn agent(speed: f64) -> SceneAgent {
+        let (history, _) = synthetic_track([0.0, 0.0, 0.0], speed, SyntheticMotion::Straight, 1.0);
+        SceneAgent {
+            id: "a".into(),
+            kind: AgentKind::Passenger,
+            length_m: 4.5,
+            width_m: 1.8,
+            history,
+        }
+    }
+
+    fn straight(id: &str, x0: f64, x1: f64, y: f64) -> SceneLane {
+        SceneLane {
+            id: id.into(),
+            centerline: vec![[x0, y], [x1, y]],
+            width_m: 3.5,
+            lane_type: Some(LaneType::Vehicle),
+            ..SceneLane::default()
+        }
+    }
+
+    /// A quarter circle of radius 10 m from `start` heading +x, turning left
+    /// (`sign` 1) or right (-1); `quarters` 2 makes a U-turn.
+    fn arc(id: &str, start: [f64; 2], sign: f64, quarters: usize) -> SceneLane {
+        let n = 8 * quarters;
+        let centerline = (0..=n)
+            .map(|i| {
+                let a = i as f64 / n as f64 * quarters as f64 * std::f64::consts::FRAC_PI_2;
+                [
+                    start[0] + 10.0 * a.sin(),
+                    start[1] + sign * 10.0 * (1.0 - a.cos()),
+                ]
+            })
+            .collect();
+        SceneLane {
+            id: id.into(),
+            centerline,
+            width_m: 3.5,
+            is_intersection: true,
+            lane_type: Some(LaneType::Vehicle),
+            ..SceneLane::default()
+        }
+    }
+
+    /// `[Ml][F]` the kept lane vectors of agent 0.
+    fn kept(cfg: &PredictorConfig, scene: &Scene) -> Vec<Vec<f32>> {
+        let fb = build_features(cfg, &[scene], &Device::Cpu).unwrap();
+        let feat: Vec<Vec<Vec<f32>>> = fb.lane_feat.to_vec3().unwrap();
+        let bias: Vec<f32> = fb.lane_bias.flatten_all().unwrap().to_vec1().unwrap();
+        feat[0]
+            .iter()
+            .zip(&bias)
+            .filter(|(_, b)| **b == 0.0)
+            .map(|(f, _)| f.clone())
+            .collect()
+    }
+
+    fn three_lanes() -> Scene {
+        Scene {
+            time_s: 0.0,
+            agents: vec![agent(10.0)],
+            lanes: vec![
+                straight("m", -60.0, 60.0, 0.0),
+                straight("l", -60.0, 60.0, 3.5),
+                straight("r", -60.0, 60.0, -3.5),
+            ],
+        }
+    }
+
+    #[test]
+    fn ahead_selection_keeps_the_road_ahead() {
+        let scene = three_lanes();
+        let cpu = PredictorConfig::cpu();
+        let x_of = |v: &Vec<Vec<f32>>| -> Vec<f64> {
+            v.iter().map(|f| f64::from(f[0]) / POS_SCALE).collect()
+        };
+        let near = x_of(&kept(&cpu, &scene));
+        assert_eq!(near.len(), 16);
+        assert!(near.iter().any(|x| *x < 0.0), "{near:?}");
+        assert!(near.iter().all(|x| x.abs() < 15.0), "{near:?}");
+        let ahead_cfg = PredictorConfig {
+            lane_selection: LaneSelection::AHEAD,
+            ..cpu.clone()
+        };
+        let ahead = x_of(&kept(&ahead_cfg, &scene));
+        assert_eq!(ahead.len(), 16);
+        // 10 m/s * 1.5 s: the 16 nearest to x = 15 m, all ahead of the agent.
+        assert!(ahead.iter().all(|x| *x > 0.0), "{ahead:?}");
+        assert!(ahead.iter().any(|x| *x > 20.0), "{ahead:?}");
+        // A stopped agent looks min_lead_m = 5 m ahead.
+        let mut stopped = scene.clone();
+        stopped.agents[0] = agent(0.0);
+        let s = x_of(&kept(&ahead_cfg, &stopped));
+        assert!(
+            s.iter().any(|x| *x < 0.0) && s.iter().all(|x| *x < 20.0),
+            "{s:?}"
+        );
+        // Without a binding cap both keep everything within r.
+        let all = |c: &PredictorConfig| {
+            let mut v = x_of(&kept(
+                &PredictorConfig {
+                    max_lane_segments: 1000,
+                    ..c.clone()
+                },
+                &scene,
+            ));
+            v.sort_by(f64::total_cmp);
+            v
+        };
+        assert_eq!(all(&cpu), all(&ahead_cfg));
+        assert_eq!(lane_vectors_per_agent(&cpu, &scene), vec![16]);
+        assert_eq!(
+            lane_vectors_per_agent(
+                &PredictorConfig {
+                    max_lane_segments: 1000,
+                    ..cpu
+                },
+                &scene
+            ),
+            vec![60]
+        );
+    }
+
+    #[test]
+    fn drivable_only_drops_pedestrian_lanes() {
+        let mut scene = three_lanes();
+        scene.lanes.push(SceneLane {
+            lane_type: Some(LaneType::Pedestrian),
+            ..straight("walk", -60.0, 60.0, 1.0)
+        });
+        let cfg = PredictorConfig {
+            max_lane_segments: 1000,
+            ..PredictorConfig::cpu()
+        };
+        assert_eq!(kept(&cfg, &scene).len(), 80);
+        let only = PredictorConfig {
+            lanes_drivable_only: true,
+            ..cfg
+        };
+        let v = kept(&only, &scene);
+        assert_eq!(v.len(), 60);
+        assert!(v
+            .iter()
+            .all(|f| (f64::from(f[1]) / POS_SCALE - 1.0).abs() > 0.1));
+    }
+
+    #[test]
+    fn lane_turns_from_geometry() {
+        assert_eq!(
+            LaneTurn::of_centerline(&straight("s", 0.0, 10.0, 0.0).centerline),
+            LaneTurn::Straight
+        );
+        let left = arc("l", [0.0, 0.0], 1.0, 1);
+        assert_eq!(LaneTurn::of_centerline(&left.centerline), LaneTurn::Left);
+        assert_eq!(
+            LaneTurn::of_centerline(&arc("r", [0.0, 0.0], -1.0, 1).centerline),
+            LaneTurn::Right
+        );
+        assert_eq!(
+            LaneTurn::of_centerline(&arc("u", [0.0, 0.0], 1.0, 2).centerline),
+            LaneTurn::UTurn
+        );
+        let mirrored: Vec<[f64; 2]> = left.centerline.iter().map(|p| [p[0], -p[1]]).collect();
+        assert_eq!(LaneTurn::of_centerline(&mirrored), LaneTurn::Right);
+        assert_eq!(LaneTurn::of_centerline(&[[0.0, 0.0]]), LaneTurn::Straight);
+    }
+
+    /// An approach lane `a` (x -50..0) into a left, a straight and a right
+    /// turn and a crossing, with a neighbour on its left and a missing one on
+    /// its right; the agent 20 m before the junction.
+    fn junction() -> Scene {
+        let mut a = straight("a", -50.0, 0.0, 0.0);
+        a.successors = vec!["tl".into(), "ts".into(), "tr".into(), "walk".into()];
+        a.left_neighbor = Some("b".into());
+        a.right_neighbor = Some("missing".into());
+        a.signal = Some(SignalState::Red);
+        let mut b = straight("b", -50.0, 0.0, 3.5);
+        b.right_neighbor = Some("a".into());
+        b.lane_type = Some(LaneType::Bus);
+        let mut tl = arc("tl", [0.0, 0.0], 1.0, 1);
+        tl.predecessors = vec!["a".into()];
+        let walk = SceneLane {
+            lane_type: Some(LaneType::Pedestrian),
+            ..straight("walk", 0.0, 0.0, 0.0)
+        };
+        let mut agent = agent(8.0);
+        for s in &mut agent.history {
+            s.x_m -= 20.0;
+        }
+        Scene {
+            time_s: 0.0,
+            agents: vec![agent],
+            lanes: vec![
+                a,
+                b,
+                tl,
+                straight("ts", 0.0, 10.0, 0.0),
+                arc("tr", [0.0, 0.0], -1.0, 1),
+                walk,
+            ],
+        }
+    }
+
+    #[test]
+    fn topology_and_signal_features() {
+        let scene = junction();
+        let base = PredictorConfig {
+            max_lane_segments: 1000,
+            ..PredictorConfig::cpu()
+        };
+        let topo = PredictorConfig {
+            lane_features: LaneFeatureConfig {
+                topology: true,
+                signals: false,
+            },
+            ..base.clone()
+        };
+        let both = PredictorConfig {
+            lane_features: LaneFeatureConfig {
+                topology: true,
+                signals: true,
+            },
+            ..base.clone()
+        };
+        assert_eq!(lane_feature_dim(&base), 6);
+        assert_eq!(lane_feature_dim(&topo), 6 + LANE_TOPOLOGY_FEATURES);
+        assert_eq!(
+            lane_feature_dim(&both),
+            6 + LANE_TOPOLOGY_FEATURES + LANE_SIGNAL_FEATURES
+        );
+        let plain = kept(&base, &scene);
+        let rich = kept(&both, &scene);
+        assert_eq!(plain.len(), rich.len());
+        for (p, r) in plain.iter().zip(&rich) {
+            assert_eq!(&r[..6], &p[..]);
+        }
+        // The first vector of lane `a` (x -50..-45, agent at -20): find it by
+        // its midpoint, 27.5 m behind the agent on its own line.
+        let is_a0 = |f: &Vec<f32>| {
+            (f64::from(f[0]) / POS_SCALE + 27.5).abs() < 1e-3 && f64::from(f[1]).abs() < 1e-4
+        };
+        let a0 = rich.iter().find(|f| is_a0(f)).unwrap();
+        let t = &a0[6..6 + LANE_TOPOLOGY_FEATURES];
+        let expect: [f32; LANE_TOPOLOGY_FEATURES] = [
+            1.0, 0.0, 0.0, 0.0, // vehicle lane
+            1.0, 0.0, // left neighbour b (a bus lane, but drivable); right one missing
+            1.0, 0.0, // three drivable successors (the crossing is not), no predecessor
+            1.0, 0.0, 0.0, 0.0, // straight itself
+            1.0, 1.0, 1.0, // leads left, straight and right
+            0.9, // 45 m to the lane's end
+        ];
+        for (k, (x, y)) in t.iter().zip(&expect).enumerate() {
+            assert!(
+                (x - y).abs() < 1e-6,
+                "topology feature {k}: {x} vs {y} ({t:?})"
+            );
+        }
+        assert_eq!(&a0[6 + LANE_TOPOLOGY_FEATURES..], &[1.0, 0.0, 0.0]);
+        // The bus lane b: type bus, right neighbour a, no signal.
+        let b0 = rich
+            .iter()
+            .find(|f| (f64::from(f[1]) / POS_SCALE - 3.5).abs() < 1e-3)
+            .unwrap();
+        assert_eq!(&b0[6..12], &[0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+        assert_eq!(&b0[6 + LANE_TOPOLOGY_FEATURES..], &[0.0, 0.0, 0.0]);
+        // The left turn: turn one-hot left, one predecessor.
+        let tl = rich
+            .iter()
+            .find(|f| f[5] == 1.0 && f64::from(f[1]) > 0.2)
+            .unwrap();
+        assert_eq!(&tl[14..18], &[0.0, 1.0, 0.0, 0.0]);
+        assert!((tl[13] - 1.0 / 3.0).abs() < 1e-6);
+        // Signals alone sit right after the basic features.
+        let sig = PredictorConfig {
+            lane_features: LaneFeatureConfig {
+                topology: false,
+                signals: true,
+            },
+            ..base
+        };
+        let s = kept(&sig, &scene);
+        let sa0 = s.iter().find(|f| is_a0(f)).unwrap();
+        assert_eq!(&sa0[6..], &[1.0, 0.0, 0.0]);
+    }
+
+    /// Mirroring a scene mirrors every agent's view: features with y
+    /// components negated, left and right swapped.
+    #[test]
+    fn mirrored_scene_mirrors_the_features() {
+        let cfg = PredictorConfig {
+            lane_features: LaneFeatureConfig {
+                topology: true,
+                signals: true,
+            },
+            max_lane_segments: 1000,
+            ..PredictorConfig::cpu2()
+        };
+        for scene in [junction(), crate::sample::synthetic_sample(5, 8).scene] {
+            let fa = build_features(&cfg, &[&scene], &Device::Cpu).unwrap();
+            let fb = build_features(&cfg, &[&mirror_scene(&scene)], &Device::Cpu).unwrap();
+            // Own steps: motion y, position y and heading sin flip.
+            let sa: Vec<f32> = fa.agent_steps.flatten_all().unwrap().to_vec1().unwrap();
+            let sb: Vec<f32> = fb.agent_steps.flatten_all().unwrap().to_vec1().unwrap();
+            for (i, (a, b)) in sa.iter().zip(&sb).enumerate() {
+                let sign = if [1, 3, 5].contains(&(i % AGENT_STEP_FEATURES)) {
+                    -1.0
+                } else {
+                    1.0
+                };
+                assert!((a * sign - b).abs() < 1e-5, "step feature {i}: {a} vs {b}");
+            }
+            // Lane vectors, as sets per agent: mirror each row of the original.
+            let mirror_row = |f: &Vec<f32>| -> Vec<f32> {
+                let mut g = f.clone();
+                g[1] = -g[1];
+                g[3] = -g[3];
+                g.swap(10, 11); // left / right neighbour
+                g.swap(15, 16); // left / right turn
+                g.swap(18, 20); // leads left / right
+                g
+            };
+            let rows = |fb: &FeatureBatch| -> Vec<Vec<Vec<f32>>> {
+                let feat: Vec<Vec<Vec<f32>>> = fb.lane_feat.to_vec3().unwrap();
+                let (a, _, _, ml) = fb.lane_bias.dims4().unwrap();
+                let bias: Vec<Vec<f32>> = fb.lane_bias.reshape((a, ml)).unwrap().to_vec2().unwrap();
+                feat.into_iter()
+                    .zip(bias)
+                    .map(|(f, b)| {
+                        f.into_iter()
+                            .zip(&b)
+                            .filter(|(_, b)| **b == 0.0)
+                            .map(|(f, _)| f)
+                            .collect()
+                    })
+                    .collect()
+            };
+            let key =
+                |v: &[f32]| -> Vec<i64> { v.iter().map(|x| (x * 1e4).round() as i64).collect() };
+            for (ra, rb) in rows(&fa).iter().zip(rows(&fb)) {
+                let mut a: Vec<Vec<i64>> = ra.iter().map(|f| key(&mirror_row(f))).collect();
+                let mut b: Vec<Vec<i64>> = rb.iter().map(|f| key(f)).collect();
+                a.sort();
+                b.sort();
+                assert_eq!(a, b);
+            }
+        }
+    }
+}

@@ -275,3 +275,185 @@ pub fn destine_loss_with(
         sum_min_fde_m: sum_fde,
     })
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::features::{build_targets, AgentFrame};
+    use crate::goal::GoalOutput;
+    use crate::AgentState;
+    use candle_core::{DType, Device, Var};
+
+    const K: usize = 3;
+
+    /// One agent driving straight to (30, 0) in 3 s; mode 0's trajectory
+    /// ends nearest the truth, mode 2's goal is nearest the true goal.
+    struct Case {
+        goal_mean: Var,
+        logits: Var,
+        out: ModelOutput,
+        tgt: TargetBatch,
+    }
+
+    fn case() -> Case {
+        let dev = Device::Cpu;
+        let frame = AgentFrame {
+            x_m: 0.0,
+            y_m: 0.0,
+            heading_rad: 0.0,
+        };
+        let future: Vec<AgentState> = (1..=T_PRED)
+            .map(|t| AgentState {
+                x_m: t as f64,
+                y_m: 0.0,
+                heading_rad: 0.0,
+                speed_mps: 10.0,
+                valid: true,
+            })
+            .collect();
+        let tgt = build_targets(&[frame], &[&future], &[true], &dev).unwrap();
+        // Trajectories: straight lines to these endpoints.
+        let ends = [[29.0, 0.0], [0.0, 30.0], [10.0, 0.0]];
+        let mut traj = Vec::new();
+        for e in ends {
+            for t in 1..=T_PRED {
+                let f = t as f32 / T_PRED as f32;
+                traj.push(e[0] as f32 * f);
+                traj.push(e[1] as f32 * f);
+            }
+        }
+        let traj_m = Tensor::from_vec(traj, (1, K, T_PRED, 2), &dev).unwrap();
+        let goal_mean = Var::from_tensor(
+            &Tensor::from_vec(vec![0.0f32, -30.0, -5.0, 5.0, 30.5, 0.0], (1, K, 2), &dev).unwrap(),
+        )
+        .unwrap();
+        let logits =
+            Var::from_tensor(&Tensor::from_vec(vec![2.0f32, 0.0, 0.0], (1, K), &dev).unwrap())
+                .unwrap();
+        let out = ModelOutput {
+            goal: Some(GoalOutput {
+                mean_m: goal_mean.as_tensor().clone(),
+                scale_m: Tensor::ones((1, K, 2), DType::F32, &dev).unwrap(),
+                logit: Tensor::zeros((1, K), DType::F32, &dev).unwrap(),
+            }),
+            waypoints_m: None,
+            traj_scale_m: Tensor::ones((1, K, T_PRED, 2), DType::F32, &dev).unwrap(),
+            traj_m,
+            logits: logits.as_tensor().clone(),
+        };
+        Case {
+            goal_mean,
+            logits,
+            out,
+            tgt,
+        }
+    }
+
+    fn loss(c: &Case, opts: LossOptions) -> (LossParts, Vec<f32>, Vec<f32>) {
+        let cfg = PredictorConfig::cpu();
+        let parts = destine_loss_with(&cfg, &c.out, &c.tgt, &opts).unwrap();
+        let grads = parts.total.backward().unwrap();
+        let g = |v: &Var| -> Vec<f32> {
+            grads
+                .get(v.as_tensor())
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap()
+        };
+        let (gg, gl) = (g(&c.goal_mean), g(&c.logits));
+        (parts, gg, gl)
+    }
+
+    /// The modes whose goal mean gets a gradient.
+    fn trained_goals(grad: &[f32]) -> Vec<usize> {
+        (0..K)
+            .filter(|m| grad[m * 2] != 0.0 || grad[m * 2 + 1] != 0.0)
+            .collect()
+    }
+
+    /// The mode the confidence loss pulls up (the most negative gradient).
+    fn class_target(grad: &[f32]) -> usize {
+        (0..K).min_by(|a, b| grad[*a].total_cmp(&grad[*b])).unwrap()
+    }
+
+    #[test]
+    fn goal_wta_trains_the_goal_nearest_the_truth() {
+        let c = case();
+        let goal = nearest_goal_modes(
+            &c.out.goal.as_ref().unwrap().mean_m,
+            &c.tgt.goal_m,
+            &c.tgt.goal_valid,
+        )
+        .unwrap();
+        assert_eq!(goal, vec![Some(2)]);
+        let (_, gg, gl) = loss(&c, LossOptions::default());
+        assert_eq!(trained_goals(&gg), vec![0], "trajectory WTA: mode 0's goal");
+        assert_eq!(class_target(&gl), 0);
+        for teacher_forced in [false, true] {
+            let opts = LossOptions {
+                goal_wta: GoalWta::Goal,
+                teacher_forced,
+                ..LossOptions::default()
+            };
+            let (_, gg, gl) = loss(&c, opts);
+            assert_eq!(trained_goals(&gg), vec![2], "goal WTA: mode 2's goal");
+            // The confidence target follows the goal only under teacher forcing.
+            assert_eq!(class_target(&gl), if teacher_forced { 2 } else { 0 });
+        }
+        // Without an observed goal, the goal's mode is the trajectory's.
+        let mut c = case();
+        c.tgt.goal_valid = Tensor::zeros(1, DType::F32, &Device::Cpu).unwrap();
+        let none = nearest_goal_modes(
+            &c.out.goal.as_ref().unwrap().mean_m,
+            &c.tgt.goal_m,
+            &c.tgt.goal_valid,
+        )
+        .unwrap();
+        assert_eq!(none, vec![None]);
+    }
+
+    #[test]
+    fn label_smoothing_spreads_the_target() {
+        let c = case();
+        let (hard, _, gl_hard) = loss(&c, LossOptions::default());
+        let eps = 0.3;
+        let (soft, _, gl_soft) = loss(
+            &c,
+            LossOptions {
+                label_smoothing: eps,
+                ..LossOptions::default()
+            },
+        );
+        // logits [2, 0, 0]: log p = [2 - z, -z, -z], z = ln(e^2 + 2).
+        let z = (2f64.exp() + 2.0).ln();
+        let logp = [2.0 - z, -z, -z];
+        let q0 = 1.0 - eps + eps / K as f64;
+        let expect = -(q0 * logp[0] + eps / K as f64 * (logp[1] + logp[2]));
+        assert!((hard.confidence_ce + logp[0]).abs() < 1e-5);
+        assert!(
+            (soft.confidence_ce - expect).abs() < 1e-5,
+            "{}",
+            soft.confidence_ce
+        );
+        // The gradient on the other modes' logits: p_m - q_m, smaller with smoothing.
+        assert!(gl_soft[1] < gl_hard[1]);
+        // Everything but the confidence term is unchanged.
+        assert_eq!(hard.traj_nll, soft.traj_nll);
+        assert_eq!(hard.goal, soft.goal);
+    }
+
+    #[test]
+    fn default_options_are_the_shipped_loss() {
+        let c = case();
+        let cfg = PredictorConfig::cpu();
+        let a = destine_loss(&cfg, &c.out, &c.tgt).unwrap();
+        let b = destine_loss_with(&cfg, &c.out, &c.tgt, &LossOptions::default()).unwrap();
+        assert_eq!(
+            a.total.to_scalar::<f32>().unwrap(),
+            b.total.to_scalar::<f32>().unwrap()
+        );
+    }
+}

@@ -698,3 +698,71 @@ impl MetricsAccumulator {
         }
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod diversity_tests {
+    use super::*;
+
+    fn pred(ends: &[[f64; 2]]) -> AgentPrediction {
+        let k = ends.len();
+        AgentPrediction {
+            id: "a".into(),
+            modes: ends.iter().map(|e| vec![[0.0, 0.0], *e]).collect(),
+            scales_m: Vec::new(),
+            probabilities: vec![1.0 / k as f64; k],
+            goals: Vec::new(),
+            waypoints: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn diversity_is_the_mean_pairwise_endpoint_distance() {
+        // A 3-4-5 triangle: (3 + 4 + 5) / 3.
+        let d = mode_diversity(&[[0.0, 0.0], [3.0, 0.0], [0.0, 4.0]]);
+        assert_eq!(d.get(), Some(4.0));
+        assert_eq!(mode_diversity(&[[1.0, 1.0]]).get(), None);
+        assert_eq!(mode_diversity(&[[1.0, 1.0]; 6]).get(), Some(0.0));
+        assert_eq!(
+            prediction_diversity(&pred(&[[0.0, 0.0], [0.0, 2.0]])).get(),
+            Some(2.0)
+        );
+    }
+
+    #[test]
+    fn diversity_merges_exactly_and_old_json_reads() {
+        let preds = [
+            pred(&[[0.0, 0.0], [3.0, 0.0], [0.0, 4.0]]),
+            pred(&[[1.0, 0.0], [1.0, 1.0]]),
+            pred(&[[5.0, 5.0]]),
+        ];
+        let truth: Vec<[f64; 2]> = vec![[0.0, 0.0], [1.0, 0.0]];
+        let valid = vec![true, true];
+        let mut whole = MetricsAccumulator::new();
+        let mut parts = [MetricsAccumulator::new(), MetricsAccumulator::new()];
+        for (i, p) in preds.iter().enumerate() {
+            whole.add_agent(p, &truth, &valid, None);
+            whole.add_diversity(p);
+            parts[i % 2].add_agent(p, &truth, &valid, None);
+            parts[i % 2].add_diversity(p);
+        }
+        let mut merged = parts[0];
+        merged.merge(&parts[1]);
+        assert_eq!(merged.summary(), whole.summary());
+        assert_eq!(whole.summary().diversity_m, Some(2.5));
+        // Accumulators and summaries without diversity write and read as
+        // before: no key, and an old JSON reads back.
+        let mut plain = MetricsAccumulator::new();
+        plain.add_agent(&preds[0], &truth, &valid, None);
+        let json = serde_json::to_value(plain).unwrap();
+        assert!(json.get("diversity_m").is_none());
+        let summary = serde_json::to_value(plain.summary()).unwrap();
+        assert!(summary.get("diversity_m").is_none());
+        let back: MetricsAccumulator = serde_json::from_value(json).unwrap();
+        assert_eq!(back, plain);
+        let back: MetricsSummary = serde_json::from_value(summary).unwrap();
+        assert_eq!(back, plain.summary());
+        let with = serde_json::to_value(whole.summary()).unwrap();
+        assert_eq!(with["diversity_m"], serde_json::json!(2.5));
+    }
+}

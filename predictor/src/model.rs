@@ -752,3 +752,66 @@ pub fn bench_predict(preset: &str, n_agents: usize, runs: usize) -> Result<(f64,
     let ms = crate::block_bench::median_ms(runs, predict)?;
     Ok((ms, flops))
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::features::build_features;
+    use crate::sample::synthetic_sample;
+
+    #[test]
+    fn dropout_is_seeded_and_training_only() {
+        let cfg = PredictorConfig {
+            dropout: 0.3,
+            ..PredictorConfig::cpu()
+        };
+        let model = Destine::new(&cfg, 2, &Device::Cpu).unwrap();
+        let sample = synthetic_sample(6, 8);
+        let fb = build_features(&cfg, &[&sample.scene], &Device::Cpu).unwrap();
+        let run = |seed: Option<u64>| -> Vec<f32> {
+            let opts = ForwardOptions {
+                teacher_goal_m: None,
+                dropout_seed: seed,
+            };
+            let out = model.net().forward_with(&fb, &opts).unwrap();
+            out.traj_m.flatten_all().unwrap().to_vec1().unwrap()
+        };
+        let plain = run(None);
+        let plain_forward: Vec<f32> = model
+            .net()
+            .forward(&fb, None)
+            .unwrap()
+            .traj_m
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert_eq!(plain, plain_forward);
+        assert_eq!(run(Some(1)), run(Some(1)));
+        assert_ne!(run(Some(1)), run(Some(2)));
+        assert_ne!(run(Some(1)), plain);
+        // Inference never drops: the same weights predict alike at any rate.
+        let off = Destine::new(
+            &PredictorConfig {
+                dropout: 0.0,
+                ..cfg.clone()
+            },
+            2,
+            &Device::Cpu,
+        )
+        .unwrap();
+        assert_eq!(
+            model.predict(&sample.scene).unwrap(),
+            off.predict(&sample.scene).unwrap()
+        );
+        // The mask: zeros at about the rate, the rest scaled by 1 / (1 - p).
+        let x = Tensor::ones(10_000, DType::F32, &Device::Cpu).unwrap();
+        let y: Vec<f32> = crate::nn::dropout(&x, 0.3, 9).unwrap().to_vec1().unwrap();
+        let zeros = y.iter().filter(|v| **v == 0.0).count();
+        assert!((2_700..3_300).contains(&zeros), "{zeros}");
+        assert!(y.iter().all(|v| *v == 0.0 || (v - 1.0 / 0.7).abs() < 1e-6));
+        let same: Vec<f32> = crate::nn::dropout(&x, 0.0, 9).unwrap().to_vec1().unwrap();
+        assert!(same.iter().all(|v| *v == 1.0));
+    }
+}

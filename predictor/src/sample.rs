@@ -344,3 +344,34 @@ pub fn motion_zoo() -> Vec<TrainSample> {
         })
         .collect()
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mirroring_twice_is_the_identity() {
+        let s = synthetic_sample(4, 10);
+        let m = s.mirrored();
+        assert_ne!(m, s);
+        assert_eq!(m.mirrored(), s);
+        // y and heading flip, x and speed stay; neighbours swap sides.
+        let (a, b) = (&s.scene.agents[3].history[7], &m.scene.agents[3].history[7]);
+        assert_eq!(
+            (b.x_m, b.y_m, b.heading_rad, b.speed_mps),
+            (a.x_m, -a.y_m, -a.heading_rad, a.speed_mps)
+        );
+        let (fa, fb) = (&s.future[3][29], &m.future[3][29]);
+        assert_eq!((fb.x_m, fb.y_m), (fa.x_m, -fa.y_m));
+        assert_eq!(
+            m.scene.lanes[0].right_neighbor,
+            s.scene.lanes[0].left_neighbor
+        );
+        assert_eq!(
+            m.scene.lanes[0].centerline[1][1],
+            -s.scene.lanes[0].centerline[1][1]
+        );
+        assert_eq!(m.scored, s.scored);
+    }
+}

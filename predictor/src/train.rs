@@ -986,3 +986,261 @@ pub fn bench_train(
     }
     Ok((steps.max(1) * batch.len()) as f64 / t0.elapsed().as_secs_f64())
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::sample::{motion_zoo, synthetic_sample};
+
+    fn trainer(tc: &TrainConfig, num_train: usize) -> Trainer {
+        Trainer::new(&PredictorConfig::cpu(), tc, num_train).unwrap()
+    }
+
+    fn quiet() -> TrainConfig {
+        TrainConfig {
+            progress: false,
+            ..TrainConfig::default()
+        }
+    }
+
+    #[test]
+    fn old_train_config_json_reads_with_the_old_behaviour() {
+        // A TrainConfig as checkpoints stored it before the new switches.
+        let old = r#"{"epochs":12,"batch_size":4,"learning_rate":0.0005,
+            "min_learning_rate":0.0,"weight_decay":0.0001,"beta1":0.9,"beta2":0.999,
+            "eps":1e-8,"grad_clip_norm":5.0,"teacher_forcing_frac":0.75,"seed":42,
+            "progress":true}"#;
+        let tc: TrainConfig = serde_json::from_str(old).unwrap();
+        assert_eq!(
+            tc,
+            TrainConfig {
+                epochs: 12,
+                batch_size: 4,
+                ..TrainConfig::default()
+            }
+        );
+        assert_eq!(TrainConfig::for_preset("cpu"), TrainConfig::default());
+        assert_eq!(TrainConfig::for_preset("paper"), TrainConfig::default());
+        let cpu2 = TrainConfig::for_preset("cpu2");
+        assert_ne!(cpu2, TrainConfig::default());
+        let back: TrainConfig =
+            serde_json::from_str(&serde_json::to_string(&cpu2).unwrap()).unwrap();
+        assert_eq!(back, cpu2);
+    }
+
+    #[test]
+    fn epoch_schedule_is_the_old_one() {
+        let tc = TrainConfig {
+            epochs: 4,
+            batch_size: 2,
+            ..quiet()
+        };
+        let t = trainer(&tc, 4);
+        assert_eq!((t.batches_per_epoch(), t.total_steps()), (2, 8));
+        let forced: Vec<bool> = (0..8).map(|s| t.teacher_forcing_at(s / 2, s)).collect();
+        assert_eq!(forced, [true, true, true, true, true, true, false, false]);
+        assert_eq!(t.teacher_forcing_end_step(), 6);
+        // One cosine cycle over the whole run, restart or not at 6.
+        let lrs: Vec<f64> = (0..8).map(|s| t.learning_rate_at(s)).collect();
+        assert_eq!(lrs[0], tc.learning_rate);
+        assert!(lrs.windows(2).all(|w| w[1] < w[0]), "{lrs:?}");
+    }
+
+    #[test]
+    fn linear_decay_schedule_is_what_it_says() {
+        let tc = TrainConfig {
+            epochs: 10,
+            batch_size: 1,
+            teacher_forcing_frac: 0.5,
+            teacher_forcing_schedule: TeacherForcingSchedule::LinearDecay,
+            ..quiet()
+        };
+        let t = trainer(&tc, 100);
+        assert_eq!(t.total_steps(), 1000);
+        assert_eq!(t.teacher_forcing_end_step(), 500);
+        let p = |s| t.teacher_forcing_probability(s / 100, s);
+        assert_eq!(p(0), 1.0);
+        assert!((p(250) - 0.5).abs() < 1e-12);
+        assert!((p(400) - 0.2).abs() < 1e-12);
+        assert_eq!(p(500), 0.0);
+        assert_eq!(p(999), 0.0);
+        // The draws follow the probability: every batch at first, about
+        // half around the middle of the decay, none after it; the same seed
+        // draws the same batches, another seed others.
+        let forced = |t: &Trainer, r: std::ops::Range<usize>| -> Vec<bool> {
+            r.map(|s| t.teacher_forcing_at(s / 100, s)).collect()
+        };
+        assert!(forced(&t, 0..1).iter().all(|b| *b));
+        let mid = forced(&t, 200..300).iter().filter(|b| **b).count();
+        assert!(
+            (35..=65).contains(&mid),
+            "{mid} of 100 forced around p = 0.5"
+        );
+        let early = forced(&t, 0..100).iter().filter(|b| **b).count();
+        assert!(early >= 80, "{early}");
+        assert!(forced(&t, 500..1000).iter().all(|b| !*b));
+        assert_eq!(forced(&t, 0..500), forced(&trainer(&tc, 100), 0..500));
+        let other = trainer(
+            &TrainConfig {
+                seed: tc.seed + 1,
+                ..tc.clone()
+            },
+            100,
+        );
+        assert_ne!(forced(&t, 0..500), forced(&other, 0..500));
+    }
+
+    #[test]
+    fn learning_rate_restarts_when_teacher_forcing_ends() {
+        let base = TrainConfig {
+            epochs: 4,
+            batch_size: 2,
+            ..quiet()
+        };
+        let plain = trainer(&base, 4);
+        let tc = TrainConfig {
+            lr_restart_after_tf: true,
+            ..base.clone()
+        };
+        let t = trainer(&tc, 4);
+        let lr = |t: &Trainer| -> Vec<f64> { (0..8).map(|s| t.learning_rate_at(s)).collect() };
+        let (a, b) = (lr(&plain), lr(&t));
+        // Teacher forcing ends at step 6: a first cycle over 0..6, a second
+        // from the full rate over 6..8.
+        assert_eq!(b[0], tc.learning_rate);
+        assert_eq!(b[6], tc.learning_rate);
+        assert!(b[5] < 0.1 * tc.learning_rate, "{b:?}");
+        assert!(b[6] > 3.0 * a[6], "{a:?} {b:?}");
+        assert!((b[3] - 0.5 * tc.learning_rate).abs() < 1e-12);
+        // Without teacher forcing there is nothing to restart after.
+        let never = trainer(
+            &TrainConfig {
+                teacher_forcing_frac: 0.0,
+                ..tc
+            },
+            4,
+        );
+        assert_eq!(lr(&never), a);
+    }
+
+    #[test]
+    fn mirroring_draws_are_seeded_per_epoch_and_sample() {
+        let tc = TrainConfig {
+            mirror_prob: 0.5,
+            ..quiet()
+        };
+        let t = trainer(&tc, 10);
+        let draws = |t: &Trainer, e: usize| -> Vec<bool> {
+            (0..200).map(|i| t.mirrored_in(e, i)).collect()
+        };
+        let n = draws(&t, 0).iter().filter(|b| **b).count();
+        assert!((70..=130).contains(&n), "{n} of 200 mirrored at p = 0.5");
+        assert_eq!(draws(&t, 3), draws(&trainer(&tc, 10), 3));
+        assert_ne!(draws(&t, 0), draws(&t, 1));
+        assert!(draws(&trainer(&quiet(), 10), 0).iter().all(|b| !*b));
+    }
+
+    #[test]
+    fn decay_spares_norms_biases_and_embeddings() {
+        assert!(decays_without_norms_and_biases(
+            "encoder.local.agent_lane.ffn.l1.weight",
+            2
+        ));
+        assert!(!decays_without_norms_and_biases(
+            "encoder.local.agent_lane.ffn.l1.bias",
+            1
+        ));
+        assert!(!decays_without_norms_and_biases(
+            "encoder.local.temporal_ln.weight",
+            1
+        ));
+        assert!(!decays_without_norms_and_biases(
+            "encoder.local.kind_embed",
+            2
+        ));
+        assert!(!decays_without_norms_and_biases("intention.pos", 3));
+        // With lr * weight_decay = 1 one step zeroes every decayed variable
+        // before the Adam update (at most lr per element): the layer norms'
+        // gains (initialized to 1) survive only when spared.
+        let samples = motion_zoo();
+        let batch: Vec<&TrainSample> = samples.iter().collect();
+        let gain = |spare: bool| -> f32 {
+            let tc = TrainConfig {
+                learning_rate: 1e-3,
+                weight_decay: 1e3,
+                weight_decay_norms_and_biases: !spare,
+                ..quiet()
+            };
+            let mut t = trainer(&tc, samples.len());
+            t.train_step(&batch, false).unwrap();
+            let (_, v) = t
+                .vars
+                .iter()
+                .find(|(n, _)| n == "encoder.local.temporal_ln.weight")
+                .unwrap();
+            v.as_tensor()
+                .mean_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+        };
+        let (decayed, spared) = (gain(false), gain(true));
+        assert!(decayed.abs() < 2e-3, "{decayed}");
+        assert!((spared - 1.0).abs() < 2e-3, "{spared}");
+    }
+
+    #[test]
+    fn all_observed_agents_enter_the_loss() {
+        let mut s = synthetic_sample(3, 6);
+        s.scored = vec![true, false, false, true, true, true];
+        // Agent 2 is missing its first history step: not fully observed.
+        s.scene.agents[2].history[0].valid = false;
+        assert_eq!(loss_agents(&s, false), s.scored);
+        assert_eq!(
+            loss_agents(&s, true),
+            vec![true, true, false, true, true, true]
+        );
+        let batch = [&s];
+        let n = |all: bool| {
+            let tc = TrainConfig {
+                score_all_observed: all,
+                ..quiet()
+            };
+            trainer(&tc, 1).loss(&batch, false).unwrap().num_agents
+        };
+        assert_eq!((n(false), n(true)), (4, 5));
+    }
+
+    #[test]
+    fn dropout_and_mirroring_change_training_and_repeat_exactly() {
+        let train_set: Vec<TrainSample> = (0..4).map(|i| synthetic_sample(300 + i, 5)).collect();
+        let run = |cfg: &PredictorConfig, tc: &TrainConfig| -> Vec<f64> {
+            let mut t = Trainer::new(cfg, tc, train_set.len()).unwrap();
+            (0..2)
+                .map(|_| t.run_epoch(&train_set, &[], None).unwrap().train_loss)
+                .collect()
+        };
+        let tc = TrainConfig {
+            epochs: 2,
+            batch_size: 2,
+            ..quiet()
+        };
+        let cpu = PredictorConfig::cpu();
+        let plain = run(&cpu, &tc);
+        let drop_cfg = PredictorConfig {
+            dropout: 0.3,
+            ..cpu.clone()
+        };
+        let dropped = run(&drop_cfg, &tc);
+        assert_ne!(plain, dropped);
+        assert_eq!(dropped, run(&drop_cfg, &tc));
+        let mirror_tc = TrainConfig {
+            mirror_prob: 0.5,
+            ..tc.clone()
+        };
+        let mirrored = run(&cpu, &mirror_tc);
+        assert_ne!(plain, mirrored);
+        assert_eq!(mirrored, run(&cpu, &mirror_tc));
+    }
+}
