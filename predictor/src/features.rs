@@ -473,10 +473,11 @@ fn lanes_for_agent(
     }
 }
 
-/// Per agent of `scene` with a state at t = 0 (scene order), how many lane
-/// vectors it attends to under `cfg` (see [`PredictorConfig::lane_selection`]):
-/// for diagnostics of how much road a config shows the model.
-pub fn lane_vectors_per_agent(cfg: &PredictorConfig, scene: &Scene) -> Vec<usize> {
+/// Per agent of `scene` with a state at t = 0 (scene order), the midpoints
+/// (agent frame, metres; `[Ml_i, 2]`) of the lane vectors it attends to under
+/// `cfg` (see [`PredictorConfig::lane_selection`]), in slot order: for
+/// diagnostics of how much road a config shows the model.
+pub fn kept_lane_midpoints(cfg: &PredictorConfig, scene: &Scene) -> Vec<Vec<[f64; 2]>> {
     let lanes = lane_vectors(scene, cfg.lane_segment_m);
     let r2 = cfg.local_radius_m * cfg.local_radius_m;
     scene
@@ -489,8 +490,20 @@ pub fn lane_vectors_per_agent(cfg: &PredictorConfig, scene: &Scene) -> Vec<usize
                 y_m: s.y_m,
                 heading_rad: s.heading_rad,
             };
-            lanes_for_agent(cfg, &lanes, fr, s, r2).len()
+            lanes_for_agent(cfg, &lanes, fr, s, r2)
+                .into_iter()
+                .map(|li| fr.point_in_agent(lanes[li].midpoint()))
+                .collect()
         })
+        .collect()
+}
+
+/// Per agent of `scene` with a state at t = 0 (scene order), how many lane
+/// vectors it attends to under `cfg` (see [`kept_lane_midpoints`]).
+pub fn lane_vectors_per_agent(cfg: &PredictorConfig, scene: &Scene) -> Vec<usize> {
+    kept_lane_midpoints(cfg, scene)
+        .iter()
+        .map(Vec::len)
         .collect()
 }
 

@@ -143,3 +143,78 @@ fn same_seed_same_run_and_resume_continues_it() {
         .unwrap();
     assert!(err.to_string().contains("different config"), "{err}");
 }
+
+/// The `cpu2` preset with its training recipe (scheduled teacher forcing,
+/// cosine restart, goal WTA, label smoothing, mirroring, dropout, no decay
+/// on norms, fully observed agents): same seed, same run, and a run
+/// interrupted after 2 of 4 epochs resumes bit for bit.
+#[test]
+fn cpu2_recipe_repeats_and_resumes_bit_for_bit() {
+    let train_set: Vec<_> = (0..4).map(|i| synthetic_sample(400 + i, 6)).collect();
+    let val_set: Vec<_> = (0..2).map(|i| synthetic_sample(500 + i, 6)).collect();
+    let cfg = PredictorConfig::cpu2();
+    let tc = TrainConfig {
+        epochs: 4,
+        batch_size: 1,
+        progress: false,
+        seed: 11,
+        ..TrainConfig::for_preset("cpu2")
+    };
+    let run = |dir: &std::path::Path, resume: bool| {
+        train(&cfg, &tc, &train_set, &val_set, dir, resume, &mut |_| {}).unwrap()
+    };
+    let dir_a = tempfile::tempdir().unwrap();
+    let a = run(dir_a.path(), false);
+    let dir_b = tempfile::tempdir().unwrap();
+    let b = run(dir_b.path(), false);
+    let key = |h: &[destine_predictor::train::EpochStats]| -> Vec<(f64, Option<f64>, f64, f64)> {
+        h.iter()
+            .map(|e| {
+                (
+                    e.train_loss,
+                    e.val_loss,
+                    e.learning_rate,
+                    e.teacher_forced_share,
+                )
+            })
+            .collect()
+    };
+    assert_eq!(key(&a.history), key(&b.history));
+    // Teacher forcing decays over the first half of the 16 steps: most
+    // batches of epoch 0 are forced (p = 1, 7/8, 6/8, 5/8), not all of
+    // epoch 1 (p <= 1/2), none of epochs 2 and 3; the learning rate
+    // restarts at step 8 (it is higher at the end of epoch 2 than at the
+    // end of epoch 1).
+    let share: Vec<f64> = a.history.iter().map(|e| e.teacher_forced_share).collect();
+    assert!(share[0] >= 0.5 && share[1] < 1.0, "{share:?}");
+    assert_eq!(&share[2..], &[0.0, 0.0]);
+    assert!(a.history[2].learning_rate > a.history[1].learning_rate);
+    assert!(a.history.iter().all(|e| e.val_diversity_m.unwrap() > 0.0));
+    // Interrupted after 2 epochs, then resumed.
+    let dir_c = tempfile::tempdir().unwrap();
+    let mut trainer = Trainer::new(&cfg, &tc, train_set.len()).unwrap();
+    for _ in 0..2 {
+        trainer
+            .run_epoch(&train_set, &val_set, Some(dir_c.path()))
+            .unwrap();
+    }
+    drop(trainer);
+    let c = run(dir_c.path(), true);
+    assert_eq!(key(&a.history), key(&c.history));
+    use destine_predictor::Predictor;
+    let scene = &val_set[0].scene;
+    assert_eq!(
+        a.model.predict(scene).unwrap(),
+        c.model.predict(scene).unwrap()
+    );
+    // The weights of cpu2 load back under cpu2, not under cpu.
+    let best = dir_a.path().join(BEST_FILE);
+    let m = destine_predictor::model::Destine::load(&best, &candle_core::Device::Cpu).unwrap();
+    assert_eq!(m.config(), &cfg);
+    assert!(destine_predictor::model::Destine::load_with_config(
+        &best,
+        &PredictorConfig::cpu(),
+        &candle_core::Device::Cpu
+    )
+    .is_err());
+}
