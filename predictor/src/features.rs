@@ -13,7 +13,7 @@ use std::collections::HashMap;
 
 use candle_core::{Device, Result, Tensor};
 
-use crate::config::{LaneSelection, PredictorConfig};
+use crate::config::{LaneFeatureConfig, LaneSelection, PredictorConfig};
 use crate::nn::MASK_BIAS;
 use crate::{AgentKind, AgentState, LaneType, PredictError, Scene, SignalState, T_OBS, T_PRED};
 
@@ -473,6 +473,64 @@ fn lanes_for_agent(
     }
 }
 
+/// The features `[lane_feature_dim(cfg)]` of lane vector `l` seen by the
+/// agent of frame `fr`: midpoint, direction (both agent frame, units of
+/// 10 m; the direction doubled), width (doubled, 10 m), intersection flag,
+/// then the optional groups (`contexts`: the scene's [`LaneContext`]s, empty
+/// without them).
+fn lane_row(
+    cfg: &PredictorConfig,
+    fr: AgentFrame,
+    l: &LaneVector,
+    contexts: &[LaneContext],
+) -> Vec<f64> {
+    let pm = fr.point_in_agent(l.midpoint());
+    let v = fr.vector_in_agent([l.end[0] - l.start[0], l.end[1] - l.start[1]]);
+    let mut f = vec![
+        pm[0] * POS_SCALE,
+        pm[1] * POS_SCALE,
+        v[0] * 2.0 * POS_SCALE,
+        v[1] * 2.0 * POS_SCALE,
+        l.width_m * 2.0 * POS_SCALE,
+        if l.intersection { 1.0 } else { 0.0 },
+    ];
+    if let Some(ctx) = contexts.get(l.lane) {
+        f.extend(lane_extra_features(cfg, l, ctx));
+    }
+    f
+}
+
+/// Per agent of `scene` with a state at t = 0 (scene order), the feature
+/// rows `[Ml_i, lane_feature_dim(cfg)]` of the lane vectors it attends to
+/// under `cfg`, in slot order, as the network sees them (before the cast to
+/// `f32`): to compare the inputs of two sources of one scene (a harvested
+/// archive and the closed loop's lanes) without building tensors.
+pub fn kept_lane_features(cfg: &PredictorConfig, scene: &Scene) -> Vec<Vec<Vec<f64>>> {
+    let lanes = lane_vectors(scene, cfg.lane_segment_m);
+    let contexts = if cfg.lane_features == LaneFeatureConfig::default() {
+        Vec::new()
+    } else {
+        lane_contexts(scene)
+    };
+    let r2 = cfg.local_radius_m * cfg.local_radius_m;
+    scene
+        .agents
+        .iter()
+        .filter_map(|a| a.current())
+        .map(|s| {
+            let fr = AgentFrame {
+                x_m: s.x_m,
+                y_m: s.y_m,
+                heading_rad: s.heading_rad,
+            };
+            lanes_for_agent(cfg, &lanes, fr, s, r2)
+                .into_iter()
+                .map(|li| lane_row(cfg, fr, &lanes[li], &contexts))
+                .collect()
+        })
+        .collect()
+}
+
 /// Per agent of `scene` with a state at t = 0 (scene order), the midpoints
 /// (agent frame, metres; `[Ml_i, 2]`) of the lane vectors it attends to under
 /// `cfg` (see [`PredictorConfig::lane_selection`]), in slot order: for
@@ -589,7 +647,7 @@ fn build_with_frames(
         }
         base += scene.agents.len();
         lanes_of.push(lanes);
-        contexts_of.push(if cfg.lane_features == Default::default() {
+        contexts_of.push(if cfg.lane_features == LaneFeatureConfig::default() {
             Vec::new()
         } else {
             lane_contexts(scene)
@@ -724,25 +782,10 @@ fn build_with_frames(
                 lane_any[gi] = 1.0;
             }
             for (slot, &li) in lc.iter().enumerate() {
-                let l = lanes[li];
-                let pm = fr.point_in_agent(l.midpoint());
-                let v = fr.vector_in_agent([l.end[0] - l.start[0], l.end[1] - l.start[1]]);
-                let f = [
-                    pm[0] * POS_SCALE,
-                    pm[1] * POS_SCALE,
-                    v[0] * 2.0 * POS_SCALE,
-                    v[1] * 2.0 * POS_SCALE,
-                    l.width_m * 2.0 * POS_SCALE,
-                    if l.intersection { 1.0 } else { 0.0 },
-                ];
                 let o = (gi * ml + slot) * lane_dim;
-                for (k, x) in f.iter().enumerate() {
+                let row = lane_row(cfg, fr, &lanes[li], contexts);
+                for (k, x) in row.iter().enumerate() {
                     lane_feat[o + k] = *x as f32;
-                }
-                if let Some(ctx) = contexts.get(l.lane) {
-                    for (k, x) in lane_extra_features(cfg, &l, ctx).iter().enumerate() {
-                        lane_feat[o + LANE_FEATURES + k] = *x as f32;
-                    }
                 }
                 lane_bias[gi * ml + slot] = 0.0;
             }
@@ -842,7 +885,6 @@ pub fn build_targets(
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::config::LaneFeatureConfig;
     use crate::sample::{mirror_scene, synthetic_track, SyntheticMotion};
     use crate::{SceneAgent, SceneLane};
 
@@ -1130,6 +1172,20 @@ mod tests {
         let s = kept(&sig, &scene);
         let sa0 = s.iter().find(|f| is_a0(f)).unwrap();
         assert_eq!(&sa0[6..], &[1.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn kept_lane_features_are_the_network_inputs() {
+        let cfg = PredictorConfig::cpu2();
+        let scene = junction();
+        let rows = kept_lane_features(&cfg, &scene);
+        let as_f32: Vec<Vec<f32>> = rows[0]
+            .iter()
+            .map(|r| r.iter().map(|x| *x as f32).collect())
+            .collect();
+        assert_eq!(as_f32, kept(&cfg, &scene));
+        let mids = kept_lane_midpoints(&cfg, &scene);
+        assert_eq!(mids[0].len(), rows[0].len());
     }
 
     /// Mirroring a scene mirrors every agent's view: features with y

@@ -130,3 +130,36 @@ fn cpu2_lane_inputs_reach_the_road_ahead() {
         );
     }
 }
+
+/// What the closed loop's lanes carry for the topology features: lane
+/// types, successors and predecessors from the connections, and left /
+/// right neighbours that name real lanes of the same edge.
+#[test]
+fn scene_lanes_carry_topology() {
+    use destine_predictor::LaneType;
+    let map = RoadMap::from_file(net("grid4")).unwrap();
+    let (mut left, mut right, mut sidewalks) = (0, 0, 0);
+    for lane in map.lanes() {
+        let s = lane.to_scene_lane();
+        assert_eq!(s.lane_type, Some(lane.lane_type()));
+        assert_eq!(s.successors.len(), lane.successors.len());
+        assert_eq!(s.predecessors.len(), lane.predecessors.len());
+        if s.lane_type == Some(LaneType::Pedestrian) {
+            sidewalks += 1;
+            assert!(!lane.is_drivable());
+        }
+        for (n, count) in [
+            (&s.left_neighbor, &mut left),
+            (&s.right_neighbor, &mut right),
+        ] {
+            if let Some(id) = n {
+                if let Some(other) = map.lane(id) {
+                    assert_eq!(other.edge, lane.edge, "{id}");
+                    *count += 1;
+                }
+            }
+        }
+    }
+    assert!(left > 0 && right > 0, "{left} {right}");
+    eprintln!("grid4: {left} left and {right} right neighbours, {sidewalks} pedestrian lanes");
+}

@@ -210,3 +210,100 @@ impl MapCatalog {
         map
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use destine_predictor::config::PredictorConfig;
+    use destine_predictor::dataset::{lanes_from_map, CenterlineSource};
+    use destine_predictor::features::kept_lane_features;
+    use destine_predictor::sample::{synthetic_track, SyntheticMotion};
+    use destine_predictor::{AgentKind, Scene, SceneAgent, SceneLane};
+
+    /// The `cpu2` lane inputs of an agent are the same whether its lanes come
+    /// from a harvested map archive (training) or from the network as the
+    /// driver gathers them (closed loop): same vectors, same topology
+    /// features, widths to the archive's millimetres.
+    #[test]
+    fn harvested_and_closed_loop_lanes_give_the_same_inputs() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../scenarios/random/random.net.xml");
+        let net = RoadMap::from_file(path).unwrap();
+        let catalog = MapCatalog::new(&net);
+        let cfg = PredictorConfig::cpu2();
+        let mut compared = 0;
+        let mut worst_width_m = 0.0f64;
+        for lane in net
+            .lanes()
+            .iter()
+            .filter(|l| l.function == EdgeFunction::Normal && l.allows(VehicleClass::Passenger))
+            .step_by(7)
+        {
+            let (p, q) = (lane.centerline[0], lane.centerline[1]);
+            let mid = [(p[0] + q[0]) / 2.0, (p[1] + q[1]) / 2.0];
+            let heading = (q[1] - p[1]).atan2(q[0] - p[0]);
+            let (history, _) = synthetic_track(
+                [mid[0], mid[1], heading],
+                12.0,
+                SyntheticMotion::Straight,
+                1.0,
+            );
+            let scene = |lanes: Vec<SceneLane>| Scene {
+                time_s: 0.0,
+                agents: vec![SceneAgent {
+                    id: "a".into(),
+                    kind: AgentKind::Passenger,
+                    length_m: 4.5,
+                    width_m: 1.8,
+                    history: history.clone(),
+                }],
+                lanes,
+            };
+            let closed_loop = scene(
+                net.lanes_within_with_distance(mid, 50.0)
+                    .into_iter()
+                    .map(|(l, _)| l.to_scene_lane())
+                    .collect(),
+            );
+            let archive = catalog.map_near(&net, &[mid], 50.0);
+            let harvested = scene(lanes_from_map(&archive, CenterlineSource::default()));
+            // Every feature to 1e-2 (decimetres of position) but the width
+            // (index 4), which the archive derives from its mitred
+            // boundaries and so reads up to ~6 % wider on sharp curves
+            // (3.38 m for a 3.2 m lane): compared after, to 0.25 m.
+            let rows = |s: &Scene| -> Vec<(Vec<i64>, f64)> {
+                let mut v: Vec<(Vec<i64>, f64)> = kept_lane_features(&cfg, s)[0]
+                    .iter()
+                    .map(|r| {
+                        let key = r
+                            .iter()
+                            .enumerate()
+                            .filter(|(k, _)| *k != 4)
+                            .map(|(_, x)| (x * 100.0).round() as i64)
+                            .collect();
+                        (key, r[4] / (2.0 * destine_predictor::features::POS_SCALE))
+                    })
+                    .collect();
+                v.sort_by(|a, b| a.0.cmp(&b.0));
+                v
+            };
+            let (a, b) = (rows(&closed_loop), rows(&harvested));
+            assert_eq!(a.len(), b.len(), "lane {}", lane.id);
+            for ((ka, wa), (kb, wb)) in a.iter().zip(&b) {
+                assert_eq!(ka, kb, "lane {}", lane.id);
+                worst_width_m = worst_width_m.max((wa - wb).abs());
+                assert!(
+                    (wa - wb).abs() < 0.25,
+                    "lane {}: width {wa} vs {wb} m",
+                    lane.id
+                );
+            }
+            compared += 1;
+        }
+        assert!(compared > 20, "{compared}");
+        eprintln!(
+            "{compared} agents: same cpu2 lane inputs; widths differ by up to {worst_width_m:.3} m"
+        );
+    }
+}
