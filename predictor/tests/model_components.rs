@@ -282,3 +282,55 @@ fn fused_attention_matches_basic_ops() {
         }
     }
 }
+
+/// The `cpu2` preset: every variable gets a finite, non-zero gradient from
+/// its training loss (goal WTA by goal distance, label smoothing, dropout),
+/// with and without teacher forcing; its lane embedding takes the topology
+/// features.
+#[test]
+fn cpu2_every_variable_gets_gradient() {
+    use destine_predictor::loss::{destine_loss_with, GoalWta, LossOptions};
+    use destine_predictor::model::ForwardOptions;
+    let samples = motion_zoo();
+    let batch: Vec<_> = samples.iter().collect();
+    let cfg = PredictorConfig::cpu2();
+    let model = Destine::new(&cfg, 3, &Device::Cpu).unwrap();
+    let (fb, tgt) = batch_inputs(&cfg, &batch, &Device::Cpu).unwrap();
+    assert_eq!(
+        fb.lane_feat.dim(2).unwrap(),
+        destine_predictor::features::lane_feature_dim(&cfg)
+    );
+    for teacher in [false, true] {
+        let opts = ForwardOptions {
+            teacher_goal_m: teacher.then_some(&tgt.goal_m),
+            dropout_seed: Some(5),
+        };
+        let out = model.net().forward_with(&fb, &opts).unwrap();
+        let loss = destine_loss_with(
+            &cfg,
+            &out,
+            &tgt,
+            &LossOptions {
+                goal_wta: GoalWta::Goal,
+                label_smoothing: 0.1,
+                teacher_forced: teacher,
+            },
+        )
+        .unwrap();
+        let grads = loss.total.backward().unwrap();
+        let data = model.varmap().data().lock().unwrap();
+        let mut names: Vec<_> = data.keys().cloned().collect();
+        names.sort();
+        for name in names {
+            let g = grads
+                .get(data[&name].as_tensor())
+                .unwrap_or_else(|| panic!("teacher={teacher}: no gradient for {name}"));
+            let v: Vec<f32> = g.flatten_all().unwrap().to_vec1().unwrap();
+            assert!(v.iter().all(|x| x.is_finite()), "{name} non-finite");
+            assert!(
+                v.iter().any(|x| *x != 0.0),
+                "teacher={teacher}: zero gradient for {name}"
+            );
+        }
+    }
+}

@@ -19,8 +19,11 @@ fn net(name: &str) -> PathBuf {
 }
 
 /// (kept lane vectors, farthest kept midpoint ahead in metres, kept vectors
-/// behind the agent) of the scene's one agent.
-fn reach(cfg: &PredictorConfig, scene: &Scene) -> (usize, f64, usize) {
+/// behind the agent) of a scene's one agent.
+type Reach = (usize, f64, usize);
+
+/// The [`Reach`] of the scene's one agent under `cfg`.
+fn reach(cfg: &PredictorConfig, scene: &Scene) -> Reach {
     let kept = &kept_lane_midpoints(cfg, scene)[0];
     let ahead = kept.iter().map(|p| p[0]).fold(0.0, f64::max);
     (
@@ -92,9 +95,7 @@ fn cpu2_lane_inputs_reach_the_road_ahead() {
             rows.push((r1, r2));
         }
         let n = rows.len() as f64;
-        let mean = |f: &dyn Fn(&((usize, f64, usize), (usize, f64, usize))) -> f64| {
-            rows.iter().map(f).sum::<f64>() / n
-        };
+        let mean = |f: &dyn Fn(&(Reach, Reach)) -> f64| rows.iter().map(f).sum::<f64>() / n;
         let (cpu_kept, cpu_ahead, cpu_behind) = (
             mean(&|r| r.0 .0 as f64),
             mean(&|r| r.0 .1),
