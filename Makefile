@@ -6,7 +6,7 @@ PYTHON ?= python3
 STAMP  := $(VENV)/.installed
 CARGO  ?= cargo
 
-.PHONY: setup build run test bench harvest train ablation eval clean-venv
+.PHONY: setup build run test bench harvest train train-cpu2 ablation eval clean-venv
 
 # SUMO 1.28.0 (official eclipse-sumo wheel), traci, sumolib into a project-local venv.
 setup: $(STAMP)
@@ -51,6 +51,15 @@ train: harvest
 	  --epochs 12 --batch-size 4 --seed 42 --out runs/cpu --resume
 	cp runs/cpu/best.safetensors predictor/weights/destine_cpu.safetensors
 	cp runs/cpu/best.config.json predictor/weights/destine_cpu.config.json
+
+# The issue-13 preset (PredictorConfig::cpu2 with TrainConfig::for_preset("cpu2")):
+# the shipped model's data and budget, then open loop on the test split.
+CPU2_OUT ?= runs/cpu2
+train-cpu2: harvest
+	$(CARGO) run -- train --train $(DATA)/train --val $(DATA)/val --preset cpu2 \
+	  --epochs 12 --batch-size 4 --seed 42 --out $(CPU2_OUT) --resume
+	$(CARGO) run -q -- eval --data $(DATA)/test --predictor destine \
+	  --weights $(CPU2_OUT)/best.safetensors --json $(CPU2_OUT)/test.json
 
 # Paper Table III (traj, goal, goal+wp, full) and Table IV (learned-goal)
 # at a size that fits the machine: 1008 training windows (every other one), 6 epochs each.

@@ -35,7 +35,7 @@ fn max_err(a: [f64; 2], b: [f64; 2]) -> f64 {
 
 #[test]
 fn rigid_transform_of_scene_transforms_predictions() {
-    for preset in ["cpu", "paper"] {
+    for preset in ["cpu", "cpu2", "paper"] {
         let cfg = PredictorConfig::preset(preset).unwrap();
         let model = Destine::new(&cfg, 9, &Device::Cpu).unwrap();
         let mut sample = synthetic_sample(21, 12);
