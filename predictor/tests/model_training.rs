@@ -218,3 +218,39 @@ fn cpu2_recipe_repeats_and_resumes_bit_for_bit() {
     )
     .is_err());
 }
+
+/// The `cpu2` model (its lane inputs, dropout 0.1 in every step, no decay
+/// on norms, label smoothing, goal WTA by goal distance) fits the zoo as
+/// the `cpu` one does.
+#[test]
+fn cpu2_overfits_straight_turning_braking_scenes() {
+    let samples = motion_zoo();
+    let batch: Vec<_> = samples.iter().collect();
+    let steps = 300;
+    let tc = TrainConfig {
+        epochs: steps,
+        batch_size: samples.len(),
+        learning_rate: 3e-3,
+        min_learning_rate: 1e-4,
+        progress: false,
+        seed: 1,
+        ..TrainConfig::for_preset("cpu2")
+    };
+    let mut trainer = Trainer::new(&PredictorConfig::cpu2(), &tc, samples.len()).unwrap();
+    let l0 = trainer
+        .loss(&batch, false)
+        .unwrap()
+        .total
+        .to_scalar::<f32>()
+        .unwrap() as f64;
+    for _ in 0..steps {
+        trainer.train_step(&batch, false).unwrap();
+    }
+    let eval = trainer.evaluate(&samples).unwrap();
+    eprintln!(
+        "cpu2: loss {l0:.3} -> {:.3}, minADE {:.3} m, minFDE {:.3} m, diversity {:.2} m",
+        eval.loss, eval.min_ade_m, eval.min_fde_m, eval.diversity_m
+    );
+    assert!(eval.loss <= 0.1 * l0, "loss {l0} -> {}", eval.loss);
+    assert!(eval.min_fde_m < 0.5, "minFDE {} m", eval.min_fde_m);
+}
