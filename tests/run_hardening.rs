@@ -4,15 +4,14 @@
 //! summaries that say what predicted.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
+mod common;
+use common::{children_named, read_json, rerun_verify, root, scenario};
 
 fn destine() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_destine"));
@@ -24,72 +23,12 @@ fn run(args: &[&str]) -> Output {
     destine().args(args).output().expect("running destine")
 }
 
-fn scenario(name: &str) -> String {
-    root()
-        .join(format!("scenarios/{name}/scenario.toml"))
-        .display()
-        .to_string()
-}
-
-fn read_json(p: &Path) -> Value {
-    let text = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-    serde_json::from_str(&text).unwrap()
-}
-
 fn text(out: &Output) -> String {
     format!(
         "stdout: {}\nstderr: {}",
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     )
-}
-
-fn rerun_verify(rrd: &Path) {
-    let python =
-        destine_sim::sumo::venv_python().expect("the project .venv is missing: run `make setup`");
-    let rerun = python.with_file_name("rerun");
-    assert!(
-        rerun.is_file(),
-        "{} missing: run `make setup`",
-        rerun.display()
-    );
-    let verify = Command::new(&rerun)
-        .args(["rrd", "verify"])
-        .arg(rrd)
-        .env("RERUN_TELEMETRY_ENABLED", "false")
-        .output()
-        .unwrap();
-    assert!(
-        verify.status.success(),
-        "rerun rrd verify {} failed: {}",
-        rrd.display(),
-        text(&verify)
-    );
-}
-
-/// The pids of `pid`'s children named `name`.
-fn children_named(pid: u32, name: &str) -> Vec<u32> {
-    let mut out = Vec::new();
-    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Ok(child) = entry.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        let Ok(stat) = std::fs::read_to_string(format!("/proc/{child}/stat")) else {
-            continue;
-        };
-        let Some(close) = stat.rfind(')') else {
-            continue;
-        };
-        let comm = &stat[stat.find('(').map_or(0, |i| i + 1)..close];
-        let ppid: Option<u32> = stat[close + 1..]
-            .split_whitespace()
-            .nth(1)
-            .and_then(|p| p.parse().ok());
-        if ppid == Some(pid) && comm == name {
-            out.push(child);
-        }
-    }
-    out
 }
 
 /// Wait for `child`'s sumo, then `after` more.
@@ -104,6 +43,31 @@ fn sumo_of(child: &Child, after: Duration) -> u32 {
     };
     std::thread::sleep(after);
     pid
+}
+
+/// Wait until some `.rrd` under `dir` has grown past 64 KB (a run in
+/// progress, whichever backend), then `after` more.
+fn recording_under(dir: &Path, after: Duration) {
+    let start = Instant::now();
+    loop {
+        let big = std::fs::read_dir(dir)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .any(|e| {
+                e.path().extension().is_some_and(|x| x == "rrd")
+                    && e.metadata().is_ok_and(|m| m.len() > 64 * 1024)
+            });
+        if big {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "no recording grew"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(after);
 }
 
 fn kill(sig: &str, pid: u32) {
@@ -218,8 +182,9 @@ fn a_scenario_that_begins_at_25200_s_runs_from_its_begin_time() {
 }
 
 /// SIGTERM / SIGINT to destine mid-run: exit 143 / 130, a summary marked
-/// incomplete with the signal, a recording that rerun verifies, sumo gone.
-fn interrupted_run(sig: &str, name: &str, code: i32) {
+/// incomplete with the signal, a recording that rerun verifies, and (over
+/// TCP) sumo gone.
+fn interrupted_run(backend: &str, sig: &str, name: &str, code: i32) {
     let dir = tempfile::tempdir().unwrap();
     let rrd = dir.path().join("run.rrd");
     let summary = dir.path().join("run.json");
@@ -237,12 +202,17 @@ fn interrupted_run(sig: &str, name: &str, code: i32) {
             rrd.to_str().unwrap(),
             "--summary",
             summary.to_str().unwrap(),
+            "--backend",
+            backend,
         ])
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let sumo = sumo_of(&child, Duration::from_secs(3));
+    let sumo = (backend == "traci").then(|| sumo_of(&child, Duration::from_secs(3)));
+    if sumo.is_none() {
+        recording_under(dir.path(), Duration::from_secs(2));
+    }
     kill(sig, child.id());
     let out = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -261,17 +231,19 @@ fn interrupted_run(sig: &str, name: &str, code: i32) {
     rerun_verify(&rrd);
     let report = destine_sim::rrd_read::inspect(&rrd).unwrap();
     assert!(!report.complete);
-    assert!(!alive(sumo), "sumo {sumo} still runs after destine exited");
+    if let Some(sumo) = sumo {
+        assert!(!alive(sumo), "sumo {sumo} still runs after destine exited");
+    }
 }
 
 #[test]
-fn sigterm_keeps_the_run() {
-    interrupted_run("-TERM", "SIGTERM", 143);
+fn sigterm_keeps_the_run_libsumo() {
+    interrupted_run("libsumo", "-TERM", "SIGTERM", 143);
 }
 
 #[test]
-fn sigint_keeps_the_run() {
-    interrupted_run("-INT", "SIGINT", 130);
+fn sigint_keeps_the_run_traci() {
+    interrupted_run("traci", "-INT", "SIGINT", 130);
 }
 
 #[test]
@@ -288,6 +260,8 @@ fn a_hung_sumo_is_named_once_and_a_killed_one_without_an_empty_log_tail() {
             "300",
             "--sumo-timeout-s",
             "2",
+            "--backend",
+            "traci",
             "--summary",
             summary.to_str().unwrap(),
         ])
@@ -318,6 +292,8 @@ fn a_hung_sumo_is_named_once_and_a_killed_one_without_an_empty_log_tail() {
             "cv",
             "--duration-s",
             "300",
+            "--backend",
+            "traci",
         ])
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -480,8 +456,10 @@ fn summaries_and_recordings_say_what_predicted() {
     );
 }
 
-#[test]
-fn sigterm_stops_a_suite_and_its_summary_lists_every_run() {
+/// SIGTERM to `destine suite --jobs N` (libsumo: N > 1 runs each job in a
+/// child process): the runs in flight end as `run` does, the others never
+/// start, and the suite summary lists all of them.
+fn interrupted_suite(jobs: usize) {
     let dir = tempfile::tempdir().unwrap();
     let suite = dir.path().join("three.toml");
     std::fs::write(
@@ -501,12 +479,14 @@ fn sigterm_stops_a_suite_and_its_summary_lists_every_run() {
             "cv",
             "--out",
             out_dir.to_str().unwrap(),
+            "--jobs",
+            &jobs.to_string(),
         ])
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    sumo_of(&child, Duration::from_secs(3));
+    recording_under(&out_dir, Duration::from_secs(2));
     kill("-TERM", child.id());
     let out = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -521,7 +501,7 @@ fn sigterm_stops_a_suite_and_its_summary_lists_every_run() {
             .iter()
             .filter(|e| **e == "interrupted by SIGTERM")
             .count(),
-        1,
+        jobs,
         "{errors:?}"
     );
     assert_eq!(
@@ -529,10 +509,21 @@ fn sigterm_stops_a_suite_and_its_summary_lists_every_run() {
             .iter()
             .filter(|e| **e == "not started: interrupted by SIGTERM")
             .count(),
-        2,
+        3 - jobs,
         "{errors:?}"
     );
-    let cut = runs.iter().find(|r| r["summary"].is_object()).unwrap();
-    assert_eq!(cut["summary"]["complete"], false);
-    rerun_verify(Path::new(cut["recording"].as_str().unwrap()));
+    for cut in runs.iter().filter(|r| r["summary"].is_object()) {
+        assert_eq!(cut["summary"]["complete"], false);
+        rerun_verify(Path::new(cut["recording"].as_str().unwrap()));
+    }
+}
+
+#[test]
+fn sigterm_stops_a_suite_and_its_summary_lists_every_run() {
+    interrupted_suite(1);
+}
+
+#[test]
+fn sigterm_stops_a_suite_of_child_processes() {
+    interrupted_suite(2);
 }
