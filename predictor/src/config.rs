@@ -147,6 +147,13 @@ pub struct PredictorConfig {
     /// Extra lane features (topology, signals).
     #[serde(default)]
     pub lane_features: LaneFeatureConfig,
+    /// Show the network every agent's kind and size as an Argoverse 2
+    /// archive holds them (trucks as vehicles, every vehicle 4.5 x 2.0 m,
+    /// see [`crate::dataset::convert::default_size_m`]): what harvested
+    /// training windows show, so that the closed loop's trucks and real
+    /// sizes are not inputs the model never saw. Off: as the scene says.
+    #[serde(default)]
+    pub canonical_agent_attributes: bool,
     /// Drop probability applied, in training only, to the encoder's outputs
     /// h_l and h_g `[A, C]` (inverted dropout, seeded per optimizer step);
     /// 0 disables it (the shipped model).
@@ -209,6 +216,7 @@ impl PredictorConfig {
             lane_selection: LaneSelection::Nearest,
             lanes_drivable_only: false,
             lane_features: LaneFeatureConfig::default(),
+            canonical_agent_attributes: false,
             dropout: 0.0,
             temporal_layers: 4,
             global_layers: 4,
@@ -258,8 +266,9 @@ impl PredictorConfig {
 
     /// The `cpu` model with the input fixes of issue #13: up to 128 lane
     /// vectors chosen ahead of the agent ([`LaneSelection::AHEAD`]), only
-    /// lanes that carry vehicles, the topology features, and dropout 0.1 on
-    /// the encoder outputs. Its
+    /// lanes that carry vehicles, the topology features, agents' kinds and
+    /// sizes as the training archives hold them, and dropout 0.1 on the
+    /// encoder outputs. Its
     /// training recipe is [`crate::train::TrainConfig::for_preset`]`("cpu2")`.
     pub fn cpu2() -> Self {
         Self {
@@ -271,6 +280,7 @@ impl PredictorConfig {
                 topology: true,
                 signals: false,
             },
+            canonical_agent_attributes: true,
             dropout: 0.1,
             ..Self::cpu()
         }
@@ -518,6 +528,7 @@ mod tests {
         assert!(!c.lanes_drivable_only);
         assert_eq!(c.lane_features, LaneFeatureConfig::default());
         assert_eq!(c.dropout, 0.0);
+        assert!(!c.canonical_agent_attributes);
         assert_eq!(c.max_lane_segments, 16);
     }
 
@@ -530,6 +541,7 @@ mod tests {
         assert_eq!(cpu2.lane_selection, LaneSelection::AHEAD);
         assert!(cpu2.lanes_drivable_only && cpu2.lane_features.topology);
         assert!(!cpu2.lane_features.signals);
+        assert!(cpu2.canonical_agent_attributes);
         // The rest of the architecture is cpu's.
         let back = PredictorConfig {
             preset: cpu.preset.clone(),
@@ -537,6 +549,7 @@ mod tests {
             lane_selection: cpu.lane_selection,
             lanes_drivable_only: cpu.lanes_drivable_only,
             lane_features: cpu.lane_features,
+            canonical_agent_attributes: cpu.canonical_agent_attributes,
             dropout: cpu.dropout,
             ..cpu2.clone()
         };

@@ -565,6 +565,22 @@ pub fn lane_vectors_per_agent(cfg: &PredictorConfig, scene: &Scene) -> Vec<usize
         .collect()
 }
 
+/// The kind and size (length, width, metres) the network sees of `agent`:
+/// as given, or with [`PredictorConfig::canonical_agent_attributes`] as an
+/// Argoverse 2 archive holds them (its object type, which has no trucks,
+/// and that type's default size), what a harvested training window shows.
+fn agent_attributes(cfg: &PredictorConfig, agent: &crate::SceneAgent) -> (AgentKind, f64, f64) {
+    if !cfg.canonical_agent_attributes {
+        return (agent.kind, agent.length_m, agent.width_m);
+    }
+    use crate::dataset::convert::{
+        agent_kind_from_object_type, default_size_m, object_type_from_agent_kind,
+    };
+    let t = object_type_from_agent_kind(agent.kind);
+    let (length_m, width_m) = default_size_m(t);
+    (agent_kind_from_object_type(t), length_m, width_m)
+}
+
 /// Checks the scene's shape: `T_OBS` states per agent, valid at t = 0.
 pub fn check_scene(scene: &Scene) -> std::result::Result<(), PredictError> {
     for a in &scene.agents {
@@ -690,9 +706,10 @@ fn build_with_frames(
             let gi = base + ai;
             agent_ids.push((si, ai));
             let fr = frames[gi];
-            kind[gi] = agent.kind.index() as u32;
-            size[gi * 2] = (agent.length_m * POS_SCALE) as f32;
-            size[gi * 2 + 1] = (agent.width_m * POS_SCALE) as f32;
+            let (agent_kind, length_m, width_m) = agent_attributes(cfg, agent);
+            kind[gi] = agent_kind.index() as u32;
+            size[gi * 2] = (length_m * POS_SCALE) as f32;
+            size[gi * 2 + 1] = (width_m * POS_SCALE) as f32;
 
             // Own steps.
             for t in 0..t_obs {
@@ -771,7 +788,8 @@ fn build_with_frames(
                     for (k, v) in f.iter().enumerate() {
                         nbr_feat[o + k] = *v as f32;
                     }
-                    nbr_feat[o + 6 + other.kind.index().min(n_kinds - 1)] = 1.0;
+                    let other_kind = agent_attributes(cfg, other).0;
+                    nbr_feat[o + 6 + other_kind.index().min(n_kinds - 1)] = 1.0;
                     nbr_bias[row * m + slot] = 0.0;
                     nbr_any[row] = 1.0;
                 }
@@ -1172,6 +1190,43 @@ mod tests {
         let s = kept(&sig, &scene);
         let sa0 = s.iter().find(|f| is_a0(f)).unwrap();
         assert_eq!(&sa0[6..], &[1.0, 0.0, 0.0]);
+    }
+
+    /// A truck of 12 x 2.5 m next to a car: as given, or (canonical) both
+    /// vehicles of 4.5 x 2.0 m as a harvested archive holds them.
+    #[test]
+    fn canonical_agent_attributes_are_what_archives_hold() {
+        let mut scene = three_lanes();
+        let mut truck = agent(10.0);
+        truck.id = "t".into();
+        truck.kind = AgentKind::Truck;
+        (truck.length_m, truck.width_m) = (12.0, 2.5);
+        for s in &mut truck.history {
+            s.y_m += 3.5;
+        }
+        scene.agents.push(truck);
+        let inputs = |canonical: bool| {
+            let cfg = PredictorConfig {
+                canonical_agent_attributes: canonical,
+                ..PredictorConfig::cpu()
+            };
+            let fb = build_features(&cfg, &[&scene], &Device::Cpu).unwrap();
+            let kind: Vec<u32> = fb.kind.to_vec1().unwrap();
+            let size: Vec<Vec<f32>> = fb.size.to_vec2().unwrap();
+            // The car's view of the truck: kind one-hot at t = 0.
+            let nbr: Vec<Vec<Vec<f32>>> = fb.nbr_feat.to_vec3().unwrap();
+            let one_hot = nbr[T_OBS - 1][0][6..].to_vec();
+            (kind, size, one_hot)
+        };
+        let (kind, size, one_hot) = inputs(false);
+        assert_eq!(kind, vec![0, 1]);
+        assert_eq!(size[1], vec![1.2, 0.25]);
+        assert_eq!(one_hot[1], 1.0);
+        let (kind, size, one_hot) = inputs(true);
+        assert_eq!(kind, vec![0, 0]);
+        assert_eq!(size[0], vec![0.45, 0.2]);
+        assert_eq!(size[1], vec![0.45, 0.2]);
+        assert_eq!((one_hot[0], one_hot[1]), (1.0, 0.0));
     }
 
     #[test]
