@@ -272,7 +272,9 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
                 )
             })?;
             let truth = track_future(track, current, steps);
-            acc.add_agent_states(&cut_to_horizon(pred, steps), &truth, Some(&drivable));
+            let cut = cut_to_horizon(pred, steps);
+            acc.add_agent_states(&cut, &truth, Some(&drivable));
+            acc.add_diversity(&cut);
             agents += 1;
         }
     }
@@ -352,6 +354,15 @@ pub fn table(r: &EvalReport) -> String {
             "{name:<18}{}{}\n",
             cell(f(&r.metrics.k1)),
             cell(f(&r.metrics.k6))
+        ));
+    }
+    // Mean pairwise endpoint distance over all K modes (absent for one mode).
+    if let Some(d) = r.metrics.diversity_m {
+        s.push_str(&format!(
+            "{:<18}{:>10}{}\n",
+            "diversity (m)",
+            "-",
+            cell(Some(d))
         ));
     }
     s

@@ -9,11 +9,13 @@
 //! with padding masks, and neighbours never cross scene boundaries, so the
 //! cost grows linearly with the number of agents at fixed density.
 
+use std::collections::HashMap;
+
 use candle_core::{Device, Result, Tensor};
 
-use crate::config::PredictorConfig;
+use crate::config::{LaneFeatureConfig, LaneSelection, PredictorConfig};
 use crate::nn::MASK_BIAS;
-use crate::{AgentKind, AgentState, PredictError, Scene, T_OBS, T_PRED};
+use crate::{AgentKind, AgentState, LaneType, PredictError, Scene, SignalState, T_OBS, T_PRED};
 
 /// Positions and displacements enter the network in units of 10 m.
 pub const POS_SCALE: f64 = 0.1;
@@ -25,8 +27,87 @@ pub const NEIGHBOR_FEATURES: usize = 6 + AgentKind::ALL.len();
 /// Global edge features: relative position (2), relative heading cos/sin (2).
 pub const GLOBAL_FEATURES: usize = 4;
 /// Lane vector features: midpoint (2), direction vector (2), width (1),
-/// intersection flag (1).
+/// intersection flag (1). With the optional groups of
+/// [`crate::config::LaneFeatureConfig`] the vector is longer, see
+/// [`lane_feature_dim`].
 pub const LANE_FEATURES: usize = 6;
+/// Topology features of a lane vector (after the basic ones): lane type
+/// one-hot in [`LaneType::ALL`] order (4), a drivable left / right neighbour
+/// in the scene (2), drivable successors and predecessors in the scene / 3,
+/// at most 1 (2), the lane's turn one-hot straight / left / right / U-turn
+/// (4), whether some successor turns left (U-turns included) / goes straight
+/// / turns right (3), the distance from the vector's end to the lane's end
+/// / 50 m, at most 1 (1).
+pub const LANE_TOPOLOGY_FEATURES: usize = 16;
+/// Signal features of a lane vector (after the topology ones, if any): the
+/// lane's signal one-hot red / yellow / green, all zero without a signal.
+pub const LANE_SIGNAL_FEATURES: usize = 3;
+/// Distance to the lane's end at which its feature saturates, metres.
+const LANE_END_SCALE_M: f64 = 50.0;
+
+/// Values per lane vector under `cfg`: [`LANE_FEATURES`] plus the optional
+/// topology and signal groups.
+pub fn lane_feature_dim(cfg: &PredictorConfig) -> usize {
+    LANE_FEATURES
+        + if cfg.lane_features.topology {
+            LANE_TOPOLOGY_FEATURES
+        } else {
+            0
+        }
+        + if cfg.lane_features.signals {
+            LANE_SIGNAL_FEATURES
+        } else {
+            0
+        }
+}
+
+/// How a lane turns overall: from the signed heading change along its centre
+/// line (counter-clockwise positive): within 30 degrees straight, beyond 150
+/// degrees a U-turn, else left or right.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LaneTurn {
+    Straight,
+    Left,
+    Right,
+    UTurn,
+}
+
+impl LaneTurn {
+    /// The turn of a centre line `[P, 2]` (straight with fewer than 3 points).
+    pub fn of_centerline(line: &[[f64; 2]]) -> LaneTurn {
+        let headings: Vec<f64> = line
+            .windows(2)
+            .filter(|w| dist2(w[0], w[1]) > 1e-12)
+            .map(|w| (w[1][1] - w[0][1]).atan2(w[1][0] - w[0][0]))
+            .collect();
+        let total_rad: f64 = headings
+            .windows(2)
+            .map(|h| {
+                let d = h[1] - h[0];
+                d.sin().atan2(d.cos())
+            })
+            .sum();
+        let deg = total_rad.to_degrees();
+        if deg.abs() <= 30.0 {
+            LaneTurn::Straight
+        } else if deg.abs() >= 150.0 {
+            LaneTurn::UTurn
+        } else if deg > 0.0 {
+            LaneTurn::Left
+        } else {
+            LaneTurn::Right
+        }
+    }
+
+    fn index(self) -> usize {
+        match self {
+            LaneTurn::Straight => 0,
+            LaneTurn::Left => 1,
+            LaneTurn::Right => 2,
+            LaneTurn::UTurn => 3,
+        }
+    }
+}
 /// Static agent features: length, width (m / 10).
 pub const SIZE_FEATURES: usize = 2;
 
@@ -80,6 +161,109 @@ struct LaneVector {
     end: [f64; 2],
     width_m: f64,
     intersection: bool,
+    /// Index of its lane in the scene.
+    lane: usize,
+    /// Distance along the centre line from the piece's end to the lane's end, metres.
+    to_lane_end_m: f64,
+    /// The lane carries no vehicles (`LaneType::Pedestrian`).
+    pedestrian: bool,
+}
+
+/// What the topology and signal features say of one lane of a scene.
+#[derive(Debug, Clone, Copy)]
+struct LaneContext {
+    lane_type: Option<LaneType>,
+    left: bool,
+    right: bool,
+    successors: usize,
+    predecessors: usize,
+    turn: LaneTurn,
+    /// Some successor turns left (or U), goes straight, turns right.
+    leads: [bool; 3],
+    signal: Option<SignalState>,
+}
+
+/// The [`LaneContext`] of every lane of the scene, `[L]`. Neighbours,
+/// successors and predecessors count only where the scene holds them and
+/// they carry vehicles.
+fn lane_contexts(scene: &Scene) -> Vec<LaneContext> {
+    let by_id: HashMap<&str, usize> = scene
+        .lanes
+        .iter()
+        .enumerate()
+        .map(|(i, l)| (l.id.as_str(), i))
+        .collect();
+    let turns: Vec<LaneTurn> = scene
+        .lanes
+        .iter()
+        .map(|l| LaneTurn::of_centerline(&l.centerline))
+        .collect();
+    let drivable = |id: &str| -> Option<usize> {
+        by_id
+            .get(id)
+            .copied()
+            .filter(|&j| scene.lanes[j].lane_type != Some(LaneType::Pedestrian))
+    };
+    scene
+        .lanes
+        .iter()
+        .enumerate()
+        .map(|(i, l)| {
+            let succ: Vec<usize> = l.successors.iter().filter_map(|id| drivable(id)).collect();
+            let mut leads = [false; 3];
+            for &j in &succ {
+                match turns[j] {
+                    LaneTurn::Left | LaneTurn::UTurn => leads[0] = true,
+                    LaneTurn::Straight => leads[1] = true,
+                    LaneTurn::Right => leads[2] = true,
+                }
+            }
+            LaneContext {
+                lane_type: l.lane_type,
+                left: l.left_neighbor.as_deref().and_then(drivable).is_some(),
+                right: l.right_neighbor.as_deref().and_then(drivable).is_some(),
+                successors: succ.len(),
+                predecessors: l.predecessors.iter().filter_map(|id| drivable(id)).count(),
+                turn: turns[i],
+                leads,
+                signal: l.signal,
+            }
+        })
+        .collect()
+}
+
+/// The optional lane features of vector `l` (topology, then signals), as
+/// `cfg` asks for them; `[lane_feature_dim(cfg) - LANE_FEATURES]`.
+fn lane_extra_features(cfg: &PredictorConfig, l: &LaneVector, ctx: &LaneContext) -> Vec<f64> {
+    let mut f = Vec::with_capacity(LANE_TOPOLOGY_FEATURES + LANE_SIGNAL_FEATURES);
+    let flag = |b: bool| if b { 1.0 } else { 0.0 };
+    if cfg.lane_features.topology {
+        let mut ty = [0.0; 4];
+        if let Some(t) = ctx.lane_type {
+            ty[t.index()] = 1.0;
+        }
+        f.extend_from_slice(&ty);
+        f.push(flag(ctx.left));
+        f.push(flag(ctx.right));
+        f.push((ctx.successors as f64 / 3.0).min(1.0));
+        f.push((ctx.predecessors as f64 / 3.0).min(1.0));
+        let mut turn = [0.0; 4];
+        turn[ctx.turn.index()] = 1.0;
+        f.extend_from_slice(&turn);
+        f.extend(ctx.leads.iter().map(|b| flag(*b)));
+        f.push((l.to_lane_end_m / LANE_END_SCALE_M).clamp(0.0, 1.0));
+    }
+    if cfg.lane_features.signals {
+        let mut sig = [0.0; 3];
+        match ctx.signal {
+            Some(SignalState::Red) => sig[0] = 1.0,
+            Some(SignalState::Yellow) => sig[1] = 1.0,
+            Some(SignalState::Green) => sig[2] = 1.0,
+            None => {}
+        }
+        f.extend_from_slice(&sig);
+    }
+    f
 }
 
 /// The network's input for a batch of scenes (`A` agents over all scenes,
@@ -117,7 +301,9 @@ pub struct FeatureBatch {
     pub glob_bias: Tensor,
     /// `[A, 1, 1]` 1 where at least one neighbour exists at t = 0.
     pub glob_any: Tensor,
-    /// `[A, Ml, 6]` nearest lane vectors within r.
+    /// `[A, Ml, F]` lane vectors within r, ranked by the config's
+    /// [`LaneSelection`] (`F` = [`lane_feature_dim`], 6 without the optional
+    /// groups).
     pub lane_feat: Tensor,
     /// `[A, 1, 1, Ml]` additive key mask.
     pub lane_bias: Tensor,
@@ -160,11 +346,19 @@ impl LaneVector {
 /// Lane centre lines cut into vectors at most `max_len_m` long.
 fn lane_vectors(scene: &Scene, max_len_m: f64) -> Vec<LaneVector> {
     let mut out = Vec::new();
-    for lane in &scene.lanes {
+    for (lane_index, lane) in scene.lanes.iter().enumerate() {
+        let total_m: f64 = lane
+            .centerline
+            .windows(2)
+            .map(|w| dist2(w[0], w[1]).sqrt())
+            .filter(|l| l.is_finite())
+            .sum();
+        let mut along_m = 0.0;
         for w in lane.centerline.windows(2) {
             let (a, b) = (w[0], w[1]);
             let len = dist2(a, b).sqrt();
             if !len.is_finite() || len <= 1e-6 {
+                along_m += if len.is_finite() { len } else { 0.0 };
                 continue;
             }
             // The tolerance keeps the cut count stable under rigid transforms of
@@ -179,8 +373,12 @@ fn lane_vectors(scene: &Scene, max_len_m: f64) -> Vec<LaneVector> {
                     end: lerp(f1),
                     width_m: lane.width_m,
                     intersection: lane.is_intersection,
+                    lane: lane_index,
+                    to_lane_end_m: (total_m - (along_m + f1 * len)).max(0.0),
+                    pedestrian: lane.lane_type == Some(LaneType::Pedestrian),
                 });
             }
+            along_m += len;
         }
     }
     out
@@ -208,17 +406,179 @@ fn neighbours_near(scene: &Scene, ai: usize, p0: [f64; 2], r2: f64, cap: usize) 
 /// Indices of the lane vectors whose midpoints lie within r of `p0`, the
 /// nearest first (ties by index), at most `cap`.
 fn lanes_near(lanes: &[LaneVector], p0: [f64; 2], r2: f64, cap: usize) -> Vec<usize> {
+    lanes_ranked(lanes, p0, p0, r2, cap, false)
+}
+
+/// Indices of the lane vectors whose midpoints lie within r of `p0` (and
+/// carry vehicles, with `drivable_only`), nearest to `focus` first (ties by
+/// index), at most `cap`.
+fn lanes_ranked(
+    lanes: &[LaneVector],
+    p0: [f64; 2],
+    focus: [f64; 2],
+    r2: f64,
+    cap: usize,
+    drivable_only: bool,
+) -> Vec<usize> {
     let mut lc: Vec<(f64, usize)> = lanes
         .iter()
         .enumerate()
+        .filter(|(_, l)| !(drivable_only && l.pedestrian))
         .filter_map(|(li, l)| {
-            let d2 = dist2(p0, l.midpoint());
-            (d2 <= r2).then_some((d2, li))
+            let m = l.midpoint();
+            (dist2(p0, m) <= r2).then_some((dist2(focus, m), li))
         })
         .collect();
     lc.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
     lc.truncate(cap);
     lc.into_iter().map(|(_, li)| li).collect()
+}
+
+/// The lane vectors agent `s` (its state at t = 0, frame `fr`) attends to,
+/// as `cfg.lane_selection` ranks them.
+fn lanes_for_agent(
+    cfg: &PredictorConfig,
+    lanes: &[LaneVector],
+    fr: AgentFrame,
+    s: &AgentState,
+    r2: f64,
+) -> Vec<usize> {
+    let p0 = [fr.x_m, fr.y_m];
+    match cfg.lane_selection {
+        LaneSelection::Nearest if !cfg.lanes_drivable_only => {
+            lanes_near(lanes, p0, r2, cfg.max_lane_segments)
+        }
+        LaneSelection::Nearest => lanes_ranked(lanes, p0, p0, r2, cfg.max_lane_segments, true),
+        LaneSelection::Ahead {
+            lead_s,
+            min_lead_m,
+            max_lead_m,
+        } => {
+            let speed = if s.speed_mps.is_finite() {
+                s.speed_mps.max(0.0)
+            } else {
+                0.0
+            };
+            let lead_m = (lead_s * speed).clamp(min_lead_m, max_lead_m);
+            let focus = fr.world_from_agent([lead_m, 0.0]);
+            lanes_ranked(
+                lanes,
+                p0,
+                focus,
+                r2,
+                cfg.max_lane_segments,
+                cfg.lanes_drivable_only,
+            )
+        }
+    }
+}
+
+/// The features `[lane_feature_dim(cfg)]` of lane vector `l` seen by the
+/// agent of frame `fr`: midpoint, direction (both agent frame, units of
+/// 10 m; the direction doubled), width (doubled, 10 m), intersection flag,
+/// then the optional groups (`contexts`: the scene's [`LaneContext`]s, empty
+/// without them).
+fn lane_row(
+    cfg: &PredictorConfig,
+    fr: AgentFrame,
+    l: &LaneVector,
+    contexts: &[LaneContext],
+) -> Vec<f64> {
+    let pm = fr.point_in_agent(l.midpoint());
+    let v = fr.vector_in_agent([l.end[0] - l.start[0], l.end[1] - l.start[1]]);
+    let mut f = vec![
+        pm[0] * POS_SCALE,
+        pm[1] * POS_SCALE,
+        v[0] * 2.0 * POS_SCALE,
+        v[1] * 2.0 * POS_SCALE,
+        l.width_m * 2.0 * POS_SCALE,
+        if l.intersection { 1.0 } else { 0.0 },
+    ];
+    if let Some(ctx) = contexts.get(l.lane) {
+        f.extend(lane_extra_features(cfg, l, ctx));
+    }
+    f
+}
+
+/// Per agent of `scene` with a state at t = 0 (scene order), the feature
+/// rows `[Ml_i, lane_feature_dim(cfg)]` of the lane vectors it attends to
+/// under `cfg`, in slot order, as the network sees them (before the cast to
+/// `f32`): to compare the inputs of two sources of one scene (a harvested
+/// archive and the closed loop's lanes) without building tensors.
+pub fn kept_lane_features(cfg: &PredictorConfig, scene: &Scene) -> Vec<Vec<Vec<f64>>> {
+    let lanes = lane_vectors(scene, cfg.lane_segment_m);
+    let contexts = if cfg.lane_features == LaneFeatureConfig::default() {
+        Vec::new()
+    } else {
+        lane_contexts(scene)
+    };
+    let r2 = cfg.local_radius_m * cfg.local_radius_m;
+    scene
+        .agents
+        .iter()
+        .filter_map(|a| a.current())
+        .map(|s| {
+            let fr = AgentFrame {
+                x_m: s.x_m,
+                y_m: s.y_m,
+                heading_rad: s.heading_rad,
+            };
+            lanes_for_agent(cfg, &lanes, fr, s, r2)
+                .into_iter()
+                .map(|li| lane_row(cfg, fr, &lanes[li], &contexts))
+                .collect()
+        })
+        .collect()
+}
+
+/// Per agent of `scene` with a state at t = 0 (scene order), the midpoints
+/// (agent frame, metres; `[Ml_i, 2]`) of the lane vectors it attends to under
+/// `cfg` (see [`PredictorConfig::lane_selection`]), in slot order: for
+/// diagnostics of how much road a config shows the model.
+pub fn kept_lane_midpoints(cfg: &PredictorConfig, scene: &Scene) -> Vec<Vec<[f64; 2]>> {
+    let lanes = lane_vectors(scene, cfg.lane_segment_m);
+    let r2 = cfg.local_radius_m * cfg.local_radius_m;
+    scene
+        .agents
+        .iter()
+        .filter_map(|a| a.current())
+        .map(|s| {
+            let fr = AgentFrame {
+                x_m: s.x_m,
+                y_m: s.y_m,
+                heading_rad: s.heading_rad,
+            };
+            lanes_for_agent(cfg, &lanes, fr, s, r2)
+                .into_iter()
+                .map(|li| fr.point_in_agent(lanes[li].midpoint()))
+                .collect()
+        })
+        .collect()
+}
+
+/// Per agent of `scene` with a state at t = 0 (scene order), how many lane
+/// vectors it attends to under `cfg` (see [`kept_lane_midpoints`]).
+pub fn lane_vectors_per_agent(cfg: &PredictorConfig, scene: &Scene) -> Vec<usize> {
+    kept_lane_midpoints(cfg, scene)
+        .iter()
+        .map(Vec::len)
+        .collect()
+}
+
+/// The kind and size (length, width, metres) the network sees of `agent`:
+/// as given, or with [`PredictorConfig::canonical_agent_attributes`] as an
+/// Argoverse 2 archive holds them (its object type, which has no trucks,
+/// and that type's default size), what a harvested training window shows.
+fn agent_attributes(cfg: &PredictorConfig, agent: &crate::SceneAgent) -> (AgentKind, f64, f64) {
+    if !cfg.canonical_agent_attributes {
+        return (agent.kind, agent.length_m, agent.width_m);
+    }
+    use crate::dataset::convert::{
+        agent_kind_from_object_type, default_size_m, object_type_from_agent_kind,
+    };
+    let t = object_type_from_agent_kind(agent.kind);
+    let (length_m, width_m) = default_size_m(t);
+    (agent_kind_from_object_type(t), length_m, width_m)
 }
 
 /// Checks the scene's shape: `T_OBS` states per agent, valid at t = 0.
@@ -286,20 +646,30 @@ fn build_with_frames(
     // has (at most the config's caps): slots no agent fills cost work and
     // change nothing (they are masked).
     let mut lanes_of = Vec::with_capacity(scenes.len());
+    let mut contexts_of = Vec::with_capacity(scenes.len());
     let mut near = Vec::with_capacity(n_total);
     let mut base = 0usize;
     for scene in scenes {
         let lanes = lane_vectors(scene, cfg.lane_segment_m);
-        for ai in 0..scene.agents.len() {
+        for (ai, agent) in scene.agents.iter().enumerate() {
             let fr = frames[base + ai];
             let p0 = [fr.x_m, fr.y_m];
             let nb = neighbours_near(scene, ai, p0, r2, cfg.max_neighbors);
-            let ln = lanes_near(&lanes, p0, r2, cfg.max_lane_segments);
+            let ln = match agent.current() {
+                Some(s) => lanes_for_agent(cfg, &lanes, fr, s, r2),
+                None => Vec::new(),
+            };
             near.push((nb, ln));
         }
         base += scene.agents.len();
         lanes_of.push(lanes);
+        contexts_of.push(if cfg.lane_features == LaneFeatureConfig::default() {
+            Vec::new()
+        } else {
+            lane_contexts(scene)
+        });
     }
+    let lane_dim = lane_feature_dim(cfg);
     let most = |len: fn(&(Vec<usize>, Vec<usize>)) -> usize| {
         near.iter().map(len).max().unwrap_or(0).max(1)
     };
@@ -317,7 +687,7 @@ fn build_with_frames(
     let mut glob_feat = vec![0f32; n_total * m * GLOBAL_FEATURES];
     let mut glob_bias = vec![MASK_BIAS as f32; n_total * m];
     let mut glob_any = vec![0f32; n_total];
-    let mut lane_feat = vec![0f32; n_total * ml * LANE_FEATURES];
+    let mut lane_feat = vec![0f32; n_total * ml * lane_dim];
     let mut lane_bias = vec![MASK_BIAS as f32; n_total * ml];
     let mut lane_any = vec![0f32; n_total];
     let mut history_m = vec![0f32; n_total * t_obs * 2];
@@ -330,14 +700,16 @@ fn build_with_frames(
         let n = scene.agents.len();
         agents_per_scene.push(n);
         let lanes = &lanes_of[si];
+        let contexts = &contexts_of[si];
         let pos = |s: &AgentState| [s.x_m, s.y_m];
         for (ai, agent) in scene.agents.iter().enumerate() {
             let gi = base + ai;
             agent_ids.push((si, ai));
             let fr = frames[gi];
-            kind[gi] = agent.kind.index() as u32;
-            size[gi * 2] = (agent.length_m * POS_SCALE) as f32;
-            size[gi * 2 + 1] = (agent.width_m * POS_SCALE) as f32;
+            let (agent_kind, length_m, width_m) = agent_attributes(cfg, agent);
+            kind[gi] = agent_kind.index() as u32;
+            size[gi * 2] = (length_m * POS_SCALE) as f32;
+            size[gi * 2 + 1] = (width_m * POS_SCALE) as f32;
 
             // Own steps.
             for t in 0..t_obs {
@@ -416,30 +788,21 @@ fn build_with_frames(
                     for (k, v) in f.iter().enumerate() {
                         nbr_feat[o + k] = *v as f32;
                     }
-                    nbr_feat[o + 6 + other.kind.index().min(n_kinds - 1)] = 1.0;
+                    let other_kind = agent_attributes(cfg, other).0;
+                    nbr_feat[o + 6 + other_kind.index().min(n_kinds - 1)] = 1.0;
                     nbr_bias[row * m + slot] = 0.0;
                     nbr_any[row] = 1.0;
                 }
             }
 
-            // Lane vectors: the nearest midpoints within r.
+            // Lane vectors: midpoints within r, as the config ranks them.
             if !lc.is_empty() {
                 lane_any[gi] = 1.0;
             }
             for (slot, &li) in lc.iter().enumerate() {
-                let l = lanes[li];
-                let pm = fr.point_in_agent(l.midpoint());
-                let v = fr.vector_in_agent([l.end[0] - l.start[0], l.end[1] - l.start[1]]);
-                let f = [
-                    pm[0] * POS_SCALE,
-                    pm[1] * POS_SCALE,
-                    v[0] * 2.0 * POS_SCALE,
-                    v[1] * 2.0 * POS_SCALE,
-                    l.width_m * 2.0 * POS_SCALE,
-                    if l.intersection { 1.0 } else { 0.0 },
-                ];
-                let o = (gi * ml + slot) * LANE_FEATURES;
-                for (k, x) in f.iter().enumerate() {
+                let o = (gi * ml + slot) * lane_dim;
+                let row = lane_row(cfg, fr, &lanes[li], contexts);
+                for (k, x) in row.iter().enumerate() {
                     lane_feat[o + k] = *x as f32;
                 }
                 lane_bias[gi * ml + slot] = 0.0;
@@ -464,7 +827,7 @@ fn build_with_frames(
         glob_feat: Tensor::from_vec(glob_feat, (a, m, GLOBAL_FEATURES), dev)?,
         glob_bias: Tensor::from_vec(glob_bias, (a, 1, 1, m), dev)?,
         glob_any: Tensor::from_vec(glob_any, (a, 1, 1), dev)?,
-        lane_feat: Tensor::from_vec(lane_feat, (a, ml, LANE_FEATURES), dev)?,
+        lane_feat: Tensor::from_vec(lane_feat, (a, ml, lane_dim), dev)?,
         lane_bias: Tensor::from_vec(lane_bias, (a, 1, 1, ml), dev)?,
         lane_any: Tensor::from_vec(lane_any, (a, 1, 1), dev)?,
         history_m: Tensor::from_vec(history_m, (a, t_obs, 2), dev)?,
@@ -534,4 +897,412 @@ pub fn build_targets(
         future_host,
         valid_host,
     })
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::sample::{mirror_scene, synthetic_track, SyntheticMotion};
+    use crate::{SceneAgent, SceneLane};
+
+    /// One agent at the origin heading +x at `speed` m/s.
+    fn agent(speed: f64) -> SceneAgent {
+        let (history, _) = synthetic_track([0.0, 0.0, 0.0], speed, SyntheticMotion::Straight, 1.0);
+        SceneAgent {
+            id: "a".into(),
+            kind: AgentKind::Passenger,
+            length_m: 4.5,
+            width_m: 1.8,
+            history,
+        }
+    }
+
+    fn straight(id: &str, x0: f64, x1: f64, y: f64) -> SceneLane {
+        SceneLane {
+            id: id.into(),
+            centerline: vec![[x0, y], [x1, y]],
+            width_m: 3.5,
+            lane_type: Some(LaneType::Vehicle),
+            ..SceneLane::default()
+        }
+    }
+
+    /// A quarter circle of radius 10 m from `start` heading +x, turning left
+    /// (`sign` 1) or right (-1); `quarters` 2 makes a U-turn.
+    fn arc(id: &str, start: [f64; 2], sign: f64, quarters: usize) -> SceneLane {
+        let n = 8 * quarters;
+        let centerline = (0..=n)
+            .map(|i| {
+                let a = i as f64 / n as f64 * quarters as f64 * std::f64::consts::FRAC_PI_2;
+                [
+                    start[0] + 10.0 * a.sin(),
+                    start[1] + sign * 10.0 * (1.0 - a.cos()),
+                ]
+            })
+            .collect();
+        SceneLane {
+            id: id.into(),
+            centerline,
+            width_m: 3.5,
+            is_intersection: true,
+            lane_type: Some(LaneType::Vehicle),
+            ..SceneLane::default()
+        }
+    }
+
+    /// `[Ml][F]` the kept lane vectors of agent 0.
+    fn kept(cfg: &PredictorConfig, scene: &Scene) -> Vec<Vec<f32>> {
+        let fb = build_features(cfg, &[scene], &Device::Cpu).unwrap();
+        let feat: Vec<Vec<Vec<f32>>> = fb.lane_feat.to_vec3().unwrap();
+        let bias: Vec<f32> = fb.lane_bias.flatten_all().unwrap().to_vec1().unwrap();
+        feat[0]
+            .iter()
+            .zip(&bias)
+            .filter(|(_, b)| **b == 0.0)
+            .map(|(f, _)| f.clone())
+            .collect()
+    }
+
+    fn three_lanes() -> Scene {
+        Scene {
+            time_s: 0.0,
+            agents: vec![agent(10.0)],
+            lanes: vec![
+                straight("m", -60.0, 60.0, 0.0),
+                straight("l", -60.0, 60.0, 3.5),
+                straight("r", -60.0, 60.0, -3.5),
+            ],
+        }
+    }
+
+    #[test]
+    fn ahead_selection_keeps_the_road_ahead() {
+        let scene = three_lanes();
+        let cpu = PredictorConfig::cpu();
+        let x_of = |v: &Vec<Vec<f32>>| -> Vec<f64> {
+            v.iter().map(|f| f64::from(f[0]) / POS_SCALE).collect()
+        };
+        let near = x_of(&kept(&cpu, &scene));
+        assert_eq!(near.len(), 16);
+        assert!(near.iter().any(|x| *x < 0.0), "{near:?}");
+        assert!(near.iter().all(|x| x.abs() < 15.0), "{near:?}");
+        let ahead_cfg = PredictorConfig {
+            lane_selection: LaneSelection::AHEAD,
+            ..cpu.clone()
+        };
+        let ahead = x_of(&kept(&ahead_cfg, &scene));
+        assert_eq!(ahead.len(), 16);
+        // 10 m/s * 1.5 s: the 16 nearest to x = 15 m, all ahead of the agent.
+        assert!(ahead.iter().all(|x| *x > 0.0), "{ahead:?}");
+        assert!(ahead.iter().any(|x| *x > 20.0), "{ahead:?}");
+        // A stopped agent looks min_lead_m = 5 m ahead.
+        let mut stopped = scene.clone();
+        stopped.agents[0] = agent(0.0);
+        let s = x_of(&kept(&ahead_cfg, &stopped));
+        assert!(
+            s.iter().any(|x| *x < 0.0) && s.iter().all(|x| *x < 20.0),
+            "{s:?}"
+        );
+        // Without a binding cap both keep everything within r.
+        let all = |c: &PredictorConfig| {
+            let mut v = x_of(&kept(
+                &PredictorConfig {
+                    max_lane_segments: 1000,
+                    ..c.clone()
+                },
+                &scene,
+            ));
+            v.sort_by(f64::total_cmp);
+            v
+        };
+        assert_eq!(all(&cpu), all(&ahead_cfg));
+        assert_eq!(lane_vectors_per_agent(&cpu, &scene), vec![16]);
+        assert_eq!(
+            lane_vectors_per_agent(
+                &PredictorConfig {
+                    max_lane_segments: 1000,
+                    ..cpu
+                },
+                &scene
+            ),
+            vec![60]
+        );
+    }
+
+    #[test]
+    fn drivable_only_drops_pedestrian_lanes() {
+        let mut scene = three_lanes();
+        scene.lanes.push(SceneLane {
+            lane_type: Some(LaneType::Pedestrian),
+            ..straight("walk", -60.0, 60.0, 1.0)
+        });
+        let cfg = PredictorConfig {
+            max_lane_segments: 1000,
+            ..PredictorConfig::cpu()
+        };
+        assert_eq!(kept(&cfg, &scene).len(), 80);
+        let only = PredictorConfig {
+            lanes_drivable_only: true,
+            ..cfg
+        };
+        let v = kept(&only, &scene);
+        assert_eq!(v.len(), 60);
+        assert!(v
+            .iter()
+            .all(|f| (f64::from(f[1]) / POS_SCALE - 1.0).abs() > 0.1));
+    }
+
+    #[test]
+    fn lane_turns_from_geometry() {
+        assert_eq!(
+            LaneTurn::of_centerline(&straight("s", 0.0, 10.0, 0.0).centerline),
+            LaneTurn::Straight
+        );
+        let left = arc("l", [0.0, 0.0], 1.0, 1);
+        assert_eq!(LaneTurn::of_centerline(&left.centerline), LaneTurn::Left);
+        assert_eq!(
+            LaneTurn::of_centerline(&arc("r", [0.0, 0.0], -1.0, 1).centerline),
+            LaneTurn::Right
+        );
+        assert_eq!(
+            LaneTurn::of_centerline(&arc("u", [0.0, 0.0], 1.0, 2).centerline),
+            LaneTurn::UTurn
+        );
+        let mirrored: Vec<[f64; 2]> = left.centerline.iter().map(|p| [p[0], -p[1]]).collect();
+        assert_eq!(LaneTurn::of_centerline(&mirrored), LaneTurn::Right);
+        assert_eq!(LaneTurn::of_centerline(&[[0.0, 0.0]]), LaneTurn::Straight);
+    }
+
+    /// An approach lane `a` (x -50..0) into a left, a straight and a right
+    /// turn and a crossing, with a neighbour on its left and a missing one on
+    /// its right; the agent 20 m before the junction.
+    fn junction() -> Scene {
+        let mut a = straight("a", -50.0, 0.0, 0.0);
+        a.successors = vec!["tl".into(), "ts".into(), "tr".into(), "walk".into()];
+        a.left_neighbor = Some("b".into());
+        a.right_neighbor = Some("missing".into());
+        a.signal = Some(SignalState::Red);
+        let mut b = straight("b", -50.0, 0.0, 3.5);
+        b.right_neighbor = Some("a".into());
+        b.lane_type = Some(LaneType::Bus);
+        let mut tl = arc("tl", [0.0, 0.0], 1.0, 1);
+        tl.predecessors = vec!["a".into()];
+        let walk = SceneLane {
+            lane_type: Some(LaneType::Pedestrian),
+            ..straight("walk", 0.0, 0.0, 0.0)
+        };
+        let mut agent = agent(8.0);
+        for s in &mut agent.history {
+            s.x_m -= 20.0;
+        }
+        Scene {
+            time_s: 0.0,
+            agents: vec![agent],
+            lanes: vec![
+                a,
+                b,
+                tl,
+                straight("ts", 0.0, 10.0, 0.0),
+                arc("tr", [0.0, 0.0], -1.0, 1),
+                walk,
+            ],
+        }
+    }
+
+    #[test]
+    fn topology_and_signal_features() {
+        let scene = junction();
+        let base = PredictorConfig {
+            max_lane_segments: 1000,
+            ..PredictorConfig::cpu()
+        };
+        let topo = PredictorConfig {
+            lane_features: LaneFeatureConfig {
+                topology: true,
+                signals: false,
+            },
+            ..base.clone()
+        };
+        let both = PredictorConfig {
+            lane_features: LaneFeatureConfig {
+                topology: true,
+                signals: true,
+            },
+            ..base.clone()
+        };
+        assert_eq!(lane_feature_dim(&base), 6);
+        assert_eq!(lane_feature_dim(&topo), 6 + LANE_TOPOLOGY_FEATURES);
+        assert_eq!(
+            lane_feature_dim(&both),
+            6 + LANE_TOPOLOGY_FEATURES + LANE_SIGNAL_FEATURES
+        );
+        let plain = kept(&base, &scene);
+        let rich = kept(&both, &scene);
+        assert_eq!(plain.len(), rich.len());
+        for (p, r) in plain.iter().zip(&rich) {
+            assert_eq!(&r[..6], &p[..]);
+        }
+        // The first vector of lane `a` (x -50..-45, agent at -20): find it by
+        // its midpoint, 27.5 m behind the agent on its own line.
+        let is_a0 = |f: &Vec<f32>| {
+            (f64::from(f[0]) / POS_SCALE + 27.5).abs() < 1e-3 && f64::from(f[1]).abs() < 1e-4
+        };
+        let a0 = rich.iter().find(|f| is_a0(f)).unwrap();
+        let t = &a0[6..6 + LANE_TOPOLOGY_FEATURES];
+        let expect: [f32; LANE_TOPOLOGY_FEATURES] = [
+            1.0, 0.0, 0.0, 0.0, // vehicle lane
+            1.0, 0.0, // left neighbour b (a bus lane, but drivable); right one missing
+            1.0, 0.0, // three drivable successors (the crossing is not), no predecessor
+            1.0, 0.0, 0.0, 0.0, // straight itself
+            1.0, 1.0, 1.0, // leads left, straight and right
+            0.9, // 45 m to the lane's end
+        ];
+        for (k, (x, y)) in t.iter().zip(&expect).enumerate() {
+            assert!(
+                (x - y).abs() < 1e-6,
+                "topology feature {k}: {x} vs {y} ({t:?})"
+            );
+        }
+        assert_eq!(&a0[6 + LANE_TOPOLOGY_FEATURES..], &[1.0, 0.0, 0.0]);
+        // The bus lane b: type bus, right neighbour a, no signal.
+        let b0 = rich
+            .iter()
+            .find(|f| (f64::from(f[1]) / POS_SCALE - 3.5).abs() < 1e-3)
+            .unwrap();
+        assert_eq!(&b0[6..12], &[0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+        assert_eq!(&b0[6 + LANE_TOPOLOGY_FEATURES..], &[0.0, 0.0, 0.0]);
+        // The left turn: turn one-hot left, one predecessor.
+        let tl = rich
+            .iter()
+            .find(|f| f[5] == 1.0 && f64::from(f[1]) > 0.2)
+            .unwrap();
+        assert_eq!(&tl[14..18], &[0.0, 1.0, 0.0, 0.0]);
+        assert!((tl[13] - 1.0 / 3.0).abs() < 1e-6);
+        // Signals alone sit right after the basic features.
+        let sig = PredictorConfig {
+            lane_features: LaneFeatureConfig {
+                topology: false,
+                signals: true,
+            },
+            ..base
+        };
+        let s = kept(&sig, &scene);
+        let sa0 = s.iter().find(|f| is_a0(f)).unwrap();
+        assert_eq!(&sa0[6..], &[1.0, 0.0, 0.0]);
+    }
+
+    /// A truck of 12 x 2.5 m next to a car: as given, or (canonical) both
+    /// vehicles of 4.5 x 2.0 m as a harvested archive holds them.
+    #[test]
+    fn canonical_agent_attributes_are_what_archives_hold() {
+        let mut scene = three_lanes();
+        let mut truck = agent(10.0);
+        truck.id = "t".into();
+        truck.kind = AgentKind::Truck;
+        (truck.length_m, truck.width_m) = (12.0, 2.5);
+        for s in &mut truck.history {
+            s.y_m += 3.5;
+        }
+        scene.agents.push(truck);
+        let inputs = |canonical: bool| {
+            let cfg = PredictorConfig {
+                canonical_agent_attributes: canonical,
+                ..PredictorConfig::cpu()
+            };
+            let fb = build_features(&cfg, &[&scene], &Device::Cpu).unwrap();
+            let kind: Vec<u32> = fb.kind.to_vec1().unwrap();
+            let size: Vec<Vec<f32>> = fb.size.to_vec2().unwrap();
+            // The car's view of the truck: kind one-hot at t = 0.
+            let nbr: Vec<Vec<Vec<f32>>> = fb.nbr_feat.to_vec3().unwrap();
+            let one_hot = nbr[T_OBS - 1][0][6..].to_vec();
+            (kind, size, one_hot)
+        };
+        let (kind, size, one_hot) = inputs(false);
+        assert_eq!(kind, vec![0, 1]);
+        assert_eq!(size[1], vec![1.2, 0.25]);
+        assert_eq!(one_hot[1], 1.0);
+        let (kind, size, one_hot) = inputs(true);
+        assert_eq!(kind, vec![0, 0]);
+        assert_eq!(size[0], vec![0.45, 0.2]);
+        assert_eq!(size[1], vec![0.45, 0.2]);
+        assert_eq!((one_hot[0], one_hot[1]), (1.0, 0.0));
+    }
+
+    #[test]
+    fn kept_lane_features_are_the_network_inputs() {
+        let cfg = PredictorConfig::cpu2();
+        let scene = junction();
+        let rows = kept_lane_features(&cfg, &scene);
+        let as_f32: Vec<Vec<f32>> = rows[0]
+            .iter()
+            .map(|r| r.iter().map(|x| *x as f32).collect())
+            .collect();
+        assert_eq!(as_f32, kept(&cfg, &scene));
+        let mids = kept_lane_midpoints(&cfg, &scene);
+        assert_eq!(mids[0].len(), rows[0].len());
+    }
+
+    /// Mirroring a scene mirrors every agent's view: features with y
+    /// components negated, left and right swapped.
+    #[test]
+    fn mirrored_scene_mirrors_the_features() {
+        let cfg = PredictorConfig {
+            lane_features: LaneFeatureConfig {
+                topology: true,
+                signals: true,
+            },
+            max_lane_segments: 1000,
+            ..PredictorConfig::cpu2()
+        };
+        for scene in [junction(), crate::sample::synthetic_sample(5, 8).scene] {
+            let fa = build_features(&cfg, &[&scene], &Device::Cpu).unwrap();
+            let fb = build_features(&cfg, &[&mirror_scene(&scene)], &Device::Cpu).unwrap();
+            // Own steps: motion y, position y and heading sin flip.
+            let sa: Vec<f32> = fa.agent_steps.flatten_all().unwrap().to_vec1().unwrap();
+            let sb: Vec<f32> = fb.agent_steps.flatten_all().unwrap().to_vec1().unwrap();
+            for (i, (a, b)) in sa.iter().zip(&sb).enumerate() {
+                let sign = if [1, 3, 5].contains(&(i % AGENT_STEP_FEATURES)) {
+                    -1.0
+                } else {
+                    1.0
+                };
+                assert!((a * sign - b).abs() < 1e-5, "step feature {i}: {a} vs {b}");
+            }
+            // Lane vectors, as sets per agent: mirror each row of the original.
+            let mirror_row = |f: &Vec<f32>| -> Vec<f32> {
+                let mut g = f.clone();
+                g[1] = -g[1];
+                g[3] = -g[3];
+                g.swap(10, 11); // left / right neighbour
+                g.swap(15, 16); // left / right turn
+                g.swap(18, 20); // leads left / right
+                g
+            };
+            let rows = |fb: &FeatureBatch| -> Vec<Vec<Vec<f32>>> {
+                let feat: Vec<Vec<Vec<f32>>> = fb.lane_feat.to_vec3().unwrap();
+                let (a, _, _, ml) = fb.lane_bias.dims4().unwrap();
+                let bias: Vec<Vec<f32>> = fb.lane_bias.reshape((a, ml)).unwrap().to_vec2().unwrap();
+                feat.into_iter()
+                    .zip(bias)
+                    .map(|(f, b)| {
+                        f.into_iter()
+                            .zip(&b)
+                            .filter(|(_, b)| **b == 0.0)
+                            .map(|(f, _)| f)
+                            .collect()
+                    })
+                    .collect()
+            };
+            let key =
+                |v: &[f32]| -> Vec<i64> { v.iter().map(|x| (x * 1e4).round() as i64).collect() };
+            for (ra, rb) in rows(&fa).iter().zip(rows(&fb)) {
+                let mut a: Vec<Vec<i64>> = ra.iter().map(|f| key(&mirror_row(f))).collect();
+                let mut b: Vec<Vec<i64>> = rb.iter().map(|f| key(f)).collect();
+                a.sort();
+                b.sort();
+                assert_eq!(a, b);
+            }
+        }
+    }
 }

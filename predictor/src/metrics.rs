@@ -568,6 +568,11 @@ impl MeanAccumulator {
         self.count += other.count;
     }
 
+    /// True with no value added.
+    pub fn is_empty(&self) -> bool {
+        self.count == 0
+    }
+
     /// The mean; `None` with no value.
     pub fn mean(&self) -> Option<f64> {
         (self.count > 0).then(|| self.sum / self.count as f64)
@@ -680,11 +685,46 @@ pub struct KMetrics {
     pub sor_pct: Option<f64>,
 }
 
-/// `metrics.k1` and `metrics.k6` of a run summary.
+/// `metrics.k1` and `metrics.k6` of a run summary, and the mode diversity.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct MetricsSummary {
     pub k1: KMetrics,
     pub k6: KMetrics,
+    /// Mean over predictions of the mean pairwise distance between the K
+    /// modes' endpoints, metres ([`mode_diversity`]); absent where not
+    /// measured (closed-loop runs) or no prediction had two modes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diversity_m: Option<f64>,
+}
+
+/// Mode diversity of one prediction: the mean distance between the
+/// endpoints `[K, 2]` (metres) of every pair of its modes; undefined with
+/// fewer than two modes. Near 0 when the modes collapse onto one.
+pub fn mode_diversity(endpoints: &[[f64; 2]]) -> MetricResult {
+    let k = endpoints.len();
+    if k < 2 {
+        return MetricResult::UNDEFINED;
+    }
+    let mut sum_m = 0.0;
+    for i in 0..k {
+        for j in i + 1..k {
+            sum_m += distance_m(endpoints[i], endpoints[j]);
+        }
+    }
+    MetricResult::defined(sum_m / (k * (k - 1) / 2) as f64)
+}
+
+/// [`mode_diversity`] of a prediction's modes (the last point of each).
+pub fn prediction_diversity(pred: &AgentPrediction) -> MetricResult {
+    let ends: Vec<[f64; 2]> = pred
+        .modes
+        .iter()
+        .filter_map(|m| m.last().copied())
+        .collect();
+    if ends.len() < pred.modes.len() {
+        return MetricResult::UNDEFINED;
+    }
+    mode_diversity(&ends)
 }
 
 /// Sums per-agent metrics at K = 1 and K = 6 over agents, scenes, runs and
@@ -694,6 +734,12 @@ pub struct MetricsSummary {
 pub struct MetricsAccumulator {
     pub k1: KAccumulator,
     pub k6: KAccumulator,
+    /// Mode diversity over all K modes, per prediction
+    /// ([`MetricsAccumulator::add_diversity`]); empty (and left out of the
+    /// JSON) where nobody added it, so older accumulators read and write as
+    /// before.
+    #[serde(default, skip_serializing_if = "MeanAccumulator::is_empty")]
+    pub diversity_m: MeanAccumulator,
 }
 
 impl MetricsAccumulator {
@@ -735,15 +781,93 @@ impl MetricsAccumulator {
         self.k6.add(k6);
     }
 
+    /// Adds the mode diversity of one prediction ([`prediction_diversity`]).
+    /// Separate from [`MetricsAccumulator::add_agent`], so that summaries
+    /// recomputed from per-agent scores (which do not carry it) still equal
+    /// the ones made while predicting.
+    pub fn add_diversity(&mut self, pred: &AgentPrediction) {
+        self.diversity_m.add(prediction_diversity(pred));
+    }
+
     pub fn merge(&mut self, other: &MetricsAccumulator) {
         self.k1.merge(&other.k1);
         self.k6.merge(&other.k6);
+        self.diversity_m.merge(&other.diversity_m);
     }
 
     pub fn summary(&self) -> MetricsSummary {
         MetricsSummary {
             k1: self.k1.summary(),
             k6: self.k6.summary(),
+            diversity_m: self.diversity_m.mean(),
         }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod diversity_tests {
+    use super::*;
+
+    fn pred(ends: &[[f64; 2]]) -> AgentPrediction {
+        let k = ends.len();
+        AgentPrediction {
+            id: "a".into(),
+            modes: ends.iter().map(|e| vec![[0.0, 0.0], *e]).collect(),
+            scales_m: Vec::new(),
+            probabilities: vec![1.0 / k as f64; k],
+            goals: Vec::new(),
+            waypoints: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn diversity_is_the_mean_pairwise_endpoint_distance() {
+        // A 3-4-5 triangle: (3 + 4 + 5) / 3.
+        let d = mode_diversity(&[[0.0, 0.0], [3.0, 0.0], [0.0, 4.0]]);
+        assert_eq!(d.get(), Some(4.0));
+        assert_eq!(mode_diversity(&[[1.0, 1.0]]).get(), None);
+        assert_eq!(mode_diversity(&[[1.0, 1.0]; 6]).get(), Some(0.0));
+        assert_eq!(
+            prediction_diversity(&pred(&[[0.0, 0.0], [0.0, 2.0]])).get(),
+            Some(2.0)
+        );
+    }
+
+    #[test]
+    fn diversity_merges_exactly_and_old_json_reads() {
+        let preds = [
+            pred(&[[0.0, 0.0], [3.0, 0.0], [0.0, 4.0]]),
+            pred(&[[1.0, 0.0], [1.0, 1.0]]),
+            pred(&[[5.0, 5.0]]),
+        ];
+        let truth: Vec<[f64; 2]> = vec![[0.0, 0.0], [1.0, 0.0]];
+        let valid = vec![true, true];
+        let mut whole = MetricsAccumulator::new();
+        let mut parts = [MetricsAccumulator::new(), MetricsAccumulator::new()];
+        for (i, p) in preds.iter().enumerate() {
+            whole.add_agent(p, &truth, &valid, None);
+            whole.add_diversity(p);
+            parts[i % 2].add_agent(p, &truth, &valid, None);
+            parts[i % 2].add_diversity(p);
+        }
+        let mut merged = parts[0];
+        merged.merge(&parts[1]);
+        assert_eq!(merged.summary(), whole.summary());
+        assert_eq!(whole.summary().diversity_m, Some(2.5));
+        // Accumulators and summaries without diversity write and read as
+        // before: no key, and an old JSON reads back.
+        let mut plain = MetricsAccumulator::new();
+        plain.add_agent(&preds[0], &truth, &valid, None);
+        let json = serde_json::to_value(plain).unwrap();
+        assert!(json.get("diversity_m").is_none());
+        let summary = serde_json::to_value(plain.summary()).unwrap();
+        assert!(summary.get("diversity_m").is_none());
+        let back: MetricsAccumulator = serde_json::from_value(json).unwrap();
+        assert_eq!(back, plain);
+        let back: MetricsSummary = serde_json::from_value(summary).unwrap();
+        assert_eq!(back, plain.summary());
+        let with = serde_json::to_value(whole.summary()).unwrap();
+        assert_eq!(with["diversity_m"], serde_json::json!(2.5));
     }
 }

@@ -154,6 +154,21 @@ impl ModelOutput {
     }
 }
 
+/// What a training forward pass adds to an inference one.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ForwardOptions<'a> {
+    /// `[A, 2]` ground-truth goals (agent frame, metres) fed to the waypoint
+    /// decoder (and through the anchor path the fine one) instead of the
+    /// predicted ones: teacher forcing.
+    pub teacher_goal_m: Option<&'a Tensor>,
+    /// Seed of the dropout masks of [`PredictorConfig::dropout`]; `None`:
+    /// no dropout (inference, validation).
+    pub dropout_seed: Option<u64>,
+}
+
+/// Decorrelates the dropout masks of h_l and h_g drawn from one seed.
+const GLOBAL_DROPOUT_SALT: u64 = 0x6a09_e667_f3bc_c908;
+
 /// The network, built from a [`VarBuilder`].
 #[derive(Debug, Clone)]
 pub struct DestineNet {
@@ -165,6 +180,8 @@ pub struct DestineNet {
     tta: Option<Tta>,
     /// Future steps (1-based) of the waypoints.
     waypoint_steps: Vec<usize>,
+    /// Dropout rate on h_l and h_g in training passes.
+    dropout: f64,
 }
 
 impl DestineNet {
@@ -189,18 +206,41 @@ impl DestineNet {
             fine: FineDecoder::new(cfg, cond, vb.pp("fine"))?,
             tta: Tta::new(cfg, vb.pp("tta"))?,
             waypoint_steps: cfg.waypoint_steps(),
+            dropout: cfg.dropout,
         })
     }
 
-    /// One forward pass. `teacher_goal_m` `[A, 2]` (agent frame): ground-truth
-    /// goals fed to the waypoint decoder instead of the predicted ones
-    /// (teacher forcing).
+    /// One forward pass without dropout. `teacher_goal_m` `[A, 2]` (agent
+    /// frame): ground-truth goals fed to the waypoint decoder instead of the
+    /// predicted ones (teacher forcing).
     pub fn forward(
         &self,
         fb: &FeatureBatch,
         teacher_goal_m: Option<&Tensor>,
     ) -> candle_core::Result<ModelOutput> {
-        let enc = self.encoder.forward(fb)?;
+        self.forward_with(
+            fb,
+            &ForwardOptions {
+                teacher_goal_m,
+                dropout_seed: None,
+            },
+        )
+    }
+
+    /// One forward pass with the training options of `opts`.
+    pub fn forward_with(
+        &self,
+        fb: &FeatureBatch,
+        opts: &ForwardOptions<'_>,
+    ) -> candle_core::Result<ModelOutput> {
+        let teacher_goal_m = opts.teacher_goal_m;
+        let mut enc = self.encoder.forward(fb)?;
+        if let Some(seed) = opts.dropout_seed.filter(|_| self.dropout > 0.0) {
+            enc = Encoding {
+                local: crate::nn::dropout(&enc.local, self.dropout, seed)?,
+                global: crate::nn::dropout(&enc.global, self.dropout, seed ^ GLOBAL_DROPOUT_SALT)?,
+            };
+        }
         let a = fb.num_agents();
         if crate::split_for_threads(a, &enc.local) && teacher_goal_m.is_none() {
             let (x, y) = crate::in_halves(a, |start, n| self.decode(&enc, fb, start, n, None))?;
@@ -711,4 +751,67 @@ pub fn bench_predict(preset: &str, n_agents: usize, runs: usize) -> Result<(f64,
     let flops = crate::nn::matmul_flops() - before;
     let ms = crate::block_bench::median_ms(runs, predict)?;
     Ok((ms, flops))
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::features::build_features;
+    use crate::sample::synthetic_sample;
+
+    #[test]
+    fn dropout_is_seeded_and_training_only() {
+        let cfg = PredictorConfig {
+            dropout: 0.3,
+            ..PredictorConfig::cpu()
+        };
+        let model = Destine::new(&cfg, 2, &Device::Cpu).unwrap();
+        let sample = synthetic_sample(6, 8);
+        let fb = build_features(&cfg, &[&sample.scene], &Device::Cpu).unwrap();
+        let run = |seed: Option<u64>| -> Vec<f32> {
+            let opts = ForwardOptions {
+                teacher_goal_m: None,
+                dropout_seed: seed,
+            };
+            let out = model.net().forward_with(&fb, &opts).unwrap();
+            out.traj_m.flatten_all().unwrap().to_vec1().unwrap()
+        };
+        let plain = run(None);
+        let plain_forward: Vec<f32> = model
+            .net()
+            .forward(&fb, None)
+            .unwrap()
+            .traj_m
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert_eq!(plain, plain_forward);
+        assert_eq!(run(Some(1)), run(Some(1)));
+        assert_ne!(run(Some(1)), run(Some(2)));
+        assert_ne!(run(Some(1)), plain);
+        // Inference never drops: the same weights predict alike at any rate.
+        let off = Destine::new(
+            &PredictorConfig {
+                dropout: 0.0,
+                ..cfg.clone()
+            },
+            2,
+            &Device::Cpu,
+        )
+        .unwrap();
+        assert_eq!(
+            model.predict(&sample.scene).unwrap(),
+            off.predict(&sample.scene).unwrap()
+        );
+        // The mask: zeros at about the rate, the rest scaled by 1 / (1 - p).
+        let x = Tensor::ones(10_000, DType::F32, &Device::Cpu).unwrap();
+        let y: Vec<f32> = crate::nn::dropout(&x, 0.3, 9).unwrap().to_vec1().unwrap();
+        let zeros = y.iter().filter(|v| **v == 0.0).count();
+        assert!((2_700..3_300).contains(&zeros), "{zeros}");
+        assert!(y.iter().all(|v| *v == 0.0 || (v - 1.0 / 0.7).abs() < 1e-6));
+        let same: Vec<f32> = crate::nn::dropout(&x, 0.0, 9).unwrap().to_vec1().unwrap();
+        assert!(same.iter().all(|v| *v == 1.0));
+    }
 }
