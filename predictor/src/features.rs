@@ -506,29 +506,12 @@ fn lane_row(
 /// `f32`): to compare the inputs of two sources of one scene (a harvested
 /// archive and the closed loop's lanes) without building tensors.
 pub fn kept_lane_features(cfg: &PredictorConfig, scene: &Scene) -> Vec<Vec<Vec<f64>>> {
-    let lanes = lane_vectors(scene, cfg.lane_segment_m);
     let contexts = if cfg.lane_features == LaneFeatureConfig::default() {
         Vec::new()
     } else {
         lane_contexts(scene)
     };
-    let r2 = cfg.local_radius_m * cfg.local_radius_m;
-    scene
-        .agents
-        .iter()
-        .filter_map(|a| a.current())
-        .map(|s| {
-            let fr = AgentFrame {
-                x_m: s.x_m,
-                y_m: s.y_m,
-                heading_rad: s.heading_rad,
-            };
-            lanes_for_agent(cfg, &lanes, fr, s, r2)
-                .into_iter()
-                .map(|li| lane_row(cfg, fr, &lanes[li], &contexts))
-                .collect()
-        })
-        .collect()
+    map_kept_lanes(cfg, scene, |fr, lane| lane_row(cfg, fr, lane, &contexts))
 }
 
 /// Per agent of `scene` with a state at t = 0 (scene order), the midpoints
@@ -536,6 +519,16 @@ pub fn kept_lane_features(cfg: &PredictorConfig, scene: &Scene) -> Vec<Vec<Vec<f
 /// `cfg` (see [`PredictorConfig::lane_selection`]), in slot order: for
 /// diagnostics of how much road a config shows the model.
 pub fn kept_lane_midpoints(cfg: &PredictorConfig, scene: &Scene) -> Vec<Vec<[f64; 2]>> {
+    map_kept_lanes(cfg, scene, |fr, lane| fr.point_in_agent(lane.midpoint()))
+}
+
+/// `f(agent frame, lane vector)` over the lane vectors each agent of `scene`
+/// with a state at t = 0 attends to under `cfg`, in slot order.
+fn map_kept_lanes<T>(
+    cfg: &PredictorConfig,
+    scene: &Scene,
+    f: impl Fn(AgentFrame, &LaneVector) -> T,
+) -> Vec<Vec<T>> {
     let lanes = lane_vectors(scene, cfg.lane_segment_m);
     let r2 = cfg.local_radius_m * cfg.local_radius_m;
     scene
@@ -550,7 +543,7 @@ pub fn kept_lane_midpoints(cfg: &PredictorConfig, scene: &Scene) -> Vec<Vec<[f64
             };
             lanes_for_agent(cfg, &lanes, fr, s, r2)
                 .into_iter()
-                .map(|li| fr.point_in_agent(lanes[li].midpoint()))
+                .map(|li| f(fr, &lanes[li]))
                 .collect()
         })
         .collect()
