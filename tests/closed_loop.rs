@@ -10,22 +10,7 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 
 mod common;
-use common::{children_named, read_json, rerun_verify, root};
-
-fn destine(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_destine"))
-        .args(args)
-        .current_dir(root())
-        .output()
-        .expect("running destine")
-}
-
-fn grid4() -> String {
-    root()
-        .join("scenarios/grid4/scenario.toml")
-        .display()
-        .to_string()
-}
+use common::{children_named, destine, grid4, read_json, rerun_verify};
 
 fn ok(out: &Output) {
     assert!(

@@ -4,27 +4,12 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use serde_json::Value;
 
 mod common;
-use common::{read_json, root};
-
-fn destine<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_destine"))
-        .args(args)
-        .current_dir(root())
-        .output()
-        .expect("running destine")
-}
-
-fn grid4() -> String {
-    root()
-        .join("scenarios/grid4/scenario.toml")
-        .display()
-        .to_string()
-}
+use common::{destine, grid4, read_json};
 
 fn stderr(out: &Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()

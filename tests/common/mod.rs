@@ -2,7 +2,7 @@
 #![allow(dead_code, clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Output};
 
 use serde_json::Value;
 
@@ -17,6 +17,20 @@ pub fn scenario(name: &str) -> String {
         .join(format!("scenarios/{name}/scenario.toml"))
         .display()
         .to_string()
+}
+
+/// `scenarios/grid4/scenario.toml`, absolute.
+pub fn grid4() -> String {
+    scenario("grid4")
+}
+
+/// `destine ARGS` from the workspace root, run to its end.
+pub fn destine<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_destine"))
+        .args(args)
+        .current_dir(root())
+        .output()
+        .expect("running destine")
 }
 
 pub fn read_json(p: &Path) -> Value {
