@@ -34,43 +34,63 @@ bench: setup
 	$(CARGO) run -- bench sumo scenarios/grid4/scenario.toml
 
 # --- Data, training and evaluation (not part of CI; see README "Results") ---
-# Datasets are regenerated, never committed: train/val/test suites into $(DATA).
+# Datasets are regenerated, never committed. `make harvest` builds the 32
+# procedural networks (scenarios/procedural.sh, into .gen/), fetches the
+# RESCO networks (tools/fetch_resco.sh, into .resco/) and harvests the
+# train_big / val_big / test_big suites (whole networks apart) at a 2 s
+# stride into $(DATA)/{train,val,test}.
 DATA ?= runs/ds
+STRIDE_S ?= 2
 HARVESTED := $(DATA)/.harvested
 harvest: $(HARVESTED)
 $(HARVESTED): | build
+	scenarios/procedural.sh
+	tools/fetch_resco.sh
 	for s in train val test; do \
-	  $(CARGO) run -q -- harvest scenarios/suites/$$s.toml --out $(DATA)/$$s --jobs 2 --quiet --summary $(DATA)/$$s.json || exit 1; \
+	  $(CARGO) run -q -- harvest scenarios/suites/$${s}_big.toml --out $(DATA)/$$s --stride-s $(STRIDE_S) \
+	    --jobs 2 --quiet --summary $(DATA)/$$s.json || exit 1; \
 	done
 	touch $@
 
-# The shipped weights (predictor/weights/README.md): resumes from the
-# checkpoint in runs/cpu when a session ended mid-run.
-train: harvest
-	$(CARGO) run -- train --train $(DATA)/train --val $(DATA)/val --preset cpu \
+# The issue-13 model (PredictorConfig::cpu2 with TrainConfig::for_preset("cpu2"))
+# on the harvest above; resumes from the checkpoint in $(CPU2_OUT) when a
+# session ended mid-run (samples are read from the binary cache
+# $(DATA)/*/.destine-cache after the first start), then open loop on the test split.
+CPU2_OUT ?= runs/cpu2
+CPU2_EPOCHS ?= 12
+train-cpu2: harvest
+	$(CARGO) run -- train --train $(DATA)/train --val $(DATA)/val --preset cpu2 \
+	  --epochs $(CPU2_EPOCHS) --batch-size 4 --seed 42 --out $(CPU2_OUT) --resume
+	$(CARGO) run -q -- eval --data $(DATA)/test --predictor destine \
+	  --weights $(CPU2_OUT)/best.safetensors --json $(CPU2_OUT)/test.json
+
+# The weights shipped before issue #13 (predictor/weights/README.md): the cpu
+# preset on the six small training networks at a 5 s stride.
+SMALL ?= runs/ds-small
+train: build
+	for s in train val; do \
+	  $(CARGO) run -q -- harvest scenarios/suites/$$s.toml --out $(SMALL)/$$s --jobs 2 --quiet \
+	    --summary $(SMALL)/$$s.json || exit 1; \
+	done
+	$(CARGO) run -- train --train $(SMALL)/train --val $(SMALL)/val --preset cpu \
 	  --epochs 12 --batch-size 4 --seed 42 --out runs/cpu --resume
 	cp runs/cpu/best.safetensors predictor/weights/destine_cpu.safetensors
 	cp runs/cpu/best.config.json predictor/weights/destine_cpu.config.json
 
-# The issue-13 preset (PredictorConfig::cpu2 with TrainConfig::for_preset("cpu2")):
-# the shipped model's data and budget, then open loop on the test split.
-CPU2_OUT ?= runs/cpu2
-train-cpu2: harvest
-	$(CARGO) run -- train --train $(DATA)/train --val $(DATA)/val --preset cpu2 \
-	  --epochs 12 --batch-size 4 --seed 42 --out $(CPU2_OUT) --resume
-	$(CARGO) run -q -- eval --data $(DATA)/test --predictor destine \
-	  --weights $(CPU2_OUT)/best.safetensors --json $(CPU2_OUT)/test.json
-
 # Paper Table III (traj, goal, goal+wp, full) and Table IV (learned-goal)
-# at a size that fits the machine: 1008 training windows (every other one), 6 epochs each.
+# at a size that fits the machine: ABLATION_LIMIT training windows (evenly
+# spaced), ABLATION_EPOCHS epochs each, on the cpu2 preset.
 # ABLATION_SEED and ABLATION_OUT rerun it under another seed.
 ABLATION ?= traj goal goal+wp full learned-goal
 ABLATION_SEED ?= 42
 ABLATION_OUT ?= runs/ablation
+ABLATION_LIMIT ?= 2000
+ABLATION_EPOCHS ?= 6
 ablation: harvest
 	for v in $(ABLATION); do \
-	  $(CARGO) run -q -- train --train $(DATA)/train --val $(DATA)/val --preset cpu --variant $$v \
-	    --limit 1008 --epochs 6 --batch-size 4 --seed $(ABLATION_SEED) --out $(ABLATION_OUT)/$$v --resume || exit 1; \
+	  $(CARGO) run -q -- train --train $(DATA)/train --val $(DATA)/val --preset cpu2 --variant $$v \
+	    --limit $(ABLATION_LIMIT) --epochs $(ABLATION_EPOCHS) --batch-size 4 --seed $(ABLATION_SEED) \
+	    --out $(ABLATION_OUT)/$$v --resume || exit 1; \
 	  $(CARGO) run -q -- eval --data $(DATA)/test --predictor destine \
 	    --weights $(ABLATION_OUT)/$$v/best.safetensors --json $(ABLATION_OUT)/$$v/test.json || exit 1; \
 	done

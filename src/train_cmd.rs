@@ -4,7 +4,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 use destine_predictor::config::PredictorConfig;
-use destine_predictor::dataset::{find_scenario_dirs, load_sample};
+use destine_predictor::dataset::cache::{load_samples_cached, CacheOutcome};
+use destine_predictor::dataset::find_scenario_dirs;
 use destine_predictor::sample::TrainSample;
 use destine_predictor::train::{train, write_curves, TrainConfig};
 use destine_sim::record::Recorder;
@@ -68,9 +69,21 @@ fn load_all(root: &Path, limit: Option<usize>) -> anyhow::Result<Vec<TrainSample
             root.display()
         );
     }
-    dirs.iter()
-        .map(|d| load_sample(d).with_context(|| format!("loading {}", d.display())))
-        .collect()
+    let t0 = std::time::Instant::now();
+    let (samples, outcome) = load_samples_cached(root, &dirs)
+        .with_context(|| format!("loading the samples of {}", root.display()))?;
+    let how = match outcome {
+        CacheOutcome::Hit(dir) => format!("from the cache {}", dir.display()),
+        CacheOutcome::Written(dir) => format!("converted, cached in {}", dir.display()),
+        CacheOutcome::NotWritten(why) => format!("converted; not cached: {why}"),
+    };
+    eprintln!(
+        "{}: {} samples in {:.1} s ({how})",
+        root.display(),
+        samples.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(samples)
 }
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
@@ -91,6 +104,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         val_set.len(),
         args.out.display()
     );
+    let (n_train, n_val) = (train_set.len(), val_set.len());
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let rec = Recorder::create(&args.out.join("curves.rrd"), "destine training")?;
@@ -114,12 +128,14 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
                 log_err.get_or_insert(err);
             }
             eprintln!(
-                "epoch {:>3}: train loss {:.4}, val loss {}, val minFDE {} m ({:.0} s)",
+                "epoch {:>3}: train loss {:.4}, val loss {}, val minFDE {} m, diversity {} m ({:.0} s, {:.1} windows/s with validation)",
                 e.epoch,
                 e.train_loss,
                 e.val_loss.map_or("-".into(), |v| format!("{v:.4}")),
                 e.val_min_fde_m.map_or("-".into(), |v| format!("{v:.3}")),
-                e.wall_s
+                e.val_diversity_m.map_or("-".into(), |v| format!("{v:.2}")),
+                e.wall_s,
+                (n_train + n_val) as f64 / e.wall_s.max(1e-9)
             );
         },
     )?;

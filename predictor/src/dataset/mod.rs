@@ -9,6 +9,7 @@
 //!
 //! [`convert`] turns a scenario and its map into a [`crate::sample::TrainSample`]
 //! (a [`crate::Scene`] at a chosen timestep plus the realized future), and
+//! [`cache`] keeps converted samples in binary shards for training, and
 //! [`drivable`] builds the drivable-area query of the off-road metrics;
 //! [`submission`] reads and writes other tools' predictions in the AV2
 //! submission layout.
@@ -18,6 +19,7 @@
 //! root/<id>/log_map_archive_<id>.json  read_map / write_map
 //! ```
 
+pub mod cache;
 pub mod convert;
 pub mod drivable;
 pub mod map;
