@@ -15,6 +15,7 @@ use candle_core::{Device, Result, Tensor};
 
 use crate::config::{LaneFeatureConfig, LaneSelection, PredictorConfig};
 use crate::nn::MASK_BIAS;
+use crate::point_grid::PointGrid;
 use crate::{AgentKind, AgentState, LaneType, PredictError, Scene, SignalState, T_OBS, T_PRED};
 
 /// Positions and displacements enter the network in units of 10 m.
@@ -343,6 +344,21 @@ impl LaneVector {
     }
 }
 
+/// A scene's lane vectors with a grid over their midpoints, so that each
+/// agent's lane search visits the cells within its radius, not every vector.
+struct IndexedLanes {
+    vectors: Vec<LaneVector>,
+    grid: PointGrid,
+}
+
+impl IndexedLanes {
+    fn new(scene: &Scene, cfg: &PredictorConfig) -> Self {
+        let vectors = lane_vectors(scene, cfg.lane_segment_m);
+        let grid = PointGrid::new(vectors.iter().map(LaneVector::midpoint), cfg.local_radius_m);
+        IndexedLanes { vectors, grid }
+    }
+}
+
 /// Lane centre lines cut into vectors at most `max_len_m` long.
 fn lane_vectors(scene: &Scene, max_len_m: f64) -> Vec<LaneVector> {
     let mut out = Vec::new();
@@ -405,7 +421,7 @@ fn neighbours_near(scene: &Scene, ai: usize, p0: [f64; 2], r2: f64, cap: usize) 
 
 /// Indices of the lane vectors whose midpoints lie within r of `p0`, the
 /// nearest first (ties by index), at most `cap`.
-fn lanes_near(lanes: &[LaneVector], p0: [f64; 2], r2: f64, cap: usize) -> Vec<usize> {
+fn lanes_near(lanes: &IndexedLanes, p0: [f64; 2], r2: f64, cap: usize) -> Vec<usize> {
     lanes_ranked(lanes, p0, p0, r2, cap, false)
 }
 
@@ -413,16 +429,20 @@ fn lanes_near(lanes: &[LaneVector], p0: [f64; 2], r2: f64, cap: usize) -> Vec<us
 /// carry vehicles, with `drivable_only`), nearest to `focus` first (ties by
 /// index), at most `cap`.
 fn lanes_ranked(
-    lanes: &[LaneVector],
+    lanes: &IndexedLanes,
     p0: [f64; 2],
     focus: [f64; 2],
     r2: f64,
     cap: usize,
     drivable_only: bool,
 ) -> Vec<usize> {
+    // The full sort below makes the result independent of the order in
+    // which the grid hands out its candidates.
     let mut lc: Vec<(f64, usize)> = lanes
-        .iter()
-        .enumerate()
+        .grid
+        .candidates(p0, r2.sqrt())
+        .into_iter()
+        .filter_map(|li| Some((li, lanes.vectors.get(li)?)))
         .filter(|(_, l)| !(drivable_only && l.pedestrian))
         .filter_map(|(li, l)| {
             let m = l.midpoint();
@@ -438,7 +458,7 @@ fn lanes_ranked(
 /// as `cfg.lane_selection` ranks them.
 fn lanes_for_agent(
     cfg: &PredictorConfig,
-    lanes: &[LaneVector],
+    lanes: &IndexedLanes,
     fr: AgentFrame,
     s: &AgentState,
     r2: f64,
@@ -529,7 +549,7 @@ fn map_kept_lanes<T>(
     scene: &Scene,
     f: impl Fn(AgentFrame, &LaneVector) -> T,
 ) -> Vec<Vec<T>> {
-    let lanes = lane_vectors(scene, cfg.lane_segment_m);
+    let lanes = IndexedLanes::new(scene, cfg);
     let r2 = cfg.local_radius_m * cfg.local_radius_m;
     scene
         .agents
@@ -543,7 +563,7 @@ fn map_kept_lanes<T>(
             };
             lanes_for_agent(cfg, &lanes, fr, s, r2)
                 .into_iter()
-                .map(|li| f(fr, &lanes[li]))
+                .filter_map(|li| lanes.vectors.get(li).map(|l| f(fr, l)))
                 .collect()
         })
         .collect()
@@ -643,7 +663,7 @@ fn build_with_frames(
     let mut near = Vec::with_capacity(n_total);
     let mut base = 0usize;
     for scene in scenes {
-        let lanes = lane_vectors(scene, cfg.lane_segment_m);
+        let lanes = IndexedLanes::new(scene, cfg);
         for (ai, agent) in scene.agents.iter().enumerate() {
             let fr = frames[base + ai];
             let p0 = [fr.x_m, fr.y_m];
@@ -655,7 +675,7 @@ fn build_with_frames(
             near.push((nb, ln));
         }
         base += scene.agents.len();
-        lanes_of.push(lanes);
+        lanes_of.push(lanes.vectors);
         contexts_of.push(if cfg.lane_features == LaneFeatureConfig::default() {
             Vec::new()
         } else {

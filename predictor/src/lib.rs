@@ -55,6 +55,7 @@ pub mod goal;
 pub mod loss;
 pub mod model;
 pub mod nn;
+pub mod point_grid;
 pub mod sample;
 pub mod train;
 pub mod tta;
