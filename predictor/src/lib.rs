@@ -51,6 +51,7 @@ pub mod decoder;
 pub mod encoder;
 pub mod features;
 pub mod fused;
+pub mod geometry;
 pub mod goal;
 pub mod loss;
 pub mod model;

@@ -1,14 +1,17 @@
 //! The drivable-area query of the off-road metrics (HOR, SOR) for maps given
 //! as polygons: a point is drivable when it lies inside any polygon.
 
+use parry2d_f64::math::Point;
+
 use super::map::Av2Map;
+use crate::geometry::{point_in_polygon, polygon_points};
 use crate::metrics::DrivableArea;
 
 /// One simple polygon with its bounding box.
 #[derive(Debug, Clone, PartialEq)]
 struct Polygon {
     /// `[P, 2]` vertices, world frame, not repeated at the end.
-    points: Vec<[f64; 2]>,
+    points: Vec<Point<f64>>,
     min: [f64; 2],
     max: [f64; 2],
 }
@@ -26,29 +29,18 @@ impl Polygon {
                 max[d] = max[d].max(p[d]);
             }
         }
-        Some(Polygon { points, min, max })
+        Some(Polygon {
+            points: polygon_points(&points),
+            min,
+            max,
+        })
     }
 
-    /// Even-odd rule (crossings of a ray towards +x).
     fn contains(&self, q: [f64; 2]) -> bool {
         if q[0] < self.min[0] || q[0] > self.max[0] || q[1] < self.min[1] || q[1] > self.max[1] {
             return false;
         }
-        let mut inside = false;
-        let n = self.points.len();
-        let mut j = n - 1;
-        for i in 0..n {
-            let a = self.points[i];
-            let b = self.points[j];
-            if (a[1] > q[1]) != (b[1] > q[1]) {
-                let x_cross = a[0] + (q[1] - a[1]) * (b[0] - a[0]) / (b[1] - a[1]);
-                if q[0] < x_cross {
-                    inside = !inside;
-                }
-            }
-            j = i;
-        }
-        inside
+        point_in_polygon(q, &self.points)
     }
 }
 

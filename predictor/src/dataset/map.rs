@@ -101,7 +101,8 @@ impl Av2LaneSegment {
         is_intersection: bool,
         lane_type: Av2LaneType,
     ) -> Self {
-        let (left, right) = offset_boundaries(centerline, 0.5 * width_m);
+        let left = crate::geometry::offset_polyline(centerline, 0.5 * width_m);
+        let right = crate::geometry::offset_polyline(centerline, -0.5 * width_m);
         Av2LaneSegment {
             centerline: Some(centerline.iter().copied().map(Av2Point::from_xy).collect()),
             id,
@@ -134,48 +135,6 @@ impl Av2LaneSegment {
         p.extend(self.right_xy().into_iter().rev());
         p
     }
-}
-
-/// Offsets a polyline by `half_width_m` to the left and right. At interior
-/// vertices the normal is that of the sum of the two adjacent unit directions.
-fn offset_boundaries(line: &[[f64; 2]], half_width_m: f64) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
-    let n = line.len();
-    let unit = |a: [f64; 2], b: [f64; 2]| {
-        let d = [b[0] - a[0], b[1] - a[1]];
-        let len = d[0].hypot(d[1]);
-        if len > 0.0 {
-            [d[0] / len, d[1] / len]
-        } else {
-            [0.0, 0.0]
-        }
-    };
-    let mut left = Vec::with_capacity(n);
-    let mut right = Vec::with_capacity(n);
-    for i in 0..n {
-        let before = if i > 0 {
-            unit(line[i - 1], line[i])
-        } else {
-            [0.0, 0.0]
-        };
-        let after = if i + 1 < n {
-            unit(line[i], line[i + 1])
-        } else {
-            [0.0, 0.0]
-        };
-        let mut t = [before[0] + after[0], before[1] + after[1]];
-        let len = t[0].hypot(t[1]);
-        if len > 1e-12 {
-            t = [t[0] / len, t[1] / len];
-        } else {
-            t = if after != [0.0, 0.0] { after } else { before };
-        }
-        // Left normal: the direction rotated by +90 degrees.
-        let nrm = [-t[1], t[0]];
-        let p = line[i];
-        left.push([p[0] + half_width_m * nrm[0], p[1] + half_width_m * nrm[1]]);
-        right.push([p[0] - half_width_m * nrm[0], p[1] - half_width_m * nrm[1]]);
-    }
-    (left, right)
 }
 
 /// One drivable-area polygon.

@@ -38,6 +38,7 @@ use std::io::BufRead;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use destine_predictor::geometry::offset_polyline;
 use destine_predictor::{LaneType, SceneLane};
 
 pub use vclass::{VehicleClass, VehicleClasses};
@@ -241,7 +242,7 @@ impl Lane {
     }
 
     /// The left boundary (seen in driving direction): the centre line offset
-    /// by half the width, with mitred corners.
+    /// by half the width ([`offset_polyline`]).
     pub fn left_boundary(&self) -> Vec<[f64; 2]> {
         offset_polyline(&self.centerline, 0.5 * self.width_m)
     }
@@ -541,71 +542,9 @@ impl RoadMap {
     }
 }
 
-/// `line` offset sideways by `offset_m` (positive: to the left of the
-/// direction of travel), with mitred corners; the miter is limited to four
-/// times the offset at very sharp corners.
-fn offset_polyline(line: &[[f64; 2]], offset_m: f64) -> Vec<[f64; 2]> {
-    let n = line.len();
-    let normal = |a: [f64; 2], b: [f64; 2]| -> Option<[f64; 2]> {
-        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-        let len = dx.hypot(dy);
-        (len > 1e-12).then(|| [-dy / len, dx / len])
-    };
-    // The normal of each segment, degenerate ones borrowing a neighbour's.
-    let mut normals: Vec<Option<[f64; 2]>> = line.windows(2).map(|w| normal(w[0], w[1])).collect();
-    for i in 1..normals.len() {
-        if normals[i].is_none() {
-            normals[i] = normals[i - 1];
-        }
-    }
-    for i in (0..normals.len().saturating_sub(1)).rev() {
-        if normals[i].is_none() {
-            normals[i] = normals[i + 1];
-        }
-    }
-    let fallback = [0.0, 0.0];
-    (0..n)
-        .map(|i| {
-            let before = if i > 0 { normals[i - 1] } else { None };
-            let after = normals.get(i).copied().flatten();
-            let [x, y] = line[i];
-            let m = match (before, after) {
-                (Some(a), Some(b)) => {
-                    let sum = [a[0] + b[0], a[1] + b[1]];
-                    let len = sum[0].hypot(sum[1]);
-                    if len < 1e-12 {
-                        a
-                    } else {
-                        let bisector = [sum[0] / len, sum[1] / len];
-                        let cos_half = bisector[0] * a[0] + bisector[1] * a[1];
-                        let scale = (1.0 / cos_half.max(0.25)).min(4.0);
-                        [bisector[0] * scale, bisector[1] * scale]
-                    }
-                }
-                (Some(a), None) | (None, Some(a)) => a,
-                (None, None) => fallback,
-            };
-            [x + m[0] * offset_m, y + m[1] * offset_m]
-        })
-        .collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn offsets_of_a_bend_are_mitred() {
-        let line = [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]];
-        let left = offset_polyline(&line, 1.0);
-        let right = offset_polyline(&line, -1.0);
-        let close =
-            |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).abs() < 1e-12 && (a[1] - b[1]).abs() < 1e-12;
-        assert!(close(left[0], [0.0, 1.0]));
-        assert!(close(left[1], [9.0, 1.0]));
-        assert!(close(left[2], [9.0, 10.0]));
-        assert!(close(right[1], [11.0, -1.0]));
-    }
 
     /// A real network cut at a line boundary (every tag whole, some left
     /// open) is an error naming the file and the innermost open element; the

@@ -1,12 +1,12 @@
 //! The spatial index of a [`super::RoadMap`]: parry BVHs over the lanes'
 //! centre-line segments and over the junction polygons.
 
+use destine_predictor::geometry::point_in_polygon;
 use parry2d_f64::bounding_volume::{Aabb, BoundingVolume};
 use parry2d_f64::math::Point;
 use parry2d_f64::partitioning::{Bvh, BvhBuildStrategy};
 use parry2d_f64::query::{PointQuery, PointQueryWithLocation};
 use parry2d_f64::shape::{Segment, SegmentPointLocation};
-use parry2d_f64::utils::point_in_poly2d;
 
 use super::{Junction, Lane};
 
@@ -139,7 +139,7 @@ impl SpatialIndex {
                 .any(|leaf| {
                     self.junctions
                         .get(leaf as usize)
-                        .is_some_and(|poly| point_in_poly2d(&p, poly))
+                        .is_some_and(|poly| point_in_polygon([p.x, p.y], poly))
                 })
     }
 
