@@ -3,8 +3,14 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use destine_sim::harvest::{harvest_runs, HarvestOptions, WindowConfig};
-use destine_sim::scenario::Suite;
+use std::sync::Arc;
+
+use destine_sim::backend::BackendKind;
+use destine_sim::harvest::{
+    harvest_one, harvest_runs, ElsewhereRunner, HarvestError, HarvestOptions, RunHarvest,
+    WindowConfig,
+};
+use destine_sim::scenario::{Suite, SuiteRun};
 
 /// The arguments of `destine harvest`.
 #[derive(Debug, Clone, clap::Args)]
@@ -41,14 +47,29 @@ pub struct HarvestArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
-    /// libsumo or traci (default: libsumo with --jobs 1, traci with more:
-    /// libsumo holds one simulation per process).
+    /// libsumo (the default; with --jobs N each run is a child process, as
+    /// libsumo holds one simulation per process) or traci (TCP, all runs in
+    /// this process).
     #[arg(long)]
     pub backend: Option<destine_sim::backend::BackendKind>,
 }
 
-/// `destine harvest`.
-pub fn run(args: &HarvestArgs) -> anyhow::Result<()> {
+/// The arguments of the hidden `destine harvest-job`: one run of a harvest
+/// in this process, the child side of `harvest --jobs N` with libsumo.
+#[derive(Debug, Clone, clap::Args)]
+pub struct HarvestJobArgs {
+    #[command(flatten)]
+    pub harvest: HarvestArgs,
+    /// Index of the run among the (sharded) runs of the suite.
+    #[arg(long)]
+    pub run_index: usize,
+    /// Where the run's record (JSON) goes.
+    #[arg(long)]
+    pub result: PathBuf,
+}
+
+/// The runs of the suite this harvest takes (its shard).
+fn runs_of(args: &HarvestArgs) -> anyhow::Result<(Suite, Vec<SuiteRun>)> {
     let suite = Suite::load(&args.suite)?;
     let runs = match &args.shard {
         Some(s) => {
@@ -57,7 +78,70 @@ pub fn run(args: &HarvestArgs) -> anyhow::Result<()> {
         }
         None => suite.runs.clone(),
     };
-    let opts = HarvestOptions {
+    Ok((suite, runs))
+}
+
+/// Harvests run `i` of `args`' runs in a child `destine harvest-job`.
+fn harvest_in_child(
+    args: &HarvestArgs,
+    i: usize,
+    run: &SuiteRun,
+) -> Result<RunHarvest, HarvestError> {
+    let child_err = |message: String| HarvestError::Child {
+        run: run.id(),
+        message,
+    };
+    let result = args.out.join(format!(".harvest-job-{i}.json"));
+    let mut cmd = crate::child::destine_command().map_err(child_err)?;
+    cmd.arg("harvest-job")
+        .arg(&args.suite)
+        .arg("--out")
+        .arg(&args.out)
+        .arg("--obs-steps")
+        .arg(args.obs_steps.to_string())
+        .arg("--pred-steps")
+        .arg(args.pred_steps.to_string())
+        .arg("--stride-s")
+        .arg(args.stride_s.to_string())
+        .arg("--map-radius-m")
+        .arg(args.map_radius_m.to_string())
+        .arg("--backend")
+        .arg("libsumo")
+        .arg("--quiet")
+        .arg("--run-index")
+        .arg(i.to_string())
+        .arg("--result")
+        .arg(&result);
+    if let Some(s) = &args.shard {
+        cmd.arg("--shard").arg(s);
+    }
+    if let Some(s) = &args.sumo {
+        cmd.arg("--sumo").arg(s);
+    }
+    crate::child::run_for_json::<RunHarvest>(cmd, &result).map_err(child_err)
+}
+
+/// `destine harvest-job`.
+pub fn run_job(args: &HarvestJobArgs) -> anyhow::Result<()> {
+    let (_, runs) = runs_of(&args.harvest)?;
+    let run = runs.get(args.run_index).with_context(|| {
+        format!(
+            "{}: no run {} (this shard has {})",
+            args.harvest.suite.display(),
+            args.run_index,
+            runs.len()
+        )
+    })?;
+    let mut opts = options(&args.harvest);
+    opts.backend = BackendKind::Libsumo;
+    let record = harvest_one(run, &args.harvest.out, &opts)?;
+    let text = serde_json::to_string(&record)?;
+    std::fs::write(&args.result, text)
+        .with_context(|| format!("cannot write {}", args.result.display()))
+}
+
+fn options(args: &HarvestArgs) -> HarvestOptions {
+    HarvestOptions {
         window: WindowConfig {
             obs_steps: args.obs_steps,
             pred_steps: args.pred_steps,
@@ -68,12 +152,21 @@ pub fn run(args: &HarvestArgs) -> anyhow::Result<()> {
         sumo: args.sumo.clone(),
         jobs: args.jobs,
         progress: !args.quiet,
-        backend: args.backend.unwrap_or(if args.jobs > 1 {
-            destine_sim::backend::BackendKind::Traci
-        } else {
-            destine_sim::backend::BackendKind::Libsumo
-        }),
-    };
+        backend: args.backend.unwrap_or_default(),
+        elsewhere: None,
+    }
+}
+
+/// `destine harvest`.
+pub fn run(args: &HarvestArgs) -> anyhow::Result<()> {
+    let (suite, runs) = runs_of(args)?;
+    let mut opts = options(args);
+    if opts.backend == BackendKind::Libsumo && args.jobs > 1 {
+        let child_args = args.clone();
+        opts.elsewhere = Some(ElsewhereRunner(Arc::new(move |i, run| {
+            harvest_in_child(&child_args, i, run)
+        })));
+    }
     let summary = harvest_runs(&suite.name, &runs, &args.out, &opts)?;
     eprintln!("{}", summary.report());
     if let Some(path) = &args.summary {

@@ -2,6 +2,7 @@
 //! destine-predictor. Nothing else lives here.
 
 mod bench;
+mod child;
 mod eval;
 mod harvest_cmd;
 mod inspect;
@@ -171,6 +172,10 @@ enum Command {
     },
     /// Harvest a suite's SUMO runs into an Argoverse 2 dataset.
     Harvest(harvest_cmd::HarvestArgs),
+    /// One run of a harvest in this process: the child side of `harvest
+    /// --jobs N` with libsumo (one simulation per process).
+    #[command(hide = true)]
+    HarvestJob(harvest_cmd::HarvestJobArgs),
     /// Review a recording headlessly: summary, worst predictions, events.
     Inspect(inspect::InspectArgs),
     /// Score a predictor (or external predictions) on AV2 scenario folders.
@@ -387,6 +392,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
             sumo,
         } => trace::run(&scenario, steps, &out, &sumo),
         Command::Harvest(args) => harvest_cmd::run(&args),
+        Command::HarvestJob(args) => harvest_cmd::run_job(&args),
         Command::Inspect(args) => inspect::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Bench { what } => bench::run(what),

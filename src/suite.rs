@@ -317,12 +317,10 @@ fn run_in_child(
     plan: &RunPlan,
 ) -> SuiteRunResult {
     let result = opts.out.join(format!("{id}.job.json"));
-    let _ = std::fs::remove_file(&result);
-    let exe = match std::env::current_exe() {
-        Ok(e) => e,
-        Err(e) => return failed_entry(id, label, plan, format!("finding destine itself: {e}")),
+    let mut cmd = match crate::child::destine_command() {
+        Ok(c) => c,
+        Err(e) => return failed_entry(id, label, plan, e),
     };
-    let mut cmd = std::process::Command::new(exe);
     cmd.arg("suite-job")
         .arg(&opts.suite)
         .arg("--run-index")
@@ -334,9 +332,7 @@ fn run_in_child(
         .arg("--predict-every")
         .arg(opts.predict_every.to_string())
         .arg("--result")
-        .arg(&result)
-        .stdin(std::process::Stdio::null())
-        .stdout(std::process::Stdio::null());
+        .arg(&result);
     if let Some(w) = &opts.request.weights {
         cmd.arg("--weights").arg(w);
     }
@@ -349,42 +345,8 @@ fn run_in_child(
     if let Some(s) = &opts.sumo {
         cmd.arg("--sumo").arg(s);
     }
-    let mut child = match cmd.spawn() {
-        Ok(c) => c,
-        Err(e) => return failed_entry(id, label, plan, format!("starting its process: {e}")),
-    };
-    let mut forwarded = false;
-    let status = loop {
-        match child.try_wait() {
-            Ok(Some(status)) => break Some(status),
-            Ok(None) => {}
-            Err(_) => break None,
-        }
-        if let (Some(sig), false) = (crate::signals::received(), forwarded) {
-            forwarded = true;
-            let _ = std::process::Command::new("kill")
-                .arg(format!("-{sig}"))
-                .arg(child.id().to_string())
-                .status();
-        }
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    };
-    let read = std::fs::read_to_string(&result)
-        .map_err(|e| e.to_string())
-        .and_then(|t| serde_json::from_str::<SuiteRunResult>(&t).map_err(|e| e.to_string()));
-    let _ = std::fs::remove_file(&result);
-    match read {
-        Ok(entry) => entry,
-        Err(e) => failed_entry(
-            id,
-            label,
-            plan,
-            format!(
-                "its process ({}) left no result ({e})",
-                status.map_or_else(|| "status unknown".to_string(), |s| s.to_string())
-            ),
-        ),
-    }
+    crate::child::run_for_json::<SuiteRunResult>(cmd, &result)
+        .unwrap_or_else(|e| failed_entry(id, label, plan, e))
 }
 
 /// `destine suite-job`: one run of a suite in this process (the child side

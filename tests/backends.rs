@@ -2,33 +2,22 @@
 //! same results in process (libsumo) and over TCP (traci).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::PathBuf;
-use std::process::Command;
+mod common;
 
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use common::{grid4, root};
 use serde_json::Value;
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
+/// `destine ARGS`, which must succeed.
 fn destine(args: &[&str]) {
-    let out = Command::new(env!("CARGO_BIN_EXE_destine"))
-        .args(args)
-        .current_dir(root())
-        .output()
-        .unwrap();
+    let out = common::destine(args);
     assert!(
         out.status.success(),
         "destine {args:?} failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-}
-
-fn grid4() -> String {
-    root()
-        .join("scenarios/grid4/scenario.toml")
-        .display()
-        .to_string()
 }
 
 #[test]
@@ -136,4 +125,88 @@ fn suite_jobs_in_child_processes_give_the_same_results() {
     assert!(results[0]["cv"]["scored"].as_u64().unwrap() > 100);
     assert_eq!(results[0], results[1], "children against one process");
     assert_eq!(results[0], results[2], "libsumo children against TCP");
+}
+
+/// Every file under `dir` (relative path -> bytes).
+fn tree(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![dir.to_owned()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(dir).unwrap().display().to_string();
+                out.insert(rel, std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+/// `harvest --jobs 2` with libsumo harvests each run in a child process;
+/// it writes the same files as TCP in one process, and the same counts.
+#[test]
+fn harvest_jobs_in_child_processes_write_the_same_windows() {
+    let dir = tempfile::tempdir().unwrap();
+    let suite = write_suite(dir.path());
+    let mut trees = Vec::new();
+    let mut summaries = Vec::new();
+    for (name, extra) in [
+        ("children", vec!["--jobs", "2"]),
+        ("tcp", vec!["--jobs", "1", "--backend", "traci"]),
+    ] {
+        let out = dir.path().join(name);
+        let summary = dir.path().join(format!("{name}.json"));
+        let mut args = vec![
+            "harvest",
+            suite.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--stride-s",
+            "4",
+            "--quiet",
+            "--summary",
+            summary.to_str().unwrap(),
+        ];
+        args.extend(extra);
+        destine(&args);
+        trees.push(tree(&out));
+        summaries.push(common::read_json(&summary));
+    }
+    assert!(trees[0].len() >= 8, "{} files", trees[0].len());
+    assert!(
+        trees[0].keys().all(|k| !k.contains(".harvest-job")),
+        "a job's result file stays behind"
+    );
+    assert_eq!(
+        trees[0].keys().collect::<Vec<_>>(),
+        trees[1].keys().collect::<Vec<_>>()
+    );
+    for (k, v) in &trees[0] {
+        assert!(
+            v == &trees[1][k],
+            "{k} differs between libsumo children and TCP"
+        );
+    }
+    for key in [
+        "windows",
+        "windows_skipped",
+        "rows",
+        "bytes",
+        "vehicle_steps",
+        "windows_by_scenario",
+    ] {
+        assert_eq!(summaries[0][key], summaries[1][key], "{key}");
+    }
+    let runs = |v: &Value| {
+        v["runs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| r["run_id"].clone())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(runs(&summaries[0]), runs(&summaries[1]));
 }

@@ -98,6 +98,8 @@ pub enum HarvestError {
     },
     #[error("a harvest worker panicked")]
     WorkerPanicked,
+    #[error("run {run}: {message}")]
+    Child { run: String, message: String },
 }
 
 /// How windows are cut from a run.
@@ -181,6 +183,22 @@ impl WindowConfig {
     }
 }
 
+/// Harvests run `i` (its index in the runs given to [`harvest_runs`]) somewhere
+/// else, e.g. in a child process holding its own libsumo simulation, and
+/// reports what it wrote.
+pub type RunElsewhere = dyn Fn(usize, &SuiteRun) -> Result<RunHarvest, HarvestError> + Send + Sync;
+
+/// [`HarvestOptions::elsewhere`]: where each run is harvested, when not in
+/// this process.
+#[derive(Clone)]
+pub struct ElsewhereRunner(pub std::sync::Arc<RunElsewhere>);
+
+impl std::fmt::Debug for ElsewhereRunner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("ElsewhereRunner")
+    }
+}
+
 /// Everything [`harvest_suite`] needs besides the suite and the output folder.
 #[derive(Debug, Clone, Default)]
 pub struct HarvestOptions {
@@ -192,12 +210,15 @@ pub struct HarvestOptions {
     /// Draw a progress bar on stderr.
     pub progress: bool,
     /// libsumo or traci. libsumo holds one simulation per process: with
-    /// `jobs > 1` it is refused.
+    /// `jobs > 1` it needs [`HarvestOptions::elsewhere`].
     pub backend: crate::backend::BackendKind,
+    /// Harvest each run through this (one child process a run) instead of
+    /// in this process; the windows written are the same.
+    pub elsewhere: Option<ElsewhereRunner>,
 }
 
 /// What one run produced.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct RunHarvest {
     pub run_id: String,
     pub scenario: String,
@@ -344,10 +365,13 @@ pub fn harvest_runs(
     opts: &HarvestOptions,
 ) -> Result<HarvestSummary, HarvestError> {
     opts.window.validate()?;
-    if opts.backend == crate::backend::BackendKind::Libsumo && opts.jobs > 1 {
+    if opts.backend == crate::backend::BackendKind::Libsumo
+        && opts.jobs > 1
+        && opts.elsewhere.is_none()
+    {
         return Err(HarvestError::Config(format!(
-            "--backend libsumo runs one simulation per process: use --jobs 1, or --backend traci \
-             for --jobs {}",
+            "--backend libsumo runs one simulation per process: use --jobs 1, child processes, \
+             or --backend traci for --jobs {}",
             opts.jobs
         )));
     }
@@ -383,15 +407,26 @@ pub fn harvest_runs(
         }
         let i = next.fetch_add(1, Ordering::Relaxed);
         let Some(run) = runs.get(i) else { break };
-        let r = harvest_run(
-            run,
-            &install,
-            opts.backend,
-            out_dir,
-            &opts.window,
-            &bar,
-            &windows_done,
-        );
+        let r = match &opts.elsewhere {
+            Some(ElsewhereRunner(job)) => {
+                let r = job(i, run);
+                bar.inc(run_steps(run));
+                if let Ok(h) = &r {
+                    let done = windows_done.fetch_add(h.windows, Ordering::Relaxed) + h.windows;
+                    bar.set_message(format!("{done} windows"));
+                }
+                r
+            }
+            None => harvest_run(
+                run,
+                &install,
+                opts.backend,
+                out_dir,
+                &opts.window,
+                &bar,
+                &windows_done,
+            ),
+        };
         if r.is_err() {
             failed.store(true, Ordering::Relaxed);
         }
@@ -426,6 +461,31 @@ pub fn harvest_runs(
         done,
         started.elapsed().as_secs_f64(),
     ))
+}
+
+/// Harvests one run in this process (the child side of
+/// [`HarvestOptions::elsewhere`]), without a progress bar.
+pub fn harvest_one(
+    run: &SuiteRun,
+    out_dir: &Path,
+    opts: &HarvestOptions,
+) -> Result<RunHarvest, HarvestError> {
+    opts.window.validate()?;
+    let install =
+        find_sumo(opts.sumo.as_deref()).map_err(|e| HarvestError::FindSumo(Box::new(e)))?;
+    std::fs::create_dir_all(out_dir).map_err(|source| HarvestError::Io {
+        path: out_dir.to_owned(),
+        source,
+    })?;
+    harvest_run(
+        run,
+        &install,
+        opts.backend,
+        out_dir,
+        &opts.window,
+        &indicatif::ProgressBar::hidden(),
+        &AtomicUsize::new(0),
+    )
 }
 
 fn run_steps(run: &SuiteRun) -> u64 {
