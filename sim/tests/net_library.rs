@@ -131,3 +131,59 @@ fn the_scenario_loader_reads_every_manifest_and_suite() {
         assert!(!loaded.runs.is_empty());
     }
 }
+
+/// The network (folder name) each run of suite `name` uses, from the paths
+/// alone: the procedural networks need not be built for this check.
+fn suite_networks(name: &str) -> BTreeSet<String> {
+    let s = read_toml(&scenarios_dir().join("suites").join(format!("{name}.toml")));
+    assert_eq!(s["name"].as_str(), Some(name));
+    s["run"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|run| {
+            let path = std::path::Path::new(run["scenario"].as_str().unwrap());
+            let dir = path.parent().unwrap().file_name().unwrap();
+            dir.to_string_lossy().into_owned()
+        })
+        .collect()
+}
+
+/// Issue #13's split: whole networks apart in train_big / val_big /
+/// test_big, RESCO ingolstadt* (and cologne1/3, parts of cologne8) in none
+/// of them, and the held-out closed-loop suite free of anything trained or
+/// selected on. Every procedural network named is one procedural.sh builds.
+#[test]
+fn the_big_suites_split_whole_networks_and_hold_out_ingolstadt() {
+    let (train, val, test) = (
+        suite_networks("train_big"),
+        suite_networks("val_big"),
+        suite_networks("test_big"),
+    );
+    let heldout = suite_networks("heldout");
+    assert!(train.len() >= 30 && val.len() >= 4 && test.len() >= 4);
+    assert!(train.is_disjoint(&val), "{:?}", train.intersection(&val));
+    assert!(train.is_disjoint(&test), "{:?}", train.intersection(&test));
+    assert!(val.is_disjoint(&test), "{:?}", val.intersection(&test));
+    assert!(heldout.is_disjoint(&train) && heldout.is_disjoint(&val));
+    for n in train.iter().chain(&val).chain(&test) {
+        assert!(
+            !n.starts_with("ingolstadt"),
+            "{n} is held out for evaluation"
+        );
+        assert!(
+            n != "cologne1" && n != "cologne3",
+            "{n} is part of cologne8"
+        );
+    }
+    assert!(heldout.iter().any(|n| n.starts_with("ingolstadt")));
+    let script = std::fs::read_to_string(scenarios_dir().join("procedural.sh")).unwrap();
+    for n in train.iter().chain(&val).chain(&test).chain(&heldout) {
+        if n.starts_with('p') && n.as_bytes().get(1).is_some_and(u8::is_ascii_digit) {
+            assert!(
+                script.contains(&format!("build_{n}()")),
+                "{n} is not in procedural.sh"
+            );
+        }
+    }
+}
