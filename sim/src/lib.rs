@@ -5,6 +5,7 @@
 pub mod backend;
 pub mod behaviour;
 pub mod driver;
+pub mod ego;
 pub mod harvest;
 pub mod libsumo;
 pub mod net;
