@@ -1,5 +1,7 @@
 //! The ego vehicle of issue #15: a vehicle whose speed a planner that reads
 //! the predictions controls. [`planner`] is the speed planner (longitudinal
-//! only; lane changes stay with SUMO).
+//! only; lane changes stay with SUMO), [`metrics`] its safety and progress
+//! metrics.
 
+pub mod metrics;
 pub mod planner;
