@@ -547,6 +547,7 @@ int32_t destine_ls_get_strlist(int32_t domain, int32_t var, destine_ls_str id, d
                     case libsumo::VAR_DEPARTED_VEHICLES_IDS: items = libsumo::Simulation::getDepartedIDList(); break;
                     case libsumo::VAR_ARRIVED_VEHICLES_IDS: items = libsumo::Simulation::getArrivedIDList(); break;
                     case libsumo::VAR_TELEPORT_STARTING_VEHICLES_IDS: items = libsumo::Simulation::getStartingTeleportIDList(); break;
+                    case libsumo::VAR_COLLIDING_VEHICLES_IDS: items = libsumo::Simulation::getCollidingVehiclesIDList(); break;
                     default: known = false;
                 }
                 break;

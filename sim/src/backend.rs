@@ -139,6 +139,8 @@ pub trait Backend: Send {
     fn loaded_vehicles(&mut self) -> Result<i32, TraciError>;
     /// Every vehicle in the network.
     fn vehicle_ids(&mut self) -> Result<Vec<String>, TraciError>;
+    /// Vehicles involved in a collision in the last step (both sides).
+    fn colliding_vehicle_ids(&mut self) -> Result<Vec<String>, TraciError>;
 
     // --- Vehicle getters ---
 
@@ -231,6 +233,9 @@ impl Backend for SumoProcess {
     }
     fn vehicle_ids(&mut self) -> Result<Vec<String>, TraciError> {
         self.conn.vehicle().id_list()
+    }
+    fn colliding_vehicle_ids(&mut self) -> Result<Vec<String>, TraciError> {
+        self.conn.simulation().colliding_ids()
     }
 
     fn vehicle_lane_index(&mut self, id: &str) -> Result<i32, TraciError> {
@@ -337,6 +342,9 @@ impl Backend for LibsumoSim {
     }
     fn vehicle_ids(&mut self) -> Result<Vec<String>, TraciError> {
         LibsumoSim::vehicle_ids(self)
+    }
+    fn colliding_vehicle_ids(&mut self) -> Result<Vec<String>, TraciError> {
+        LibsumoSim::colliding_vehicle_ids(self)
     }
 
     fn vehicle_lane_index(&mut self, id: &str) -> Result<i32, TraciError> {

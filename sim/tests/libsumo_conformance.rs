@@ -396,3 +396,69 @@ fn both_backends_launch_by_kind_and_answer_queries() {
     assert!("tcp2".parse::<BackendKind>().is_err());
     assert_eq!(BackendKind::default(), BackendKind::Libsumo);
 }
+
+/// A rear-end collision forced on the highway (the follower's safety checks
+/// off, driving at 30 m/s into a stopped leader): both backends report the
+/// same colliding vehicles at the same step, and before it nobody collides.
+#[test]
+fn a_forced_collision_is_reported_alike_by_both_backends() {
+    let _one = one_at_a_time();
+    let s = scenario("highway");
+    let mut opts = SumoOptions::new(&s.sumocfg, 42);
+    opts.extra_args = vec![
+        "--collision.action".into(),
+        "warn".into(),
+        "--collision.check-junctions".into(),
+        "true".into(),
+    ];
+    let mut seen = Vec::new();
+    for kind in [BackendKind::Libsumo, BackendKind::Traci] {
+        let mut b = destine_sim::backend::launch(kind, &common::sumo_install(), &opts).unwrap();
+        let mut obs = b.step().unwrap();
+        while obs.time_s < 60.0 - 1e-9 {
+            obs = b.step().unwrap();
+            assert!(
+                b.colliding_vehicle_ids().unwrap().is_empty(),
+                "{kind}: a collision before any was forced"
+            );
+        }
+        // The closest pair on one lane: the follower is behind the leader.
+        let mut pair = None;
+        for f in &obs.vehicles {
+            for l in &obs.vehicles {
+                let gap = (l.front_x_m - f.front_x_m).hypot(l.front_y_m - f.front_y_m);
+                let ahead = l.front_x_m > f.front_x_m;
+                if f.id != l.id
+                    && f.lane_id == l.lane_id
+                    && !f.lane_id.starts_with(':')
+                    && ahead
+                    && gap < 80.0
+                    && pair.as_ref().is_none_or(|(_, _, g)| gap < *g)
+                {
+                    pair = Some((f.id.clone(), l.id.clone(), gap));
+                }
+            }
+        }
+        let (follower, leader, _) = pair.expect("two vehicles on one lane");
+        b.set_speed(&leader, 0.0).unwrap();
+        b.set_speed_mode(&follower, 0).unwrap();
+        b.set_speed(&follower, 30.0).unwrap();
+        let mut hit = None;
+        for _ in 0..200 {
+            let o = b.step().unwrap();
+            let ids = b.colliding_vehicle_ids().unwrap();
+            if !ids.is_empty() {
+                hit = Some((o.time_s.to_bits(), ids));
+                break;
+            }
+        }
+        let (t, ids) = hit.unwrap_or_else(|| panic!("{kind}: no collision reported"));
+        assert!(
+            ids.contains(&follower),
+            "{kind}: {ids:?} lacks the follower {follower}"
+        );
+        seen.push((follower, leader, t, ids));
+        b.close().unwrap();
+    }
+    assert_eq!(seen[0], seen[1], "libsumo against TCP");
+}

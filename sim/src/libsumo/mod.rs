@@ -335,6 +335,11 @@ impl LibsumoSim {
         self.get_int(tc::CMD_GET_SIM_VARIABLE, tc::VAR_MIN_EXPECTED_VEHICLES, "")
     }
 
+    /// Vehicles involved in a collision in the last step (both sides).
+    pub fn colliding_vehicle_ids(&mut self) -> Result<Vec<String>, TraciError> {
+        self.get_string_list(tc::CMD_GET_SIM_VARIABLE, tc::VAR_COLLIDING_VEHICLES_IDS, "")
+    }
+
     /// Vehicles loaded in the last step.
     pub fn loaded_vehicles(&mut self) -> Result<i32, TraciError> {
         self.get_int(tc::CMD_GET_SIM_VARIABLE, tc::VAR_LOADED_VEHICLES_NUMBER, "")

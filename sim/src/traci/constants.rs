@@ -76,6 +76,8 @@ pub const CMD_CHANGETARGET: u8 = 0x31;
 // Simulation variables.
 pub const VAR_TIME: u8 = 0x66;
 pub const VAR_DEPARTED_VEHICLES_IDS: u8 = 0x74;
+/// Vehicles involved in a collision in the last step (simulation domain).
+pub const VAR_COLLIDING_VEHICLES_IDS: u8 = 0x81;
 pub const VAR_TELEPORT_STARTING_VEHICLES_IDS: u8 = 0x76;
 pub const VAR_TELEPORT_ENDING_VEHICLES_IDS: u8 = 0x78;
 pub const VAR_ARRIVED_VEHICLES_IDS: u8 = 0x7a;

@@ -75,6 +75,12 @@ impl<'a> Simulation<'a> {
         self.string_list(tc::VAR_ARRIVED_VEHICLES_IDS, "arrived ids")
     }
 
+    /// Vehicles involved in a collision in the last step (both sides; SUMO
+    /// detects collisions with `--collision.action warn` or stronger).
+    pub fn colliding_ids(&mut self) -> Result<Vec<String>> {
+        self.string_list(tc::VAR_COLLIDING_VEHICLES_IDS, "colliding ids")
+    }
+
     /// Vehicles loaded (read from the routes) in the last step.
     pub fn loaded_vehicles(&mut self) -> Result<i32> {
         let v = self.conn.get(GET, tc::VAR_LOADED_VEHICLES_NUMBER, "")?;
