@@ -1,7 +1,8 @@
 //! The ego vehicle of issue #15: a vehicle whose speed a planner that reads
 //! the predictions controls. [`planner`] is the speed planner (longitudinal
-//! only; lane changes stay with SUMO), [`metrics`] its safety and progress
-//! metrics.
+//! only; lane changes stay with SUMO) along the path [`route_path`] builds
+//! from the ego's route, [`metrics`] its safety and progress metrics.
 
 pub mod metrics;
 pub mod planner;
+pub mod route_path;
