@@ -104,19 +104,27 @@ fn run_records_and_inspect_reproduces_the_summary() {
     for e in [
         "map/lanes",
         "map/drivable",
+        "agents",
+        "predictions/modes",
+        "predictions/goals",
         "metrics/k6/min_fde_m",
         "scores",
         "events",
     ] {
         assert!(contents.entities.contains_key(e), "no {e} entity");
     }
-    let a = contents.agents.iter().next().expect("some agent");
-    assert!(contents.entities.contains_key(&format!("agents/{a}")));
-    assert!(contents
-        .entities
-        .keys()
-        .any(|e| e.starts_with("agents/") && e.ends_with("/modes")));
+    assert_eq!(
+        contents.agents.len() as u64,
+        s["agents_seen"].as_u64().unwrap()
+    );
+    // No entity per agent: the per-step entities hold every agent.
+    assert!(
+        !contents.entities.keys().any(|e| e.starts_with("agents/")),
+        "{:?}",
+        contents.entities.keys()
+    );
     assert_eq!(contents.scores.len() as u64, scored);
+    assert!(contents.unreadable_scores.is_empty());
 
     // inspect recomputes the metrics from the recording alone.
     let out = destine(&["inspect", rrd.to_str().unwrap(), "--json"]);

@@ -29,7 +29,7 @@ fn write_recording(path: &Path, steps: u64) {
     rec.log_map(&[vec![[0.0, 0.0], [100.0, 0.0]]], &[]).unwrap();
     for step in 1..=steps {
         let t_s = step as f64 * 0.1;
-        rec.set_step(step, t_s);
+        rec.set_step(step, t_s).unwrap();
         let state = AgentState {
             x_m: t_s * 10.0,
             y_m: 0.0,

@@ -120,11 +120,7 @@ fn a_scenario_that_begins_at_25200_s_runs_from_its_begin_time() {
     let first = rec
         .scores
         .iter()
-        .map(|r| {
-            serde_json::from_str::<Value>(&r.text).unwrap()["made_time_s"]
-                .as_f64()
-                .unwrap()
-        })
+        .map(|r| r.made_time_s)
         .fold(f64::INFINITY, f64::min);
     // The warm-up counts from the begin time too.
     assert!(

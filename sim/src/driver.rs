@@ -10,7 +10,7 @@
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::time::Instant;
 
-use destine_predictor::metrics::{AgentScore, DrivableArea, MetricsAccumulator, MetricsSummary};
+use destine_predictor::metrics::{DrivableArea, MetricsAccumulator, MetricsSummary};
 use destine_predictor::{
     AgentPrediction, AgentState, Predictor, PredictorInfo, Scene, SceneAgent, SceneLane, T_OBS,
     T_PRED,
@@ -77,15 +77,7 @@ struct Pending {
 }
 
 /// One scored prediction, as logged to the recording's `scores` entity.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ScoreRow {
-    pub agent: String,
-    pub made_step: u64,
-    pub made_time_s: f64,
-    pub behaviour: String,
-    pub k1: AgentScore,
-    pub k6: AgentScore,
-}
+pub use crate::record::ScoreRow;
 
 /// What one step did.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -443,7 +435,7 @@ impl<'a> Driver<'a> {
         self.step += 1;
         self.time_s = obs.time_s;
         if let Some(rec) = &self.recorder {
-            rec.set_step(self.step, self.time_s);
+            rec.set_step(self.step, self.time_s)?;
         }
         self.observe(&obs)?;
         if !self.schedule_checked {
@@ -509,9 +501,6 @@ impl<'a> Driver<'a> {
                 self.gone.insert(id.clone(), self.step);
             }
             self.behaviours.remove(id);
-            if let Some(rec) = &self.recorder {
-                rec.clear_agent(id)?;
-            }
         }
         // Forget agents that left once nothing of theirs can mature any more.
         let horizon = T_PRED as u64;
@@ -624,6 +613,9 @@ impl<'a> Driver<'a> {
         };
         let scene = self.scene();
         if scene.agents.is_empty() {
+            if let Some(rec) = &self.recorder {
+                rec.log_predictions(std::iter::empty())?;
+            }
             return Ok(0);
         }
         let prediction = match predictor.predict(&scene) {
@@ -655,10 +647,6 @@ impl<'a> Driver<'a> {
                 }
                 continue;
             }
-            if let Some(rec) = &self.recorder {
-                rec.log_history(&agent.id, &agent.history)?;
-                rec.log_modes(&pred)?;
-            }
             let behaviour = self
                 .behaviours
                 .get(&agent.id)
@@ -671,6 +659,10 @@ impl<'a> Driver<'a> {
                 prediction: pred,
             });
             n += 1;
+        }
+        if let Some(rec) = &self.recorder {
+            let made = self.pending.len() - n;
+            rec.log_predictions(self.pending.range(made..).map(|p| &p.prediction))?;
         }
         Ok(n)
     }
@@ -722,17 +714,16 @@ impl<'a> Driver<'a> {
                 }
             }
             if let Some(rec) = &self.recorder {
-                let row = ScoreRow {
-                    agent: p.prediction.id.clone(),
+                rec.log_score(ScoreRow {
+                    agent: p.prediction.id,
                     made_step: p.made_step,
                     made_time_s: p.made_time_s,
+                    matured_step: self.step,
+                    matured_time_s: self.time_s,
                     behaviour: p.behaviour,
                     k1,
                     k6,
-                };
-                let json = serde_json::to_string(&row)
-                    .map_err(|e| RecordError::Log(format!("score row: {e}")))?;
-                rec.log_matured(&row.agent, &truth, &json)?;
+                })?;
             }
         }
         if n > 0 {
@@ -832,41 +823,5 @@ impl<'a> Driver<'a> {
             result = written;
         }
         (summary, result)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use destine_predictor::metrics::{score_agent, MetricInput};
-
-    #[test]
-    fn score_rows_with_undefined_metrics_round_trip_through_json() {
-        let pred = AgentPrediction {
-            id: "a".into(),
-            modes: vec![vec![[0.0, 0.0]; T_PRED]],
-            scales_m: vec![],
-            probabilities: vec![1.0],
-            goals: vec![],
-            waypoints: vec![],
-        };
-        // Only the first 5 steps realized: minDE@1s..3s are undefined.
-        let truth: Vec<[f64; 2]> = vec![[1.0, 0.0]; T_PRED];
-        let valid: Vec<bool> = (0..T_PRED).map(|i| i < 5).collect();
-        let s = score_agent(&MetricInput::new(&pred, &truth, &valid, 1, None));
-        assert!(s.min_de_m[2].get().is_none());
-        let row = ScoreRow {
-            agent: "a".into(),
-            made_step: 3,
-            made_time_s: 0.3,
-            behaviour: NO_BEHAVIOUR.into(),
-            k1: s,
-            k6: s,
-        };
-        let json = serde_json::to_string(&row).unwrap();
-        let back: ScoreRow = serde_json::from_str(&json).unwrap();
-        assert_eq!(back.agent, "a");
-        assert_eq!(back.k1.min_fde_m, row.k1.min_fde_m);
-        assert!(back.k1.min_de_m[2].value.is_nan() && !back.k1.min_de_m[2].valid);
     }
 }

@@ -23,7 +23,7 @@ struct Written {
     path: PathBuf,
     run_json: String,
     summary_json: String,
-    scores: Vec<(String, u64)>,
+    scores: Vec<ScoreRow>,
     events: Vec<(String, String, f64)>,
     overall: MetricsSummary,
     by_behaviour: BTreeMap<String, MetricsSummary>,
@@ -89,12 +89,6 @@ fn truth(agent: usize, made: u64) -> Vec<AgentState> {
         .collect()
 }
 
-fn history(agent: usize, step: u64) -> Vec<AgentState> {
-    (step.saturating_sub(19)..=step)
-        .map(|s| state(agent, s))
-        .collect()
-}
-
 fn drivable(xy: [f64; 2]) -> bool {
     xy[1] > -2.0 && xy[1] < 9.0
 }
@@ -125,16 +119,13 @@ fn write_recording(dir: &Path, name: &str, finish: bool, tamper_summary: bool) -
     let d: &dyn destine_predictor::metrics::DrivableArea = &drivable;
     for step in 1..=STEPS {
         let t = step as f64 * DT;
-        rec.set_step(step, t);
+        rec.set_step(step, t).unwrap();
         for (a, id) in AGENTS.iter().enumerate() {
             if a == 2 && step > 30 {
                 continue;
             }
             rec.log_agent(id, AgentKind::Passenger, &state(a, step), 4.5, 1.8)
                 .unwrap();
-        }
-        if step == 31 {
-            rec.clear_agent(AGENTS[2]).unwrap();
         }
         if step == 5 || step == 20 {
             let (text, level) = if step == 5 {
@@ -146,10 +137,10 @@ fn write_recording(dir: &Path, name: &str, finish: bool, tamper_summary: bool) -
             events.push((text.to_owned(), level.to_owned(), t));
         }
         if MADE_STEPS.contains(&step) {
-            for (a, id) in AGENTS.iter().enumerate() {
-                let pred = prediction(a, step);
-                rec.log_history(id, &history(a, step)).unwrap();
-                rec.log_modes(&pred).unwrap();
+            let preds: Vec<AgentPrediction> =
+                (0..AGENTS.len()).map(|a| prediction(a, step)).collect();
+            rec.log_predictions(&preds).unwrap();
+            for (a, pred) in preds.into_iter().enumerate() {
                 let behaviour = if a == 1 && (5..20).contains(&step) {
                     "swerve"
                 } else {
@@ -173,13 +164,18 @@ fn write_recording(dir: &Path, name: &str, finish: bool, tamper_summary: bool) -
                 agent: pred.id.clone(),
                 made_step: *made,
                 made_time_s: *made as f64 * DT,
+                matured_step: step,
+                matured_time_s: t,
                 behaviour: behaviour.clone(),
                 k1,
                 k6,
             };
-            let json = serde_json::to_string(&row).unwrap();
-            rec.log_matured(&pred.id, &truth, &json).unwrap();
-            scores.push((json, step));
+            rec.log_score(row.clone()).unwrap();
+            // Read back from the `sim_time` timeline: whole nanoseconds.
+            scores.push(ScoreRow {
+                matured_time_s: (t * 1e9).round() / 1e9,
+                ..row
+            });
             matured = true;
         }
         if matured {
@@ -245,12 +241,9 @@ fn every_entity_reads_back() {
         "summary",
         "map/lanes",
         "map/drivable",
-        "agents/a0",
-        "agents/a0/history",
-        "agents/a0/modes",
-        "agents/a0/goals",
-        "agents/a0/realized",
-        "agents/car.7",
+        "agents",
+        "predictions/modes",
+        "predictions/goals",
         "scores",
         "events",
         "metrics/k1/min_fde_m",
@@ -263,14 +256,23 @@ fn every_entity_reads_back() {
             c.entities.keys()
         );
     }
-    let modes = &c.entities["agents/a0/modes"];
+    let modes = &c.entities["predictions/modes"];
     assert!(modes.archetypes.contains("LineStrips2D"), "{modes:?}");
     assert!(modes.components.contains("LineStrips2D:strips"));
     assert!(modes.components.contains("LineStrips2D:colors"));
-    assert!(c.entities["agents/a0/goals"]
+    assert!(c.entities["predictions/goals"]
         .components
         .contains("Points2D:positions"));
-    assert!(c.entities["scores"].archetypes.contains("TextLog"));
+    let scores = &c.entities["scores"];
+    assert!(scores.archetypes.contains("destine.Score"), "{scores:?}");
+    assert!(!scores.archetypes.contains("TextLog"));
+    assert!(scores.components.contains("destine.Score:k6_min_fde_m"));
+    // One row per step with agents, not one per agent.
+    assert_eq!(
+        c.entities["agents"].rows,
+        STEPS as usize + 2,
+        "two static style rows, then one row a step"
+    );
     assert!(c.entities["run"].is_static);
     assert!(c.entities["map/lanes"].is_static);
     assert!(c.entities["metrics/k6/min_fde_m"]
@@ -289,17 +291,13 @@ fn every_entity_reads_back() {
     assert_eq!(c.run_json.as_deref(), Some(w.run_json.as_str()));
     assert_eq!(c.summary_json.as_deref(), Some(w.summary_json.as_str()));
 
-    let read: Vec<(String, i64)> = c
-        .scores
-        .iter()
-        .map(|r| (r.text.clone(), r.step.unwrap()))
-        .collect();
-    let written: Vec<(String, i64)> = w
-        .scores
-        .iter()
-        .map(|(s, step)| (s.clone(), *step as i64))
-        .collect();
-    assert_eq!(read, written);
+    let json = |rows: &[ScoreRow]| -> Vec<String> {
+        rows.iter()
+            .map(|r| serde_json::to_string(r).unwrap())
+            .collect()
+    };
+    assert_eq!(json(&c.scores), json(&w.scores));
+    assert!(c.unreadable_scores.is_empty());
 
     assert_eq!(c.events.len(), w.events.len());
     for (r, (text, level, t)) in c.events.iter().zip(&w.events) {
@@ -371,18 +369,16 @@ fn inspect_recomputes_the_summary() {
         ("summary", 1),
         ("map/lanes", 1),
         ("map/drivable", 1),
-        ("agents/*", 3),
-        ("agents/*/history", 3),
-        ("agents/*/modes", 3),
-        ("agents/*/goals", 3),
-        ("agents/*/realized", 3),
+        ("agents", 1),
+        ("predictions/modes", 1),
+        ("predictions/goals", 1),
         ("scores", 1),
         ("events", 1),
         ("metrics/k6/min_fde_m", 1),
     ] {
         assert_eq!(r.entities.get(kind).map(|g| g.count), Some(count), "{kind}");
     }
-    assert!(r.entities["agents/*/modes"]
+    assert!(r.entities["predictions/modes"]
         .components
         .contains("LineStrips2D:strips"));
     assert_eq!(
@@ -479,8 +475,12 @@ fn truncated_files_never_panic() {
         assert!(c.scores.len() >= last_scores, "cut at {cut}");
         last_scores = c.scores.len();
         assert!(c.scores.len() <= w.scores.len());
-        for (r, (s, _)) in c.scores.iter().zip(&w.scores) {
-            assert_eq!(&r.text, s, "whole rows only, in order (cut at {cut})");
+        for (r, s) in c.scores.iter().zip(&w.scores) {
+            assert_eq!(
+                serde_json::to_string(r).unwrap(),
+                serde_json::to_string(s).unwrap(),
+                "whole rows only, in order (cut at {cut})"
+            );
         }
         let r = rrd_read::inspect_contents(&c);
         assert!(!r.complete);
@@ -524,9 +524,12 @@ fn worst_cases_render_to_png() {
         assert!(g.mode_alpha[0] > g.mode_alpha[5], "opacity by probability");
         assert_eq!(g.goals.len(), 6);
         assert_eq!(g.footprint.len(), 5);
-        assert_eq!(g.history.len(), 20.min(case.made_step as usize + 1));
-        assert!(!g.realized.is_empty());
+        // Box centres of the observation window (the boxes start at step 1).
+        assert_eq!(g.history.len(), 20.min(case.made_step as usize));
         let a = AGENTS.iter().position(|id| *id == case.agent).unwrap();
+        let last = g.history[g.history.len() - 1];
+        assert!((last[0] as f64 - state(a, case.made_step).x_m).abs() < 1e-3);
+        assert!(!g.realized.is_empty());
         let s = state(a, case.made_step + 1);
         let first = g.realized[0];
         assert!(

@@ -1,113 +1,19 @@
 //! `inspect`, the headless review of a recording read by [`super::read`]:
-//! summary metrics recomputed from the `scores` rows, checked against the
-//! recording's `summary`, the worst predictions and the events.
+//! summary metrics recomputed from the recorded per-prediction scores
+//! ([`ScoreRow`]s), checked against the recording's `summary`, the worst
+//! predictions and the events.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
-use destine_predictor::metrics::{
-    AgentScore, MetricResult, MetricsAccumulator, MetricsSummary, OffroadCounts, DE_SECONDS,
-};
+use destine_predictor::metrics::{MetricsAccumulator, MetricsSummary};
 use serde::{Deserialize, Serialize};
 
-use super::read::{
-    read_recording_with_steps, EntityInfo, Range, RecordingContents, RrdReadError, TextRow,
-};
+use super::read::{read_recording_with_steps, EntityInfo, Range, RecordingContents, RrdReadError};
+use super::scores::ScoreRow;
 
 /// How many worst predictions [`inspect`] lists.
 pub const WORST_COUNT: usize = 10;
-
-// ---------------------------------------------------------------------------
-// Score rows.
-
-/// `MetricResult` as JSON writes it: an undefined (NaN) value is `null`.
-#[derive(Deserialize)]
-struct JsonMetric {
-    value: Option<f64>,
-    valid: bool,
-}
-
-impl From<JsonMetric> for MetricResult {
-    fn from(m: JsonMetric) -> Self {
-        MetricResult {
-            value: m.value.unwrap_or(f64::NAN),
-            valid: m.valid,
-        }
-    }
-}
-
-/// `AgentScore` as JSON writes it (NaN and infinities are `null`).
-#[derive(Deserialize)]
-struct JsonScore {
-    best_mode: Option<usize>,
-    p_best: Option<f64>,
-    min_ade_m: JsonMetric,
-    min_fde_m: JsonMetric,
-    miss: JsonMetric,
-    brier_min_fde_m: JsonMetric,
-    /// minDE at 1 s, 2 s, ...: 3 entries for the predictor's 3 s, up to
-    /// [`DE_SECONDS`].
-    min_de_m: Vec<JsonMetric>,
-    offroad: Option<OffroadCounts>,
-}
-
-impl From<JsonScore> for AgentScore {
-    fn from(s: JsonScore) -> Self {
-        let mut min_de_m = [MetricResult::UNDEFINED; DE_SECONDS];
-        for (slot, m) in min_de_m.iter_mut().zip(s.min_de_m) {
-            *slot = m.into();
-        }
-        AgentScore {
-            best_mode: s.best_mode,
-            p_best: s.p_best.unwrap_or(f64::NAN),
-            min_ade_m: s.min_ade_m.into(),
-            min_fde_m: s.min_fde_m.into(),
-            miss: s.miss.into(),
-            brier_min_fde_m: s.brier_min_fde_m.into(),
-            min_de_m,
-            offroad: s.offroad,
-        }
-    }
-}
-
-#[derive(Deserialize)]
-struct JsonScoreRow {
-    agent: String,
-    made_step: u64,
-    made_time_s: f64,
-    behaviour: String,
-    k1: JsonScore,
-    k6: JsonScore,
-}
-
-/// One `scores` row, parsed.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ScoreRecord {
-    pub agent: String,
-    pub made_step: u64,
-    pub made_time_s: f64,
-    pub behaviour: String,
-    pub k1: AgentScore,
-    pub k6: AgentScore,
-    /// When the row was logged (the prediction matured).
-    pub matured_step: Option<i64>,
-    pub matured_time_s: Option<f64>,
-}
-
-/// Parses one `scores` row's JSON (see [`crate::record`]).
-pub fn parse_score_row(row: &TextRow) -> Result<ScoreRecord, serde_json::Error> {
-    let r: JsonScoreRow = serde_json::from_str(&row.text)?;
-    Ok(ScoreRecord {
-        agent: r.agent,
-        made_step: r.made_step,
-        made_time_s: r.made_time_s,
-        behaviour: r.behaviour,
-        k1: r.k1.into(),
-        k6: r.k6.into(),
-        matured_step: row.step,
-        matured_time_s: row.sim_time_s,
-    })
-}
 
 // ---------------------------------------------------------------------------
 // inspect.
@@ -172,11 +78,11 @@ pub struct InspectReport {
     /// From the recording's `summary`, when there is one.
     pub wall_s: Option<f64>,
     pub agents_seen: usize,
-    /// Scored predictions (`scores` rows).
+    /// Scored predictions (in the `scores` rows).
     pub scored: usize,
     pub metrics: MetricsSummary,
     pub by_behaviour: BTreeMap<String, MetricsSummary>,
-    /// `scores` rows that did not parse (not counted).
+    /// `scores` rows (steps) that could not be read (not counted).
     pub unreadable_scores: usize,
     pub summary_check: SummaryCheck,
     /// The recording's `summary`, as written by `run`.
@@ -287,20 +193,13 @@ pub fn inspect_contents(contents: &RecordingContents) -> InspectReport {
 
     let mut overall = MetricsAccumulator::new();
     let mut by_behaviour: BTreeMap<String, MetricsAccumulator> = BTreeMap::new();
-    let mut records = Vec::new();
-    let mut unreadable = 0;
-    for row in &contents.scores {
-        match parse_score_row(row) {
-            Ok(r) => {
-                overall.add_scores(&r.k1, &r.k6);
-                by_behaviour
-                    .entry(r.behaviour.clone())
-                    .or_default()
-                    .add_scores(&r.k1, &r.k6);
-                records.push(r);
-            }
-            Err(_) => unreadable += 1,
-        }
+    let records = &contents.scores;
+    for r in records {
+        overall.add_scores(&r.k1, &r.k6);
+        by_behaviour
+            .entry(r.behaviour.clone())
+            .or_default()
+            .add_scores(&r.k1, &r.k6);
     }
     let metrics = overall.summary();
     let by_behaviour: BTreeMap<String, MetricsSummary> = by_behaviour
@@ -310,7 +209,7 @@ pub fn inspect_contents(contents: &RecordingContents) -> InspectReport {
     let scored = records.len();
 
     // Worst by K = 6 minFDE; ties keep time order.
-    let mut ranked: Vec<(f64, &ScoreRecord)> = records
+    let mut ranked: Vec<(f64, &ScoreRow)> = records
         .iter()
         .filter_map(|r| {
             r.k6.min_fde_m
@@ -327,8 +226,8 @@ pub fn inspect_contents(contents: &RecordingContents) -> InspectReport {
             agent: r.agent.clone(),
             made_step: r.made_step,
             made_time_s: r.made_time_s,
-            matured_step: r.matured_step,
-            matured_time_s: r.matured_time_s,
+            matured_step: i64::try_from(r.matured_step).ok(),
+            matured_time_s: Some(r.matured_time_s).filter(|t| t.is_finite()),
             behaviour: r.behaviour.clone(),
             k6_min_fde_m: fde,
             k6_min_ade_m: r.k6.min_ade_m.get(),
@@ -398,7 +297,7 @@ pub fn inspect_contents(contents: &RecordingContents) -> InspectReport {
         scored,
         metrics,
         by_behaviour,
-        unreadable_scores: unreadable,
+        unreadable_scores: contents.unreadable_scores.len(),
         summary_check: check,
         recorded_summary: summary,
         metrics_last: contents

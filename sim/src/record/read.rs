@@ -17,6 +17,9 @@ use rerun::external::arrow::datatypes::{Float32Type, Float64Type, UInt32Type};
 use rerun::external::re_log_encoding::DecoderApp;
 use rerun::log::{Chunk, LogMsg, RowId};
 use rerun::{ComponentIdentifier, EntityPath, StoreKind, TimelineName};
+
+use super::buffer::{AGENTS_ENTITY, SCORES_ENTITY};
+use super::scores::{rows_from_batches, score_component, ScoreRow};
 use serde::{Deserialize, Serialize};
 
 /// The `step` timeline (sequence).
@@ -141,10 +144,10 @@ pub(super) fn for_each_chunk(
 // ---------------------------------------------------------------------------
 // Arrow access.
 
-pub(super) fn component<'a>(chunk: &'a Chunk, name: &'static str) -> Option<&'a ListArray> {
-    chunk
-        .components()
-        .get_array(ComponentIdentifier::from(name))
+/// The column of component `name` (`LineStrips2D:strips`) of a chunk.
+pub(super) fn component<'a>(chunk: &'a Chunk, name: &str) -> Option<&'a ListArray> {
+    let id = ComponentIdentifier::try_new(name).ok()?;
+    chunk.components().get_array(id)
 }
 
 /// The component batch of one row; `None` when the row has none.
@@ -233,13 +236,12 @@ fn entity_string(path: &EntityPath) -> String {
     s.strip_prefix('/').map(str::to_owned).unwrap_or(s)
 }
 
-/// The agent id of an `agents/<id>` entity (exactly two parts).
-fn agent_id(path: &EntityPath) -> Option<String> {
-    let parts: Vec<_> = path.iter().collect();
-    match parts.as_slice() {
-        [first, id] if first.unescaped_str() == "agents" => Some(id.unescaped_str().to_owned()),
-        _ => None,
-    }
+/// `[N]` the labels of one row of a chunk's `LineStrips2D:labels`.
+pub(super) fn labels_of_row(labels: Option<&ListArray>, row: usize) -> Vec<String> {
+    labels
+        .and_then(|l| row_batch(l, row))
+        .map(|b| strings(&b))
+        .unwrap_or_default()
 }
 
 // ---------------------------------------------------------------------------
@@ -281,7 +283,7 @@ impl<T: PartialOrd + Copy> Range<T> {
     }
 }
 
-/// One row of a text log (`scores`, `events`).
+/// One row of a text log (`events`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TextRow {
     pub text: String,
@@ -321,13 +323,17 @@ pub struct RecordingContents {
     pub run_json: Option<String>,
     /// The static `summary` JSON text (the last one logged).
     pub summary_json: Option<String>,
-    /// The `scores` rows (JSON texts), in time order.
-    pub scores: Vec<TextRow>,
+    /// The scored predictions (`scores`), in time order (by matured step,
+    /// then as logged).
+    pub scores: Vec<ScoreRow>,
+    /// `scores` rows that could not be read (missing or misaligned
+    /// components), with why.
+    pub unreadable_scores: Vec<String>,
     /// The `events` rows, in time order.
     pub events: Vec<TextRow>,
     /// The last value of each `metrics/...` scalar, by entity path.
     pub metrics_last: BTreeMap<String, LastScalar>,
-    /// The distinct agent ids of the `agents/<id>` entities.
+    /// The distinct agent ids (labels) of the `agents` boxes.
     pub agents: BTreeSet<String>,
     /// The static map: lane centre lines (`map/lanes`).
     #[serde(skip)]
@@ -365,9 +371,6 @@ impl RecordingContents {
             if let Some(s) = t.sim_time_s {
                 Range::extend(&mut self.sim_time_range_s, s);
             }
-        }
-        if let Some(id) = agent_id(path) {
-            self.agents.insert(id);
         }
         // Static values: the last row (by row id) wins, as in the viewer.
         let mut newest_static = |key: &str, row_id: RowId| -> bool {
@@ -415,7 +418,32 @@ impl RecordingContents {
                     }
                 }
             }
-            "scores" | "events" => {
+            AGENTS_ENTITY => {
+                let labels = component(chunk, "LineStrips2D:labels");
+                for i in 0..times.len() {
+                    for id in labels_of_row(labels, i) {
+                        if !self.agents.contains(&id) {
+                            self.agents.insert(id);
+                        }
+                    }
+                }
+            }
+            SCORES_ENTITY => {
+                for (i, t) in times.iter().enumerate() {
+                    let batch = |field: &str| {
+                        component(chunk, score_component(field).as_str())
+                            .and_then(|c| row_batch(c, i))
+                    };
+                    let step = t.step.and_then(|s| u64::try_from(s).ok()).unwrap_or(0);
+                    match rows_from_batches(batch, step, t.sim_time_s.unwrap_or(f64::NAN)) {
+                        Ok(rows) => self.scores.extend(rows),
+                        Err(e) => self
+                            .unreadable_scores
+                            .push(format!("step {}: {e}", t.step.unwrap_or(-1))),
+                    }
+                }
+            }
+            "events" => {
                 let Some(col) = component(chunk, "TextLog:text") else {
                     return;
                 };
@@ -434,11 +462,7 @@ impl RecordingContents {
                         sim_time_s: t.sim_time_s,
                         row_id: Some(t.row_id),
                     };
-                    if name == "scores" {
-                        self.scores.push(row);
-                    } else {
-                        self.events.push(row);
-                    }
+                    self.events.push(row);
                 }
             }
             _ if name.starts_with("metrics/") => {
@@ -473,7 +497,8 @@ impl RecordingContents {
 
     fn finish(&mut self) {
         let order = |r: &TextRow| (r.step.unwrap_or(i64::MIN), r.row_id.unwrap_or(RowId::ZERO));
-        self.scores.sort_by_key(order);
+        // Stable: a step's scores keep their order.
+        self.scores.sort_by_key(|r| r.matured_step);
         self.events.sort_by_key(order);
     }
 }

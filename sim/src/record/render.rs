@@ -1,52 +1,49 @@
 //! PNG renderings (tiny-skia) of the worst predictions of an
-//! [`InspectReport`]: their geometry read back from the recording, drawn
-//! over the map near the agent.
+//! [`InspectReport`]: their geometry read back from the recording (the
+//! agent's boxes, the prediction's modes and goals), drawn over the map near
+//! the agent.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use rerun::log::RowId;
+use destine_predictor::{T_OBS, T_PRED};
 use rerun::EntityPath;
 
-use super::agent_path;
+use super::buffer::{AGENTS_ENTITY, GOALS_ENTITY, MODES_ENTITY};
 use super::inspect::{InspectReport, WorstCase};
 use super::read::{
-    component, for_each_chunk, io_err, points2, row_batch, row_times, strips2, u32s,
+    component, for_each_chunk, io_err, labels_of_row, points2, row_batch, row_times, strips2, u32s,
     RecordingContents, RrdReadError,
 };
+use super::write::box_centre;
 
-/// What the recording shows of one prediction: the agent and its history
-/// and modes at the step the prediction was made, the realized path at the
-/// step it matured. Empty where the recording has nothing.
+/// What the recording shows of one prediction: the agent's box at the step
+/// the prediction was made, its history (box centres over the observation
+/// window up to that step) and realized path (box centres after it, to the
+/// step it matured), the prediction's modes and goals. Empty where the
+/// recording has nothing.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct CaseGeometry {
     /// The agent's box (closed strip) at the made step.
     pub footprint: Vec<[f32; 2]>,
+    /// `[<= T_OBS]` box centres at the steps `made - T_OBS + 1 ..= made`.
     pub history: Vec<[f32; 2]>,
     /// `[K][T]` the modes as logged.
     pub modes: Vec<Vec<[f32; 2]>>,
     /// `[K]` each mode's logged opacity (probability), 0..=255.
     pub mode_alpha: Vec<u8>,
     pub goals: Vec<[f32; 2]>,
+    /// `[<= T_PRED]` box centres at the steps `made + 1 ..= matured`.
     pub realized: Vec<[f32; 2]>,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Part {
-    Footprint,
-    History,
-    Modes,
-    Goals,
-    Realized,
+/// The step window of one case: `[first, made, last]`.
+#[derive(Debug, Clone, Copy)]
+struct Window {
+    first: i64,
+    made: i64,
+    last: i64,
 }
-
-const PARTS: [Part; 5] = [
-    Part::Footprint,
-    Part::History,
-    Part::Modes,
-    Part::Goals,
-    Part::Realized,
-];
 
 /// Reads the geometry of `cases` from the recording (a second pass over the
 /// file); one [`CaseGeometry`] per case, in order.
@@ -54,101 +51,108 @@ pub fn read_case_geometry(
     path: &Path,
     cases: &[WorstCase],
 ) -> Result<Vec<CaseGeometry>, RrdReadError> {
-    // entity -> (case, part, step)
-    let mut wanted: std::collections::HashMap<EntityPath, Vec<(usize, Part, i64)>> =
-        std::collections::HashMap::new();
-    for (i, c) in cases.iter().enumerate() {
-        let base = agent_path(&c.agent);
-        let made = i64::try_from(c.made_step).unwrap_or(i64::MAX);
-        for part in PARTS {
-            let (entity, step) = match part {
-                Part::Footprint => (base.clone(), Some(made)),
-                Part::History => (format!("{base}/history"), Some(made)),
-                Part::Modes => (format!("{base}/modes"), Some(made)),
-                Part::Goals => (format!("{base}/goals"), Some(made)),
-                Part::Realized => (format!("{base}/realized"), c.matured_step),
-            };
-            if let Some(step) = step {
-                wanted
-                    .entry(EntityPath::from(entity))
-                    .or_default()
-                    .push((i, part, step));
+    let windows: Vec<Window> = cases
+        .iter()
+        .map(|c| {
+            let made = i64::try_from(c.made_step).unwrap_or(i64::MAX);
+            let t_obs = i64::try_from(T_OBS).unwrap_or(0);
+            let t_pred = i64::try_from(T_PRED).unwrap_or(0);
+            Window {
+                first: made.saturating_sub(t_obs - 1),
+                made,
+                last: c.matured_step.unwrap_or(made.saturating_add(t_pred)),
             }
-        }
-    }
+        })
+        .collect();
     let mut out = vec![CaseGeometry::default(); cases.len()];
-    let mut newest: BTreeMap<(usize, u8), RowId> = BTreeMap::new();
+    // Box centres by case and step (a step is in one chunk row only).
+    let mut centres: Vec<BTreeMap<i64, [f32; 2]>> = vec![BTreeMap::new(); cases.len()];
+    let agents = EntityPath::from(AGENTS_ENTITY);
+    let modes = EntityPath::from(MODES_ENTITY);
+    let goals = EntityPath::from(GOALS_ENTITY);
     for_each_chunk(path, |chunk| {
-        let Some(wants) = wanted.get(chunk.entity_path()) else {
+        let entity = chunk.entity_path();
+        let is_agents = *entity == agents;
+        let is_modes = *entity == modes;
+        if !(is_agents || is_modes || *entity == goals) {
             return;
-        };
+        }
         let times = row_times(chunk);
+        let labels = if is_agents || is_modes {
+            component(chunk, "LineStrips2D:labels")
+        } else {
+            component(chunk, "Points2D:labels")
+        };
         let strips_col = component(chunk, "LineStrips2D:strips");
         let colors_col = component(chunk, "LineStrips2D:colors");
         let points_col = component(chunk, "Points2D:positions");
-        for &(case, part, step) in wants {
-            for (row, t) in times.iter().enumerate() {
-                if t.step != Some(step) {
-                    continue;
-                }
-                let key = (case, part as u8);
-                if newest.get(&key).is_some_and(|&old| old > t.row_id) {
-                    continue;
-                }
-                let g = &mut out[case];
-                let found = if part == Part::Goals {
-                    let pts = points_col
-                        .and_then(|c| row_batch(c, row))
-                        .map(|b| points2(&b))
-                        .unwrap_or_default();
-                    let found = !pts.is_empty();
-                    if found {
-                        g.goals = pts;
+        for (row, t) in times.iter().enumerate() {
+            let Some(step) = t.step else { continue };
+            let wanted: Vec<usize> = (0..cases.len())
+                .filter(|&i| {
+                    let w = windows[i];
+                    if is_agents {
+                        (w.first..=w.last).contains(&step)
+                    } else {
+                        step == w.made
                     }
-                    found
-                } else {
-                    let strips = strips_col
-                        .and_then(|c| row_batch(c, row))
-                        .map(|b| strips2(&b))
-                        .unwrap_or_default();
-                    let found = strips.iter().any(|s| !s.is_empty());
-                    if found {
-                        match part {
-                            Part::Footprint => {
-                                g.footprint = strips.into_iter().next().unwrap_or_default()
+                })
+                .collect();
+            if wanted.is_empty() {
+                continue;
+            }
+            let ids = labels_of_row(labels, row);
+            if is_agents || is_modes {
+                let strips = strips_col
+                    .and_then(|c| row_batch(c, row))
+                    .map(|b| strips2(&b))
+                    .unwrap_or_default();
+                let colors = colors_col
+                    .and_then(|c| row_batch(c, row))
+                    .map(|b| u32s(&b))
+                    .unwrap_or_default();
+                for i in wanted {
+                    let mine = ids
+                        .iter()
+                        .zip(&strips)
+                        .enumerate()
+                        .filter(|(_, (id, _))| **id == cases[i].agent);
+                    let g = &mut out[i];
+                    for (j, (_, strip)) in mine {
+                        if is_agents {
+                            if let Some(c) = box_centre(strip) {
+                                centres[i].insert(step, c);
                             }
-                            Part::History => {
-                                g.history = strips.into_iter().next().unwrap_or_default()
+                            if step == windows[i].made {
+                                g.footprint = strip.clone();
                             }
-                            Part::Realized => {
-                                g.realized = strips.into_iter().next().unwrap_or_default()
-                            }
-                            Part::Modes => {
-                                let colors = colors_col
-                                    .and_then(|c| row_batch(c, row))
-                                    .map(|b| u32s(&b))
-                                    .unwrap_or_default();
-                                g.mode_alpha = (0..strips.len())
-                                    .map(|k| {
-                                        colors
-                                            .get(k)
-                                            .or(colors.last())
-                                            .map_or(255, |c| (c & 0xff) as u8)
-                                    })
-                                    .collect();
-                                g.modes = strips;
-                            }
-                            Part::Goals => {}
+                        } else {
+                            let color = colors.get(j).or(colors.last());
+                            g.mode_alpha.push(color.map_or(255, |c| (c & 0xff) as u8));
+                            g.modes.push(strip.clone());
                         }
                     }
-                    found
-                };
-                if found {
-                    newest.insert(key, t.row_id);
+                }
+            } else {
+                let pts = points_col
+                    .and_then(|c| row_batch(c, row))
+                    .map(|b| points2(&b))
+                    .unwrap_or_default();
+                for i in wanted {
+                    out[i].goals = ids
+                        .iter()
+                        .zip(&pts)
+                        .filter(|(id, _)| **id == cases[i].agent)
+                        .map(|(_, p)| *p)
+                        .collect();
                 }
             }
         }
     })?;
+    for ((g, w), c) in out.iter_mut().zip(&windows).zip(centres) {
+        g.history = c.range(w.first..=w.made).map(|(_, p)| *p).collect();
+        g.realized = c.range(w.made + 1..=w.last).map(|(_, p)| *p).collect();
+    }
     Ok(out)
 }
 

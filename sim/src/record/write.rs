@@ -1,13 +1,20 @@
 //! Writing recordings: [`Recorder`], one `log_<entity>` function per kind
-//! of thing logged (the entity layout is in [`super`]).
+//! of thing logged (the entity layout is in [`super`]). Per-step data goes
+//! through a [`StepBuffer`] and is written as columns.
 
 use std::path::Path;
+use std::sync::{Mutex, MutexGuard};
 
 use destine_predictor::metrics::MetricsSummary;
 use destine_predictor::{AgentKind, AgentPrediction, AgentState};
-use rerun::{Color, LineStrips2D, Points2D, RecordingStream, Scalars, TextDocument, TextLog};
+use rerun::{
+    AnnotationContext, Color, LineStrips2D, Points2D, RecordingStream, Rgba32, Scalars,
+    TextDocument, TextLog,
+};
 
+use super::buffer::{StepBuffer, StepTime, AGENTS_ENTITY, GOALS_ENTITY, MODES_ENTITY};
 use super::read::{SIM_TIME_TIMELINE, STEP_TIMELINE};
+use super::scores::ScoreRow;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
@@ -15,15 +22,12 @@ pub enum RecordError {
     Create { path: String, message: String },
     #[error("recording: {0}")]
     Log(String),
+    #[error("recording: per-step data logged before the first step (call set_step first)")]
+    NoStep,
 }
 
-fn log_err(e: impl std::fmt::Display) -> RecordError {
+pub(super) fn log_err(e: impl std::fmt::Display) -> RecordError {
     RecordError::Log(e.to_string())
-}
-
-/// The entity of one agent.
-pub fn agent_path(id: &str) -> String {
-    format!("agents/{id}")
 }
 
 /// Color of an agent class (RGB).
@@ -37,6 +41,16 @@ pub fn kind_color(kind: AgentKind) -> [u8; 3] {
         AgentKind::Pedestrian => [240, 220, 60],
         AgentKind::Other => [160, 160, 160],
     }
+}
+
+/// The class id of an agent kind in the `agents` annotation context: its
+/// index in [`AgentKind::ALL`].
+pub fn kind_class_id(kind: AgentKind) -> u16 {
+    AgentKind::ALL
+        .iter()
+        .position(|k| *k == kind)
+        .and_then(|i| u16::try_from(i).ok())
+        .unwrap_or(u16::MAX)
 }
 
 fn f32x2(p: [f64; 2]) -> [f32; 2] {
@@ -57,9 +71,25 @@ pub fn box_corners(state: &AgentState, length_m: f64, width_m: f64) -> Vec<[f32;
     ]
 }
 
+/// The centre of a box logged by [`box_corners`] (the mean of its 4 corners).
+pub fn box_centre(corners: &[[f32; 2]]) -> Option<[f32; 2]> {
+    let c = corners.get(..4)?;
+    let (x, y) = c.iter().fold((0.0f64, 0.0f64), |(x, y), p| {
+        (x + f64::from(p[0]), y + f64::from(p[1]))
+    });
+    Some([(x / 4.0) as f32, (y / 4.0) as f32])
+}
+
+/// The color of a mode of probability `p`: orange, opacity 40 + 215 p.
+pub fn mode_color(p: f64) -> Color {
+    let a = (40.0 + 215.0 * p.clamp(0.0, 1.0)).round() as u8;
+    Color::from_unmultiplied_rgba(255, 80, 20, a)
+}
+
 /// A recording being written to an `.rrd` file.
 pub struct Recorder {
     rec: RecordingStream,
+    buffer: Mutex<StepBuffer>,
 }
 
 impl std::fmt::Debug for Recorder {
@@ -68,31 +98,117 @@ impl std::fmt::Debug for Recorder {
     }
 }
 
+impl Drop for Recorder {
+    /// Writes what is still buffered (a recorder dropped without
+    /// [`Recorder::flush`] keeps its last steps).
+    fn drop(&mut self) {
+        if let Err(e) = self.write_buffer() {
+            eprintln!("warning: {e}");
+        }
+    }
+}
+
 impl Recorder {
     /// Start a recording that streams to `path` as it goes, so a run that
-    /// dies half-way still leaves a valid file.
+    /// dies half-way still leaves a valid file; the static styling of the
+    /// per-step entities is logged here, once.
     pub fn create(path: &Path, recording_name: &str) -> Result<Recorder, RecordError> {
+        let create_err = |message: String| RecordError::Create {
+            path: path.display().to_string(),
+            message,
+        };
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(|e| RecordError::Create {
-                path: path.display().to_string(),
-                message: e.to_string(),
-            })?;
+            std::fs::create_dir_all(dir).map_err(|e| create_err(e.to_string()))?;
         }
         let rec = rerun::RecordingStreamBuilder::new("destine")
             .recording_name(recording_name)
             .save(path)
-            .map_err(|e| RecordError::Create {
-                path: path.display().to_string(),
-                message: e.to_string(),
-            })?;
-        Ok(Recorder { rec })
+            .map_err(|e| create_err(e.to_string()))?;
+        let recorder = Recorder {
+            rec,
+            buffer: Mutex::new(StepBuffer::default()),
+        };
+        recorder.log_styles()?;
+        Ok(recorder)
     }
 
-    /// Set the `step` and `sim_time` timelines for what follows.
-    pub fn set_step(&self, step: u64, time_s: f64) {
+    /// What does not change from step to step, static: the class colors and
+    /// names of `agents`, radii and draw orders, the goals' color, and the
+    /// modes' and goals' labels (agent ids) hidden.
+    fn log_styles(&self) -> Result<(), RecordError> {
+        let classes: Vec<(u16, String, Rgba32)> = AgentKind::ALL
+            .iter()
+            .map(|&k| {
+                let [r, g, b] = kind_color(k);
+                (
+                    kind_class_id(k),
+                    format!("{k:?}").to_lowercase(),
+                    Rgba32::from_rgb(r, g, b),
+                )
+            })
+            .collect();
         self.rec
-            .set_time_sequence(STEP_TIMELINE, i64::try_from(step).unwrap_or(i64::MAX));
+            .log_static(
+                AGENTS_ENTITY,
+                &AnnotationContext::new(
+                    classes
+                        .iter()
+                        .map(|(id, name, color)| (*id, name.as_str(), *color)),
+                ),
+            )
+            .map_err(log_err)?;
+        self.rec
+            .log_static(
+                AGENTS_ENTITY,
+                &LineStrips2D::update_fields()
+                    .with_radii([0.15])
+                    .with_draw_order(10.0),
+            )
+            .map_err(log_err)?;
+        self.rec
+            .log_static(
+                MODES_ENTITY,
+                &LineStrips2D::update_fields()
+                    .with_radii([0.12])
+                    .with_draw_order(20.0)
+                    .with_show_labels(false),
+            )
+            .map_err(log_err)?;
+        self.rec
+            .log_static(
+                GOALS_ENTITY,
+                &Points2D::update_fields()
+                    .with_colors([Color::from_rgb(255, 200, 0)])
+                    .with_radii([0.4])
+                    .with_show_labels(false),
+            )
+            .map_err(log_err)
+    }
+
+    fn buffer(&self) -> MutexGuard<'_, StepBuffer> {
+        self.buffer.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Writes the buffered steps to the stream.
+    fn write_buffer(&self) -> Result<(), RecordError> {
+        self.buffer().write(&self.rec)
+    }
+
+    /// Start step `step` at `time_s` (s): the `step` and `sim_time`
+    /// timelines of what follows. Writes the buffered steps first when the
+    /// buffer is full.
+    pub fn set_step(&self, step: u64, time_s: f64) -> Result<(), RecordError> {
+        let step = i64::try_from(step).unwrap_or(i64::MAX);
+        {
+            let mut buffer = self.buffer();
+            if buffer.is_full() {
+                buffer.write(&self.rec)?;
+            }
+            buffer.start_step(StepTime { step, time_s });
+        }
+        self.rec.set_time_sequence(STEP_TIMELINE, step);
         self.rec.set_duration_secs(SIM_TIME_TIMELINE, time_s);
+        Ok(())
     }
 
     /// Static JSON text under `path` (`run`, `summary`).
@@ -146,7 +262,8 @@ impl Recorder {
             .map_err(log_err)
     }
 
-    /// An agent's box, colored by class.
+    /// An agent's box at this step (one strip of the step's `agents` batch,
+    /// labelled with its id, colored by class).
     pub fn log_agent(
         &self,
         id: &str,
@@ -155,103 +272,46 @@ impl Recorder {
         length_m: f64,
         width_m: f64,
     ) -> Result<(), RecordError> {
-        let [r, g, b] = kind_color(kind);
-        self.rec
-            .log(
-                agent_path(id),
-                &LineStrips2D::new([box_corners(state, length_m, width_m)])
-                    .with_colors([Color::from_rgb(r, g, b)])
-                    .with_radii([0.15])
-                    .with_labels([id])
-                    .with_draw_order(10.0),
-            )
-            .map_err(log_err)
+        self.buffer().push_agent(
+            box_corners(state, length_m, width_m),
+            id,
+            kind_class_id(kind),
+        )
     }
 
-    /// The valid states of a track as one line strip under `agents/<id>/<child>`.
-    fn log_track(
+    /// This step's predictions: every mode (opacity by probability) and goal
+    /// of each, labelled with the agent id. The step's batches replace the
+    /// last ones, also when `preds` is empty.
+    pub fn log_predictions<'p>(
         &self,
-        id: &str,
-        child: &str,
-        states: &[AgentState],
-        rgb: [u8; 3],
-        radius_m: f32,
+        preds: impl IntoIterator<Item = &'p AgentPrediction>,
     ) -> Result<(), RecordError> {
-        let pts: Vec<[f32; 2]> = states
-            .iter()
-            .filter(|s| s.valid)
-            .map(|s| f32x2([s.x_m, s.y_m]))
-            .collect();
-        let [r, g, b] = rgb;
-        self.rec
-            .log(
-                format!("{}/{child}", agent_path(id)),
-                &LineStrips2D::new([pts])
-                    .with_colors([Color::from_rgb(r, g, b)])
-                    .with_radii([radius_m]),
-            )
-            .map_err(log_err)
-    }
-
-    /// The valid part of an agent's observed history.
-    pub fn log_history(&self, id: &str, history: &[AgentState]) -> Result<(), RecordError> {
-        self.log_track(id, "history", history, [120, 120, 120], 0.1)
-    }
-
-    /// All K modes of one agent in one entity, opacity by probability, and
-    /// the goals as points.
-    pub fn log_modes(&self, pred: &AgentPrediction) -> Result<(), RecordError> {
-        let strips: Vec<Vec<[f32; 2]>> = pred
-            .modes
-            .iter()
-            .map(|m| m.iter().copied().map(f32x2).collect())
-            .collect();
-        let colors: Vec<Color> = pred
-            .probabilities
-            .iter()
-            .map(|p| {
-                let a = (40.0 + 215.0 * p.clamp(0.0, 1.0)).round() as u8;
-                Color::from_unmultiplied_rgba(255, 80, 20, a)
-            })
-            .collect();
-        let path = agent_path(&pred.id);
-        self.rec
-            .log(
-                format!("{path}/modes"),
-                &LineStrips2D::new(strips)
-                    .with_colors(colors)
-                    .with_radii([0.12])
-                    .with_draw_order(20.0),
-            )
-            .map_err(log_err)?;
-        if !pred.goals.is_empty() {
-            self.rec
-                .log(
-                    format!("{path}/goals"),
-                    &Points2D::new(pred.goals.iter().copied().map(f32x2))
-                        .with_colors([Color::from_rgb(255, 200, 0)])
-                        .with_radii([0.4]),
-                )
-                .map_err(log_err)?;
+        let mut buffer = self.buffer();
+        buffer.open_predictions()?;
+        for pred in preds {
+            for (k, mode) in pred.modes.iter().enumerate() {
+                buffer.push_mode(
+                    mode.iter().copied().map(f32x2),
+                    mode_color(pred.probabilities.get(k).copied().unwrap_or(0.0)),
+                    &pred.id,
+                )?;
+            }
+            for &g in &pred.goals {
+                buffer.push_goal(f32x2(g), &pred.id)?;
+            }
         }
         Ok(())
     }
 
-    /// A matured prediction: the realized path and one `scores` row (JSON).
-    pub fn log_matured(
-        &self,
-        id: &str,
-        realized: &[AgentState],
-        score_json: &str,
-    ) -> Result<(), RecordError> {
-        self.log_track(id, "realized", realized, [40, 220, 120], 0.12)?;
-        self.rec
-            .log("scores", &TextLog::new(score_json).with_level("INFO"))
-            .map_err(log_err)
+    /// A matured prediction's scores, in this step's `scores` batch (the
+    /// recorder's step is the row's `matured_step`).
+    pub fn log_score(&self, row: ScoreRow) -> Result<(), RecordError> {
+        self.buffer().push_score(row)
     }
 
     /// The running metrics as scalars `metrics/k1/<name>`, `metrics/k6/<name>`.
     pub fn log_metrics(&self, summary: &MetricsSummary) -> Result<(), RecordError> {
+        let mut buffer = self.buffer();
         for (k, m) in [("k1", &summary.k1), ("k6", &summary.k6)] {
             let values = [
                 ("min_ade_m", m.min_ade_m),
@@ -262,37 +322,18 @@ impl Recorder {
             ];
             for (name, v) in values {
                 if let Some(v) = v {
-                    self.rec
-                        .log(format!("metrics/{k}/{name}"), &Scalars::single(v))
-                        .map_err(log_err)?;
+                    buffer.push_metric(&format!("metrics/{k}/{name}"), v)?;
                 }
             }
         }
         Ok(())
     }
 
-    /// One line in the `events` log (`level`: INFO, WARN, ERROR).
+    /// One line in the `events` log (`level`: INFO, WARN, ERROR), written at
+    /// once.
     pub fn log_event(&self, text: &str, level: &str) -> Result<(), RecordError> {
         self.rec
             .log("events", &TextLog::new(text).with_level(level))
-            .map_err(log_err)
-    }
-
-    /// Remove an agent that left the simulation from the view.
-    pub fn clear_agent(&self, id: &str) -> Result<(), RecordError> {
-        let path = agent_path(id);
-        for p in [
-            path.clone(),
-            format!("{path}/history"),
-            format!("{path}/modes"),
-            format!("{path}/realized"),
-        ] {
-            self.rec
-                .log(p, &LineStrips2D::clear_fields())
-                .map_err(log_err)?;
-        }
-        self.rec
-            .log(format!("{path}/goals"), &Points2D::clear_fields())
             .map_err(log_err)
     }
 
@@ -317,6 +358,7 @@ impl Recorder {
 
     /// Write everything buffered to the file.
     pub fn flush(&self) -> Result<(), RecordError> {
+        self.write_buffer()?;
         self.rec.flush_blocking().map_err(log_err)
     }
 }
