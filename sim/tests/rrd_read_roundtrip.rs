@@ -266,7 +266,7 @@ fn every_entity_reads_back() {
     let scores = &c.entities["scores"];
     assert!(scores.archetypes.contains("destine.Score"), "{scores:?}");
     assert!(!scores.archetypes.contains("TextLog"));
-    assert!(scores.components.contains("destine.Score:k6_min_fde_m"));
+    assert!(scores.components.contains("destine.Score:values"));
     // One row per step with agents, not one per agent.
     assert_eq!(
         c.entities["agents"].rows,

@@ -24,6 +24,11 @@ use super::write::{log_err, RecordError};
 /// (finish, error, SIGINT / SIGTERM, a dropped recorder) writes them.
 pub const FLUSH_EVERY_STEPS: usize = 50;
 
+/// The running `metrics/*` scalars (ten entities of one value a step) are
+/// written every this many steps, and at every [`StepBuffer::write`] with
+/// `all` (fewer, longer chunks: the file sink's cost is per chunk).
+pub const METRICS_FLUSH_EVERY_STEPS: usize = 10 * FLUSH_EVERY_STEPS;
+
 /// The entity of every agent's box.
 pub const AGENTS_ENTITY: &str = "agents";
 /// The entity of every prediction's K modes.
@@ -165,8 +170,10 @@ struct ScalarColumn {
 pub(super) struct StepBuffer {
     /// The step now being logged.
     pub(super) now: Option<StepTime>,
-    /// Steps opened since the last flush.
+    /// Steps opened since the last write, and since the last write of the
+    /// metrics.
     steps: usize,
+    metric_steps: usize,
     agents: AgentColumns,
     modes: ModeColumns,
     goals: GoalColumns,
@@ -187,7 +194,13 @@ impl StepBuffer {
     pub(super) fn start_step(&mut self, at: StepTime) {
         self.now = Some(at);
         self.steps += 1;
+        self.metric_steps += 1;
         self.agents.rows.open(at);
+    }
+
+    /// The step now being logged, if any.
+    pub(super) fn current(&self) -> Option<StepTime> {
+        self.now
     }
 
     fn now(&self) -> Result<StepTime, RecordError> {
@@ -264,29 +277,30 @@ impl StepBuffer {
         Ok(())
     }
 
-    /// Writes everything buffered to `rec` (one chunk per entity) and empties
-    /// the buffer; the step now being logged stays current.
-    pub(super) fn write(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
-        let now = self.now;
-        let StepBuffer {
-            agents,
-            modes,
-            goals,
-            scores,
-            metrics,
-            ..
-        } = std::mem::take(self);
-        self.now = now;
-        write_agents(rec, agents)?;
-        write_modes(rec, modes)?;
-        write_goals(rec, goals)?;
-        write_scores(rec, scores)?;
-        for (entity, column) in metrics {
-            let batch = SerializedComponentBatch::new(
-                Arc::new(Float64Array::from(column.values)),
-                Scalars::descriptor_scalars(),
-            );
-            send(rec, &entity, &column.rows, vec![batch])?;
+    /// Writes what is buffered to `rec` (one chunk per entity) and empties
+    /// the buffer: everything with `all`, else the metrics only once
+    /// [`METRICS_FLUSH_EVERY_STEPS`] steps are buffered. The step now being
+    /// logged stays current.
+    pub(super) fn write(&mut self, rec: &RecordingStream, all: bool) -> Result<(), RecordError> {
+        self.steps = 0;
+        write_agents(rec, std::mem::take(&mut self.agents))?;
+        write_modes(rec, std::mem::take(&mut self.modes))?;
+        write_goals(rec, std::mem::take(&mut self.goals))?;
+        // The score rows are read, not moved: keep their allocation.
+        let scores = &mut self.scores;
+        let batches = score_batches(&scores.items).map_err(log_err)?;
+        send(rec, SCORES_ENTITY, &scores.rows, batches)?;
+        scores.rows = Rows::default();
+        scores.items.clear();
+        if all || self.metric_steps >= METRICS_FLUSH_EVERY_STEPS {
+            self.metric_steps = 0;
+            for (entity, column) in std::mem::take(&mut self.metrics) {
+                let batch = SerializedComponentBatch::new(
+                    Arc::new(Float64Array::from(column.values)),
+                    Scalars::descriptor_scalars(),
+                );
+                send(rec, &entity, &column.rows, vec![batch])?;
+            }
         }
         Ok(())
     }
@@ -355,8 +369,4 @@ fn write_goals(rec: &RecordingStream, g: GoalColumns) -> Result<(), RecordError>
         ),
     ];
     send(rec, GOALS_ENTITY, &g.rows, batches)
-}
-
-fn write_scores(rec: &RecordingStream, s: ScoreColumns) -> Result<(), RecordError> {
-    send(rec, SCORES_ENTITY, &s.rows, score_batches(&s.items))
 }

@@ -428,7 +428,8 @@ impl RecordingContents {
                     }
                 }
             }
-            SCORES_ENTITY => {
+            // The static row holds the value names only.
+            SCORES_ENTITY if !chunk.is_static() => {
                 for (i, t) in times.iter().enumerate() {
                     let batch = |field: &str| {
                         component(chunk, score_component(field).as_str())

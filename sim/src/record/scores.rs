@@ -1,10 +1,10 @@
 //! The per-prediction scores of a recording: [`ScoreRow`], the one type the
 //! driver scores into, the recorder writes and `inspect` reads back, and its
-//! columnar form on the `scores` entity (numbers, one component per field).
+//! columnar form on the `scores` entity (numbers, not text).
 //!
 //! Each row of the `scores` entity is one step (the step the predictions
 //! matured at, on the `step` and `sim_time` timelines) holding a batch of `M`
-//! scored predictions; every component below has `M` instances:
+//! scored predictions; every component has `M` instances:
 //!
 //! | component | arrow type | meaning |
 //! |---|---|---|
@@ -12,27 +12,70 @@
 //! | `destine.Score:behaviour` | Utf8 | behaviour acting when it was made (`none`) |
 //! | `destine.Score:made_step` | UInt64 | step the prediction was made at |
 //! | `destine.Score:made_time_s` | Float64 | simulation time it was made at, s |
-//! | `destine.Score:k{1,6}_best_mode` | UInt32, null = none | best mode index |
-//! | `destine.Score:k{1,6}_p_best` | Float64 | best mode's renormalized probability (NaN: none) |
-//! | `destine.Score:k{1,6}_min_ade_m`, `_min_fde_m`, `_miss`, `_brier_min_fde_m` | Float64, null = undefined | metrics, m (miss: 0 or 1) |
-//! | `destine.Score:k{1,6}_min_de_{1..6}s_m` | Float64, null = undefined | minDE at 1 s .. 6 s, m |
-//! | `destine.Score:k{1,6}_offroad_checked`, `_offroad_outside` | UInt64, null = no drivable area | off-road point counts of the top-1 mode |
+//! | `destine.Score:values` | FixedSizeList<Float64, 28> | the K = 1 then the K = 6 score, [`VALUE_NAMES`] |
 //!
-//! The values are the exact `f64`s the driver scored, so summaries
-//! recomputed from them equal the run's.
+//! `values` holds, for K = 1 and then K = 6, `best_mode`, `p_best` (the best
+//! mode's renormalized probability, NaN when none), `min_ade_m`,
+//! `min_fde_m`, `miss` (0 or 1), `brier_min_fde_m`, `min_de_{1..6}s_m` (m),
+//! `offroad_checked`, `offroad_outside` (the top-1 mode's off-road point
+//! counts); null where undefined (no best mode, an undefined metric, no
+//! drivable area). One score's numbers lie side by side, so the rrd's LZ4
+//! finds what repeats within it (a K = 6 score equal to the K = 1 one of a
+//! single-mode prediction costs a few bytes). The names are also logged,
+//! static, as `destine.Score:value_names`. The values are the exact `f64`s
+//! the driver scored (counts and mode indices are exact in `f64`), so
+//! summaries recomputed from them equal the run's.
 
 use std::sync::Arc;
 
 use destine_predictor::metrics::{AgentScore, MetricResult, OffroadCounts, DE_SECONDS};
 use rerun::external::arrow::array::{
-    Array, ArrayRef, AsArray, Float64Array, StringArray, UInt32Array, UInt64Array,
+    Array, ArrayRef, AsArray, FixedSizeListArray, Float64Array, StringArray, UInt64Array,
 };
-use rerun::external::arrow::datatypes::{Float64Type, UInt32Type, UInt64Type};
+use rerun::external::arrow::datatypes::{DataType, Field, Float64Type, UInt64Type};
 use rerun::{ComponentDescriptor, ComponentIdentifier, SerializedComponentBatch};
 use serde::{Deserialize, Serialize};
 
 /// The archetype name of the `scores` components.
 pub const SCORE_ARCHETYPE: &str = "destine.Score";
+
+/// Numbers per K in `values`.
+const PER_K: usize = 6 + DE_SECONDS + 2;
+
+/// Numbers per scored prediction in `values` (K = 1, then K = 6).
+pub const VALUES_PER_SCORE: usize = 2 * PER_K;
+
+/// The names of the `values` of one score, in order.
+pub const VALUE_NAMES: [&str; VALUES_PER_SCORE] = [
+    "k1_best_mode",
+    "k1_p_best",
+    "k1_min_ade_m",
+    "k1_min_fde_m",
+    "k1_miss",
+    "k1_brier_min_fde_m",
+    "k1_min_de_1s_m",
+    "k1_min_de_2s_m",
+    "k1_min_de_3s_m",
+    "k1_min_de_4s_m",
+    "k1_min_de_5s_m",
+    "k1_min_de_6s_m",
+    "k1_offroad_checked",
+    "k1_offroad_outside",
+    "k6_best_mode",
+    "k6_p_best",
+    "k6_min_ade_m",
+    "k6_min_fde_m",
+    "k6_miss",
+    "k6_brier_min_fde_m",
+    "k6_min_de_1s_m",
+    "k6_min_de_2s_m",
+    "k6_min_de_3s_m",
+    "k6_min_de_4s_m",
+    "k6_min_de_5s_m",
+    "k6_min_de_6s_m",
+    "k6_offroad_checked",
+    "k6_offroad_outside",
+];
 
 /// One scored prediction.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -42,7 +85,8 @@ pub struct ScoreRow {
     pub made_step: u64,
     pub made_time_s: f64,
     /// The step and simulation time (s) it matured (was scored) at: the
-    /// `scores` row it is logged in.
+    /// `scores` row it is logged in (read back from the `sim_time`
+    /// timeline, to the nanosecond).
     pub matured_step: u64,
     pub matured_time_s: f64,
     /// The behaviour acting on the agent when it was made, or `none`.
@@ -56,138 +100,121 @@ pub fn score_component(field: &str) -> ComponentIdentifier {
     ComponentIdentifier::from_archetype_field(SCORE_ARCHETYPE.into(), field)
 }
 
-fn component_name(field: &str) -> String {
-    score_component(field).as_str().to_owned()
-}
-
 fn descriptor(field: &str) -> ComponentDescriptor {
     ComponentDescriptor::partial(score_component(field)).with_archetype(SCORE_ARCHETYPE.into())
 }
 
-/// The metric fields of one K (`destine.Score:k1_<name>`).
-const METRIC_NAMES: [&str; 4 + DE_SECONDS] = [
-    "min_ade_m",
-    "min_fde_m",
-    "miss",
-    "brier_min_fde_m",
-    "min_de_1s_m",
-    "min_de_2s_m",
-    "min_de_3s_m",
-    "min_de_4s_m",
-    "min_de_5s_m",
-    "min_de_6s_m",
-];
+/// An exact `f64` of a count or index.
+fn exact(n: usize) -> f64 {
+    u32::try_from(n).map_or(f64::NAN, f64::from)
+}
 
-/// The metric `METRIC_NAMES[j]` of a score.
-fn metric_at(s: &AgentScore, j: usize) -> MetricResult {
-    match j {
-        0 => s.min_ade_m,
-        1 => s.min_fde_m,
-        2 => s.miss,
-        3 => s.brier_min_fde_m,
-        n => s
-            .min_de_m
-            .get(n - 4)
-            .copied()
-            .unwrap_or(MetricResult::UNDEFINED),
+/// `[PER_K]` one K's numbers, in [`VALUE_NAMES`] order.
+fn k_values(s: &AgentScore) -> [Option<f64>; PER_K] {
+    let mut out = [None; PER_K];
+    out[0] = s.best_mode.map(exact);
+    out[1] = Some(s.p_best);
+    out[2] = s.min_ade_m.get();
+    out[3] = s.min_fde_m.get();
+    out[4] = s.miss.get();
+    out[5] = s.brier_min_fde_m.get();
+    for (slot, m) in out[6..6 + DE_SECONDS].iter_mut().zip(&s.min_de_m) {
+        *slot = m.get();
+    }
+    out[6 + DE_SECONDS] = s.offroad.map(|c| exact(c.points_checked));
+    out[7 + DE_SECONDS] = s.offroad.map(|c| exact(c.points_outside));
+    out
+}
+
+/// The inverse of [`k_values`].
+fn k_score(v: &[Option<f64>]) -> AgentScore {
+    let get = |i: usize| v.get(i).copied().flatten();
+    let metric = |i: usize| get(i).map_or(MetricResult::UNDEFINED, MetricResult::defined);
+    let count = |i: usize| get(i).map(|c| c as usize);
+    let mut min_de_m = [MetricResult::UNDEFINED; DE_SECONDS];
+    for (d, slot) in min_de_m.iter_mut().enumerate() {
+        *slot = metric(6 + d);
+    }
+    AgentScore {
+        best_mode: count(0),
+        p_best: get(1).unwrap_or(f64::NAN),
+        min_ade_m: metric(2),
+        min_fde_m: metric(3),
+        miss: metric(4),
+        brier_min_fde_m: metric(5),
+        min_de_m,
+        offroad: match (count(6 + DE_SECONDS), count(7 + DE_SECONDS)) {
+            (Some(points_checked), Some(points_outside)) => Some(OffroadCounts {
+                points_checked,
+                points_outside,
+            }),
+            _ => None,
+        },
     }
 }
 
-const KS: [&str; 2] = ["k1", "k6"];
-
-fn score_of(row: &ScoreRow, k: &str) -> AgentScore {
-    if k == "k1" {
-        row.k1
-    } else {
-        row.k6
-    }
+fn values_field() -> Arc<Field> {
+    Arc::new(Field::new("item", DataType::Float64, true))
 }
 
 /// The `scores` component batches of `rows` (`M` instances each), in the
 /// layout of the module docs.
-pub fn score_batches(rows: &[ScoreRow]) -> Vec<SerializedComponentBatch> {
-    let mut out = Vec::new();
-    let mut push = |field: &str, array: ArrayRef| {
-        out.push(SerializedComponentBatch::new(array, descriptor(field)));
-    };
-    push(
-        "agent",
-        Arc::new(StringArray::from_iter_values(
-            rows.iter().map(|r| r.agent.as_str()),
-        )),
-    );
-    push(
-        "behaviour",
-        Arc::new(StringArray::from_iter_values(
-            rows.iter().map(|r| r.behaviour.as_str()),
-        )),
-    );
-    push(
-        "made_step",
-        Arc::new(UInt64Array::from_iter_values(
-            rows.iter().map(|r| r.made_step),
-        )),
-    );
-    push(
-        "made_time_s",
-        Arc::new(Float64Array::from_iter_values(
-            rows.iter().map(|r| r.made_time_s),
-        )),
-    );
-    for k in KS {
-        let scores: Vec<AgentScore> = rows.iter().map(|r| score_of(r, k)).collect();
-        push(
-            &format!("{k}_best_mode"),
-            Arc::new(UInt32Array::from_iter(scores.iter().map(|s| {
-                s.best_mode.map(|m| u32::try_from(m).unwrap_or(u32::MAX))
-            }))),
-        );
-        push(
-            &format!("{k}_p_best"),
-            Arc::new(Float64Array::from_iter_values(
-                scores.iter().map(|s| s.p_best),
-            )),
-        );
-        for (j, name) in METRIC_NAMES.iter().enumerate() {
-            push(
-                &format!("{k}_{name}"),
-                Arc::new(Float64Array::from_iter(
-                    scores.iter().map(|s| metric_at(s, j).get()),
-                )),
-            );
-        }
-        let counts = |f: fn(&OffroadCounts) -> usize| -> ArrayRef {
-            Arc::new(UInt64Array::from_iter(scores.iter().map(|s| {
-                s.offroad
-                    .as_ref()
-                    .map(|c| u64::try_from(f(c)).unwrap_or(u64::MAX))
-            })))
-        };
-        push(
-            &format!("{k}_offroad_checked"),
-            counts(|c| c.points_checked),
-        );
-        push(
-            &format!("{k}_offroad_outside"),
-            counts(|c| c.points_outside),
-        );
+pub fn score_batches(
+    rows: &[ScoreRow],
+) -> Result<Vec<SerializedComponentBatch>, ScoreColumnsError> {
+    let mut values: Vec<Option<f64>> = Vec::with_capacity(rows.len() * VALUES_PER_SCORE);
+    for r in rows {
+        values.extend(k_values(&r.k1));
+        values.extend(k_values(&r.k6));
     }
-    out
+    let per_score = i32::try_from(VALUES_PER_SCORE).map_err(|_| ScoreColumnsError::Layout)?;
+    let values = FixedSizeListArray::try_new(
+        values_field(),
+        per_score,
+        Arc::new(Float64Array::from(values)),
+        None,
+    )
+    .map_err(|e| ScoreColumnsError::Arrow(e.to_string()))?;
+    let batch =
+        |field: &str, array: ArrayRef| SerializedComponentBatch::new(array, descriptor(field));
+    Ok(vec![
+        batch(
+            "agent",
+            Arc::new(StringArray::from_iter_values(
+                rows.iter().map(|r| r.agent.as_str()),
+            )),
+        ),
+        batch(
+            "behaviour",
+            Arc::new(StringArray::from_iter_values(
+                rows.iter().map(|r| r.behaviour.as_str()),
+            )),
+        ),
+        batch(
+            "made_step",
+            Arc::new(UInt64Array::from_iter_values(
+                rows.iter().map(|r| r.made_step),
+            )),
+        ),
+        batch(
+            "made_time_s",
+            Arc::new(Float64Array::from_iter_values(
+                rows.iter().map(|r| r.made_time_s),
+            )),
+        ),
+        batch("values", Arc::new(values)),
+    ])
 }
 
-/// An all-undefined score (the field names of an empty batch).
-const NO_SCORE: AgentScore = AgentScore {
-    best_mode: None,
-    p_best: f64::NAN,
-    min_ade_m: MetricResult::UNDEFINED,
-    min_fde_m: MetricResult::UNDEFINED,
-    miss: MetricResult::UNDEFINED,
-    brier_min_fde_m: MetricResult::UNDEFINED,
-    min_de_m: [MetricResult::UNDEFINED; DE_SECONDS],
-    offroad: None,
-};
+/// The static `destine.Score:value_names` batch: [`VALUE_NAMES`].
+pub fn value_names_batch() -> SerializedComponentBatch {
+    SerializedComponentBatch::new(
+        Arc::new(StringArray::from_iter_values(VALUE_NAMES)),
+        descriptor("value_names"),
+    )
+}
 
-/// Why a `scores` batch could not be read back.
+/// Why `scores` could not be written or read back.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ScoreColumnsError {
     #[error("`scores` has no `{0}` component (or of another type)")]
@@ -198,18 +225,23 @@ pub enum ScoreColumnsError {
         got: usize,
         want: usize,
     },
+    #[error("`scores` values: {0}")]
+    Arrow(String),
+    #[error("`scores` values: not {VALUES_PER_SCORE} numbers a score")]
+    Layout,
 }
 
 /// Reads the scored predictions of one `scores` row back; `batch(field)`
-/// gives the row's batch of component `destine.Score:<field>`. `matured_step` and
-/// `matured_time_s` are the row's time.
+/// gives the row's batch of component `destine.Score:<field>`.
+/// `matured_step` and `matured_time_s` are the row's time.
 pub fn rows_from_batches(
     batch: impl Fn(&str) -> Option<ArrayRef>,
     matured_step: u64,
     matured_time_s: f64,
 ) -> Result<Vec<ScoreRow>, ScoreColumnsError> {
-    let missing = |f: &str| ScoreColumnsError::Missing(component_name(f));
-    let agent = batch("agent").ok_or_else(|| missing("agent"))?;
+    let missing = |f: &str| ScoreColumnsError::Missing(score_component(f).as_str().to_owned());
+    let get = |f: &str| batch(f).ok_or_else(|| missing(f));
+    let agent = get("agent")?;
     let agent = agent
         .as_string_opt::<i32>()
         .ok_or_else(|| missing("agent"))?;
@@ -219,111 +251,73 @@ pub fn rows_from_batches(
             Ok(())
         } else {
             Err(ScoreColumnsError::Length {
-                field: component_name(field),
+                field: score_component(field).as_str().to_owned(),
                 got: len,
                 want: m,
             })
         }
     };
-    let strings = |field: &str| -> Result<Vec<String>, ScoreColumnsError> {
-        let a = batch(field).ok_or_else(|| missing(field))?;
-        let s = a.as_string_opt::<i32>().ok_or_else(|| missing(field))?;
-        check(field, s.len())?;
-        Ok(s.iter().map(|v| v.unwrap_or_default().to_owned()).collect())
-    };
-    let f64s = |field: &str| -> Result<Vec<Option<f64>>, ScoreColumnsError> {
-        let a = batch(field).ok_or_else(|| missing(field))?;
-        let v = a
-            .as_primitive_opt::<Float64Type>()
-            .ok_or_else(|| missing(field))?;
-        check(field, v.len())?;
-        Ok(v.iter().collect())
-    };
-    let u64s = |field: &str| -> Result<Vec<Option<u64>>, ScoreColumnsError> {
-        let a = batch(field).ok_or_else(|| missing(field))?;
-        let v = a
-            .as_primitive_opt::<UInt64Type>()
-            .ok_or_else(|| missing(field))?;
-        check(field, v.len())?;
-        Ok(v.iter().collect())
-    };
-    let u32s = |field: &str| -> Result<Vec<Option<u32>>, ScoreColumnsError> {
-        let a = batch(field).ok_or_else(|| missing(field))?;
-        let v = a
-            .as_primitive_opt::<UInt32Type>()
-            .ok_or_else(|| missing(field))?;
-        check(field, v.len())?;
-        Ok(v.iter().collect())
-    };
-    let agents: Vec<String> = agent
-        .iter()
-        .map(|v| v.unwrap_or_default().to_owned())
-        .collect();
-    let behaviours = strings("behaviour")?;
-    let made_steps = u64s("made_step")?;
-    let made_times = f64s("made_time_s")?;
-    let mut per_k: Vec<Vec<AgentScore>> = Vec::new();
-    for k in KS {
-        let best = u32s(&format!("{k}_best_mode"))?;
-        let p_best = f64s(&format!("{k}_p_best"))?;
-        let metrics: Vec<Vec<Option<f64>>> = METRIC_NAMES
-            .iter()
-            .map(|n| f64s(&format!("{k}_{n}")))
-            .collect::<Result<_, _>>()?;
-        let checked = u64s(&format!("{k}_offroad_checked"))?;
-        let outside = u64s(&format!("{k}_offroad_outside"))?;
-        let metric = |j: usize, i: usize| -> MetricResult {
-            metrics[j][i].map_or(MetricResult::UNDEFINED, MetricResult::defined)
-        };
-        let scores = (0..m)
-            .map(|i| {
-                let mut min_de_m = [MetricResult::UNDEFINED; DE_SECONDS];
-                for (d, slot) in min_de_m.iter_mut().enumerate() {
-                    *slot = metric(4 + d, i);
-                }
-                let count = |v: Option<u64>| usize::try_from(v.unwrap_or(0)).unwrap_or(usize::MAX);
-                AgentScore {
-                    best_mode: best[i].map(|b| usize::try_from(b).unwrap_or(usize::MAX)),
-                    p_best: p_best[i].unwrap_or(f64::NAN),
-                    min_ade_m: metric(0, i),
-                    min_fde_m: metric(1, i),
-                    miss: metric(2, i),
-                    brier_min_fde_m: metric(3, i),
-                    min_de_m,
-                    offroad: match (checked[i], outside[i]) {
-                        (None, None) => None,
-                        (c, o) => Some(OffroadCounts {
-                            points_checked: count(c),
-                            points_outside: count(o),
-                        }),
-                    },
-                }
-            })
-            .collect();
-        per_k.push(scores);
+    let behaviour = get("behaviour")?;
+    let behaviour = behaviour
+        .as_string_opt::<i32>()
+        .ok_or_else(|| missing("behaviour"))?;
+    check("behaviour", behaviour.len())?;
+    let made_step = get("made_step")?;
+    let made_step = made_step
+        .as_primitive_opt::<UInt64Type>()
+        .ok_or_else(|| missing("made_step"))?;
+    check("made_step", made_step.len())?;
+    let made_time = get("made_time_s")?;
+    let made_time = made_time
+        .as_primitive_opt::<Float64Type>()
+        .ok_or_else(|| missing("made_time_s"))?;
+    check("made_time_s", made_time.len())?;
+    let values = get("values")?;
+    let values = values
+        .as_fixed_size_list_opt()
+        .ok_or_else(|| missing("values"))?;
+    check("values", values.len())?;
+    if usize::try_from(values.value_length()).ok() != Some(VALUES_PER_SCORE) {
+        return Err(ScoreColumnsError::Layout);
     }
-    let k6 = per_k.pop().unwrap_or_default();
-    let k1 = per_k.pop().unwrap_or_default();
-    Ok((0..m)
-        .map(|i| ScoreRow {
-            agent: agents[i].clone(),
-            made_step: made_steps[i].unwrap_or(0),
-            made_time_s: made_times[i].unwrap_or(f64::NAN),
+    let numbers = values
+        .values()
+        .as_primitive_opt::<Float64Type>()
+        .ok_or_else(|| missing("values"))?;
+    let text = |a: &StringArray, i: usize| {
+        if a.is_valid(i) {
+            a.value(i).to_owned()
+        } else {
+            String::new()
+        }
+    };
+    let mut out = Vec::with_capacity(m);
+    for i in 0..m {
+        let start =
+            usize::try_from(values.value_offset(i)).map_err(|_| ScoreColumnsError::Layout)?;
+        let v: Vec<Option<f64>> = (start..start + VALUES_PER_SCORE)
+            .map(|j| (j < numbers.len() && numbers.is_valid(j)).then(|| numbers.value(j)))
+            .collect();
+        out.push(ScoreRow {
+            agent: text(agent, i),
+            made_step: if made_step.is_valid(i) {
+                made_step.value(i)
+            } else {
+                0
+            },
+            made_time_s: if made_time.is_valid(i) {
+                made_time.value(i)
+            } else {
+                f64::NAN
+            },
             matured_step,
             matured_time_s,
-            behaviour: behaviours[i].clone(),
-            k1: k1.get(i).copied().unwrap_or(NO_SCORE),
-            k6: k6.get(i).copied().unwrap_or(NO_SCORE),
-        })
-        .collect())
-}
-
-/// Every component identifier of the `scores` entity.
-pub fn score_components() -> Vec<String> {
-    score_batches(&[])
-        .into_iter()
-        .map(|b| b.descriptor.component.as_str().to_owned())
-        .collect()
+            behaviour: text(behaviour, i),
+            k1: k_score(&v[..PER_K]),
+            k6: k_score(&v[PER_K..]),
+        });
+    }
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -335,6 +329,13 @@ mod tests {
 
     fn json(r: &ScoreRow) -> String {
         serde_json::to_string(r).unwrap()
+    }
+
+    fn find(batches: &[SerializedComponentBatch], field: &str) -> Option<ArrayRef> {
+        batches
+            .iter()
+            .find(|b| b.descriptor.component == score_component(field))
+            .map(|b| b.array.clone())
     }
 
     #[test]
@@ -371,18 +372,14 @@ mod tests {
         ];
         assert!(rows[0].k1.min_de_m[2].get().is_none());
         assert!(rows[2].k6.best_mode.is_none() && rows[2].k6.p_best.is_nan());
-        let batches = score_batches(&rows);
-        let get = |field: &str| {
-            batches
-                .iter()
-                .find(|b| b.descriptor.component.as_str() == component_name(field))
-                .map(|b| b.array.clone())
-        };
-        let back = rows_from_batches(get, 33, 3.3).unwrap();
+        assert_ne!(rows[1].k1.best_mode, rows[1].k6.best_mode);
+        let batches = score_batches(&rows).unwrap();
+        let back = rows_from_batches(|f| find(&batches, f), 33, 3.3).unwrap();
         assert_eq!(back.len(), rows.len());
         for (a, b) in rows.iter().zip(&back) {
             assert_eq!(json(a), json(b));
             assert_eq!(a.k6.offroad, b.k6.offroad);
+            assert_eq!(a.k6.best_mode, b.k6.best_mode);
             assert_eq!(
                 a.k1.min_fde_m.get().map(f64::to_bits),
                 b.k1.min_fde_m.get().map(f64::to_bits),
@@ -395,22 +392,28 @@ mod tests {
 
     #[test]
     fn missing_or_misaligned_components_are_errors() {
-        let batches = score_batches(&[]);
-        let get = |field: &str| {
-            (field != "made_step")
-                .then(|| {
-                    batches
-                        .iter()
-                        .find(|b| b.descriptor.component.as_str() == component_name(field))
-                        .map(|b| b.array.clone())
-                })
-                .flatten()
-        };
+        let batches = score_batches(&[]).unwrap();
+        let batches = &batches;
+        let without =
+            |skip: &'static str| move |f: &str| (f != skip).then(|| find(batches, f)).flatten();
         assert_eq!(
-            rows_from_batches(get, 1, 0.1),
+            rows_from_batches(without("made_step"), 1, 0.1),
             Err(ScoreColumnsError::Missing("destine.Score:made_step".into()))
         );
-        assert!(score_components().contains(&"destine.Score:k6_min_de_3s_m".to_owned()));
-        assert_eq!(score_components().len(), 4 + 2 * (2 + 4 + DE_SECONDS + 2));
+        assert!(rows_from_batches(without("values"), 1, 0.1).is_err());
+        assert_eq!(rows_from_batches(without(""), 1, 0.1), Ok(vec![]));
+        let two = score_batches(&[]).unwrap();
+        let agents: ArrayRef = Arc::new(StringArray::from_iter_values(["x"]));
+        let misaligned = |f: &str| {
+            if f == "agent" {
+                Some(agents.clone())
+            } else {
+                find(&two, f)
+            }
+        };
+        assert!(matches!(
+            rows_from_batches(misaligned, 1, 0.1),
+            Err(ScoreColumnsError::Length { .. })
+        ));
     }
 }

@@ -12,9 +12,11 @@ use rerun::{
     TextDocument, TextLog,
 };
 
-use super::buffer::{StepBuffer, StepTime, AGENTS_ENTITY, GOALS_ENTITY, MODES_ENTITY};
+use super::buffer::{
+    StepBuffer, StepTime, AGENTS_ENTITY, GOALS_ENTITY, MODES_ENTITY, SCORES_ENTITY,
+};
 use super::read::{SIM_TIME_TIMELINE, STEP_TIMELINE};
-use super::scores::ScoreRow;
+use super::scores::{value_names_batch, ScoreRow};
 
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
@@ -110,8 +112,7 @@ impl Drop for Recorder {
 
 impl Recorder {
     /// Start a recording that streams to `path` as it goes, so a run that
-    /// dies half-way still leaves a valid file; the static styling of the
-    /// per-step entities is logged here, once.
+    /// dies half-way still leaves a valid file.
     pub fn create(path: &Path, recording_name: &str) -> Result<Recorder, RecordError> {
         let create_err = |message: String| RecordError::Create {
             path: path.display().to_string(),
@@ -124,17 +125,16 @@ impl Recorder {
             .recording_name(recording_name)
             .save(path)
             .map_err(|e| create_err(e.to_string()))?;
-        let recorder = Recorder {
+        Ok(Recorder {
             rec,
             buffer: Mutex::new(StepBuffer::default()),
-        };
-        recorder.log_styles()?;
-        Ok(recorder)
+        })
     }
 
-    /// What does not change from step to step, static: the class colors and
-    /// names of `agents`, radii and draw orders, the goals' color, and the
-    /// modes' and goals' labels (agent ids) hidden.
+    /// What does not change from step to step, static, logged before the
+    /// first step: the class colors and names of `agents`, radii and draw
+    /// orders, the goals' color, and the modes' and goals' labels (agent ids)
+    /// hidden.
     fn log_styles(&self) -> Result<(), RecordError> {
         let classes: Vec<(u16, String, Rgba32)> = AgentKind::ALL
             .iter()
@@ -182,6 +182,9 @@ impl Recorder {
                     .with_radii([0.4])
                     .with_show_labels(false),
             )
+            .map_err(log_err)?;
+        self.rec
+            .log_static(SCORES_ENTITY, &value_names_batch())
             .map_err(log_err)
     }
 
@@ -189,25 +192,23 @@ impl Recorder {
         self.buffer.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// Writes the buffered steps to the stream.
+    /// Writes everything buffered to the stream.
     fn write_buffer(&self) -> Result<(), RecordError> {
-        self.buffer().write(&self.rec)
+        self.buffer().write(&self.rec, true)
     }
 
-    /// Start step `step` at `time_s` (s): the `step` and `sim_time`
-    /// timelines of what follows. Writes the buffered steps first when the
-    /// buffer is full.
+    /// Start step `step` at `time_s` (s): the `step` and `sim_time` of
+    /// what follows. Writes the buffered steps first when the buffer is full.
     pub fn set_step(&self, step: u64, time_s: f64) -> Result<(), RecordError> {
         let step = i64::try_from(step).unwrap_or(i64::MAX);
-        {
-            let mut buffer = self.buffer();
-            if buffer.is_full() {
-                buffer.write(&self.rec)?;
-            }
-            buffer.start_step(StepTime { step, time_s });
+        let mut buffer = self.buffer();
+        if buffer.now.is_none() {
+            self.log_styles()?;
         }
-        self.rec.set_time_sequence(STEP_TIMELINE, step);
-        self.rec.set_duration_secs(SIM_TIME_TIMELINE, time_s);
+        if buffer.is_full() {
+            buffer.write(&self.rec, false)?;
+        }
+        buffer.start_step(StepTime { step, time_s });
         Ok(())
     }
 
@@ -330,8 +331,12 @@ impl Recorder {
     }
 
     /// One line in the `events` log (`level`: INFO, WARN, ERROR), written at
-    /// once.
+    /// once, at the current step (none before the first).
     pub fn log_event(&self, text: &str, level: &str) -> Result<(), RecordError> {
+        if let Some(at) = self.buffer().current() {
+            self.rec.set_time_sequence(STEP_TIMELINE, at.step);
+            self.rec.set_duration_secs(SIM_TIME_TIMELINE, at.time_s);
+        }
         self.rec
             .log("events", &TextLog::new(text).with_level(level))
             .map_err(log_err)
