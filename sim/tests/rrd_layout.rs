@@ -23,7 +23,7 @@ const DT: f64 = 0.1;
 fn state(a: usize, step: u64) -> AgentState {
     let t = step as f64 * DT;
     let (x0, y0) = ((a * 137 % 2000) as f64, (a * 71 % 2000) as f64);
-    let v = if a % 3 == 0 {
+    let v = if a.is_multiple_of(3) {
         0.0
     } else {
         5.0 + (a % 11) as f64
@@ -79,7 +79,7 @@ fn write(path: &Path, finish: bool) -> Written {
         let t = step as f64 * DT;
         rec.set_step(step, t).unwrap();
         for a in 0..AGENTS {
-            let kind = if a % 9 == 0 {
+            let kind = if a.is_multiple_of(9) {
                 AgentKind::Bus
             } else {
                 AgentKind::Passenger

@@ -110,7 +110,7 @@ mod tests {
 
     #[test]
     fn arrays_have_the_types_rerun_serializes_to() {
-        let strips = vec![vec![[0.0f32, 1.0], [2.0, 3.0]], vec![[4.0, 5.0]]];
+        let strips = [vec![[0.0f32, 1.0], [2.0, 3.0]], vec![[4.0, 5.0]]];
         let mine = strips_array(vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0], vec![0, 2, 3]).unwrap();
         let theirs = rerun::components::LineStrip2D::to_arrow(
             strips
