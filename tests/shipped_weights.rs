@@ -1,7 +1,10 @@
-//! The shipped DESTINE weights (predictor/weights/destine_cpu.safetensors):
-//! they load under the cpu preset, they are not the random initialization,
-//! and on freshly harvested windows of the held-out `test` suite they beat
-//! constant velocity, through the binary's default `--predictor destine`.
+//! The shipped DESTINE weights. `destine_cpu.safetensors` (the default of
+//! `--predictor destine`): it loads under the cpu preset, it is not the
+//! random initialization, and on freshly harvested windows of the held-out
+//! `test` suite it beats constant velocity. `destine_cpu2.safetensors` (issue
+//! #13, trained on the procedural and RESCO networks): it loads under the
+//! cpu2 preset and on the same windows beats physics6 at K = 6 and constant
+//! velocity at K = 1.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::PathBuf;
@@ -18,7 +21,11 @@ fn repo_root() -> PathBuf {
 }
 
 fn weights() -> PathBuf {
-    let p = repo_root().join("predictor/weights/destine_cpu.safetensors");
+    shipped("destine_cpu.safetensors")
+}
+
+fn shipped(file: &str) -> PathBuf {
+    let p = repo_root().join("predictor/weights").join(file);
     assert!(
         p.is_file(),
         "{} is missing: the shipped weights are made with `make train` (see predictor/weights/README.md)",
@@ -78,12 +85,11 @@ fn shipped_weights_load_and_are_trained() {
     }
 }
 
-#[test]
-fn shipped_weights_beat_constant_velocity_on_held_out_windows() {
-    weights();
+/// Freshly harvested windows of one run of the held-out `test` suite (36
+/// windows of the `random` network, never trained on).
+fn held_out_windows() -> (tempfile::TempDir, PathBuf) {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("data");
-    // One run of the test suite (an unseen network): 36 windows.
     let suite = repo_root().join("scenarios/suites/test.toml");
     destine(&[
         "harvest",
@@ -94,25 +100,40 @@ fn shipped_weights_beat_constant_velocity_on_held_out_windows() {
         "0/8",
         "--quiet",
     ]);
-    let eval = |predictor: &str| -> Value {
-        let json = tmp.path().join(format!("{predictor}.json"));
-        let out = destine(&[
-            "eval",
-            "--data",
-            data.to_str().unwrap(),
-            "--predictor",
-            predictor,
-            "--json",
-            json.to_str().unwrap(),
-        ]);
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(!err.contains("UNTRAINED"), "{err}");
-        serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap()
-    };
-    let cv = eval("cv");
-    let ours = eval("destine");
+    (tmp, data)
+}
+
+/// `destine eval --predictor P [extra]` on `data`, its JSON.
+fn eval(dir: &std::path::Path, data: &std::path::Path, predictor: &str, extra: &[&str]) -> Value {
+    let json = dir.join(format!("{predictor}-{}.json", extra.len()));
+    let mut args = vec![
+        "eval",
+        "--data",
+        data.to_str().unwrap(),
+        "--predictor",
+        predictor,
+        "--json",
+        json.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let out = destine(&args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("UNTRAINED"), "{err}");
+    serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap()
+}
+
+fn metric(v: &Value, k: &str, name: &str) -> f64 {
+    v["metrics"][k][name].as_f64().unwrap()
+}
+
+#[test]
+fn shipped_weights_beat_constant_velocity_on_held_out_windows() {
+    weights();
+    let (tmp, data) = held_out_windows();
+    let cv = eval(tmp.path(), &data, "cv", &[]);
+    let ours = eval(tmp.path(), &data, "destine", &[]);
     assert!(ours["agents"].as_u64().unwrap() > 100, "{ours}");
-    let m = |v: &Value, k: &str, name: &str| v["metrics"][k][name].as_f64().unwrap();
+    let m = metric;
     let (cv1, d1, d6) = (
         m(&cv, "k1", "min_fde_m"),
         m(&ours, "k1", "min_fde_m"),
@@ -127,4 +148,37 @@ fn shipped_weights_beat_constant_velocity_on_held_out_windows() {
         m(&ours, "k6", "miss_rate") < m(&cv, "k1", "miss_rate"),
         "miss rate"
     );
+}
+
+/// Issue #13's bar on held-out windows: K = 6 minFDE at most 0.75x
+/// physics6's, K = 1 below constant velocity's, fewer misses than physics6.
+#[test]
+fn cpu2_weights_beat_physics6_on_held_out_windows() {
+    let w = shipped("destine_cpu2.safetensors");
+    let model = Destine::load(&w, &Device::Cpu).unwrap();
+    assert_eq!(model.config(), &PredictorConfig::cpu2());
+    let (tmp, data) = held_out_windows();
+    let w = w.to_str().unwrap();
+    let cv = eval(tmp.path(), &data, "cv", &[]);
+    let physics = eval(tmp.path(), &data, "physics6", &[]);
+    let ours = eval(tmp.path(), &data, "destine", &["--weights", w]);
+    assert!(ours["agents"].as_u64().unwrap() > 100, "{ours}");
+    let (p6, d6) = (
+        metric(&physics, "k6", "min_fde_m"),
+        metric(&ours, "k6", "min_fde_m"),
+    );
+    assert!(
+        d6 <= 0.75 * p6,
+        "K=6 minFDE: destine {d6:.3} m, physics6 {p6:.3} m"
+    );
+    let (c1, d1) = (
+        metric(&cv, "k1", "min_fde_m"),
+        metric(&ours, "k1", "min_fde_m"),
+    );
+    assert!(d1 < c1, "K=1 minFDE: destine {d1:.3} m, cv {c1:.3} m");
+    let (pm, dm) = (
+        metric(&physics, "k6", "miss_rate"),
+        metric(&ours, "k6", "miss_rate"),
+    );
+    assert!(dm < pm, "K=6 miss rate: destine {dm:.3}, physics6 {pm:.3}");
 }
