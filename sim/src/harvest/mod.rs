@@ -375,12 +375,7 @@ pub fn harvest_runs(
             opts.jobs
         )));
     }
-    let install =
-        find_sumo(opts.sumo.as_deref()).map_err(|e| HarvestError::FindSumo(Box::new(e)))?;
-    std::fs::create_dir_all(out_dir).map_err(|source| HarvestError::Io {
-        path: out_dir.to_owned(),
-        source,
-    })?;
+    let install = prepare(out_dir, opts)?;
     let started = Instant::now();
     let total_steps: u64 = runs.iter().map(run_steps).sum();
     let bar = if opts.progress {
@@ -463,6 +458,17 @@ pub fn harvest_runs(
     ))
 }
 
+/// The SUMO install of `opts`, with `out_dir` created.
+fn prepare(out_dir: &Path, opts: &HarvestOptions) -> Result<SumoInstall, HarvestError> {
+    let install =
+        find_sumo(opts.sumo.as_deref()).map_err(|e| HarvestError::FindSumo(Box::new(e)))?;
+    std::fs::create_dir_all(out_dir).map_err(|source| HarvestError::Io {
+        path: out_dir.to_owned(),
+        source,
+    })?;
+    Ok(install)
+}
+
 /// Harvests one run in this process (the child side of
 /// [`HarvestOptions::elsewhere`]), without a progress bar.
 pub fn harvest_one(
@@ -471,12 +477,7 @@ pub fn harvest_one(
     opts: &HarvestOptions,
 ) -> Result<RunHarvest, HarvestError> {
     opts.window.validate()?;
-    let install =
-        find_sumo(opts.sumo.as_deref()).map_err(|e| HarvestError::FindSumo(Box::new(e)))?;
-    std::fs::create_dir_all(out_dir).map_err(|source| HarvestError::Io {
-        path: out_dir.to_owned(),
-        source,
-    })?;
+    let install = prepare(out_dir, opts)?;
     harvest_run(
         run,
         &install,
