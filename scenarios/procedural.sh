@@ -27,24 +27,9 @@ ROOT="$(dirname "$HERE")"
 GEN="$ROOT/.gen"
 
 # --- finding SUMO: $SUMO_HOME, then the project virtualenv -----------------
-if [[ -z "${SUMO_HOME:-}" ]]; then
-    for d in "$ROOT"/.venv/lib/python3*/site-packages/sumo; do
-        if [[ -x "$d/bin/netgenerate" ]]; then SUMO_HOME="$d"; fi
-    done
-fi
-if [[ -z "${SUMO_HOME:-}" || ! -x "$SUMO_HOME/bin/netgenerate" ]]; then
-    echo "procedural.sh: SUMO not found: set SUMO_HOME or run 'make setup' (installs eclipse-sumo into .venv)" >&2
-    exit 1
-fi
-export SUMO_HOME
-PYTHON="${PYTHON:-}"
-if [[ -z "$PYTHON" ]]; then
-    if [[ -x "$ROOT/.venv/bin/python" ]]; then PYTHON="$ROOT/.venv/bin/python"; else PYTHON=python3; fi
-fi
-NETGENERATE="$SUMO_HOME/bin/netgenerate"
-NETCONVERT="$SUMO_HOME/bin/netconvert"
-RANDOMTRIPS="$SUMO_HOME/tools/randomTrips.py"
-export PATH="$SUMO_HOME/bin:$PATH"
+SCRIPT=procedural.sh
+# shellcheck source=scenarios/sumo_env.sh
+source "$HERE/sumo_env.sh"
 
 NET_COMMON=(--no-turnarounds.fringe true --output.street-names false)
 PASSENGER_ATTRS='departLane="best" departSpeed="max" departPos="base"'
