@@ -16,6 +16,7 @@ mod train_cmd;
 use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
+use destine_sim::ego::controller::PlannerKind;
 
 /// Closed-loop SUMO traffic simulation with the DESTINE trajectory predictor.
 #[derive(Debug, Parser)]
@@ -79,6 +80,15 @@ enum Command {
         /// Inject behaviours: a TOML file of `[[behaviours]]` tables.
         #[arg(long)]
         behaviours: Option<PathBuf>,
+        /// Drive an ego: `auto` (episodes: the next vehicle to depart after
+        /// the warm-up with a route of >= 300 m) or a vehicle id. Default:
+        /// the scenario's `ego`, else none.
+        #[arg(long)]
+        ego: Option<String>,
+        /// Who drives the ego: `predictive` (speed planner reading the
+        /// predictions, SUMO's checks off) or `sumo` (SUMO's driver model).
+        #[arg(long, default_value = "predictive")]
+        planner: PlannerKind,
         #[command(flatten)]
         sumo: SumoArgs,
     },
@@ -118,6 +128,14 @@ enum Command {
         /// The `sumo` binary.
         #[arg(long)]
         sumo: Option<PathBuf>,
+        /// The ego of every run (`auto` or a vehicle id); default the
+        /// run's, scenario's or suite's `ego`.
+        #[arg(long)]
+        ego: Option<String>,
+        /// The ego's planners (comma-separated: sumo, predictive); every run
+        /// runs with each. Default: the suite's `planners`, else predictive.
+        #[arg(long, value_delimiter = ',')]
+        planner: Vec<PlannerKind>,
     },
     /// One run of a suite in this process: the child side of `suite --jobs N`
     /// with libsumo (one simulation per process).
@@ -140,6 +158,10 @@ enum Command {
         no_record: bool,
         #[arg(long)]
         sumo: Option<PathBuf>,
+        #[arg(long)]
+        ego: Option<String>,
+        #[arg(long)]
+        planner: Option<PlannerKind>,
         /// Where the run's suite entry (JSON) goes.
         #[arg(long)]
         result: PathBuf,
@@ -279,6 +301,8 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
             record,
             summary,
             behaviours,
+            ego,
+            planner,
             sumo,
         } => {
             let request = predictors::PredictorRequest {
@@ -291,6 +315,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
                 Some(p) => run::read_schedule(&p)?,
                 None => Vec::new(),
             };
+            let run_ego = run::ego_config(ego.as_deref().or(scenario.ego.as_deref()), planner)?;
             let plan = run::RunPlan {
                 duration_s: duration_s.or(scenario.duration_s).unwrap_or(60.0),
                 warmup_s: warmup_s.unwrap_or(scenario.warmup_s),
@@ -302,6 +327,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
                 sumo: sumo.sumo,
                 backend: sumo.backend,
                 sumo_timeout_s,
+                ego: run_ego,
                 progress: true,
                 behaviours,
             };
@@ -328,6 +354,8 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
             no_record,
             backend,
             sumo,
+            ego,
+            planner,
         } => {
             let opts = suite::SuiteOptions {
                 suite,
@@ -343,6 +371,8 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
                 sumo,
                 backend,
                 record: !no_record,
+                ego,
+                planners: planner,
             };
             suite::run_suite(&opts)?.print();
             Ok(())
@@ -357,6 +387,8 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
             predict_every,
             no_record,
             sumo,
+            ego,
+            planner,
             result,
         } => {
             let opts = suite::SuiteOptions {
@@ -373,6 +405,8 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
                 sumo,
                 backend: Some(destine_sim::backend::BackendKind::Libsumo),
                 record: !no_record,
+                ego,
+                planners: planner.into_iter().collect(),
             };
             suite::run_suite_job(&opts, run_index, &predictor, &result)
         }

@@ -6,6 +6,7 @@ use anyhow::{bail, Context};
 use destine_predictor::Predictor;
 use destine_sim::backend::BackendKind;
 use destine_sim::driver::{Driver, DriverOptions, RunSummary};
+use destine_sim::ego::controller::{EgoConfig, EgoSelect, PlannerKind};
 use destine_sim::net::RoadMap;
 use destine_sim::record::Recorder;
 use destine_sim::scenario::{RunWindow, Scenario};
@@ -31,6 +32,17 @@ pub struct RunPlan {
     pub progress: bool,
     /// Behaviours to inject.
     pub behaviours: Vec<destine_sim::behaviour::BehaviourSpec>,
+    /// An ego and its planner (issue #15), absent: none.
+    pub ego: Option<EgoConfig>,
+}
+
+/// The ego of a run: `--ego` (else the scenario's) with `--planner`.
+pub fn ego_config(ego: Option<&str>, planner: PlannerKind) -> anyhow::Result<Option<EgoConfig>> {
+    let Some(ego) = ego else {
+        return Ok(None);
+    };
+    let select: EgoSelect = ego.parse().map_err(anyhow::Error::msg)?;
+    Ok(Some(EgoConfig::new(select, planner)))
 }
 
 impl RunPlan {
@@ -137,6 +149,13 @@ pub fn run_plan(
     };
     let mut opts = SumoOptions::new(&plan.scenario.sumocfg, plan.seed);
     opts.extra_args = vec!["--end".into(), window.end_s.to_string()];
+    if plan.ego.is_some() {
+        opts.extra_args.extend(
+            destine_sim::sumo::EGO_SUMO_ARGS
+                .iter()
+                .map(|a| a.to_string()),
+        );
+    }
     if let Some(t) = plan.sumo_timeout_s {
         opts.connect.read_timeout = Some(std::time::Duration::from_secs_f64(t));
     }
@@ -165,6 +184,9 @@ pub fn run_plan(
         b.start_s += window.begin_s;
     }
     driver.set_schedule(behaviours);
+    if let Some(ego) = &plan.ego {
+        driver.set_ego(ego.clone());
+    }
     let sumo_version = driver.sumo().version().to_string();
     let predictor_name = predictor.map_or("none", |p| p.name());
     driver.log_run_info(&serde_json::json!({
@@ -179,6 +201,8 @@ pub fn run_plan(
         "warmup_s": plan.warmup_s,
         "predict_every": plan.predict_every,
         "behaviours": plan.behaviours.len(),
+        "ego": plan.ego.as_ref().map(|e| e.select.to_string()),
+        "planner": plan.ego.as_ref().map(|e| e.planner.name()),
         "sumo_version": sumo_version,
         "backend": plan.backend.name(),
     }))?;

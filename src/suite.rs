@@ -12,6 +12,7 @@ use destine_predictor::metrics::MetricsSummary;
 use destine_predictor::Predictor;
 use destine_sim::backend::BackendKind;
 use destine_sim::driver::{Accumulators, RunSummary};
+use destine_sim::ego::controller::{EgoReport, PlannerKind};
 use destine_sim::scenario::{Suite, SuiteRun};
 use serde::{Deserialize, Serialize};
 
@@ -26,6 +27,9 @@ pub struct SuiteRunResult {
     pub scenario: String,
     pub seed: u64,
     pub predictor: String,
+    /// The ego's planner, for runs with an ego.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub planner: Option<String>,
     /// False when the run failed at start or was cut short.
     pub complete: bool,
     /// Why it failed or was cut short.
@@ -47,6 +51,18 @@ pub struct PredictorAggregate {
     pub scored: usize,
     pub metrics: MetricsSummary,
     pub by_behaviour: BTreeMap<String, MetricsSummary>,
+    /// The ego metrics over the runs (those with an ego).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ego: Option<EgoReport>,
+}
+
+/// The key of a run in `by_predictor`: the predictor's label, and
+/// `<label>@<planner>` for runs with an ego.
+fn aggregate_key(label: &str, planner: Option<&str>) -> String {
+    match planner {
+        Some(p) => format!("{label}@{p}"),
+        None => label.to_owned(),
+    }
 }
 
 /// The aggregate JSON of a suite, of one shard, or of a merge.
@@ -93,9 +109,11 @@ impl SuiteResult {
             .collect();
         let nothing_missing = missing_runs.is_empty() && missing_shards.is_empty();
         let mut by: BTreeMap<String, (usize, bool, usize, Accumulators)> = BTreeMap::new();
+        let mut egos: BTreeMap<String, EgoReport> = BTreeMap::new();
         for r in &runs {
+            let key = aggregate_key(&r.predictor, r.planner.as_deref());
             let e = by
-                .entry(r.predictor.clone())
+                .entry(key.clone())
                 .or_insert_with(|| (0, true, 0, Accumulators::default()));
             e.0 += 1;
             e.1 &= r.complete;
@@ -103,10 +121,20 @@ impl SuiteResult {
             if let Some(acc) = &r.accumulators {
                 e.3.merge(acc);
             }
+            if let Some(ego) = r.summary.as_ref().and_then(|s| s.ego.as_ref()) {
+                egos.entry(key)
+                    .or_insert_with(|| EgoReport {
+                        select: ego.select.clone(),
+                        planner: ego.planner.clone(),
+                        ..EgoReport::default()
+                    })
+                    .merge(ego);
+            }
         }
         let by_predictor = by
             .into_iter()
             .map(|(name, (runs, complete, scored, acc))| {
+                let ego = egos.remove(&name);
                 (
                     name,
                     PredictorAggregate {
@@ -115,6 +143,7 @@ impl SuiteResult {
                         scored,
                         metrics: acc.overall.summary(),
                         by_behaviour: acc.by_behaviour_summary(),
+                        ego,
                     },
                 )
             })
@@ -170,6 +199,48 @@ impl SuiteResult {
                     f(m.k6.miss_rate),
                     f(m.k1.min_fde_m)
                 );
+            }
+        }
+        let with_ego: Vec<(&String, &EgoReport)> = self
+            .by_predictor
+            .iter()
+            .filter_map(|(k, a)| a.ego.as_ref().map(|e| (k, e)))
+            .collect();
+        if !with_ego.is_empty() {
+            println!();
+            println!("ego: predictor@planner x behaviour:");
+            println!(
+                "  {:<24} {:<18} {:>4} {:>5} {:>7} {:>7} {:>8} {:>5} {:>8} {:>6} {:>4}",
+                "predictor@planner",
+                "behaviour",
+                "eps",
+                "coll",
+                "coll/km",
+                "minTTC",
+                "TTC<1.5s",
+                "hardB",
+                "progress",
+                "routes",
+                "red"
+            );
+            for (k, e) in with_ego {
+                let rows = std::iter::once(("all", &e.overall))
+                    .chain(e.by_behaviour.iter().map(|(b, s)| (b.as_str(), s)));
+                for (b, s) in rows {
+                    println!(
+                        "  {k:<24} {b:<18} {:>4} {:>5} {:>7.2} {:>7} {:>8.1} {:>5} {:>8.0} {:>6} {:>4}",
+                        s.episodes,
+                        s.collisions.len(),
+                        s.collisions_per_km,
+                        s.min_ttc_s
+                            .map_or_else(|| "-".to_owned(), |t| format!("{t:.2}")),
+                        s.ttc_below_1_5s_s,
+                        s.hard_brakes,
+                        s.progress_m,
+                        s.routes_completed,
+                        s.red_light_violations
+                    );
+                }
             }
         }
         if !self.complete {
@@ -235,6 +306,47 @@ pub struct SuiteOptions {
     pub sumo: Option<PathBuf>,
     pub backend: Option<destine_sim::backend::BackendKind>,
     pub record: bool,
+    /// The ego of every run, over the suite's.
+    pub ego: Option<String>,
+    /// The ego's planners, over the suite's (empty: the suite's).
+    pub planners: Vec<PlannerKind>,
+}
+
+/// The planners a suite's runs with an ego run with: `--planner`, else the
+/// suite's `planners`, else `predictive`.
+fn planners_of(opts: &SuiteOptions, suite: &Suite) -> anyhow::Result<Vec<PlannerKind>> {
+    if !opts.planners.is_empty() {
+        return Ok(opts.planners.clone());
+    }
+    let mut out = Vec::new();
+    for p in &suite.planners {
+        out.push(
+            p.parse::<PlannerKind>()
+                .map_err(anyhow::Error::msg)
+                .with_context(|| format!("{}: field `planners`", opts.suite.display()))?,
+        );
+    }
+    if out.is_empty() {
+        out.push(PlannerKind::default());
+    }
+    Ok(out)
+}
+
+/// The run's ego with `planner`: `--ego`, else the run's.
+fn ego_of(
+    opts: &SuiteOptions,
+    r: &SuiteRun,
+    planner: PlannerKind,
+) -> anyhow::Result<Option<destine_sim::ego::controller::EgoConfig>> {
+    crate::run::ego_config(opts.ego.as_deref().or(r.ego.as_deref()), planner)
+}
+
+/// The id of a run: `<scenario>_s<seed>_<predictor>`, and `_<planner>` with an ego.
+fn run_id(r: &SuiteRun, label: &str, planner: Option<PlannerKind>) -> String {
+    match planner {
+        Some(p) => format!("{}_{}_{}", r.id(), file_safe(label), p.name()),
+        None => format!("{}_{}", r.id(), file_safe(label)),
+    }
 }
 
 /// The plan of run `r` of a suite under the id `id`.
@@ -244,6 +356,7 @@ fn plan_for(
     id: &str,
     behaviours: Vec<destine_sim::behaviour::BehaviourSpec>,
     backend: BackendKind,
+    ego: Option<destine_sim::ego::controller::EgoConfig>,
 ) -> RunPlan {
     RunPlan {
         scenario: r.scenario.clone(),
@@ -258,6 +371,7 @@ fn plan_for(
         sumo_timeout_s: None,
         progress: false,
         behaviours,
+        ego,
     }
 }
 
@@ -278,6 +392,7 @@ fn entry_of(
                 scenario: summary.scenario.clone(),
                 seed: summary.seed,
                 predictor: summary.predictor.clone(),
+                planner: plan.ego.as_ref().map(|e| e.planner.name().to_owned()),
                 complete: summary.complete && error.is_none(),
                 error,
                 accumulators: Some(summary.accumulators.clone()),
@@ -296,6 +411,7 @@ fn failed_entry(id: &str, label: &str, plan: &RunPlan, error: String) -> SuiteRu
         scenario: plan.scenario.name.clone(),
         seed: plan.seed,
         predictor: label.to_string(),
+        planner: plan.ego.as_ref().map(|e| e.planner.name().to_owned()),
         complete: false,
         error: Some(error),
         summary: None,
@@ -345,6 +461,12 @@ fn run_in_child(
     if let Some(s) = &opts.sumo {
         cmd.arg("--sumo").arg(s);
     }
+    if let Some(ego) = &plan.ego {
+        cmd.arg("--ego")
+            .arg(ego.select.to_string())
+            .arg("--planner")
+            .arg(ego.planner.name());
+    }
     crate::child::run_for_json::<SuiteRunResult>(cmd, &result)
         .unwrap_or_else(|e| failed_entry(id, label, plan, e))
 }
@@ -374,8 +496,13 @@ pub fn run_suite_job(
     let label = model
         .as_deref()
         .map_or_else(|| predictor.to_string(), |p| p.name().to_string());
-    let id = format!("{}_{}", r.id(), file_safe(&label));
-    let plan = plan_for(opts, r, &id, behaviours, BackendKind::Libsumo);
+    let planner = planners_of(opts, &suite)?
+        .first()
+        .copied()
+        .unwrap_or_default();
+    let ego = ego_of(opts, r, planner)?;
+    let id = run_id(r, &label, ego.as_ref().map(|e| e.planner));
+    let plan = plan_for(opts, r, &id, behaviours, BackendKind::Libsumo, ego);
     let entry = entry_of(&id, &label, &plan, run_plan(&plan, model.as_deref()));
     write_json(result, &entry)
 }
@@ -396,6 +523,7 @@ pub fn run_suite(opts: &SuiteOptions) -> anyhow::Result<SuiteResult> {
     }
     // Every (run, predictor) pair of the whole suite is one job; this shard
     // runs its share. Every run's schedule is checked, also other shards'.
+    let planners = planners_of(opts, &suite)?;
     let mut suite_planned = Vec::new();
     let mut jobs = Vec::new();
     for (ri, r) in suite.runs.iter().enumerate() {
@@ -408,19 +536,31 @@ pub fn run_suite(opts: &SuiteOptions) -> anyhow::Result<SuiteResult> {
         let mine = opts
             .shard
             .is_none_or(|[i, n]| destine_sim::scenario::in_shard(ri, i, n));
+        let has_ego = opts.ego.is_some() || r.ego.is_some();
+        let run_planners: Vec<Option<PlannerKind>> = if has_ego {
+            planners.iter().copied().map(Some).collect()
+        } else {
+            vec![None]
+        };
         for (pi, (name, predictor)) in predictors.iter().enumerate() {
             let label = predictor
                 .as_deref()
                 .map_or_else(|| name.clone(), |p| p.name().to_string());
-            let id = format!("{}_{}", r.id(), file_safe(&label));
-            suite_planned.push(id.clone());
-            if !mine {
-                continue;
+            for &planner in &run_planners {
+                let id = run_id(r, &label, planner);
+                suite_planned.push(id.clone());
+                if !mine {
+                    continue;
+                }
+                let ego = match planner {
+                    Some(p) => ego_of(opts, r, p)?,
+                    None => None,
+                };
+                let plan = plan_for(opts, r, &id, behaviours.clone(), backend, ego);
+                // Every run's time span is checked before the first one starts.
+                plan.window()?;
+                jobs.push((id, pi, ri, label.clone(), plan));
             }
-            let plan = plan_for(opts, r, &id, behaviours.clone(), backend);
-            // Every run's time span is checked before the first one starts.
-            plan.window()?;
-            jobs.push((id, pi, ri, label, plan));
         }
     }
     let mut seen = BTreeSet::new();
@@ -476,19 +616,9 @@ pub fn run_suite(opts: &SuiteOptions) -> anyhow::Result<SuiteResult> {
         let not_started: Vec<SuiteRunResult> = jobs
             .iter()
             .filter(|(id, ..)| !started.contains(id.as_str()))
-            .map(|(id, _, _, label, plan)| SuiteRunResult {
-                id: id.clone(),
-                scenario: plan.scenario.name.clone(),
-                seed: plan.seed,
-                predictor: label.clone(),
-                complete: false,
-                error: Some(format!(
-                    "not started: {}",
-                    crate::signals::interrupted_text(sig)
-                )),
-                summary: None,
-                accumulators: None,
-                recording: None,
+            .map(|(id, _, _, label, plan)| {
+                let why = format!("not started: {}", crate::signals::interrupted_text(sig));
+                failed_entry(id, label, plan, why)
             })
             .collect();
         runs.extend(not_started);

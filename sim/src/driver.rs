@@ -19,6 +19,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::backend::Backend;
 use crate::behaviour::{BehaviourEngine, BehaviourError, BehaviourSpec};
+use crate::ego::controller::{EgoConfig, EgoContext, EgoController, EgoReport, EgoStepOutput};
 use crate::net::RoadMap;
 use crate::observe::{observe, AgentTrack};
 use crate::record::{RecordError, Recorder};
@@ -117,6 +118,9 @@ pub struct RunSummary {
     /// had K = 6 minFDE under 2 m (absent when nothing was injected).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub recovery: BTreeMap<String, RecoveryStats>,
+    /// The ego's episodes and metrics (absent when the run has no ego).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ego: Option<EgoReport>,
     /// Warnings about the behaviour schedule (targets that never appeared,
     /// start times the run never reached), also in the recording's events.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -238,6 +242,8 @@ pub struct Driver<'a> {
     agents_seen: BTreeSet<String>,
     warned: BTreeSet<String>,
     scored: usize,
+    /// The ego and its planner (absent: no ego).
+    ego: Option<EgoController>,
 }
 
 impl std::fmt::Debug for Driver<'_> {
@@ -293,7 +299,14 @@ impl<'a> Driver<'a> {
             agents_seen: BTreeSet::new(),
             warned: BTreeSet::new(),
             scored: 0,
+            ego: None,
         })
+    }
+
+    /// Drive an ego in this run (see [`crate::ego::controller`]). SUMO must
+    /// run with collision detection (see [`crate::sumo::EGO_SUMO_ARGS`]).
+    pub fn set_ego(&mut self, cfg: EgoConfig) {
+        self.ego = Some(EgoController::new(cfg, &self.map));
     }
 
     /// The running SUMO (for behaviour injections through TraCI).
@@ -450,6 +463,7 @@ impl<'a> Driver<'a> {
             0
         };
         let matured = self.score_matured()?;
+        self.drive_ego(&obs)?;
         Ok(StepReport {
             step: self.step,
             time_s: self.time_s,
@@ -458,6 +472,41 @@ impl<'a> Driver<'a> {
             matured,
             finished: obs.min_expected_vehicles == 0,
         })
+    }
+
+    /// The ego's step: episodes, metrics, and the planner's speed command.
+    fn drive_ego(&mut self, obs: &StepObservation) -> Result<(), DriverError> {
+        let Some(ego) = self.ego.as_mut() else {
+            return Ok(());
+        };
+        let mut ctx = EgoContext {
+            step: self.step,
+            time_s: self.time_s,
+            dt_s: 0.1,
+            warmup_s: self.opts.warmup_s,
+            obs,
+            map: &self.map,
+            sim: self.sumo.as_mut(),
+            behaviours: &self.behaviours,
+        };
+        let out = match ego.step(&mut ctx) {
+            Ok(out) => out,
+            Err(e) if e.is_fatal() => return Err(DriverError::Sumo(self.sumo.explain(e))),
+            Err(e) => {
+                let text = format!("ego: {e}");
+                if self.warned.insert(text.clone()) {
+                    self.event(&text, "WARN")?;
+                }
+                EgoStepOutput::default()
+            }
+        };
+        for (text, level) in &out.events {
+            self.event(text, level)?;
+        }
+        if let Some(rec) = &self.recorder {
+            rec.log_ego(&out)?;
+        }
+        Ok(())
     }
 
     /// Update the tracks from one step's observation and draw the agents.
@@ -660,8 +709,11 @@ impl<'a> Driver<'a> {
             });
             n += 1;
         }
+        let made = self.pending.len() - n;
+        if let Some(ego) = self.ego.as_mut() {
+            ego.keep_predictions(self.step, self.pending.range(made..).map(|p| &p.prediction));
+        }
         if let Some(rec) = &self.recorder {
-            let made = self.pending.len() - n;
             rec.log_predictions(self.pending.range(made..).map(|p| &p.prediction))?;
         }
         Ok(n)
@@ -758,6 +810,7 @@ impl<'a> Driver<'a> {
             scored,
             watches,
             mut warnings,
+            ego,
             ..
         } = self;
         let mut by_name: BTreeMap<String, (usize, usize, Vec<f64>)> = BTreeMap::new();
@@ -796,6 +849,7 @@ impl<'a> Driver<'a> {
                 .collect(),
             error,
             recovery,
+            ego: ego.map(|e| e.report()),
             warnings: {
                 warnings.extend(end_warnings.iter().cloned());
                 warnings

@@ -38,6 +38,9 @@ pub struct ScenarioManifest {
     /// SUMO `--seed` when none is given.
     #[serde(default = "default_seed")]
     pub seed: u64,
+    /// The ego: `auto` or a vehicle id (issue #15); `--ego` overrides it.
+    #[serde(default)]
+    pub ego: Option<String>,
 }
 
 fn default_seed() -> u64 {
@@ -54,6 +57,8 @@ pub struct Scenario {
     pub duration_s: Option<f64>,
     pub warmup_s: f64,
     pub seed: u64,
+    /// The scenario's ego (`auto` or a vehicle id), if it names one.
+    pub ego: Option<String>,
 }
 
 fn read(path: &Path) -> Result<String, ScenarioError> {
@@ -93,6 +98,7 @@ impl Scenario {
                 duration_s: None,
                 warmup_s: 0.0,
                 seed: default_seed(),
+                ego: None,
             });
         }
         let text = read(path)?;
@@ -131,6 +137,7 @@ impl Scenario {
             duration_s: Some(m.duration_s),
             warmup_s: m.warmup_s,
             seed: m.seed,
+            ego: m.ego.filter(|e| !e.trim().is_empty()),
         })
     }
 }
@@ -290,6 +297,14 @@ pub struct SuiteManifest {
     pub duration_s: Option<f64>,
     /// Overrides every scenario's `warmup_s` when set.
     pub warmup_s: Option<f64>,
+    /// The ego of every run (`auto` or a vehicle id), unless a run or its
+    /// scenario names one.
+    #[serde(default)]
+    pub ego: Option<String>,
+    /// The ego's planners (`sumo`, `predictive`): every run is run with
+    /// each. Default: `predictive`.
+    #[serde(default)]
+    pub planners: Vec<String>,
     #[serde(rename = "run")]
     pub runs: Vec<SuiteRunManifest>,
 }
@@ -304,6 +319,9 @@ pub struct SuiteRunManifest {
     /// Optional behaviour schedule, read by the behaviour module.
     #[serde(default)]
     pub behaviours: Option<toml::Value>,
+    /// This run's ego (`auto` or a vehicle id).
+    #[serde(default)]
+    pub ego: Option<String>,
 }
 
 /// One run of a suite: a scenario with a seed and the suite's timing.
@@ -314,6 +332,8 @@ pub struct SuiteRun {
     pub duration_s: f64,
     pub warmup_s: f64,
     pub behaviours: Option<toml::Value>,
+    /// The ego: the run's, else the scenario's, else the suite's.
+    pub ego: Option<String>,
 }
 
 impl SuiteRun {
@@ -328,6 +348,8 @@ impl SuiteRun {
 pub struct Suite {
     pub name: String,
     pub runs: Vec<SuiteRun>,
+    /// The ego's planners (empty: the default).
+    pub planners: Vec<String>,
 }
 
 impl Suite {
@@ -369,10 +391,19 @@ impl Suite {
                     duration_s,
                     warmup_s,
                     behaviours: r.behaviours.clone(),
+                    ego: r
+                        .ego
+                        .clone()
+                        .or_else(|| scenario.ego.clone())
+                        .or_else(|| m.ego.clone()),
                 });
             }
         }
-        Ok(Suite { name: m.name, runs })
+        Ok(Suite {
+            name: m.name,
+            runs,
+            planners: m.planners,
+        })
     }
 
     /// The runs of shard `index` of `count` (0-based): every `count`-th run,

@@ -220,6 +220,16 @@ impl SumoOptions {
 /// SUMO's options for a run, after `-c <config>` (and, for TCP,
 /// `--remote-port`): the step length, the seed, no step log, then
 /// `extra_args`. Both backends pass exactly these.
+/// What a run with an ego adds to sumo's options: collisions are detected
+/// (junctions included) and only warned about, so the ego's collisions are
+/// read each step and the vehicles stay in the network.
+pub const EGO_SUMO_ARGS: [&str; 4] = [
+    "--collision.action",
+    "warn",
+    "--collision.check-junctions",
+    "true",
+];
+
 pub fn sumo_args(opts: &SumoOptions) -> Vec<std::ffi::OsString> {
     let mut out: Vec<std::ffi::OsString> = vec![
         "--step-length".into(),

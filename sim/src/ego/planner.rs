@@ -26,28 +26,52 @@ pub struct PathAhead {
     points: Vec<[f64; 2]>,
     /// `[P]` distance along the path of each point, metres (0 first).
     along_m: Vec<f64>,
+    /// `[P]` the speed limit from each point to the next, m/s (infinite:
+    /// none; the ego's own maximum applies).
+    limits_mps: Vec<f64>,
 }
 
 impl PathAhead {
     /// The path through `points` (`[P, 2]`, `P >= 2`; repeated points are
     /// dropped). `None` when fewer than two distinct points remain.
     pub fn new(points: &[[f64; 2]]) -> Option<Self> {
+        Self::with_limits(points, &vec![f64::INFINITY; points.len()])
+    }
+
+    /// The path through `points` (`[P, 2]`) with `limits_mps[i]` (`[P]`) the
+    /// speed limit from point `i` to the next (a repeated point keeps the
+    /// later limit). `None` as for [`PathAhead::new`], or when the lengths
+    /// differ.
+    pub fn with_limits(points: &[[f64; 2]], limits_mps: &[f64]) -> Option<Self> {
+        if points.len() != limits_mps.len() {
+            return None;
+        }
         let mut kept: Vec<[f64; 2]> = Vec::with_capacity(points.len());
         let mut along_m = Vec::with_capacity(points.len());
-        for &p in points {
+        let mut limits = Vec::with_capacity(points.len());
+        for (&p, &lim) in points.iter().zip(limits_mps) {
             if !(p[0].is_finite() && p[1].is_finite()) {
                 return None;
             }
+            let lim = if lim.is_nan() {
+                f64::INFINITY
+            } else {
+                lim.max(0.0)
+            };
             match kept.last() {
                 None => {
                     kept.push(p);
                     along_m.push(0.0);
+                    limits.push(lim);
                 }
                 Some(&q) => {
                     let d = (p[0] - q[0]).hypot(p[1] - q[1]);
                     if d > 1e-6 {
                         kept.push(p);
                         along_m.push(along_m.last().copied().unwrap_or(0.0) + d);
+                        limits.push(lim);
+                    } else if let Some(l) = limits.last_mut() {
+                        *l = lim;
                     }
                 }
             }
@@ -55,7 +79,31 @@ impl PathAhead {
         (kept.len() >= 2).then_some(PathAhead {
             points: kept,
             along_m,
+            limits_mps: limits,
         })
+    }
+
+    /// The highest speed at `s_m` along the path from which every lower
+    /// limit ahead can still be met braking at `decel_mps2` (> 0).
+    pub fn allowed_speed_mps(&self, s_m: f64, decel_mps2: f64) -> f64 {
+        let n = self.points.len();
+        let mut v = f64::INFINITY;
+        for i in 0..n {
+            let end = if i + 1 < n {
+                self.along_m[i + 1]
+            } else {
+                f64::INFINITY
+            };
+            if end <= s_m {
+                continue; // behind the ego
+            }
+            let lim = self.limits_mps[i];
+            if lim.is_finite() {
+                let d = (self.along_m[i] - s_m).max(0.0);
+                v = v.min((lim * lim + 2.0 * decel_mps2 * d).sqrt());
+            }
+        }
+        v
     }
 
     /// Length of the path, metres.
@@ -173,6 +221,8 @@ pub struct Conflict {
     pub probability: f64,
     /// When the footprints first overlap, seconds from now.
     pub time_s: f64,
+    /// Where the ego would be then.
+    pub at: Pose,
 }
 
 /// What the planner chose.
@@ -194,13 +244,29 @@ pub struct Plan {
     pub constraints: Vec<Conflict>,
 }
 
-/// Speeds `[T]` of a constant-acceleration profile from `v0`, clamped to
-/// `[0, v_max]`, and the distance travelled at each step.
-fn rollout(v0: f64, accel: f64, v_max: f64, dt: f64, steps: usize) -> Vec<(f64, f64)> {
+/// Slowing for a lower speed limit ahead (a curve's internal lane), m/s².
+pub const LIMIT_DECEL_MPS2: f64 = 2.5;
+
+/// Speeds `[T]` of a constant-acceleration profile from `v0` and the
+/// distance travelled at each step. The speed stays in `[0, v_max]` and
+/// under the path's limits ahead, which it slows for at
+/// [`LIMIT_DECEL_MPS2`] (never with a jump).
+fn rollout(
+    path: &PathAhead,
+    v0: f64,
+    accel: f64,
+    v_max: f64,
+    dt: f64,
+    steps: usize,
+) -> Vec<(f64, f64)> {
     let mut out = Vec::with_capacity(steps);
     let (mut v, mut s) = (v0.max(0.0), 0.0);
     for _ in 0..steps {
-        let v_next = (v + accel * dt).clamp(0.0, v_max.max(0.0));
+        let cap = v_max
+            .max(0.0)
+            .min(path.allowed_speed_mps(s, LIMIT_DECEL_MPS2));
+        let floor = (v - LIMIT_DECEL_MPS2 * dt).max(0.0);
+        let v_next = (v + accel * dt).max(0.0).min(cap.max(floor));
         s += 0.5 * (v + v_next) * dt;
         v = v_next;
         out.push((v, s));
@@ -237,12 +303,13 @@ fn conflicts(
                     (e.x_m - o.x_m).hypot(e.y_m - o.y_m) <= reach
                         && intersection_test(&iso(e), &ego_box, &iso(o), &ob_box).unwrap_or(true)
                 });
-            if let Some((t, _)) = hit {
+            if let Some((t, (e, _))) = hit {
                 out.push(Conflict {
                     agent: ob.id.clone(),
                     mode: mi,
                     probability: mode.probability,
                     time_s: (t + 1) as f64 * cfg.dt_s,
+                    at: *e,
                 });
             }
         }
@@ -281,7 +348,7 @@ pub fn plan(cfg: &PlannerConfig, ego: &EgoInput<'_>, obstacles: &[Obstacle]) -> 
     let mut best: Option<Plan> = None;
     let mut first_rejected: Option<Vec<Conflict>> = None;
     for &a in &cfg.accels_mps2 {
-        let profile = rollout(v0, a, v_max, cfg.dt_s, cfg.horizon_steps);
+        let profile = rollout(ego.path, v0, a, v_max, cfg.dt_s, cfg.horizon_steps);
         let poses: Vec<Pose> = profile.iter().map(|&(_, s)| ego.path.pose_at(s)).collect();
         let found = conflicts(cfg, ego, &poses, obstacles);
         let risk = risk_of(&found);
@@ -379,6 +446,44 @@ mod tests {
         let path = straight(200.0);
         let p = plan(&PlannerConfig::default(), &ego(&path, 14.0), &[]);
         assert!((p.speed_mps - 14.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_slower_lane_ahead_is_slowed_for_in_time_and_without_a_jump() {
+        // 14 m/s now; a 6 m/s curve from 40 m on: braking at 2.5 m/s² from
+        // 14 to 6 m/s takes 32 m, so the ego slows before it gets there.
+        let path = PathAhead::with_limits(
+            &[[0.0, 0.0], [40.0, 0.0], [60.0, 0.0], [200.0, 0.0]],
+            &[14.0, 6.0, 14.0, 14.0],
+        )
+        .unwrap();
+        assert!((path.allowed_speed_mps(40.0, 2.5) - 6.0).abs() < 1e-9);
+        assert!((path.allowed_speed_mps(8.0, 2.5) - 14.0).abs() < 1e-9);
+        assert!((path.allowed_speed_mps(70.0, 2.5) - 14.0).abs() < 1e-9);
+        // Drive it: each step the path starts at the ego.
+        let (breaks, limits) = ([0.0, 40.0, 60.0, 200.0], [14.0, 6.0, 14.0, 14.0]);
+        let mut v = 14.0;
+        let mut s = 0.0;
+        for _ in 0..100 {
+            let mut pts = vec![[s, 0.0]];
+            let mut lims = vec![limits[breaks.iter().rposition(|&b| b <= s).unwrap()]];
+            for (b, l) in breaks.iter().zip(limits).filter(|(b, _)| **b > s) {
+                pts.push([*b, 0.0]);
+                lims.push(l);
+            }
+            let ahead = PathAhead::with_limits(&pts, &lims).unwrap();
+            let p = plan(&PlannerConfig::default(), &ego(&ahead, v), &[]);
+            assert!(
+                v - p.speed_mps <= LIMIT_DECEL_MPS2 * 0.1 + 1e-9,
+                "a jump at {s} m"
+            );
+            s += 0.5 * (v + p.speed_mps) * 0.1;
+            v = p.speed_mps;
+            if (40.0..60.0).contains(&s) {
+                assert!(v <= 6.0 + 0.5, "{v} m/s at {s} m");
+            }
+        }
+        assert!(s > 60.0, "{s}");
     }
 
     #[test]

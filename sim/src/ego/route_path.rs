@@ -1,6 +1,7 @@
 //! The path the ego's route gives it through the network: from its position
 //! along its lane, through the junctions' internal lanes, onto the next
-//! edges of its route, as one polyline for the [`super::planner`].
+//! edges of its route, as one polyline with its lanes' speed limits for the
+//! [`super::planner`].
 
 use crate::net::{Lane, RoadMap};
 
@@ -79,6 +80,8 @@ pub fn route_path(
     let (seg, start) = project(&lane.centerline, position);
     let mut points = vec![start];
     points.extend_from_slice(&lane.centerline[seg + 1..]);
+    // The speed limit from each point to the next: its lane's.
+    let mut limits_mps = vec![lane.speed_mps; points.len()];
     let mut length_m = polyline_length(&points);
     // Where the lane's edge is on the route (internal lanes: the edge the
     // junction leads to comes next).
@@ -129,11 +132,12 @@ pub fn route_path(
         let Some(&last) = chain.last() else { break };
         for l in &chain {
             points.extend_from_slice(&l.centerline);
+            limits_mps.resize(points.len(), l.speed_mps);
         }
         length_m = polyline_length(&points);
         lane = last;
     }
-    PathAhead::new(&points)
+    PathAhead::with_limits(&points, &limits_mps)
 }
 
 fn polyline_length(points: &[[f64; 2]]) -> f64 {

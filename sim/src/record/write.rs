@@ -17,6 +17,7 @@ use super::buffer::{
 };
 use super::read::{SIM_TIME_TIMELINE, STEP_TIMELINE};
 use super::scores::{value_names_batch, ScoreRow};
+use crate::ego::controller::EgoStepOutput;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
@@ -328,6 +329,80 @@ impl Recorder {
             }
         }
         Ok(())
+    }
+
+    /// The ego at this step: scalars `ego/speed_mps`, `ego/ttc_s`,
+    /// `ego/collisions`, the planner's `ego/plan_speed_mps`, `ego/plan_accel_mps2`
+    /// and `ego/plan_risk`; its planned path `ego/plan` (a strip) and the
+    /// conflicts that held it back, `ego/constraints` (points where the ego
+    /// would have hit, labelled with the agent).
+    pub fn log_ego(&self, ego: &EgoStepOutput) -> Result<(), RecordError> {
+        if ego.ego.is_none() {
+            return Ok(());
+        }
+        {
+            let mut buffer = self.buffer();
+            let plan = ego.plan.as_ref();
+            let values = [
+                ("ego/speed_mps", ego.speed_mps),
+                ("ego/ttc_s", ego.ttc_s),
+                ("ego/collisions", Some(ego.collisions as f64)),
+                ("ego/plan_speed_mps", plan.map(|p| p.speed_mps)),
+                ("ego/plan_accel_mps2", plan.map(|p| p.accel_mps2)),
+                ("ego/plan_risk", plan.map(|p| p.risk)),
+            ];
+            for (path, v) in values {
+                if let Some(v) = v.filter(|v| v.is_finite()) {
+                    buffer.push_metric(path, v)?;
+                }
+            }
+        }
+        let Some(plan) = &ego.plan else {
+            return Ok(());
+        };
+        if let Some(at) = self.buffer().current() {
+            self.rec.set_time_sequence(STEP_TIMELINE, at.step);
+            self.rec.set_duration_secs(SIM_TIME_TIMELINE, at.time_s);
+        }
+        let strip: Vec<[f32; 2]> = plan.poses.iter().map(|p| f32x2([p.x_m, p.y_m])).collect();
+        let color = if plan.safe {
+            Color::from_rgb(0, 160, 255)
+        } else {
+            Color::from_rgb(255, 40, 40)
+        };
+        self.rec
+            .log(
+                "ego/plan",
+                &LineStrips2D::new([strip])
+                    .with_colors([color])
+                    .with_radii([0.3])
+                    .with_draw_order(30.0),
+            )
+            .map_err(log_err)?;
+        let points: Vec<[f32; 2]> = plan
+            .constraints
+            .iter()
+            .map(|c| f32x2([c.at.x_m, c.at.y_m]))
+            .collect();
+        let labels: Vec<String> = plan
+            .constraints
+            .iter()
+            .map(|c| {
+                format!(
+                    "{} mode {} p={:.2} in {:.1} s",
+                    c.agent, c.mode, c.probability, c.time_s
+                )
+            })
+            .collect();
+        self.rec
+            .log(
+                "ego/constraints",
+                &Points2D::new(points)
+                    .with_labels(labels)
+                    .with_colors([Color::from_rgb(255, 120, 0)])
+                    .with_radii([0.5]),
+            )
+            .map_err(log_err)
     }
 
     /// One line in the `events` log (`level`: INFO, WARN, ERROR), written at
