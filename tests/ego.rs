@@ -141,3 +141,50 @@ fn auto_ego_episodes_are_deterministic_and_counted() {
         "{a}"
     );
 }
+
+#[test]
+fn the_ego_suite_runs_each_planner_and_repeats_behaviours_near_the_ego() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = destine(&[
+        "suite",
+        "scenarios/suites/ego_ood.toml",
+        "--predictor",
+        "cv",
+        "--no-record",
+        "--jobs",
+        "2",
+        "--out",
+        &dir.path().display().to_string(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // The suite's planners: one run per planner, keyed predictor@planner.
+    let suite = read_json(&dir.path().join("suite_ego_ood.json"));
+    let by = &suite["by_predictor"];
+    for key in ["cv@sumo", "cv@predictive"] {
+        let ego = &by[key]["ego"];
+        assert!(count(ego, "episodes") >= 2, "{key}: {ego}");
+        assert!(ego["progress_m"].as_f64().unwrap() > 500.0, "{key}: {ego}");
+        // Behaviours acted near the ego (within 50 m): their own rows.
+        let behaviours = ego["by_behaviour"].as_object().unwrap();
+        assert!(
+            behaviours.keys().any(|b| b != "none"),
+            "{key}: no behaviour near the ego: {ego}"
+        );
+    }
+    assert_eq!(by["cv@sumo"]["ego"]["planner"], "sumo");
+    assert!(
+        stdout.contains("ego: predictor@planner x behaviour"),
+        "{stdout}"
+    );
+    // every_s repeats an injection: many red-light runners in one run.
+    let run = read_json(&dir.path().join("random_s301_cv_predictive.json"));
+    let injections = run["recovery"]["red_light_running"]["injections"]
+        .as_u64()
+        .unwrap();
+    assert!(injections >= 5, "{}", run["recovery"]);
+}

@@ -190,6 +190,10 @@ pub struct Targets {
     /// Seed of the random choice.
     #[serde(default)]
     pub seed: u64,
+    /// Only vehicles within this distance of the ego (its centre, metres)
+    /// at injection time; none when no ego is driven.
+    #[serde(default)]
+    pub near_ego_m: Option<f64>,
 }
 
 /// One scheduled behaviour.
@@ -201,6 +205,10 @@ pub struct BehaviourSpec {
     pub start_s: f64,
     #[serde(flatten)]
     pub targets: Targets,
+    /// Inject again every this many seconds after `start_s` (to the end of
+    /// the run), so one run holds many conflicts.
+    #[serde(default)]
+    pub every_s: Option<f64>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -250,7 +258,15 @@ pub const SUMO_VEHICLE_CLASSES: [&str; 34] = [
 ];
 
 /// The keys of the [`Targets`] (flattened into every behaviour table).
-const TARGET_KEYS: [&str; 5] = ["ids", "class", "share", "max", "seed"];
+const TARGET_KEYS: [&str; 7] = [
+    "ids",
+    "class",
+    "share",
+    "max",
+    "seed",
+    "near_ego_m",
+    "every_s",
+];
 
 /// Parse a run's `behaviours` value (an array of tables) into specs, and
 /// check every parameter: an error names the behaviour (1-based, in file
@@ -366,7 +382,15 @@ fn validate(n: usize, s: &BehaviourSpec) -> Result<(), BehaviourError> {
             "must be a number of seconds >= 0",
         ));
     }
+    if let Some(every_s) = s.every_s {
+        if !(every_s.is_finite() && every_s >= 0.1) {
+            return Err(bad("every_s", &every_s, "must be at least 0.1 seconds"));
+        }
+    }
     let t = &s.targets;
+    if let Some(r) = t.near_ego_m {
+        positive("near_ego_m", r, "metres")?;
+    }
     if let Some(share) = t.share {
         if !(share > 0.0 && share <= 1.0) {
             return Err(bad("share", &share, "must be in (0, 1]"));
@@ -468,13 +492,41 @@ pub struct BehaviourEngine {
     active: Vec<Injection>,
 }
 
-/// Choose the targets of `spec` among the `present` vehicles (sorted by id).
-pub fn choose_targets(spec: &BehaviourSpec, present: &[&VehicleSample]) -> Vec<String> {
+/// The ego a behaviour may target the surroundings of: its id and centre
+/// (metres). Behaviours never act on the ego itself.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EgoAt<'a> {
+    pub id: &'a str,
+    pub xy: [f64; 2],
+}
+
+/// Choose the targets of `spec` among the `present` vehicles (sorted by id),
+/// never the ego; with `near_ego_m`, only those that near the ego.
+pub fn choose_targets(
+    spec: &BehaviourSpec,
+    present: &[&VehicleSample],
+    ego: Option<EgoAt<'_>>,
+) -> Vec<String> {
     let t = &spec.targets;
+    if t.near_ego_m.is_some() && ego.is_none() {
+        return Vec::new();
+    }
+    let near = |v: &VehicleSample| match (t.near_ego_m, ego) {
+        (Some(r), Some(e)) => {
+            // The front bumper within r of the ego's centre, or the centre.
+            let h = crate::observe::heading_from_sumo_angle(v.angle_deg);
+            let cx = v.front_x_m - 0.5 * v.length_m * h.cos();
+            let cy = v.front_y_m - 0.5 * v.length_m * h.sin();
+            (cx - e.xy[0]).hypot(cy - e.xy[1]) <= r
+        }
+        _ => true,
+    };
     let mut candidates: Vec<&str> = present
         .iter()
+        .filter(|v| ego.is_none_or(|e| e.id != v.id))
         .filter(|v| t.class.as_deref().is_none_or(|c| v.vehicle_class == c))
         .filter(|v| t.ids.is_empty() || t.ids.contains(&v.id))
+        .filter(|v| near(v))
         .map(|v| v.id.as_str())
         .collect();
     candidates.sort_unstable();
@@ -528,11 +580,19 @@ impl BehaviourEngine {
         time_s: f64,
         vehicles: &[VehicleSample],
         sim: &mut dyn Backend,
+        ego: Option<EgoAt<'_>>,
     ) -> Result<Vec<BehaviourEvent>, BehaviourError> {
         let mut events = Vec::new();
         let present: Vec<&VehicleSample> = vehicles.iter().collect();
         while self.pending.first().is_some_and(|s| s.start_s <= time_s) {
             let spec = self.pending.remove(0);
+            if let Some(every_s) = spec.every_s.filter(|e| *e > 0.0) {
+                // The next repetition, in start order.
+                let mut next = spec.clone();
+                next.start_s += every_s;
+                let at = self.pending.partition_point(|s| s.start_s <= next.start_s);
+                self.pending.insert(at, next);
+            }
             let busy: BTreeSet<&str> = self
                 .active
                 .iter()
@@ -544,7 +604,7 @@ impl BehaviourEngine {
                 .copied()
                 .filter(|v| !busy.contains(v.id.as_str()))
                 .collect();
-            let chosen = choose_targets(&spec, &free);
+            let chosen = choose_targets(&spec, &free, ego);
             if chosen.is_empty() {
                 events.push(BehaviourEvent {
                     vehicle: String::new(),
@@ -1038,6 +1098,49 @@ fn advance(
 mod tests {
     use super::*;
 
+    fn car(id: &str, x_m: f64) -> VehicleSample {
+        VehicleSample {
+            id: id.to_owned(),
+            front_x_m: x_m,
+            front_y_m: 0.0,
+            angle_deg: 90.0,
+            speed_mps: 10.0,
+            length_m: 4.0,
+            width_m: 2.0,
+            lane_id: "e_0".to_owned(),
+            road_id: "e".to_owned(),
+            vehicle_class: "passenger".to_owned(),
+            type_id: "car".to_owned(),
+        }
+    }
+
+    #[test]
+    fn near_ego_targets_only_vehicles_around_the_ego_and_never_the_ego() {
+        let spec = &parse(
+            "[[behaviours]]\nkind = \"sudden_stop\"\nstart_s = 5\nnear_ego_m = 30\nevery_s = 10",
+        )
+        .unwrap()[0];
+        assert_eq!(spec.every_s, Some(10.0));
+        // Centres at 8, 38, 98 m (front bumpers 2 m ahead).
+        let cars = [car("a", 10.0), car("b", 40.0), car("ego", 100.0)];
+        let present: Vec<&VehicleSample> = cars.iter().collect();
+        let at = |x: f64| EgoAt {
+            id: "ego",
+            xy: [x, 0.0],
+        };
+        assert_eq!(choose_targets(spec, &present, Some(at(20.0))), ["a", "b"]);
+        assert_eq!(choose_targets(spec, &present, Some(at(60.0))), ["b"]);
+        assert!(choose_targets(spec, &present, Some(at(98.0))).is_empty());
+        // No ego driven: nothing is near it.
+        assert!(choose_targets(spec, &present, None).is_empty());
+        // Without near_ego_m every vehicle but the ego may be chosen.
+        let anywhere = &parse("[[behaviours]]\nkind = \"u_turn\"\nstart_s = 5").unwrap()[0];
+        assert_eq!(
+            choose_targets(anywhere, &present, Some(at(0.0))),
+            ["a", "b"]
+        );
+    }
+
     /// Parse a `[[behaviours]]` file's text.
     fn parse(text: &str) -> Result<Vec<BehaviourSpec>, BehaviourError> {
         let v: toml::Value = toml::from_str(text).unwrap();
@@ -1106,6 +1209,11 @@ mod tests {
                 "class",
             ),
             ("kind = \"u_turn\"\nstart_s = 5\nids = [\"\"]", "ids"),
+            (
+                "kind = \"u_turn\"\nstart_s = 5\nnear_ego_m = 0",
+                "near_ego_m",
+            ),
+            ("kind = \"u_turn\"\nstart_s = 5\nevery_s = 0", "every_s"),
         ];
         for (table, field) in cases {
             let e = second_fails(table);

@@ -18,7 +18,7 @@ use destine_predictor::{
 use serde::{Deserialize, Serialize};
 
 use crate::backend::Backend;
-use crate::behaviour::{BehaviourEngine, BehaviourError, BehaviourSpec};
+use crate::behaviour::{BehaviourEngine, BehaviourError, BehaviourSpec, EgoAt};
 use crate::ego::controller::{EgoConfig, EgoContext, EgoController, EgoReport, EgoStepOutput};
 use crate::net::RoadMap;
 use crate::observe::{observe, AgentTrack};
@@ -571,9 +571,17 @@ impl<'a> Driver<'a> {
         if self.engine.is_idle() {
             return Ok(());
         }
+        let ego_id = self.ego.as_ref().and_then(|e| e.active_id());
+        let ego = ego_id.and_then(|id| {
+            let t = self.tracks.get(id)?.current()?;
+            Some(EgoAt {
+                id,
+                xy: [t.x_m, t.y_m],
+            })
+        });
         let events = match self
             .engine
-            .update(self.time_s, &obs.vehicles, self.sumo.as_mut())
+            .update(self.time_s, &obs.vehicles, self.sumo.as_mut(), ego)
         {
             Ok(ev) => ev,
             Err(BehaviourError::Traci(e)) if e.is_fatal() => {

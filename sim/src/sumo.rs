@@ -220,14 +220,17 @@ impl SumoOptions {
 /// SUMO's options for a run, after `-c <config>` (and, for TCP,
 /// `--remote-port`): the step length, the seed, no step log, then
 /// `extra_args`. Both backends pass exactly these.
-/// What a run with an ego adds to sumo's options: collisions are detected
-/// (junctions included) and only warned about, so the ego's collisions are
-/// read each step and the vehicles stay in the network.
-pub const EGO_SUMO_ARGS: [&str; 4] = [
+/// What a run with an ego adds to sumo's options: physical collisions only
+/// (bumpers touching, not a gap under `minGap`, SUMO's default), junctions
+/// included, only warned about, so the ego's collisions are read each step
+/// and the vehicles stay in the network.
+pub const EGO_SUMO_ARGS: [&str; 6] = [
     "--collision.action",
     "warn",
     "--collision.check-junctions",
     "true",
+    "--collision.mingap-factor",
+    "0",
 ];
 
 pub fn sumo_args(opts: &SumoOptions) -> Vec<std::ffi::OsString> {

@@ -80,10 +80,11 @@ fn inject(
             seed,
             ..Targets::default()
         },
+        every_s: None,
     };
     let mut engine = BehaviourEngine::new(vec![spec]);
     let mut events = engine
-        .update(obs.time_s, &obs.vehicles, sumo)
+        .update(obs.time_s, &obs.vehicles, sumo, None)
         .expect("engine update");
     let vehicle = engine
         .injections()
@@ -103,7 +104,7 @@ fn inject(
         let o = sumo.step().expect("step");
         events.extend(
             engine
-                .update(o.time_s, &o.vehicles, &mut *sumo)
+                .update(o.time_s, &o.vehicles, &mut *sumo, None)
                 .expect("engine update"),
         );
         let Some(v) = o.vehicles.iter().find(|v| v.id == vehicle) else {
