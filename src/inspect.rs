@@ -32,7 +32,8 @@ pub struct InspectArgs {
     /// Print the report as JSON (the run summary's keys, plus `worst` and `events`).
     #[arg(long)]
     pub json: bool,
-    /// Render the worst predictions to PNG files in this folder.
+    /// Render the worst predictions (and the ego's collisions and closest
+    /// calls) to PNG files in this folder.
     #[arg(long)]
     pub png: Option<PathBuf>,
 }
@@ -41,7 +42,11 @@ pub fn run(args: &InspectArgs) -> anyhow::Result<()> {
     let contents = rrd_read::read_recording_with_steps(&args.recording)?;
     let report = rrd_read::inspect_contents(&contents);
     let pngs = match &args.png {
-        Some(dir) => rrd_read::render_worst_pngs(&contents, &report, dir)?,
+        Some(dir) => {
+            let mut files = rrd_read::render_worst_pngs(&contents, &report, dir)?;
+            files.extend(rrd_read::render_ego_pngs(&contents, &report, dir)?);
+            files
+        }
         None => Vec::new(),
     };
     if args.json {
@@ -107,6 +112,71 @@ fn metrics_table(
     for (b, m) in by_behaviour {
         out!(s, "{}", metrics_row(&format!("{b} K=1"), &m.k1));
         out!(s, "{}", metrics_row(&format!("{b} K=6"), &m.k6));
+    }
+}
+
+/// The ego's summary, its collisions and its closest calls.
+fn ego_section(s: &mut String, e: &destine_sim::ego::controller::EgoReport) {
+    let o = &e.overall;
+    out!(
+        s,
+        "ego ({}, planner {})  {} episodes, {:.0} m driven, {} routes completed, {} red lights run",
+        e.select,
+        e.planner,
+        o.episodes,
+        o.progress_m,
+        o.routes_completed,
+        o.red_light_violations
+    );
+    out!(
+        s,
+        "  min TTC {} s, {:.1} s under 1.5 s, {} hard brakes, max jerk {:.1} m/s3",
+        num(o.min_ttc_s, 2),
+        o.ttc_below_1_5s_s,
+        o.hard_brakes,
+        o.max_jerk_mps3
+    );
+    out!(
+        s,
+        "  collisions {} ({:.2} per km){}",
+        o.collisions.len(),
+        o.collisions_per_km,
+        if o.unreported_overlaps > 0 {
+            format!(
+                "; {} steps of footprint overlap SUMO did not report",
+                o.unreported_overlaps
+            )
+        } else {
+            String::new()
+        }
+    );
+    for c in &o.collisions {
+        out!(
+            s,
+            "    {:>8.1} s  step {:>6}  {} with {}  at fault: {}  footprints {}",
+            c.time_s,
+            c.step,
+            c.ego,
+            c.other,
+            c.at_fault,
+            if c.footprints_overlap {
+                "overlap"
+            } else {
+                "apart"
+            }
+        );
+    }
+    out!(s, "  closest calls (smallest time to collision)");
+    for c in &o.closest_calls {
+        out!(
+            s,
+            "    {:>8.1} s  step {:>6}  {} and {}  TTC {:.2} s",
+            c.time_s,
+            c.step,
+            c.ego,
+            c.other,
+            c.ttc_s
+        );
     }
 }
 
@@ -225,6 +295,10 @@ fn render_report(r: &InspectReport) -> String {
             num(w.k1_min_fde_m, 3),
             num(w.k6_p_best, 2),
         );
+    }
+    if let Some(ego) = &r.ego {
+        s.push('\n');
+        ego_section(s, ego);
     }
     s.push('\n');
     out!(s, "events ({})", r.events.len());

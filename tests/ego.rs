@@ -99,6 +99,31 @@ fn a_red_light_runner_is_avoided_only_with_predictions() {
         .events
         .iter()
         .any(|e| e.text.contains("ego episode 1: ego")));
+    // inspect lists the closest call and draws it.
+    let png = dir.path().join("png");
+    let out = destine(&[
+        "inspect",
+        &rrd.display().to_string(),
+        "--png",
+        &png.display().to_string(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("ego (ego, planner predictive)  1 episodes"),
+        "{text}"
+    );
+    assert!(text.contains("ego and runner  TTC"), "{text}");
+    let drawn: Vec<String> = std::fs::read_dir(&png)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("ego_close_call_01_step"))
+        .collect();
+    assert_eq!(drawn.len(), 1, "{drawn:?}");
 }
 
 #[test]

@@ -91,6 +91,10 @@ pub struct InspectReport {
     pub metrics_last: BTreeMap<String, f64>,
     /// The worst predictions by K = 6 minFDE, worst first.
     pub worst: Vec<WorstCase>,
+    /// The ego's report from the recording's `summary` (its collisions and
+    /// closest calls), for runs with an ego.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ego: Option<crate::ego::controller::EgoReport>,
     pub events: Vec<Event>,
     /// The recording's entities, grouped by kind: paths with the agent id
     /// replaced by `*` (`agents/*/modes`), each with how many there are and
@@ -275,6 +279,10 @@ pub fn inspect_contents(contents: &RecordingContents) -> InspectReport {
             text: e.text.clone(),
         })
         .collect();
+    let ego = summary
+        .as_ref()
+        .and_then(|s| s.get("ego"))
+        .and_then(|e| serde_json::from_value(e.clone()).ok());
     InspectReport {
         file: contents.path.display().to_string(),
         scenario: json_str(run.as_ref(), "scenario")
@@ -306,6 +314,7 @@ pub fn inspect_contents(contents: &RecordingContents) -> InspectReport {
             .map(|(k, v)| (k.clone(), v.value))
             .collect(),
         worst,
+        ego,
         events,
         entities: group_entities(&contents.entities),
     }

@@ -192,6 +192,102 @@ pub fn render_worst_pngs(
     Ok(files)
 }
 
+/// A moment of the ego to draw: a collision or a close call.
+fn ego_case(agent: &str, step: u64, time_s: f64, what: &str) -> WorstCase {
+    WorstCase {
+        agent: agent.to_owned(),
+        made_step: step,
+        made_time_s: time_s,
+        matured_step: None,
+        matured_time_s: None,
+        behaviour: what.to_owned(),
+        k6_min_fde_m: f64::NAN,
+        k6_min_ade_m: None,
+        k6_best_mode: None,
+        k6_p_best: None,
+        k6_miss: false,
+        k1_min_fde_m: None,
+    }
+}
+
+/// Renders the ego's collisions and closest calls of `report` to
+/// `dir/ego_collision_<n>_step<k>.png` and `dir/ego_close_call_<n>_step<k>.png`:
+/// the ego (blue, with its history, realized path and the modes predicted
+/// for it then) and the other vehicle (purple). Returns the files written.
+pub fn render_ego_pngs(
+    contents: &RecordingContents,
+    report: &InspectReport,
+    dir: &Path,
+) -> Result<Vec<PathBuf>, RrdReadError> {
+    let Some(ego) = &report.ego else {
+        return Ok(Vec::new());
+    };
+    // (file stem, header lines, ego, other, step, time)
+    let mut moments: Vec<(String, [String; 2], &str, &str, u64, f64)> = Vec::new();
+    for (i, c) in ego.overall.collisions.iter().enumerate() {
+        moments.push((
+            format!("ego_collision_{:02}_step{}", i + 1, c.step),
+            [
+                format!(
+                    "COLLISION {} WITH {}  T={:.1}S STEP {}",
+                    c.ego, c.other, c.time_s, c.step
+                ),
+                format!(
+                    "AT FAULT {}  FOOTPRINTS {}",
+                    c.at_fault.to_uppercase(),
+                    if c.footprints_overlap {
+                        "OVERLAP"
+                    } else {
+                        "APART"
+                    }
+                ),
+            ],
+            &c.ego,
+            &c.other,
+            c.step,
+            c.time_s,
+        ));
+    }
+    for (i, c) in ego.overall.closest_calls.iter().enumerate() {
+        moments.push((
+            format!("ego_close_call_{:02}_step{}", i + 1, c.step),
+            [
+                format!(
+                    "CLOSE CALL {} AND {}  T={:.1}S STEP {}",
+                    c.ego, c.other, c.time_s, c.step
+                ),
+                format!("TIME TO COLLISION {:.2}S", c.ttc_s),
+            ],
+            &c.ego,
+            &c.other,
+            c.step,
+            c.time_s,
+        ));
+    }
+    if moments.is_empty() {
+        return Ok(Vec::new());
+    }
+    std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
+    let cases: Vec<WorstCase> = moments
+        .iter()
+        .flat_map(|(_, _, e, o, step, t)| {
+            [
+                ego_case(e, *step, *t, "ego"),
+                ego_case(o, *step, *t, "other"),
+            ]
+        })
+        .collect();
+    let geometry = read_case_geometry(&contents.path, &cases)?;
+    let mut files = Vec::new();
+    for (m, g) in moments.iter().zip(geometry.chunks(2)) {
+        let [ego_g, other_g] = g else { continue };
+        let file = dir.join(format!("{}.png", file_safe(&m.0)));
+        render_png(contents, ego_g, None, &[other_g], [&m.1[0], &m.1[1]], &file)?;
+        files.push(file);
+    }
+    Ok(files)
+}
+
 const PNG_W: u32 = 800;
 const PLOT_H: u32 = 800;
 const HEADER_H: u32 = 64;
@@ -404,6 +500,31 @@ pub fn render_case_png(
     g: &CaseGeometry,
     out: &Path,
 ) -> Result<(), RrdReadError> {
+    let line1 = format!(
+        "#{rank} {}  T={:.1}S STEP {}  {}",
+        case.agent, case.made_time_s, case.made_step, case.behaviour
+    );
+    let line2 = format!(
+        "MINFDE@6 {:.2}M  MINADE@6 {}M  MINFDE@1 {}M  PBEST {}",
+        case.k6_min_fde_m,
+        fmt_m(case.k6_min_ade_m),
+        fmt_m(case.k1_min_fde_m),
+        fmt_m(case.k6_p_best)
+    );
+    render_png(contents, g, case.k6_best_mode, &[], [&line1, &line2], out)
+}
+
+/// Renders `g` (as [`render_case_png`] does) with `others` drawn beside it
+/// (their boxes at the made step and paths, in purple) under a two-line
+/// header.
+fn render_png(
+    contents: &RecordingContents,
+    g: &CaseGeometry,
+    best_mode: Option<usize>,
+    others: &[&CaseGeometry],
+    header: [&str; 2],
+    out: &Path,
+) -> Result<(), RrdReadError> {
     let render_err = |message: String| RrdReadError::Render {
         path: out.display().to_string(),
         message,
@@ -439,12 +560,26 @@ pub fn render_case_png(
         );
         pm.stroke_path(&path, &paint([20, 60, 160, 255]), &stroke(1.5), id, None);
     }
+    for o in others {
+        if let Some(path) = v.path(&o.footprint, true) {
+            pm.fill_path(
+                &path,
+                &paint([150, 60, 200, 200]),
+                tiny_skia::FillRule::Winding,
+                id,
+                None,
+            );
+            pm.stroke_path(&path, &paint([80, 20, 120, 255]), &stroke(1.5), id, None);
+        }
+        draw_strip(&mut pm, &v, &o.history, [120, 80, 150, 255], 2.5);
+        draw_strip(&mut pm, &v, &o.realized, [150, 60, 200, 255], 2.5);
+    }
     draw_strip(&mut pm, &v, &g.history, [60, 60, 60, 255], 3.0);
     for (k, mode) in g.modes.iter().enumerate() {
         // The recorder logs alpha = 40 + 215 p; stretch it to stay visible.
         let logged = f32::from(g.mode_alpha.get(k).copied().unwrap_or(255));
         let alpha = (110.0 + (logged - 40.0).max(0.0) * 145.0 / 215.0).min(255.0) as u8;
-        let best = case.k6_best_mode == Some(k);
+        let best = best_mode == Some(k);
         let (color, width) = if best {
             ([190, 20, 40, 255], 4.5)
         } else {
@@ -497,19 +632,8 @@ pub fn render_case_png(
         pm.fill_rect(r, &paint([245, 245, 250, 255]), id, None);
     }
     let black = [20, 20, 20, 255];
-    let line1 = format!(
-        "#{rank} {}  T={:.1}S STEP {}  {}",
-        case.agent, case.made_time_s, case.made_step, case.behaviour
-    );
-    let line2 = format!(
-        "MINFDE@6 {:.2}M  MINADE@6 {}M  MINFDE@1 {}M  PBEST {}",
-        case.k6_min_fde_m,
-        fmt_m(case.k6_min_ade_m),
-        fmt_m(case.k1_min_fde_m),
-        fmt_m(case.k6_p_best)
-    );
-    draw_text(&mut pm, 8.0, 6.0, 2.0, &line1, black);
-    draw_text(&mut pm, 8.0, 24.0, 2.0, &line2, black);
+    draw_text(&mut pm, 8.0, 6.0, 2.0, header[0], black);
+    draw_text(&mut pm, 8.0, 24.0, 2.0, header[1], black);
     let legend: [(&str, [u8; 4]); 5] = [
         ("HISTORY", [60, 60, 60, 255]),
         ("MODES", [240, 110, 20, 255]),
