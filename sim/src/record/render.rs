@@ -193,6 +193,17 @@ pub fn render_worst_pngs(
 }
 
 /// A moment of the ego to draw: a collision or a close call.
+struct EgoMoment<'a> {
+    /// The PNG's file stem.
+    stem: String,
+    header: [String; 2],
+    ego: &'a str,
+    other: &'a str,
+    step: u64,
+    time_s: f64,
+}
+
+/// The case that reads one vehicle's geometry at `step`.
 fn ego_case(agent: &str, step: u64, time_s: f64, what: &str) -> WorstCase {
     WorstCase {
         agent: agent.to_owned(),
@@ -222,12 +233,11 @@ pub fn render_ego_pngs(
     let Some(ego) = &report.ego else {
         return Ok(Vec::new());
     };
-    // (file stem, header lines, ego, other, step, time)
-    let mut moments: Vec<(String, [String; 2], &str, &str, u64, f64)> = Vec::new();
+    let mut moments: Vec<EgoMoment<'_>> = Vec::new();
     for (i, c) in ego.overall.collisions.iter().enumerate() {
-        moments.push((
-            format!("ego_collision_{:02}_step{}", i + 1, c.step),
-            [
+        moments.push(EgoMoment {
+            stem: format!("ego_collision_{:02}_step{}", i + 1, c.step),
+            header: [
                 format!(
                     "COLLISION {} WITH {}  T={:.1}S STEP {}",
                     c.ego, c.other, c.time_s, c.step
@@ -242,27 +252,27 @@ pub fn render_ego_pngs(
                     }
                 ),
             ],
-            &c.ego,
-            &c.other,
-            c.step,
-            c.time_s,
-        ));
+            ego: &c.ego,
+            other: &c.other,
+            step: c.step,
+            time_s: c.time_s,
+        });
     }
     for (i, c) in ego.overall.closest_calls.iter().enumerate() {
-        moments.push((
-            format!("ego_close_call_{:02}_step{}", i + 1, c.step),
-            [
+        moments.push(EgoMoment {
+            stem: format!("ego_close_call_{:02}_step{}", i + 1, c.step),
+            header: [
                 format!(
                     "CLOSE CALL {} AND {}  T={:.1}S STEP {}",
                     c.ego, c.other, c.time_s, c.step
                 ),
                 format!("TIME TO COLLISION {:.2}S", c.ttc_s),
             ],
-            &c.ego,
-            &c.other,
-            c.step,
-            c.time_s,
-        ));
+            ego: &c.ego,
+            other: &c.other,
+            step: c.step,
+            time_s: c.time_s,
+        });
     }
     if moments.is_empty() {
         return Ok(Vec::new());
@@ -270,10 +280,10 @@ pub fn render_ego_pngs(
     std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
     let cases: Vec<WorstCase> = moments
         .iter()
-        .flat_map(|(_, _, e, o, step, t)| {
+        .flat_map(|m| {
             [
-                ego_case(e, *step, *t, "ego"),
-                ego_case(o, *step, *t, "other"),
+                ego_case(m.ego, m.step, m.time_s, "ego"),
+                ego_case(m.other, m.step, m.time_s, "other"),
             ]
         })
         .collect();
@@ -281,8 +291,9 @@ pub fn render_ego_pngs(
     let mut files = Vec::new();
     for (m, g) in moments.iter().zip(geometry.chunks(2)) {
         let [ego_g, other_g] = g else { continue };
-        let file = dir.join(format!("{}.png", file_safe(&m.0)));
-        render_png(contents, ego_g, None, &[other_g], [&m.1[0], &m.1[1]], &file)?;
+        let file = dir.join(format!("{}.png", file_safe(&m.stem)));
+        let header = [m.header[0].as_str(), m.header[1].as_str()];
+        render_png(contents, ego_g, None, &[other_g], header, &file)?;
         files.push(file);
     }
     Ok(files)
