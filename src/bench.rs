@@ -73,14 +73,23 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
-    /// Closed-loop real-time factor for predictor none, cv and destine.
+    /// Closed-loop real-time factor and time per stage (sumo, observe,
+    /// features, predict, score, record) for each predictor on each backend,
+    /// recording on.
     Loop {
         #[arg(default_value = "scenarios/grid4/scenario.toml")]
         scenario: PathBuf,
         /// Predictors to compare, side by side.
         #[arg(long, value_delimiter = ',', default_value = "none,cv,destine")]
         predictor: Vec<String>,
-        /// Untimed seconds first (the network fills up).
+        /// Backends to compare (`--backend` is not used here).
+        #[arg(long, value_delimiter = ',', default_value = "libsumo,traci")]
+        backends: Vec<destine_sim::backend::BackendKind>,
+        /// Do not record (the record stage is then 0).
+        #[arg(long)]
+        no_record: bool,
+        /// Untimed seconds first, from the configuration's begin time (the
+        /// network fills up).
         #[arg(long, default_value_t = 90.0)]
         warmup_s: f64,
         /// Timed simulated seconds.
@@ -209,26 +218,53 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
         BenchCommand::Loop {
             scenario,
             predictor,
+            backends,
+            no_record,
             warmup_s,
             seconds,
             weights,
             json,
             sumo,
         } => {
+            let dir = tempfile::tempdir().context("a folder for the recordings")?;
             let mut rows = Vec::new();
             for name in &predictor {
                 let p = crate::predictors::make(name, weights.as_deref())?;
-                let (rtf, agents) = bench_loop(&scenario, p.as_deref(), warmup_s, seconds, &sumo)?;
-                rows.push(json!({
-                    "predictor": name,
-                    "real_time_factor": rtf,
-                    "mean_agents": agents,
-                }));
+                for &backend in &backends {
+                    let record = (!no_record)
+                        .then(|| dir.path().join(format!("{name}_{}.rrd", backend.name())));
+                    let args = SumoArgs {
+                        backend,
+                        ..sumo.clone()
+                    };
+                    let b = bench_loop(&scenario, p.as_deref(), warmup_s, seconds, &args, record)?;
+                    let mut row = b.row();
+                    row["predictor"] = json!(name);
+                    row["backend"] = json!(backend.name());
+                    if !json {
+                        eprintln!("{name} on {}: {:.1}x real time", backend.name(), b.rtf);
+                    }
+                    rows.push(row);
+                }
             }
             print_rows(
                 &rows,
                 json,
-                &["predictor", "real_time_factor", "mean_agents"],
+                &[
+                    "predictor",
+                    "backend",
+                    "real_time_factor",
+                    "mean_agents",
+                    "sumo_ms",
+                    "observe_ms",
+                    "features_ms",
+                    "predict_ms",
+                    "score_ms",
+                    "ego_ms",
+                    "record_ms",
+                    "other_ms",
+                    "mb_per_sim_s",
+                ],
             );
             Ok(())
         }
@@ -305,9 +341,16 @@ fn print_rows(rows: &[Value], as_json: bool, columns: &[&str]) {
         let cells: Vec<String> = columns
             .iter()
             .map(|c| match &r[*c] {
-                Value::Number(n) => n
-                    .as_f64()
-                    .map_or_else(|| n.to_string(), |f| format!("{f:.1}")),
+                Value::Number(n) => n.as_f64().map_or_else(
+                    || n.to_string(),
+                    |f| {
+                        if f.abs() < 10.0 {
+                            format!("{f:.3}")
+                        } else {
+                            format!("{f:.1}")
+                        }
+                    },
+                ),
                 Value::String(s) => s.clone(),
                 Value::Null => "-".into(),
                 other => other.to_string(),
@@ -405,17 +448,54 @@ fn bench_sumo(scenario: &Path, steps: u64, args: &SumoArgs) -> anyhow::Result<Ve
     Ok(rows)
 }
 
-/// Simulated seconds per wall second over `seconds` after `warmup_s`
-/// (untimed, no predictions), and the mean number of agents then.
+/// What one timed loop measured.
+struct LoopBench {
+    /// Simulated seconds per wall second.
+    rtf: f64,
+    mean_agents: f64,
+    wall_s: f64,
+    times: destine_sim::driver::StageTimes,
+    /// Recording size per simulated second (timed part and warm-up), MB.
+    mb_per_sim_s: Option<f64>,
+}
+
+impl LoopBench {
+    /// The row: real-time factor, agents, ms per step of each stage.
+    fn row(&self) -> Value {
+        let t = &self.times;
+        let per_step = |s: f64| s * 1e3 / t.steps.max(1) as f64;
+        let staged =
+            t.sumo_s + t.observe_s + t.features_s + t.predict_s + t.score_s + t.ego_s + t.record_s;
+        json!({
+            "real_time_factor": self.rtf,
+            "mean_agents": self.mean_agents,
+            "steps": t.steps,
+            "sumo_ms": per_step(t.sumo_s),
+            "observe_ms": per_step(t.observe_s),
+            "features_ms": per_step(t.features_s),
+            "predict_ms": per_step(t.predict_s),
+            "score_ms": per_step(t.score_s),
+            "ego_ms": per_step(t.ego_s),
+            "record_ms": per_step(t.record_s),
+            "other_ms": per_step((self.wall_s - staged).max(0.0)),
+            "mb_per_sim_s": self.mb_per_sim_s,
+        })
+    }
+}
+
+/// The loop over `seconds` after `warmup_s` from the configuration's begin
+/// time (untimed, no predictions), recording to `record` when given.
 fn bench_loop(
     scenario: &Path,
     predictor: Option<&dyn destine_predictor::Predictor>,
     warmup_s: f64,
     seconds: f64,
     args: &SumoArgs,
-) -> anyhow::Result<(f64, f64)> {
+    record: Option<PathBuf>,
+) -> anyhow::Result<LoopBench> {
     use destine_sim::driver::{Driver, DriverOptions};
     let scenario = Scenario::load(scenario)?;
+    let window = scenario.run_window(warmup_s + seconds)?;
     let install = find_sumo(args.sumo.as_deref())?;
     let map = destine_sim::net::RoadMap::from_file(scenario.net_file()?)?;
     let sumo = destine_sim::backend::launch(
@@ -423,14 +503,28 @@ fn bench_loop(
         &install,
         &SumoOptions::new(&scenario.sumocfg, args.seed),
     )?;
+    let warmup_end_s = window.begin_s + warmup_s;
     let opts = DriverOptions {
-        warmup_s,
+        warmup_s: warmup_end_s,
         ..DriverOptions::default()
     };
-    let mut driver = Driver::new(sumo, map, predictor, None, opts, &scenario.name, args.seed)?;
-    while driver.time_s() + 1e-9 < warmup_s {
+    let recorder = match &record {
+        Some(p) => Some(destine_sim::record::Recorder::create(p, &scenario.name)?),
+        None => None,
+    };
+    let mut driver = Driver::new(
+        sumo,
+        map,
+        predictor,
+        recorder,
+        opts,
+        &scenario.name,
+        args.seed,
+    )?;
+    while driver.time_s() + 1e-9 < warmup_end_s {
         driver.step()?;
     }
+    driver.reset_stage_times();
     let steps = (seconds / destine_predictor::DT_S).round() as u64;
     let t0 = Instant::now();
     let mut agents = 0usize;
@@ -438,7 +532,18 @@ fn bench_loop(
         agents += driver.step()?.agents;
     }
     let wall_s = t0.elapsed().as_secs_f64();
+    let times = driver.stage_times();
     let (_, closed) = driver.finish(None);
     closed?;
-    Ok((seconds / wall_s, agents as f64 / steps.max(1) as f64))
+    let mb_per_sim_s = record
+        .as_ref()
+        .and_then(|p| std::fs::metadata(p).ok())
+        .map(|m| m.len() as f64 / 1e6 / (warmup_s + seconds));
+    Ok(LoopBench {
+        rtf: seconds / wall_s,
+        mean_agents: agents as f64 / steps.max(1) as f64,
+        wall_s,
+        times,
+        mb_per_sim_s,
+    })
 }

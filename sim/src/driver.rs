@@ -92,6 +92,44 @@ pub struct StepReport {
     pub finished: bool,
 }
 
+/// Wall time spent in each stage of the loop since the driver started (or
+/// since [`Driver::reset_stage_times`]), seconds.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct StageTimes {
+    /// Advancing SUMO and reading the step's vehicles.
+    pub sumo_s: f64,
+    /// Tracks from the observation, and the behaviours' injections.
+    pub observe_s: f64,
+    /// The scene: agents' histories and the lanes near them.
+    pub features_s: f64,
+    /// The predictor (its own feature encoding included).
+    pub predict_s: f64,
+    /// Scoring matured predictions.
+    pub score_s: f64,
+    /// The ego's metrics and planner.
+    pub ego_s: f64,
+    /// Writing the recording.
+    pub record_s: f64,
+    pub steps: u64,
+}
+
+impl StageTimes {
+    /// The time since `t` was spent recording inside a stage that its caller
+    /// times as a whole (`stage`): it counts as recording, not as that stage.
+    fn recorded(&mut self, stage: &mut dyn FnMut(&mut Self) -> &mut f64, t: Instant) {
+        let dt = t.elapsed().as_secs_f64();
+        self.record_s += dt;
+        *stage(self) -= dt;
+    }
+}
+
+/// Adds the time since `t` to `acc` and restarts `t`.
+fn lap(acc: &mut f64, t: &mut Instant) {
+    let now = Instant::now();
+    *acc += (now - *t).as_secs_f64();
+    *t = now;
+}
+
 /// The run summary (DESIGN.md's keys).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunSummary {
@@ -244,6 +282,7 @@ pub struct Driver<'a> {
     scored: usize,
     /// The ego and its planner (absent: no ego).
     ego: Option<EgoController>,
+    times: StageTimes,
 }
 
 impl std::fmt::Debug for Driver<'_> {
@@ -300,6 +339,7 @@ impl<'a> Driver<'a> {
             warned: BTreeSet::new(),
             scored: 0,
             ego: None,
+            times: StageTimes::default(),
         })
     }
 
@@ -317,6 +357,16 @@ impl<'a> Driver<'a> {
     /// Simulation time after the last step, seconds.
     pub fn time_s(&self) -> f64 {
         self.time_s
+    }
+
+    /// Wall time per stage so far.
+    pub fn stage_times(&self) -> StageTimes {
+        self.times
+    }
+
+    /// Count stage times from now on (after a warm-up).
+    pub fn reset_stage_times(&mut self) {
+        self.times = StageTimes::default();
     }
 
     /// Say what predicts, when the caller knows more than the predictor
@@ -444,17 +494,22 @@ impl<'a> Driver<'a> {
 
     /// One step of the loop: advance SUMO, observe, predict, score, record.
     pub fn step(&mut self) -> Result<StepReport, DriverError> {
+        let mut t = Instant::now();
         let obs = self.sumo.step()?;
+        lap(&mut self.times.sumo_s, &mut t);
         self.step += 1;
+        self.times.steps += 1;
         self.time_s = obs.time_s;
         if let Some(rec) = &self.recorder {
             rec.set_step(self.step, self.time_s)?;
         }
+        lap(&mut self.times.record_s, &mut t);
         self.observe(&obs)?;
         if !self.schedule_checked {
             self.check_schedule()?;
         }
         self.inject(&obs)?;
+        lap(&mut self.times.observe_s, &mut t);
         let predicted = if self.step.is_multiple_of(self.opts.predict_every.max(1))
             && self.time_s >= self.opts.warmup_s
         {
@@ -462,8 +517,11 @@ impl<'a> Driver<'a> {
         } else {
             0
         };
+        t = Instant::now();
         let matured = self.score_matured()?;
+        lap(&mut self.times.score_s, &mut t);
         self.drive_ego(&obs)?;
+        lap(&mut self.times.ego_s, &mut t);
         Ok(StepReport {
             step: self.step,
             time_s: self.time_s,
@@ -542,7 +600,9 @@ impl<'a> Driver<'a> {
             }
             self.gone.remove(&o.id);
             if let Some(rec) = &self.recorder {
+                let t = Instant::now();
                 rec.log_agent(&o.id, o.kind, &o.state, o.length_m, o.width_m)?;
+                self.times.recorded(&mut |t| &mut t.observe_s, t);
             }
         }
         for id in &obs.arrived {
@@ -668,14 +728,18 @@ impl<'a> Driver<'a> {
         let Some(predictor) = self.predictor else {
             return Ok(0);
         };
+        let mut t = Instant::now();
         let scene = self.scene();
+        lap(&mut self.times.features_s, &mut t);
         if scene.agents.is_empty() {
             if let Some(rec) = &self.recorder {
                 rec.log_predictions(std::iter::empty())?;
             }
             return Ok(0);
         }
-        let prediction = match predictor.predict(&scene) {
+        let predicted = predictor.predict(&scene);
+        lap(&mut self.times.predict_s, &mut t);
+        let prediction = match predicted {
             Ok(p) => p,
             Err(e) => {
                 self.event(
@@ -721,9 +785,11 @@ impl<'a> Driver<'a> {
         if let Some(ego) = self.ego.as_mut() {
             ego.keep_predictions(self.step, self.pending.range(made..).map(|p| &p.prediction));
         }
+        lap(&mut self.times.score_s, &mut t);
         if let Some(rec) = &self.recorder {
             rec.log_predictions(self.pending.range(made..).map(|p| &p.prediction))?;
         }
+        lap(&mut self.times.record_s, &mut t);
         Ok(n)
     }
 
@@ -774,6 +840,7 @@ impl<'a> Driver<'a> {
                 }
             }
             if let Some(rec) = &self.recorder {
+                let t = Instant::now();
                 rec.log_score(ScoreRow {
                     agent: p.prediction.id,
                     made_step: p.made_step,
@@ -784,11 +851,14 @@ impl<'a> Driver<'a> {
                     k1,
                     k6,
                 })?;
+                self.times.recorded(&mut |t| &mut t.score_s, t);
             }
         }
         if n > 0 {
             if let Some(rec) = &self.recorder {
+                let t = Instant::now();
                 rec.log_metrics(&self.overall.summary())?;
+                self.times.recorded(&mut |t| &mut t.score_s, t);
             }
         }
         Ok(n)
