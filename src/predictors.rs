@@ -47,6 +47,10 @@ impl Predictor for Described {
         self.info.clone()
     }
 
+    fn uses_lanes(&self) -> bool {
+        self.inner.uses_lanes()
+    }
+
     fn predict(
         &self,
         scene: &destine_predictor::Scene,

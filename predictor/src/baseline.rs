@@ -183,6 +183,10 @@ impl Predictor for ConstantVelocity {
         "cv"
     }
 
+    fn uses_lanes(&self) -> bool {
+        false
+    }
+
     fn predict(&self, scene: &Scene) -> Result<Prediction, PredictError> {
         predict_each(scene, |agent| {
             let (age, s) = check_state(agent)?;
@@ -207,6 +211,10 @@ pub struct ConstantTurnRate;
 impl Predictor for ConstantTurnRate {
     fn name(&self) -> &str {
         "ctrv"
+    }
+
+    fn uses_lanes(&self) -> bool {
+        false
     }
 
     fn predict(&self, scene: &Scene) -> Result<Prediction, PredictError> {
@@ -291,6 +299,10 @@ pub struct Physics6;
 impl Predictor for Physics6 {
     fn name(&self) -> &str {
         "physics6"
+    }
+
+    fn uses_lanes(&self) -> bool {
+        false
     }
 
     fn predict(&self, scene: &Scene) -> Result<Prediction, PredictError> {

@@ -319,9 +319,17 @@ pub fn offroad_counts(
 ) -> OffroadCounts {
     let t_max = pred_xy.len().min(truth_valid.len());
     let mut counts = OffroadCounts::default();
+    // A standing agent's points repeat: the last answer is reused.
+    let mut last: Option<([f64; 2], bool)> = None;
     for t in (0..t_max).filter(|&t| truth_valid[t]) {
         counts.points_checked += 1;
-        if !drivable.contains_point(pred_xy[t]) {
+        let p = pred_xy[t];
+        let inside = match last {
+            Some((q, inside)) if q == p => inside,
+            _ => drivable.contains_point(p),
+        };
+        last = Some((p, inside));
+        if !inside {
             counts.points_outside += 1;
         }
     }
@@ -758,7 +766,9 @@ impl MetricsAccumulator {
         drivable: Option<&dyn DrivableArea>,
     ) -> (AgentScore, AgentScore) {
         let s1 = score_agent(&MetricInput::new(pred, truth_xy, truth_valid, 1, drivable));
-        let s6 = score_agent(&MetricInput::new(pred, truth_xy, truth_valid, 6, drivable));
+        // The off-road counts are the top-1 mode's at every K: checked once.
+        let mut s6 = score_agent(&MetricInput::new(pred, truth_xy, truth_valid, 6, None));
+        s6.offroad = s1.offroad;
         self.add_scores(&s1, &s6);
         (s1, s6)
     }

@@ -301,6 +301,12 @@ pub trait Predictor: Send + Sync {
             ..PredictorInfo::default()
         }
     }
+    /// Whether the predictor reads the scene's lanes. One that does not
+    /// (the kinematic baselines) gets scenes without them, which saves the
+    /// lane search of every step.
+    fn uses_lanes(&self) -> bool {
+        true
+    }
     /// Forecast every agent of the scene. The answer has one
     /// [`AgentPrediction`] per scene agent, in the scene's order.
     fn predict(&self, scene: &Scene) -> Result<Prediction, PredictError>;

@@ -682,8 +682,14 @@ impl<'a> Driver<'a> {
         Ok(())
     }
 
-    /// The scene of every agent present now with enough history.
+    /// The scene of every agent present now with enough history, with the
+    /// lanes near them.
     pub fn scene(&self) -> Scene {
+        self.scene_with(true)
+    }
+
+    /// [`Driver::scene`], without lanes unless `lanes`.
+    fn scene_with(&self, lanes: bool) -> Scene {
         let mut agents = Vec::new();
         for (id, t) in &self.tracks {
             if self.gone.contains_key(id) || t.last_step != self.step {
@@ -703,15 +709,15 @@ impl<'a> Driver<'a> {
         }
         // Lanes near any agent, each once, in first-seen order.
         let mut lane_ids = BTreeSet::new();
-        let mut lanes: Vec<SceneLane> = Vec::new();
-        for a in &agents {
+        let mut scene_lanes: Vec<SceneLane> = Vec::new();
+        for a in agents.iter().filter(|_| lanes) {
             if let Some(s) = a.history.last() {
                 for (lane, _) in self
                     .map
                     .lanes_within_with_distance([s.x_m, s.y_m], self.opts.lane_radius_m)
                 {
                     if lane_ids.insert(lane.id.as_str()) {
-                        lanes.push(lane.to_scene_lane());
+                        scene_lanes.push(lane.to_scene_lane());
                     }
                 }
             }
@@ -719,7 +725,7 @@ impl<'a> Driver<'a> {
         Scene {
             time_s: self.time_s,
             agents,
-            lanes,
+            lanes: scene_lanes,
         }
     }
 
@@ -729,7 +735,7 @@ impl<'a> Driver<'a> {
             return Ok(0);
         };
         let mut t = Instant::now();
-        let scene = self.scene();
+        let scene = self.scene_with(predictor.uses_lanes());
         lap(&mut self.times.features_s, &mut t);
         if scene.agents.is_empty() {
             if let Some(rec) = &self.recorder {
