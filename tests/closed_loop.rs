@@ -64,13 +64,13 @@ fn check_summary_shape(s: &Value) {
 #[test]
 fn run_records_and_inspect_reproduces_the_summary() {
     let dir = tempfile::tempdir().unwrap();
-    let rrd = dir.path().join("grid4_cv.rrd");
-    let summary = dir.path().join("grid4_cv.json");
+    let rrd = dir.path().join("grid4_physics6.rrd");
+    let summary = dir.path().join("grid4_physics6.json");
     let out = destine(&[
         "run",
         &grid4(),
         "--predictor",
-        "cv",
+        "physics6",
         "--duration-s",
         "40",
         "--warmup-s",
@@ -85,7 +85,10 @@ fn run_records_and_inspect_reproduces_the_summary() {
     check_summary_shape(&s);
     assert_eq!(s["complete"], true);
     assert_eq!(s["steps"], 400);
-    assert_eq!(s["predictor"], "cv");
+    assert_eq!(s["predictor"], "physics6");
+    // The modes' diversity (mean pairwise endpoint distance) is summarized.
+    let diversity = s["metrics"]["diversity_m"].as_f64().unwrap();
+    assert!(diversity > 0.1, "{diversity}");
     let scored = s["scored"].as_u64().unwrap();
     assert!(scored > 1000, "scored {scored}");
     let fde = s["metrics"]["k1"]["min_fde_m"].as_f64().unwrap();
@@ -143,6 +146,15 @@ fn run_records_and_inspect_reproduces_the_summary() {
             }
         }
     }
+    assert_eq!(
+        report["metrics"]["diversity_m"],
+        s["metrics"]["diversity_m"]
+    );
+    assert_eq!(
+        report["summary_check"]["matches"], true,
+        "{}",
+        report["summary_check"]
+    );
     assert_eq!(report["complete"], true);
     assert!(!report["worst"].as_array().unwrap().is_empty());
 }

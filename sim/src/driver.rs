@@ -826,10 +826,11 @@ impl<'a> Driver<'a> {
             let (k1, k6) = self
                 .overall
                 .add_agent_states(&p.prediction, &truth, Some(drivable));
-            self.by_behaviour
-                .entry(p.behaviour.clone())
-                .or_default()
-                .add_scores(&k1, &k6);
+            let diversity_m = destine_predictor::metrics::prediction_diversity(&p.prediction);
+            self.overall.diversity_m.add(diversity_m);
+            let tagged = self.by_behaviour.entry(p.behaviour.clone()).or_default();
+            tagged.add_scores(&k1, &k6);
+            tagged.diversity_m.add(diversity_m);
             self.scored += 1;
             n += 1;
             if let Some(fde) = k6.min_fde_m.get() {
@@ -856,6 +857,7 @@ impl<'a> Driver<'a> {
                     behaviour: p.behaviour,
                     k1,
                     k6,
+                    diversity_m,
                 })?;
                 self.times.recorded(&mut |t| &mut t.score_s, t);
             }

@@ -102,6 +102,8 @@ fn write(path: &Path, finish: bool) -> Written {
                     })
                     .collect();
                 let (k1, k6) = acc.add_agent_states(&pred, &truth, None);
+                let diversity_m = destine_predictor::metrics::prediction_diversity(&pred);
+                acc.diversity_m.add(diversity_m);
                 let row = ScoreRow {
                     agent: pred.id,
                     made_step: made,
@@ -111,6 +113,7 @@ fn write(path: &Path, finish: bool) -> Written {
                     behaviour: "none".into(),
                     k1,
                     k6,
+                    diversity_m,
                 };
                 rec.log_score(row.clone()).unwrap();
                 scores.push(row);

@@ -156,10 +156,11 @@ fn write_recording(dir: &Path, name: &str, finish: bool, tamper_summary: bool) -
             }
             let truth = truth(*a, *made);
             let (k1, k6) = overall.add_agent_states(pred, &truth, Some(d));
-            by_behaviour
-                .entry(behaviour.clone())
-                .or_default()
-                .add_scores(&k1, &k6);
+            let diversity_m = destine_predictor::metrics::prediction_diversity(pred);
+            overall.diversity_m.add(diversity_m);
+            let tagged = by_behaviour.entry(behaviour.clone()).or_default();
+            tagged.add_scores(&k1, &k6);
+            tagged.diversity_m.add(diversity_m);
             let row = ScoreRow {
                 agent: pred.id.clone(),
                 made_step: *made,
@@ -169,6 +170,7 @@ fn write_recording(dir: &Path, name: &str, finish: bool, tamper_summary: bool) -
                 behaviour: behaviour.clone(),
                 k1,
                 k6,
+                diversity_m,
             };
             rec.log_score(row.clone()).unwrap();
             // Read back from the `sim_time` timeline: whole nanoseconds.

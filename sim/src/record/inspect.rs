@@ -200,10 +200,10 @@ pub fn inspect_contents(contents: &RecordingContents) -> InspectReport {
     let records = &contents.scores;
     for r in records {
         overall.add_scores(&r.k1, &r.k6);
-        by_behaviour
-            .entry(r.behaviour.clone())
-            .or_default()
-            .add_scores(&r.k1, &r.k6);
+        overall.diversity_m.add(r.diversity_m);
+        let tagged = by_behaviour.entry(r.behaviour.clone()).or_default();
+        tagged.add_scores(&r.k1, &r.k6);
+        tagged.diversity_m.add(r.diversity_m);
     }
     let metrics = overall.summary();
     let by_behaviour: BTreeMap<String, MetricsSummary> = by_behaviour

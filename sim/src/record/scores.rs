@@ -12,14 +12,16 @@
 //! | `destine.Score:behaviour` | Utf8 | behaviour acting when it was made (`none`) |
 //! | `destine.Score:made_step` | UInt64 | step the prediction was made at |
 //! | `destine.Score:made_time_s` | Float64 | simulation time it was made at, s |
-//! | `destine.Score:values` | FixedSizeList<Float64, 28> | the K = 1 then the K = 6 score, [`VALUE_NAMES`] |
+//! | `destine.Score:values` | FixedSizeList<Float64, 29> | the K = 1 then the K = 6 score, then the modes' diversity, [`VALUE_NAMES`] |
 //!
 //! `values` holds, for K = 1 and then K = 6, `best_mode`, `p_best` (the best
 //! mode's renormalized probability, NaN when none), `min_ade_m`,
 //! `min_fde_m`, `miss` (0 or 1), `brier_min_fde_m`, `min_de_{1..6}s_m` (m),
 //! `offroad_checked`, `offroad_outside` (the top-1 mode's off-road point
 //! counts); null where undefined (no best mode, an undefined metric, no
-//! drivable area). One score's numbers lie side by side, so the rrd's LZ4
+//! drivable area). The last number is the prediction's mode diversity
+//! (mean pairwise endpoint distance, m). Recordings written before it was
+//! added (28 numbers a score) still read, without diversity. One score's numbers lie side by side, so the rrd's LZ4
 //! finds what repeats within it (a K = 6 score equal to the K = 1 one of a
 //! single-mode prediction costs a few bytes). The names are also logged,
 //! static, as `destine.Score:value_names`. The values are the exact `f64`s
@@ -42,8 +44,12 @@ pub const SCORE_ARCHETYPE: &str = "destine.Score";
 /// Numbers per K in `values`.
 const PER_K: usize = 6 + DE_SECONDS + 2;
 
-/// Numbers per scored prediction in `values` (K = 1, then K = 6).
-pub const VALUES_PER_SCORE: usize = 2 * PER_K;
+/// Numbers per scored prediction in `values` (K = 1, then K = 6, then the
+/// diversity).
+pub const VALUES_PER_SCORE: usize = 2 * PER_K + 1;
+
+/// Numbers per score in recordings without the diversity.
+const VALUES_WITHOUT_DIVERSITY: usize = 2 * PER_K;
 
 /// The names of the `values` of one score, in order.
 pub const VALUE_NAMES: [&str; VALUES_PER_SCORE] = [
@@ -75,6 +81,7 @@ pub const VALUE_NAMES: [&str; VALUES_PER_SCORE] = [
     "k6_min_de_6s_m",
     "k6_offroad_checked",
     "k6_offroad_outside",
+    "diversity_m",
 ];
 
 /// One scored prediction.
@@ -93,6 +100,13 @@ pub struct ScoreRow {
     pub behaviour: String,
     pub k1: AgentScore,
     pub k6: AgentScore,
+    /// The prediction's mode diversity (mean pairwise endpoint distance, m).
+    #[serde(default = "undefined")]
+    pub diversity_m: MetricResult,
+}
+
+fn undefined() -> MetricResult {
+    MetricResult::UNDEFINED
 }
 
 /// The component identifier of a `scores` field (`destine.Score:<field>`).
@@ -166,6 +180,7 @@ pub fn score_batches(
     for r in rows {
         values.extend(k_values(&r.k1));
         values.extend(k_values(&r.k6));
+        values.push(r.diversity_m.get());
     }
     let per_score = i32::try_from(VALUES_PER_SCORE).map_err(|_| ScoreColumnsError::Layout)?;
     let values = FixedSizeListArray::try_new(
@@ -277,7 +292,8 @@ pub fn rows_from_batches(
         .as_fixed_size_list_opt()
         .ok_or_else(|| missing("values"))?;
     check("values", values.len())?;
-    if usize::try_from(values.value_length()).ok() != Some(VALUES_PER_SCORE) {
+    let per_score = usize::try_from(values.value_length()).unwrap_or(0);
+    if per_score != VALUES_PER_SCORE && per_score != VALUES_WITHOUT_DIVERSITY {
         return Err(ScoreColumnsError::Layout);
     }
     let numbers = values
@@ -295,7 +311,7 @@ pub fn rows_from_batches(
     for i in 0..m {
         let start =
             usize::try_from(values.value_offset(i)).map_err(|_| ScoreColumnsError::Layout)?;
-        let v: Vec<Option<f64>> = (start..start + VALUES_PER_SCORE)
+        let v: Vec<Option<f64>> = (start..start + per_score)
             .map(|j| (j < numbers.len() && numbers.is_valid(j)).then(|| numbers.value(j)))
             .collect();
         out.push(ScoreRow {
@@ -314,7 +330,12 @@ pub fn rows_from_batches(
             matured_time_s,
             behaviour: text(behaviour, i),
             k1: k_score(&v[..PER_K]),
-            k6: k_score(&v[PER_K..]),
+            k6: k_score(&v[PER_K..2 * PER_K]),
+            diversity_m: v
+                .get(2 * PER_K)
+                .copied()
+                .flatten()
+                .map_or(MetricResult::UNDEFINED, MetricResult::defined),
         });
     }
     Ok(out)
@@ -364,6 +385,11 @@ mod tests {
             behaviour: "swerve".into(),
             k1: score_agent(&MetricInput::new(&pred, &truth, valid, 1, off.then_some(d))),
             k6: score_agent(&MetricInput::new(&pred, &truth, valid, 6, off.then_some(d))),
+            diversity_m: if off {
+                destine_predictor::metrics::prediction_diversity(&pred)
+            } else {
+                MetricResult::UNDEFINED
+            },
         };
         let rows = vec![
             row("a", &short, true),
