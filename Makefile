@@ -63,6 +63,8 @@ train-cpu2: harvest
 	  --epochs $(CPU2_EPOCHS) --batch-size 4 --seed 42 --out $(CPU2_OUT) --resume
 	$(CARGO) run -q -- eval --data $(DATA)/test --predictor destine \
 	  --weights $(CPU2_OUT)/best.safetensors --json $(CPU2_OUT)/test.json
+	cp $(CPU2_OUT)/best.safetensors predictor/weights/destine_cpu2.safetensors
+	cp $(CPU2_OUT)/best.config.json predictor/weights/destine_cpu2.config.json
 
 # The weights shipped before issue #13 (predictor/weights/README.md): the cpu
 # preset on the six small training networks at a 5 s stride.

@@ -390,7 +390,7 @@ fn sha256_of(path: &Path) -> String {
 #[test]
 fn summaries_and_recordings_say_what_predicted() {
     let dir = tempfile::tempdir().unwrap();
-    let weights = root().join("predictor/weights/destine_cpu.safetensors");
+    let weights = root().join("predictor/weights/destine_cpu2.safetensors");
     let rrd = dir.path().join("d.rrd");
     let summary = dir.path().join("d.json");
     let args = |rrd: &Path, summary: &Path| {
@@ -410,12 +410,12 @@ fn summaries_and_recordings_say_what_predicted() {
     let info = &read_json(&summary)["predictor_info"];
     assert_eq!(info["name"], "destine");
     assert_eq!(info["trained"], true);
-    assert_eq!(info["preset"], "cpu");
+    assert_eq!(info["preset"], "cpu2");
     assert_eq!(info["weights_sha256"], sha256_of(&weights).as_str());
     assert!(info["weights"]
         .as_str()
         .unwrap()
-        .ends_with("destine_cpu.safetensors"));
+        .ends_with("destine_cpu2.safetensors"));
     assert!(info["parameters"].as_u64().unwrap() > 10_000, "{info}");
     let rec = destine_sim::rrd_read::read_recording(&rrd).unwrap();
     let run_info: Value = serde_json::from_str(rec.run_json.as_deref().unwrap()).unwrap();

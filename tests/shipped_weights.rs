@@ -1,10 +1,10 @@
-//! The shipped DESTINE weights. `destine_cpu.safetensors` (the default of
-//! `--predictor destine`): it loads under the cpu preset, it is not the
-//! random initialization, and on freshly harvested windows of the held-out
-//! `test` suite it beats constant velocity. `destine_cpu2.safetensors` (issue
-//! #13, trained on the procedural and RESCO networks): it loads under the
-//! cpu2 preset and on the same windows beats physics6 at K = 6 and constant
-//! velocity at K = 1.
+//! The shipped DESTINE weights. `destine_cpu2.safetensors` (issue #13,
+//! trained on the procedural and RESCO networks; the default of `--predictor
+//! destine`): it loads under the cpu2 preset, it is not the random
+//! initialization, and on freshly harvested windows of the held-out `test`
+//! suite it beats physics6 at K = 6 and constant velocity at K = 1. The
+//! older `destine_cpu.safetensors` (cpu preset, six small networks) loads
+//! and on the same windows beats constant velocity.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::PathBuf;
@@ -20,7 +20,8 @@ fn repo_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-fn weights() -> PathBuf {
+/// The weights before issue #13.
+fn cpu_weights() -> PathBuf {
     shipped("destine_cpu.safetensors")
 }
 
@@ -50,13 +51,23 @@ fn destine(args: &[&str]) -> std::process::Output {
 
 #[test]
 fn shipped_weights_load_and_are_trained() {
-    let model = Destine::load(&weights(), &Device::Cpu).unwrap();
-    assert_eq!(model.config(), &PredictorConfig::cpu());
+    trained(&cpu_weights(), &PredictorConfig::cpu());
+    trained(
+        &shipped("destine_cpu2.safetensors"),
+        &PredictorConfig::cpu2(),
+    );
+}
+
+/// `weights` load under `config`, differ from the random initialization and
+/// predict a known scene sensibly.
+fn trained(weights: &std::path::Path, config: &PredictorConfig) {
+    let model = Destine::load(weights, &Device::Cpu).unwrap();
+    assert_eq!(model.config(), config);
     // Every tensor of the random initialization (the training seed, 42, and
     // seed 0 for good measure) differs from the shipped one.
     let shipped = model.named_tensors().unwrap();
     for seed in [0, 42] {
-        let init = Destine::new(&PredictorConfig::cpu(), seed, &Device::Cpu).unwrap();
+        let init = Destine::new(config, seed, &Device::Cpu).unwrap();
         let init: std::collections::HashMap<_, _> =
             init.named_tensors().unwrap().into_iter().collect();
         let mut moved = 0;
@@ -127,11 +138,11 @@ fn metric(v: &Value, k: &str, name: &str) -> f64 {
 }
 
 #[test]
-fn shipped_weights_beat_constant_velocity_on_held_out_windows() {
-    weights();
+fn the_older_cpu_weights_beat_constant_velocity_on_held_out_windows() {
+    let w = cpu_weights();
     let (tmp, data) = held_out_windows();
     let cv = eval(tmp.path(), &data, "cv", &[]);
-    let ours = eval(tmp.path(), &data, "destine", &[]);
+    let ours = eval(tmp.path(), &data, "destine", &["--weights", w.to_str().unwrap()]);
     assert!(ours["agents"].as_u64().unwrap() > 100, "{ours}");
     let m = metric;
     let (cv1, d1, d6) = (
@@ -150,18 +161,16 @@ fn shipped_weights_beat_constant_velocity_on_held_out_windows() {
     );
 }
 
-/// Issue #13's bar on held-out windows: K = 6 minFDE at most 0.75x
-/// physics6's, K = 1 below constant velocity's, fewer misses than physics6.
+/// Issue #13's bar on held-out windows, for the default weights: K = 6
+/// minFDE at most 0.75x physics6's, K = 1 at most 0.85x constant
+/// velocity's, fewer misses than physics6.
 #[test]
-fn cpu2_weights_beat_physics6_on_held_out_windows() {
-    let w = shipped("destine_cpu2.safetensors");
-    let model = Destine::load(&w, &Device::Cpu).unwrap();
-    assert_eq!(model.config(), &PredictorConfig::cpu2());
+fn the_default_cpu2_weights_beat_physics6_on_held_out_windows() {
+    shipped("destine_cpu2.safetensors");
     let (tmp, data) = held_out_windows();
-    let w = w.to_str().unwrap();
     let cv = eval(tmp.path(), &data, "cv", &[]);
     let physics = eval(tmp.path(), &data, "physics6", &[]);
-    let ours = eval(tmp.path(), &data, "destine", &["--weights", w]);
+    let ours = eval(tmp.path(), &data, "destine", &[]);
     assert!(ours["agents"].as_u64().unwrap() > 100, "{ours}");
     let (p6, d6) = (
         metric(&physics, "k6", "min_fde_m"),
@@ -175,7 +184,10 @@ fn cpu2_weights_beat_physics6_on_held_out_windows() {
         metric(&cv, "k1", "min_fde_m"),
         metric(&ours, "k1", "min_fde_m"),
     );
-    assert!(d1 < c1, "K=1 minFDE: destine {d1:.3} m, cv {c1:.3} m");
+    assert!(
+        d1 <= 0.85 * c1,
+        "K=1 minFDE: destine {d1:.3} m, cv {c1:.3} m"
+    );
     let (pm, dm) = (
         metric(&physics, "k6", "miss_rate"),
         metric(&ours, "k6", "miss_rate"),
