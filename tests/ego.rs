@@ -173,6 +173,8 @@ fn the_ego_suite_runs_each_planner_and_repeats_behaviours_near_the_ego() {
     let out = destine(&[
         "suite",
         "scenarios/suites/ego_ood.toml",
+        "--shard",
+        "0/3",
         "--predictor",
         "cv",
         "--no-record",
@@ -188,7 +190,7 @@ fn the_ego_suite_runs_each_planner_and_repeats_behaviours_near_the_ego() {
         String::from_utf8_lossy(&out.stderr)
     );
     // The suite's planners: one run per planner, keyed predictor@planner.
-    let suite = read_json(&dir.path().join("suite_ego_ood.json"));
+    let suite = read_json(&dir.path().join("suite_ego_ood_shard_0_of_3.json"));
     let by = &suite["by_predictor"];
     for key in ["cv@sumo", "cv@predictive"] {
         let ego = &by[key]["ego"];
