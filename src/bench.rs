@@ -13,7 +13,8 @@ use crate::SumoArgs;
 
 #[derive(Debug, clap::Subcommand)]
 pub enum BenchCommand {
-    /// TraCI stepping speed: plain sumo, destine's client, SUMO's Python traci.
+    /// Stepping speed: plain sumo, destine's libsumo backend and TCP client,
+    /// SUMO's Python traci (every vehicle's state read every step).
     Sumo {
         /// A scenario.toml or a .sumocfg.
         #[arg(default_value = "scenarios/grid4/scenario.toml")]
@@ -131,7 +132,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
             print_rows(
                 &rows,
                 json,
-                &["client", "steps_per_s", "vehicle_steps_per_s"],
+                &["client", "wall_s", "steps_per_s", "vehicle_steps_per_s"],
             );
             Ok(())
         }
@@ -387,8 +388,22 @@ fn bench_sumo(scenario: &Path, steps: u64, args: &SumoArgs) -> anyhow::Result<Ve
     let destine_s = t0.elapsed().as_secs_f64();
     sumo.close()?;
 
-    // Plain sumo, no client: the limit.
-    let end_s = steps as f64 * 0.1;
+    // The in-process libsumo backend, the same reads.
+    let mut lib = destine_sim::backend::launch(
+        destine_sim::backend::BackendKind::Libsumo,
+        &install,
+        &SumoOptions::new(cfg, args.seed),
+    )?;
+    let t0 = Instant::now();
+    let mut lib_vehicle_steps = 0u64;
+    for _ in 0..steps {
+        lib_vehicle_steps += lib.step()?.vehicles.len() as u64;
+    }
+    let libsumo_s = t0.elapsed().as_secs_f64();
+    lib.close()?;
+
+    // Plain sumo, no client: the limit (the same steps from <begin>).
+    let end_s = scenario.run_window(steps as f64 * 0.1)?.end_s;
     let t0 = Instant::now();
     let status = Command::new(&install.binary)
         .args(["-c"])
@@ -415,7 +430,8 @@ fn bench_sumo(scenario: &Path, steps: u64, args: &SumoArgs) -> anyhow::Result<Ve
 
     let mut rows = vec![
         row("plain_sumo", steps, vehicle_steps, plain_s),
-        row("destine", steps, vehicle_steps, destine_s),
+        row("destine_libsumo", steps, lib_vehicle_steps, libsumo_s),
+        row("destine_traci", steps, vehicle_steps, destine_s),
     ];
 
     // SUMO's own Python client doing the same.

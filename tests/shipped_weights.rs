@@ -142,7 +142,12 @@ fn the_older_cpu_weights_beat_constant_velocity_on_held_out_windows() {
     let w = cpu_weights();
     let (tmp, data) = held_out_windows();
     let cv = eval(tmp.path(), &data, "cv", &[]);
-    let ours = eval(tmp.path(), &data, "destine", &["--weights", w.to_str().unwrap()]);
+    let ours = eval(
+        tmp.path(),
+        &data,
+        "destine",
+        &["--weights", w.to_str().unwrap()],
+    );
     assert!(ours["agents"].as_u64().unwrap() > 100, "{ours}");
     let m = metric;
     let (cv1, d1, d6) = (
