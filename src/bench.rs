@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context};
 use destine_sim::scenario::Scenario;
-use destine_sim::sumo::{find_sumo, venv_python, SumoOptions, SumoProcess};
+use destine_sim::sumo::{find_sumo, venv_python, SumoOptions};
 use serde_json::{json, Value};
 
 use crate::SumoArgs;
@@ -378,29 +378,22 @@ fn bench_sumo(scenario: &Path, steps: u64, args: &SumoArgs) -> anyhow::Result<Ve
     let cfg = &scenario.sumocfg;
     let seed = args.seed.to_string();
 
-    // destine's client, subscriptions following every vehicle.
-    let mut sumo = SumoProcess::launch(&install, &SumoOptions::new(cfg, args.seed))?;
-    let t0 = Instant::now();
-    let mut vehicle_steps = 0u64;
-    for _ in 0..steps {
-        vehicle_steps += sumo.step()?.vehicles.len() as u64;
-    }
-    let destine_s = t0.elapsed().as_secs_f64();
-    sumo.close()?;
-
-    // The in-process libsumo backend, the same reads.
-    let mut lib = destine_sim::backend::launch(
-        destine_sim::backend::BackendKind::Libsumo,
-        &install,
-        &SumoOptions::new(cfg, args.seed),
-    )?;
-    let t0 = Instant::now();
-    let mut lib_vehicle_steps = 0u64;
-    for _ in 0..steps {
-        lib_vehicle_steps += lib.step()?.vehicles.len() as u64;
-    }
-    let libsumo_s = t0.elapsed().as_secs_f64();
-    lib.close()?;
+    // destine on each backend, every vehicle's state read each step (TCP:
+    // subscriptions following every vehicle): wall seconds, vehicle-steps.
+    let time_backend = |kind| -> anyhow::Result<(f64, u64)> {
+        let mut sim =
+            destine_sim::backend::launch(kind, &install, &SumoOptions::new(cfg, args.seed))?;
+        let t0 = Instant::now();
+        let mut vehicle_steps = 0u64;
+        for _ in 0..steps {
+            vehicle_steps += sim.step()?.vehicles.len() as u64;
+        }
+        let wall_s = t0.elapsed().as_secs_f64();
+        sim.close()?;
+        Ok((wall_s, vehicle_steps))
+    };
+    let (destine_s, vehicle_steps) = time_backend(destine_sim::backend::BackendKind::Traci)?;
+    let (libsumo_s, lib_vehicle_steps) = time_backend(destine_sim::backend::BackendKind::Libsumo)?;
 
     // Plain sumo, no client: the limit (the same steps from <begin>).
     let end_s = scenario.run_window(steps as f64 * 0.1)?.end_s;

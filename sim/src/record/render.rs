@@ -561,27 +561,25 @@ fn render_png(
     for lane in contents.map_lanes.iter().filter(|s| v.sees(s)) {
         draw_strip(&mut pm, &v, lane, [185, 185, 200, 255], 1.0);
     }
-    if let Some(path) = v.path(&g.footprint, true) {
-        pm.fill_path(
-            &path,
-            &paint([66, 135, 245, 200]),
-            tiny_skia::FillRule::Winding,
-            id,
-            None,
-        );
-        pm.stroke_path(&path, &paint([20, 60, 160, 255]), &stroke(1.5), id, None);
-    }
-    for o in others {
-        if let Some(path) = v.path(&o.footprint, true) {
-            pm.fill_path(
-                &path,
-                &paint([150, 60, 200, 200]),
-                tiny_skia::FillRule::Winding,
-                id,
-                None,
-            );
-            pm.stroke_path(&path, &paint([80, 20, 120, 255]), &stroke(1.5), id, None);
+    let draw_box = |pm: &mut tiny_skia::Pixmap, outline: &[[f32; 2]], fill, edge| {
+        if let Some(path) = v.path(outline, true) {
+            pm.fill_path(&path, &paint(fill), tiny_skia::FillRule::Winding, id, None);
+            pm.stroke_path(&path, &paint(edge), &stroke(1.5), id, None);
         }
+    };
+    draw_box(
+        &mut pm,
+        &g.footprint,
+        [66, 135, 245, 200],
+        [20, 60, 160, 255],
+    );
+    for o in others {
+        draw_box(
+            &mut pm,
+            &o.footprint,
+            [150, 60, 200, 200],
+            [80, 20, 120, 255],
+        );
         draw_strip(&mut pm, &v, &o.history, [120, 80, 150, 255], 2.5);
         draw_strip(&mut pm, &v, &o.realized, [150, 60, 200, 255], 2.5);
     }
