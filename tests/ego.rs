@@ -99,6 +99,13 @@ fn a_red_light_runner_is_avoided_only_with_predictions() {
         .events
         .iter()
         .any(|e| e.text.contains("ego episode 1: ego")));
+    // The last progress scalar is the summary's progress.
+    let cv = &read_json(&dir.path().join("cv.json"))["ego"];
+    let last = contents.metrics_last["ego/progress_m"].value;
+    assert!(
+        (last - cv["progress_m"].as_f64().unwrap()).abs() < 1.0,
+        "{last} vs {cv}"
+    );
     // inspect lists the closest call and draws it.
     let png = dir.path().join("png");
     let out = destine(&[

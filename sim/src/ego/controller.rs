@@ -153,7 +153,14 @@ pub struct EgoStepOutput {
     pub ttc_s: Option<f64>,
     /// The predictive planner's choice.
     pub plan: Option<Plan>,
+    /// Collisions of the ego so far in the run.
     pub collisions: usize,
+    /// Metres driven by egos so far in the run.
+    pub progress_m: f64,
+    /// Hard brakes so far in the run.
+    pub hard_brakes: usize,
+    /// Seconds under 1.5 s of time to collision so far in the run.
+    pub ttc_below_1_5s_s: f64,
 }
 
 /// Everything an ego step reads.
@@ -539,7 +546,6 @@ impl EgoController {
                 self.metrics.collision(
                     ctx.time_s, ctx.step, &a.id, other, &ego, other_fp, overlap, &behaviour,
                 );
-                out.collisions += 1;
                 out.events.push((
                     format!(
                         "ego {}: collision with {other} at {:.1} s (footprints {})",
@@ -578,6 +584,11 @@ impl EgoController {
         }
         out.ego = Some(a.id.clone());
         out.speed_mps = Some(ego.speed_mps);
+        let so_far = self.metrics.running();
+        out.collisions = so_far.collisions.len();
+        out.progress_m = so_far.progress_m;
+        out.hard_brakes = so_far.hard_brakes;
+        out.ttc_below_1_5s_s = so_far.ttc_below_1_5s_s;
         a.last_centre = Some(centre);
         a.last_tls = tls;
         a.last_behaviour = behaviour;

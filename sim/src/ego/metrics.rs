@@ -337,6 +337,12 @@ impl EgoMetrics {
         }
     }
 
+    /// The overall counts so far, as accumulated (cheap; the running
+    /// episode's closest calls and `collisions_per_km` are left out).
+    pub fn running(&self) -> &EgoSummary {
+        &self.overall
+    }
+
     /// The summary so far, overall (with the running episode's closest
     /// calls).
     pub fn summary(&self) -> EgoSummary {

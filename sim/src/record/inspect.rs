@@ -87,7 +87,7 @@ pub struct InspectReport {
     pub summary_check: SummaryCheck,
     /// The recording's `summary`, as written by `run`.
     pub recorded_summary: Option<serde_json::Value>,
-    /// The last value of each `metrics/...` scalar.
+    /// The last value of each `metrics/...` and `ego/...` scalar.
     pub metrics_last: BTreeMap<String, f64>,
     /// The worst predictions by K = 6 minFDE, worst first.
     pub worst: Vec<WorstCase>,

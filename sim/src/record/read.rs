@@ -331,7 +331,7 @@ pub struct RecordingContents {
     pub unreadable_scores: Vec<String>,
     /// The `events` rows, in time order.
     pub events: Vec<TextRow>,
-    /// The last value of each `metrics/...` scalar, by entity path.
+    /// The last value of each `metrics/...` and `ego/...` scalar, by entity path.
     pub metrics_last: BTreeMap<String, LastScalar>,
     /// The distinct agent ids (labels) of the `agents` boxes.
     pub agents: BTreeSet<String>,
@@ -466,7 +466,7 @@ impl RecordingContents {
                     self.events.push(row);
                 }
             }
-            _ if name.starts_with("metrics/") => {
+            _ if name.starts_with("metrics/") || name.starts_with("ego/") => {
                 let Some(col) = component(chunk, "Scalars:scalars") else {
                     return;
                 };

@@ -331,9 +331,10 @@ impl Recorder {
         Ok(())
     }
 
-    /// The ego at this step: scalars `ego/speed_mps`, `ego/ttc_s`,
-    /// `ego/collisions`, the planner's `ego/plan_speed_mps`, `ego/plan_accel_mps2`
-    /// and `ego/plan_risk`; its planned path `ego/plan` (a strip) and the
+    /// The ego at this step: scalars `ego/speed_mps`, `ego/ttc_s`, the
+    /// run's totals so far `ego/collisions`, `ego/progress_m`,
+    /// `ego/hard_brakes`, `ego/ttc_below_1_5s_s`, the planner's
+    /// `ego/plan_speed_mps`, `ego/plan_accel_mps2` and `ego/plan_risk`; its planned path `ego/plan` (a strip) and the
     /// conflicts that held it back, `ego/constraints` (points where the ego
     /// would have hit, labelled with the agent).
     pub fn log_ego(&self, ego: &EgoStepOutput) -> Result<(), RecordError> {
@@ -347,6 +348,9 @@ impl Recorder {
                 ("ego/speed_mps", ego.speed_mps),
                 ("ego/ttc_s", ego.ttc_s),
                 ("ego/collisions", Some(ego.collisions as f64)),
+                ("ego/progress_m", Some(ego.progress_m)),
+                ("ego/hard_brakes", Some(ego.hard_brakes as f64)),
+                ("ego/ttc_below_1_5s_s", Some(ego.ttc_below_1_5s_s)),
                 ("ego/plan_speed_mps", plan.map(|p| p.speed_mps)),
                 ("ego/plan_accel_mps2", plan.map(|p| p.accel_mps2)),
                 ("ego/plan_risk", plan.map(|p| p.risk)),
