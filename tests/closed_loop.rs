@@ -168,8 +168,9 @@ fn killed_sumo_leaves_a_valid_recording_and_an_incomplete_summary() {
         .args([
             "run",
             &grid4(),
+            // DESTINE, slow enough (~6x real time) to be running at the kill.
             "--predictor",
-            "cv",
+            "destine",
             "--duration-s",
             "300",
             "--warmup-s",

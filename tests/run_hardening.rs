@@ -188,8 +188,10 @@ fn interrupted_run(backend: &str, sig: &str, name: &str, code: i32) {
         .args([
             "run",
             &scenario("grid4"),
+            // DESTINE (~6x real time here): the run is still going when the
+            // signal comes; cv finishes 300 s in about 2 s.
             "--predictor",
-            "cv",
+            "destine",
             "--duration-s",
             "300",
             "--warmup-s",
@@ -251,7 +253,7 @@ fn a_hung_sumo_is_named_once_and_a_killed_one_without_an_empty_log_tail() {
             "run",
             &scenario("grid4"),
             "--predictor",
-            "cv",
+            "destine",
             "--duration-s",
             "300",
             "--sumo-timeout-s",
@@ -285,7 +287,7 @@ fn a_hung_sumo_is_named_once_and_a_killed_one_without_an_empty_log_tail() {
             "run",
             &scenario("grid4"),
             "--predictor",
-            "cv",
+            "destine",
             "--duration-s",
             "300",
             "--backend",
@@ -471,8 +473,9 @@ fn interrupted_suite(jobs: usize) {
         .args([
             "suite",
             suite.to_str().unwrap(),
+            // Slow enough to be cut short (see interrupted_run).
             "--predictor",
-            "cv",
+            "destine",
             "--out",
             out_dir.to_str().unwrap(),
             "--jobs",

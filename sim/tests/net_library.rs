@@ -69,7 +69,8 @@ fn every_manifest_is_complete_and_its_files_exist() {
         assert_eq!(routes, dir.join(format!("{name}.rou.xml")));
         assert!(routes.exists(), "{}", routes.display());
         let map = RoadMap::from_file(&net).unwrap();
-        assert!(map.lanes().len() > 10, "{name}");
+        // `crossing` (issue #15's scripted conflict) is one junction: 8 lanes.
+        assert!(map.lanes().len() >= 8, "{name}");
     }
     assert!(count >= 8, "only {count} scenarios");
 }
