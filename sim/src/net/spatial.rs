@@ -73,6 +73,10 @@ impl LaneSegment {
 pub(super) struct SpatialIndex {
     segments: Vec<LaneSegment>,
     segment_bvh: Bvh,
+    /// The drivable segments only (leaf `i` is `segments[drivable[i]]`), for
+    /// [`SpatialIndex::is_drivable`], which never needs the others.
+    drivable: Vec<usize>,
+    drivable_bvh: Bvh,
     junctions: Vec<Vec<Point<f64>>>,
     junction_bvh: Bvh,
 }
@@ -99,10 +103,23 @@ impl SpatialIndex {
         }
         // Boxes hold the whole lane piece, so that they serve the drivable
         // test and are lower bounds for distances to the centre line.
-        let segment_boxes = segments.iter().map(|s| {
+        let segment_box = |s: &LaneSegment| {
             Aabb::from_points([s.segment.a, s.segment.b]).loosened(s.half_width_m + TOLERANCE_M)
-        });
-        let segment_bvh = Bvh::from_iter(BvhBuildStrategy::default(), segment_boxes.enumerate());
+        };
+        let segment_bvh = Bvh::from_iter(
+            BvhBuildStrategy::default(),
+            segments.iter().map(segment_box).enumerate(),
+        );
+        let drivable: Vec<usize> = (0..segments.len())
+            .filter(|&i| segments[i].drivable)
+            .collect();
+        let drivable_bvh = Bvh::from_iter(
+            BvhBuildStrategy::default(),
+            drivable
+                .iter()
+                .map(|&i| segment_box(&segments[i]))
+                .enumerate(),
+        );
 
         let polygons: Vec<Vec<Point<f64>>> = junctions
             .iter()
@@ -117,6 +134,8 @@ impl SpatialIndex {
         SpatialIndex {
             segments,
             segment_bvh,
+            drivable,
+            drivable_bvh,
             junctions: polygons,
             junction_bvh,
         }
@@ -125,12 +144,13 @@ impl SpatialIndex {
     pub fn is_drivable(&self, p: [f64; 2]) -> bool {
         let p = point(p);
         let on_lane = self
-            .segment_bvh
+            .drivable_bvh
             .leaves(|node| node.aabb().contains_local_point(&p))
             .any(|leaf| {
-                self.segments
+                self.drivable
                     .get(leaf as usize)
-                    .is_some_and(|s| s.drivable && s.contains(&p))
+                    .and_then(|&i| self.segments.get(i))
+                    .is_some_and(|s| s.contains(&p))
             });
         on_lane
             || self
