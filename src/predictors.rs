@@ -51,6 +51,10 @@ impl Predictor for Described {
         self.inner.uses_lanes()
     }
 
+    fn uses_signals(&self) -> bool {
+        self.inner.uses_signals()
+    }
+
     fn predict(
         &self,
         scene: &destine_predictor::Scene,

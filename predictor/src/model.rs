@@ -592,6 +592,10 @@ impl Predictor for Destine {
         "destine"
     }
 
+    fn uses_signals(&self) -> bool {
+        self.config().lane_features.signals
+    }
+
     /// Preset and size; whoever loaded the weights adds their file, hash and
     /// whether they were trained.
     fn info(&self) -> crate::PredictorInfo {

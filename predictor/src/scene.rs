@@ -307,6 +307,11 @@ pub trait Predictor: Send + Sync {
     fn uses_lanes(&self) -> bool {
         true
     }
+    /// Whether the predictor reads the lanes' signal states
+    /// ([`SceneLane::signal`]); the closed loop asks SUMO for them only then.
+    fn uses_signals(&self) -> bool {
+        false
+    }
     /// Forecast every agent of the scene. The answer has one
     /// [`AgentPrediction`] per scene agent, in the scene's order.
     fn predict(&self, scene: &Scene) -> Result<Prediction, PredictError>;

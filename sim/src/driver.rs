@@ -688,6 +688,38 @@ impl<'a> Driver<'a> {
         self.scene_with(true)
     }
 
+    /// [`Driver::scene`] with each lane's signal state now (SUMO asked once
+    /// per traffic light).
+    pub fn scene_with_signals(&mut self) -> Result<Scene, DriverError> {
+        let mut scene = self.scene_with(true);
+        self.fill_signals(&mut scene)?;
+        Ok(scene)
+    }
+
+    /// Sets [`SceneLane::signal`] of every lane of `scene` that a traffic
+    /// light controls.
+    fn fill_signals(&mut self, scene: &mut Scene) -> Result<(), DriverError> {
+        let mut states: BTreeMap<String, Option<String>> = BTreeMap::new();
+        for sl in &mut scene.lanes {
+            let Some(lane) = self.map.lane(&sl.id) else {
+                continue;
+            };
+            let Some(link) = lane.signal_link() else {
+                continue;
+            };
+            if !states.contains_key(&link.tls) {
+                let state = match self.sumo.tls_state(&link.tls) {
+                    Ok(s) => Some(s),
+                    Err(e) if e.is_fatal() => return Err(DriverError::Sumo(self.sumo.explain(e))),
+                    Err(_) => None,
+                };
+                states.insert(link.tls.clone(), state);
+            }
+            sl.signal = lane.signal_state(|tls| states.get(tls).and_then(|s| s.as_deref()));
+        }
+        Ok(())
+    }
+
     /// [`Driver::scene`], without lanes unless `lanes`.
     fn scene_with(&self, lanes: bool) -> Scene {
         let mut agents = Vec::new();
@@ -735,7 +767,10 @@ impl<'a> Driver<'a> {
             return Ok(0);
         };
         let mut t = Instant::now();
-        let scene = self.scene_with(predictor.uses_lanes());
+        let mut scene = self.scene_with(predictor.uses_lanes());
+        if predictor.uses_signals() {
+            self.fill_signals(&mut scene)?;
+        }
         lap(&mut self.times.features_s, &mut t);
         if scene.agents.is_empty() {
             if let Some(rec) = &self.recorder {

@@ -289,7 +289,20 @@ fn harvest_is_deterministic_for_a_seed() {
     assert!(sa.windows >= 2, "{sa:?}");
     assert_eq!(sa.windows, sb.windows);
     let (ta, tb) = (tree(&out_a), tree(&out_b));
-    assert_eq!(ta.len(), 2 * sa.windows);
+    // A scenario, a map archive and (grid4 is signalized) the lanes'
+    // signal states per window.
+    let named = |prefix: &str| {
+        ta.keys()
+            .filter(|k| {
+                k.file_name()
+                    .is_some_and(|n| n.to_string_lossy().starts_with(prefix))
+            })
+            .count()
+    };
+    assert_eq!(named("scenario_"), sa.windows);
+    assert_eq!(named("log_map_archive_"), sa.windows);
+    assert_eq!(named("signal_states_"), sa.windows);
+    assert_eq!(ta.len(), 3 * sa.windows);
     assert_eq!(ta.keys().collect::<Vec<_>>(), tb.keys().collect::<Vec<_>>());
     for (k, v) in &ta {
         assert!(tb[k] == *v, "{} differs between two harvests", k.display());

@@ -148,7 +148,8 @@ pub fn centerline_from_boundaries(
 
 /// One lane segment as a [`SceneLane`] (id = the segment id in decimal;
 /// lane type, successors, predecessors and neighbours from the archive, ids
-/// in decimal too; no signal state, which AV2 does not have).
+/// in decimal too; the signal state where a harvest wrote one, which AV2
+/// does not have).
 pub fn scene_lane(lane: &Av2LaneSegment, source: CenterlineSource) -> Option<SceneLane> {
     let (computed, width_m) = centerline_from_boundaries(&lane.left_xy(), &lane.right_xy())?;
     let centerline = match (&lane.centerline, source) {
@@ -168,7 +169,7 @@ pub fn scene_lane(lane: &Av2LaneSegment, source: CenterlineSource) -> Option<Sce
         predecessors: ids(&lane.predecessors),
         left_neighbor: lane.left_neighbor_id.map(|i| i.to_string()),
         right_neighbor: lane.right_neighbor_id.map(|i| i.to_string()),
-        signal: None,
+        signal: lane.signal,
     })
 }
 

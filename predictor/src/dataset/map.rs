@@ -81,6 +81,11 @@ pub struct Av2LaneSegment {
     pub right_lane_mark_type: String,
     pub right_neighbor_id: Option<u64>,
     pub successors: Vec<u64>,
+    /// The lane's signal at the scenario's t = 0 (the last observed step).
+    /// Not part of AV2, so not in the archive: harvests of signalized SUMO
+    /// networks write it beside it ([`super::write_scenario`]).
+    #[serde(skip)]
+    pub signal: Option<crate::SignalState>,
 }
 
 /// Lane marks written by [`Av2LaneSegment::from_centerline`].
@@ -116,6 +121,7 @@ impl Av2LaneSegment {
             right_lane_mark_type: MARK_NONE.to_owned(),
             right_neighbor_id: None,
             successors: Vec::new(),
+            signal: None,
         }
     }
 

@@ -136,6 +136,10 @@ pub struct ScenarioFiles {
     pub scenario_path: PathBuf,
     /// `dir/log_map_archive_<id>.json`
     pub map_path: PathBuf,
+    /// `dir/signal_states_<id>.json`: not AV2; the lanes' traffic-light
+    /// states at t = 0 (`{"<lane id>": "Red" | "Yellow" | "Green"}`), only
+    /// where some lane has one.
+    pub signals_path: PathBuf,
 }
 
 impl ScenarioFiles {
@@ -146,6 +150,7 @@ impl ScenarioFiles {
             dir: dir.to_owned(),
             scenario_path: dir.join(format!("scenario_{scenario_id}.parquet")),
             map_path: dir.join(format!("log_map_archive_{scenario_id}.json")),
+            signals_path: dir.join(format!("signal_states_{scenario_id}.json")),
         }
     }
 
@@ -235,7 +240,19 @@ pub fn read_scenario_dir(dir: &Path) -> Result<(Av2Scenario, Av2Map), DatasetErr
             ),
         ));
     }
-    let map = read_map(&files.map_path)?;
+    let mut map = read_map(&files.map_path)?;
+    if files.signals_path.is_file() {
+        let text = std::fs::read_to_string(&files.signals_path)
+            .map_err(|e| DatasetError::io(&files.signals_path, e))?;
+        let states: std::collections::BTreeMap<u64, crate::SignalState> =
+            serde_json::from_str(&text)
+                .map_err(|e| DatasetError::invalid(&files.signals_path, e.to_string()))?;
+        for (id, state) in states {
+            if let Some(seg) = map.lane_segments.get_mut(&id) {
+                seg.signal = Some(state);
+            }
+        }
+    }
     Ok((scenario, map))
 }
 
@@ -259,6 +276,17 @@ pub fn write_scenario(
     let files = ScenarioFiles::new(dir, id);
     write_scenario_parquet(&files.scenario_path, scenario)?;
     write_map(&files.map_path, map)?;
+    let signals: std::collections::BTreeMap<u64, crate::SignalState> = map
+        .lane_segments
+        .iter()
+        .filter_map(|(id, seg)| seg.signal.map(|s| (*id, s)))
+        .collect();
+    if !signals.is_empty() {
+        write_atomically(&files.signals_path, |f| {
+            serde_json::to_writer(std::io::BufWriter::new(f), &signals)
+                .map_err(|e| DatasetError::invalid(&files.signals_path, e.to_string()))
+        })?;
+    }
     Ok(files)
 }
 

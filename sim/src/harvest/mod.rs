@@ -506,6 +506,8 @@ struct FrameAgent {
 struct Frame {
     time_s: f64,
     agents: Vec<FrameAgent>,
+    /// The state string of every traffic light of the network (`"GGrr"`).
+    signals: Arc<BTreeMap<String, String>>,
 }
 
 fn harvest_run(
@@ -533,6 +535,12 @@ fn harvest_run(
         source: Box::new(source),
     })?;
     let catalog = MapCatalog::new(&net);
+    // The traffic lights the lanes' signal states come from.
+    let lights: BTreeSet<String> = net
+        .lanes()
+        .iter()
+        .flat_map(|l| l.signals.iter().map(|s| s.tls.clone()))
+        .collect();
     let sumo_err = |source| HarvestError::Sumo {
         run: run_id.clone(),
         source: Box::new(source),
@@ -583,9 +591,17 @@ fn harvest_run(
         if frames.len() == w {
             frames.pop_front();
         }
+        let mut signals = BTreeMap::new();
+        for tls in &lights {
+            signals.insert(
+                tls.clone(),
+                sumo.tls_state(tls).map_err(|e| sumo_err(sumo.explain(e)))?,
+            );
+        }
         frames.push_back(Frame {
             time_s: obs.time_s,
             agents,
+            signals: Arc::new(signals),
         });
         let Some(start) = (step + 1).checked_sub(w as u64) else {
             continue;
@@ -702,9 +718,19 @@ fn build_window(
             }
         }
     }
-    let map = catalog.map_near(net, &points, window.map_radius_m);
+    let mut map = catalog.map_near(net, &points, window.map_radius_m);
     if map.lane_segments.is_empty() {
         return None;
+    }
+    // Each lane's signal at t = 0, the last observed step.
+    if let Some(now) = frames.get(window.obs_steps - 1) {
+        for seg in map.lane_segments.values_mut() {
+            let lane = usize::try_from(seg.id)
+                .ok()
+                .and_then(|i| net.lanes().get(i));
+            seg.signal =
+                lane.and_then(|l| l.signal_state(|tls| now.signals.get(tls).map(String::as_str)));
+        }
     }
 
     let first = frames.front()?;

@@ -39,7 +39,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use destine_predictor::geometry::offset_polyline;
-use destine_predictor::{LaneType, SceneLane};
+use destine_predictor::{LaneType, SceneLane, SignalState};
 
 pub use vclass::{VehicleClass, VehicleClasses};
 
@@ -223,6 +223,31 @@ pub struct Lane {
     pub successors: Vec<LaneId>,
     /// The lanes whose successor this one is. Sorted.
     pub predecessors: Vec<LaneId>,
+    /// The traffic-light links that leave this lane (a normal lane: one per
+    /// connection it has; an internal lane: its own connection's), in file
+    /// order. Empty where no signal controls it.
+    pub signals: Vec<SignalLink>,
+}
+
+/// A connection controlled by a traffic light: the light and the link's
+/// index in its state string.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SignalLink {
+    pub tls: String,
+    pub link_index: usize,
+    /// The connection goes straight on (`dir="s"`).
+    pub straight: bool,
+}
+
+/// The signal a state character shows (`r`, `y`, `G`, ...; SUMO's
+/// `tlLogic` letters); `None` for off or unknown ones.
+pub fn signal_of_char(c: char) -> Option<SignalState> {
+    match c {
+        'r' | 'R' | 'u' | 's' => Some(SignalState::Red),
+        'y' | 'Y' => Some(SignalState::Yellow),
+        'g' | 'G' => Some(SignalState::Green),
+        _ => None,
+    }
 }
 
 impl Lane {
@@ -286,6 +311,27 @@ impl Lane {
     /// of its edge as left / right neighbours (by SUMO's `<edge>_<index>`
     /// lane ids; the predictor ignores ids its scene does not hold). No
     /// signal state: that is the driver's to add.
+    /// The link whose light this lane shows: an internal lane's own, a
+    /// normal lane's straight-on one, else its first. `None` without a
+    /// signal.
+    pub fn signal_link(&self) -> Option<&SignalLink> {
+        self.signals
+            .iter()
+            .find(|l| l.straight)
+            .or_else(|| self.signals.first())
+    }
+
+    /// The lane's signal now, from the state strings of the traffic lights
+    /// (`states(tls id)`, e.g. `"GGrr"`).
+    pub fn signal_state<'s>(
+        &self,
+        states: impl Fn(&str) -> Option<&'s str>,
+    ) -> Option<SignalState> {
+        let link = self.signal_link()?;
+        let c = states(&link.tls)?.chars().nth(link.link_index)?;
+        signal_of_char(c)
+    }
+
     pub fn to_scene_lane(&self) -> SceneLane {
         let ids = |v: &[LaneId]| v.iter().map(|l| l.as_str().to_owned()).collect();
         let edge = self.edge.as_str();
@@ -388,6 +434,7 @@ impl RoadMap {
             mut lanes,
             junctions,
             connections,
+            signal_links,
         } = parsed;
         if lanes.is_empty() {
             return Err(NetError::NoLanes {
@@ -409,6 +456,14 @@ impl RoadMap {
             if let (Some(&f), Some(&t)) = (lane_by_id.get(&from), lane_by_id.get(&to)) {
                 lanes[f].successors.push(to);
                 lanes[t].predecessors.push(from);
+            }
+        }
+        for (from, to, link) in signal_links {
+            if let Some(&f) = lane_by_id.get(&from) {
+                lanes[f].signals.push(link.clone());
+            }
+            if let Some(&t) = lane_by_id.get(&to).filter(|&&t| lanes[t].is_internal()) {
+                lanes[t].signals.push(link);
             }
         }
         for lane in &mut lanes {

@@ -11,8 +11,8 @@ use quick_xml::events::{BytesStart, Event};
 use quick_xml::{Reader, XmlVersion};
 
 use super::{
-    EdgeFunction, EdgeId, Junction, JunctionId, Lane, LaneId, Location, NetError, VehicleClasses,
-    DEFAULT_LANE_WIDTH_M,
+    EdgeFunction, EdgeId, Junction, JunctionId, Lane, LaneId, Location, NetError, SignalLink,
+    VehicleClasses, DEFAULT_LANE_WIDTH_M,
 };
 
 /// What the file holds, before the lanes are linked and indexed.
@@ -22,6 +22,9 @@ pub(super) struct ParsedNet {
     pub junctions: Vec<Junction>,
     /// `(from lane, to lane)` pairs, `to` being the `via` lane where given.
     pub connections: Vec<(LaneId, LaneId)>,
+    /// The signal-controlled connections: `(from lane, to or via lane,
+    /// the link)`.
+    pub signal_links: Vec<(LaneId, LaneId, SignalLink)>,
 }
 
 const GZIP_MAGIC: [u8; 2] = [0x1f, 0x8b];
@@ -53,6 +56,7 @@ pub(super) fn read(input: impl BufRead, path: &Path) -> Result<ParsedNet, NetErr
             lanes: Vec::new(),
             junctions: Vec::new(),
             connections: Vec::new(),
+            signal_links: Vec::new(),
         },
         edge: None,
         open: Vec::new(),
@@ -218,9 +222,20 @@ impl<R: BufRead> Parser<'_, R> {
                     Some(via) => LaneId::new(via),
                     None => LaneId::new(&format!("{to}_{to_lane}")),
                 };
-                self.net
-                    .connections
-                    .push((LaneId::new(&format!("{from}_{from_lane}")), next));
+                let from = LaneId::new(&format!("{from}_{from_lane}"));
+                if let (Some(tls), Some(index)) = (attrs.get("tl"), attrs.get("linkIndex")) {
+                    if let Ok(link_index) = index.parse::<usize>() {
+                        let link = SignalLink {
+                            tls: tls.to_owned(),
+                            link_index,
+                            straight: attrs.get("dir") == Some("s"),
+                        };
+                        self.net
+                            .signal_links
+                            .push((from.clone(), next.clone(), link));
+                    }
+                }
+                self.net.connections.push((from, next));
             }
             _ => {}
         }
@@ -279,6 +294,7 @@ impl<R: BufRead> Parser<'_, R> {
             allowed,
             successors: Vec::new(),
             predecessors: Vec::new(),
+            signals: Vec::new(),
         })
     }
 
