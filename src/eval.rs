@@ -98,6 +98,9 @@ pub struct EvalReport {
     /// (its own 3 s) or `horizon-s` (`--horizon-s`).
     pub horizon_from: HorizonFrom,
     pub metrics: MetricsSummary,
+    /// The same per AV2 object type of the scored tracks (`vehicle`, `bus`,
+    /// `motorcyclist`, `cyclist`, `pedestrian`, ...).
+    pub by_class: std::collections::BTreeMap<String, MetricsSummary>,
     pub wall_s: f64,
 }
 
@@ -168,6 +171,8 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         );
     }
     let mut acc = MetricsAccumulator::new();
+    let mut by_class: std::collections::BTreeMap<String, MetricsAccumulator> =
+        std::collections::BTreeMap::new();
     let mut agents = 0usize;
     let mut missing = 0usize;
     for dir in &dirs {
@@ -273,8 +278,13 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
             })?;
             let truth = track_future(track, current, steps);
             let cut = cut_to_horizon(pred, steps);
-            acc.add_agent_states(&cut, &truth, Some(&drivable));
+            let (k1, k6) = acc.add_agent_states(&cut, &truth, Some(&drivable));
             acc.add_diversity(&cut);
+            let class = by_class
+                .entry(track.object_type.as_str().to_owned())
+                .or_default();
+            class.add_scores(&k1, &k6);
+            class.add_diversity(&cut);
             agents += 1;
         }
     }
@@ -297,6 +307,10 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         horizon_steps,
         horizon_from,
         metrics: acc.summary(),
+        by_class: by_class
+            .iter()
+            .map(|(k, v)| (k.clone(), v.summary()))
+            .collect(),
         wall_s: started.elapsed().as_secs_f64(),
     })
 }
@@ -364,6 +378,21 @@ pub fn table(r: &EvalReport) -> String {
             "-",
             cell(Some(d))
         ));
+    }
+    if !r.by_class.is_empty() {
+        s.push_str(&format!(
+            "{:<14}{:>8}{:>12}{:>12}{:>10}\n",
+            "class", "agents", "minFDE@1", "minFDE@6", "MR@6"
+        ));
+        for (class, m) in &r.by_class {
+            s.push_str(&format!(
+                "{class:<14}{:>8}{}  {}{}\n",
+                m.k6.count,
+                cell(m.k1.min_fde_m),
+                cell(m.k6.min_fde_m),
+                cell(m.k6.miss_rate)
+            ));
+        }
     }
     s
 }

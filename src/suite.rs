@@ -51,6 +51,9 @@ pub struct PredictorAggregate {
     pub scored: usize,
     pub metrics: MetricsSummary,
     pub by_behaviour: BTreeMap<String, MetricsSummary>,
+    /// The same per class of the scored agents.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub by_class: BTreeMap<String, MetricsSummary>,
     /// The ego metrics over the runs (those with an ego).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ego: Option<EgoReport>,
@@ -143,6 +146,7 @@ impl SuiteResult {
                         scored,
                         metrics: acc.overall.summary(),
                         by_behaviour: acc.by_behaviour_summary(),
+                        by_class: acc.by_class_summary(),
                         ego,
                     },
                 )

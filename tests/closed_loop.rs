@@ -91,6 +91,17 @@ fn run_records_and_inspect_reproduces_the_summary() {
     assert!(diversity > 0.1, "{diversity}");
     let scored = s["scored"].as_u64().unwrap();
     assert!(scored > 1000, "scored {scored}");
+    // grid4 holds passenger cars only: one class, every scored prediction.
+    assert_eq!(
+        s["by_class"]["vehicle"]["k1"]["count"].as_u64(),
+        Some(scored)
+    );
+    assert_eq!(
+        s["by_class"].as_object().unwrap().len(),
+        1,
+        "{}",
+        s["by_class"]
+    );
     let fde = s["metrics"]["k1"]["min_fde_m"].as_f64().unwrap();
     assert!(fde.is_finite() && fde > 0.0);
     assert_eq!(

@@ -112,6 +112,14 @@ fn eval_cv_on_the_real_av2_sample_gives_finite_metrics() {
     let hor = v["metrics"]["k1"]["hor_pct"].as_f64().unwrap();
     let share = hor * agents as f64 / 100.0;
     assert!((share - share.round()).abs() < 1e-9, "{hor}");
+    // Per AV2 object type: the classes' agents add up to all of them.
+    let by_class = v["by_class"].as_object().unwrap();
+    assert!(by_class.contains_key("vehicle"), "{v}");
+    let per_class: u64 = by_class
+        .values()
+        .map(|m| m["k1"]["count"].as_u64().unwrap())
+        .sum();
+    assert_eq!(per_class, agents, "{v}");
 }
 
 /// Predictions made inside the project, written as an AV2 submission and

@@ -149,6 +149,10 @@ pub struct RunSummary {
     pub scored: usize,
     pub metrics: MetricsSummary,
     pub by_behaviour: BTreeMap<String, MetricsSummary>,
+    /// The same per class of the scored agents, as AV2 names them
+    /// (`vehicle`, `bus`, `motorcyclist`, `cyclist`, `pedestrian`).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub by_class: BTreeMap<String, MetricsSummary>,
     /// Why the run was cut short.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
@@ -227,6 +231,8 @@ struct Watch {
 pub struct Accumulators {
     pub overall: MetricsAccumulator,
     pub by_behaviour: BTreeMap<String, MetricsAccumulator>,
+    #[serde(default)]
+    pub by_class: BTreeMap<String, MetricsAccumulator>,
 }
 
 impl Accumulators {
@@ -235,6 +241,17 @@ impl Accumulators {
         for (k, v) in &other.by_behaviour {
             self.by_behaviour.entry(k.clone()).or_default().merge(v);
         }
+        for (k, v) in &other.by_class {
+            self.by_class.entry(k.clone()).or_default().merge(v);
+        }
+    }
+
+    /// `by_class` as summaries.
+    pub fn by_class_summary(&self) -> BTreeMap<String, MetricsSummary> {
+        self.by_class
+            .iter()
+            .map(|(k, v)| (k.clone(), v.summary()))
+            .collect()
     }
 
     /// `by_behaviour` as summaries.
@@ -277,6 +294,7 @@ pub struct Driver<'a> {
     watches: Vec<Watch>,
     overall: MetricsAccumulator,
     by_behaviour: BTreeMap<String, MetricsAccumulator>,
+    by_class: BTreeMap<String, MetricsAccumulator>,
     agents_seen: BTreeSet<String>,
     warned: BTreeSet<String>,
     scored: usize,
@@ -335,6 +353,7 @@ impl<'a> Driver<'a> {
             watches: Vec::new(),
             overall: MetricsAccumulator::new(),
             by_behaviour: BTreeMap::new(),
+            by_class: BTreeMap::new(),
             agents_seen: BTreeSet::new(),
             warned: BTreeSet::new(),
             scored: 0,
@@ -866,6 +885,10 @@ impl<'a> Driver<'a> {
             let tagged = self.by_behaviour.entry(p.behaviour.clone()).or_default();
             tagged.add_scores(&k1, &k6);
             tagged.diversity_m.add(diversity_m);
+            let class = destine_predictor::dataset::object_type_from_agent_kind(track.kind);
+            let class = self.by_class.entry(class.as_str().to_owned()).or_default();
+            class.add_scores(&k1, &k6);
+            class.diversity_m.add(diversity_m);
             self.scored += 1;
             n += 1;
             if let Some(fde) = k6.min_fde_m.get() {
@@ -927,6 +950,7 @@ impl<'a> Driver<'a> {
             time_s,
             overall,
             by_behaviour,
+            by_class,
             agents_seen,
             scored,
             watches,
@@ -968,6 +992,10 @@ impl<'a> Driver<'a> {
                 .iter()
                 .map(|(k, v)| (k.clone(), v.summary()))
                 .collect(),
+            by_class: by_class
+                .iter()
+                .map(|(k, v)| (k.clone(), v.summary()))
+                .collect(),
             error,
             recovery,
             ego: ego.map(|e| e.report()),
@@ -978,6 +1006,7 @@ impl<'a> Driver<'a> {
             accumulators: Accumulators {
                 overall,
                 by_behaviour,
+                by_class,
             },
         };
         let mut result = Ok(());
