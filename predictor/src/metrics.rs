@@ -735,6 +735,22 @@ pub fn prediction_diversity(pred: &AgentPrediction) -> MetricResult {
     mode_diversity(&ends)
 }
 
+/// One agent's scores at K = 1 and K = 6 (what
+/// [`MetricsAccumulator::add_agent`] adds). `truth_xy`: `[T, 2]`,
+/// `truth_valid`: `[T]`.
+pub fn score_k1_k6(
+    pred: &AgentPrediction,
+    truth_xy: &[[f64; 2]],
+    truth_valid: &[bool],
+    drivable: Option<&dyn DrivableArea>,
+) -> (AgentScore, AgentScore) {
+    let s1 = score_agent(&MetricInput::new(pred, truth_xy, truth_valid, 1, drivable));
+    // The off-road counts are the top-1 mode's at every K: checked once.
+    let mut s6 = score_agent(&MetricInput::new(pred, truth_xy, truth_valid, 6, None));
+    s6.offroad = s1.offroad;
+    (s1, s6)
+}
+
 /// Sums per-agent metrics at K = 1 and K = 6 over agents, scenes, runs and
 /// shards; [`MetricsAccumulator::merge`] combines accumulators exactly (the
 /// merged summary equals the summary of all agents added to one accumulator).
@@ -765,10 +781,7 @@ impl MetricsAccumulator {
         truth_valid: &[bool],
         drivable: Option<&dyn DrivableArea>,
     ) -> (AgentScore, AgentScore) {
-        let s1 = score_agent(&MetricInput::new(pred, truth_xy, truth_valid, 1, drivable));
-        // The off-road counts are the top-1 mode's at every K: checked once.
-        let mut s6 = score_agent(&MetricInput::new(pred, truth_xy, truth_valid, 6, None));
-        s6.offroad = s1.offroad;
+        let (s1, s6) = score_k1_k6(pred, truth_xy, truth_valid, drivable);
         self.add_scores(&s1, &s6);
         (s1, s6)
     }

@@ -10,7 +10,7 @@
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::time::Instant;
 
-use destine_predictor::metrics::{DrivableArea, MetricsAccumulator, MetricsSummary};
+use destine_predictor::metrics::{MetricsAccumulator, MetricsSummary};
 use destine_predictor::{
     AgentPrediction, AgentState, Predictor, PredictorInfo, Scene, SceneAgent, SceneLane, T_OBS,
     T_PRED,
@@ -855,8 +855,11 @@ impl<'a> Driver<'a> {
 
     /// Score every prediction whose horizon has been realized.
     fn score_matured(&mut self) -> Result<usize, DriverError> {
+        use destine_predictor::metrics::{prediction_diversity, score_k1_k6, truth_from_states};
+        use rayon::prelude::*;
         let horizon = T_PRED as u64;
-        let mut n = 0;
+        // The matured predictions with their realized states, in order.
+        let mut due = Vec::new();
         while self
             .pending
             .front()
@@ -871,21 +874,30 @@ impl<'a> Driver<'a> {
             let truth: Vec<AgentState> = (p.made_step + 1..=p.made_step + horizon)
                 .map(|s| track.state_at(s).unwrap_or(AgentState::INVALID))
                 .collect();
-            if !truth.iter().any(|s| s.valid) {
-                continue;
+            if truth.iter().any(|s| s.valid) {
+                due.push((p, truth, track.kind));
             }
-            let map = &self.map;
-            let drivable = |xy: [f64; 2]| map.is_drivable(xy);
-            let drivable: &dyn DrivableArea = &drivable;
-            let (k1, k6) = self
-                .overall
-                .add_agent_states(&p.prediction, &truth, Some(drivable));
-            let diversity_m = destine_predictor::metrics::prediction_diversity(&p.prediction);
+        }
+        // Scored side by side (the drivable-area queries are most of it),
+        // then added in order, so the sums are the same as one by one.
+        let map = &self.map;
+        let scores: Vec<_> = due
+            .par_iter()
+            .map(|(p, truth, _)| {
+                let drivable = |xy: [f64; 2]| map.is_drivable(xy);
+                let (xy, valid) = truth_from_states(truth);
+                let (k1, k6) = score_k1_k6(&p.prediction, &xy, &valid, Some(&drivable));
+                (k1, k6, prediction_diversity(&p.prediction))
+            })
+            .collect();
+        let mut n = 0;
+        for ((p, _, kind), (k1, k6, diversity_m)) in due.into_iter().zip(scores) {
+            self.overall.add_scores(&k1, &k6);
             self.overall.diversity_m.add(diversity_m);
             let tagged = self.by_behaviour.entry(p.behaviour.clone()).or_default();
             tagged.add_scores(&k1, &k6);
             tagged.diversity_m.add(diversity_m);
-            let class = destine_predictor::dataset::object_type_from_agent_kind(track.kind);
+            let class = destine_predictor::dataset::object_type_from_agent_kind(kind);
             let class = self.by_class.entry(class.as_str().to_owned()).or_default();
             class.add_scores(&k1, &k6);
             class.diversity_m.add(diversity_m);
