@@ -113,14 +113,12 @@ pub struct StageTimes {
     pub steps: u64,
 }
 
-impl StageTimes {
-    /// The time since `t` was spent recording inside a stage that its caller
-    /// times as a whole (`stage`): it counts as recording, not as that stage.
-    fn recorded(&mut self, stage: &mut dyn FnMut(&mut Self) -> &mut f64, t: Instant) {
-        let dt = t.elapsed().as_secs_f64();
-        self.record_s += dt;
-        *stage(self) -= dt;
-    }
+/// The time since `t` was spent recording inside a stage that its caller
+/// times as a whole (`stage_s`): it counts as recording, not as that stage.
+fn recorded(stage_s: &mut f64, record_s: &mut f64, t: Instant) {
+    let dt = t.elapsed().as_secs_f64();
+    *record_s += dt;
+    *stage_s -= dt;
 }
 
 /// Adds the time since `t` to `acc` and restarts `t`.
@@ -621,7 +619,7 @@ impl<'a> Driver<'a> {
             if let Some(rec) = &self.recorder {
                 let t = Instant::now();
                 rec.log_agent(&o.id, o.kind, &o.state, o.length_m, o.width_m)?;
-                self.times.recorded(&mut |t| &mut t.observe_s, t);
+                recorded(&mut self.times.observe_s, &mut self.times.record_s, t);
             }
         }
         for id in &obs.arrived {
@@ -929,14 +927,14 @@ impl<'a> Driver<'a> {
                     k6,
                     diversity_m,
                 })?;
-                self.times.recorded(&mut |t| &mut t.score_s, t);
+                recorded(&mut self.times.score_s, &mut self.times.record_s, t);
             }
         }
         if n > 0 {
             if let Some(rec) = &self.recorder {
                 let t = Instant::now();
                 rec.log_metrics(&self.overall.summary())?;
-                self.times.recorded(&mut |t| &mut t.score_s, t);
+                recorded(&mut self.times.score_s, &mut self.times.record_s, t);
             }
         }
         Ok(n)

@@ -468,18 +468,13 @@ impl EgoController {
         };
         let ego = footprint(sample);
         let centre = [ego.x_m, ego.y_m];
-        let near = |v: &&VehicleSample| {
-            v.id != a.id && finite(v) && {
-                let f = footprint(v);
-                (f.x_m - ego.x_m).hypot(f.y_m - ego.y_m) <= self.cfg.radius_m
-            }
-        };
         let others: Vec<(&str, Footprint)> = ctx
             .obs
             .vehicles
             .iter()
-            .filter(near)
+            .filter(|v| v.id != a.id && finite(v))
             .map(|v| (v.id.as_str(), footprint(v)))
+            .filter(|(_, f)| (f.x_m - ego.x_m).hypot(f.y_m - ego.y_m) <= self.cfg.radius_m)
             .collect();
         let behaviour = others
             .iter()

@@ -506,7 +506,8 @@ struct FrameAgent {
 struct Frame {
     time_s: f64,
     agents: Vec<FrameAgent>,
-    /// The state string of every traffic light of the network (`"GGrr"`).
+    /// The state string of every traffic light of the network (`"GGrr"`),
+    /// read only where the step is some window's t = 0 (else empty).
     signals: Arc<BTreeMap<String, String>>,
 }
 
@@ -591,8 +592,15 @@ fn harvest_run(
         if frames.len() == w {
             frames.pop_front();
         }
+        // The lights are read only at a window's t = 0 (its last observed
+        // step), not every step.
+        let is_t0 = (step + 1)
+            .checked_sub(window.obs_steps as u64)
+            .is_some_and(|start| {
+                start >= first_start && (start - first_start).is_multiple_of(stride)
+            });
         let mut signals = BTreeMap::new();
-        for tls in &lights {
+        for tls in lights.iter().filter(|_| is_t0) {
             signals.insert(
                 tls.clone(),
                 sumo.tls_state(tls).map_err(|e| sumo_err(sumo.explain(e)))?,
