@@ -527,7 +527,47 @@ duration_s = 60
 EOF
 }
 
-ALL=(grid4 priority spider random arterial highway roundabout mixed morning crossing)
+# random_walkers NAME SEED PERIOD_S END_S: NAME.ped.rou.xml, persons walking
+# between random sidewalks (randomTrips --pedestrians, routed by duarouter),
+# one every PERIOD_S, ids NAME.ped<i>; the sumocfg reads both route files.
+random_walkers() {
+    local name=$1 seed=$2 period_s=$3 end_s=$4
+    (
+        cd "$HERE/$name"
+        "$PYTHON" "$RANDOMTRIPS" -n "$name.net.xml" -o "$name.ped.trips.xml" -r "$name.ped.rou.xml" \
+            --seed "$seed" -b 0 -e "$end_s" -p "$period_s" --pedestrians --min-distance 150 \
+            --prefix "$name.ped" >/dev/null
+        rm -f "$name.ped.trips.xml" "$name.ped.rou.alt.xml"
+        strip_header "$name.ped.rou.xml"
+    )
+    sed -i "s|<route-files value=\"$name.rou.xml\"/>|<route-files value=\"$name.rou.xml,$name.ped.rou.xml\"/>|" \
+        "$HERE/$name/$name.sumocfg"
+}
+
+# A 3x3 grid of signalized junctions with sidewalks, zebra crossings at every
+# junction and walking areas (netgenerate --sidewalks.guess --crossings.guess),
+# 120 m blocks, 1 lane per direction at 50 km/h: cars and bicycles on the road
+# and people walking between random sidewalks.
+build_walkers() {
+    local name=walkers
+    mkdir -p "$HERE/$name"
+    netgen "$name" --grid --grid.number 3 --grid.length 120 --grid.attach-length 80 \
+        --default.lanenumber 1 --default.speed 13.89 \
+        --default-junction-type traffic_light --tls.default-type static \
+        --sidewalks.guess true --crossings.guess true --walkingareas true
+    write_vtypes "$name" '    <vTypeDistribution id="traffic">
+        <vType id="wk_car" vClass="passenger" probability="0.85" speedFactor="normc(1.00,0.10,0.60,1.40)" sigma="0.5"/>
+        <vType id="wk_bicycle" vClass="bicycle" probability="0.15" speedFactor="normc(1.00,0.15,0.60,1.40)" sigma="0.5"/>
+    </vTypeDistribution>'
+    random_flows "$name" 42 4.0 900 24 --fringe-factor 5 --min-distance 200 \
+        --trip-attributes "type=\"traffic\" $PASSENGER_ATTRS"
+    write_sumocfg "$name" 900
+    random_walkers "$name" 43 3.0 900
+    write_manifest "$name" 240 90 \
+        "3x3 grid of signalized junctions with sidewalks, crossings and walking areas, 120 m blocks: cars, bicycles and people walking between random sidewalks"
+}
+
+ALL=(grid4 priority spider random arterial highway roundabout mixed morning crossing walkers)
 
 main() {
     local names=("$@")

@@ -231,6 +231,13 @@ fn render_report(r: &InspectReport) -> String {
         &r.metrics,
         &r.by_behaviour,
     );
+    if !r.by_class.is_empty() {
+        out!(s, "  by class:");
+        for (class, m) in &r.by_class {
+            out!(s, "{}", metrics_row(&format!("{class} K=1"), &m.k1));
+            out!(s, "{}", metrics_row(&format!("{class} K=6"), &m.k6));
+        }
+    }
     match (&r.recorded_summary, r.summary_check.matches) {
         (Some(summary), Some(matches)) => {
             s.push('\n');

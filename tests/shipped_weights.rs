@@ -108,7 +108,7 @@ fn held_out_windows() -> (tempfile::TempDir, PathBuf) {
         "--out",
         data.to_str().unwrap(),
         "--shard",
-        "0/8",
+        "0/10",
         "--quiet",
     ]);
     (tmp, data)

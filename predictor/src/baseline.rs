@@ -12,7 +12,7 @@
 //! empty); each mode's goal is its last point.
 
 use crate::scene::{
-    AgentPrediction, AgentState, PredictError, Prediction, Predictor, Scene, SceneAgent,
+    AgentKind, AgentPrediction, AgentState, PredictError, Prediction, Predictor, Scene, SceneAgent,
 };
 use crate::{DT_S, T_PRED};
 
@@ -291,8 +291,65 @@ pub const PHYSICS6_MODES: [PhysicsMode; 6] = [
     },
 ];
 
-/// Multimodal physics baseline, K = 6: [`PHYSICS6_MODES`] around the CTRV
-/// estimate, with fixed probabilities.
+/// The six hypotheses of [`Physics6`] for pedestrians: walking speeds change
+/// little (at most 0.6 m/s^2, to a stop in about 2 s) while headings change
+/// a lot (0.6 rad/s, a quarter turn in under 3 s); probabilities sum to 1.
+pub const PEDESTRIAN_MODES: [PhysicsMode; 6] = [
+    // Keep walking as now (CTRV).
+    PhysicsMode {
+        accel_mps2: 0.0,
+        yaw_rate_offset_radps: 0.0,
+        straight: false,
+        probability: 0.35,
+    },
+    // Straight on.
+    PhysicsMode {
+        accel_mps2: 0.0,
+        yaw_rate_offset_radps: 0.0,
+        straight: true,
+        probability: 0.15,
+    },
+    // Stop (at a kerb, a crossing).
+    PhysicsMode {
+        accel_mps2: -0.6,
+        yaw_rate_offset_radps: 0.0,
+        straight: false,
+        probability: 0.15,
+    },
+    // Hurry.
+    PhysicsMode {
+        accel_mps2: 0.3,
+        yaw_rate_offset_radps: 0.0,
+        straight: false,
+        probability: 0.1,
+    },
+    // Turn left.
+    PhysicsMode {
+        accel_mps2: 0.0,
+        yaw_rate_offset_radps: 0.6,
+        straight: false,
+        probability: 0.125,
+    },
+    // Turn right.
+    PhysicsMode {
+        accel_mps2: 0.0,
+        yaw_rate_offset_radps: -0.6,
+        straight: false,
+        probability: 0.125,
+    },
+];
+
+/// The hypotheses of [`Physics6`] for an agent class: [`PEDESTRIAN_MODES`]
+/// for pedestrians, [`PHYSICS6_MODES`] for everything on wheels.
+pub fn physics6_modes(kind: AgentKind) -> &'static [PhysicsMode; 6] {
+    match kind {
+        AgentKind::Pedestrian => &PEDESTRIAN_MODES,
+        _ => &PHYSICS6_MODES,
+    }
+}
+
+/// Multimodal physics baseline, K = 6: [`physics6_modes`] of the agent's
+/// class around the CTRV estimate, with fixed probabilities.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Physics6;
 
@@ -309,7 +366,8 @@ impl Predictor for Physics6 {
         predict_each(scene, |agent| {
             let (age, s) = check_state(agent)?;
             let yaw_rate_radps = estimate_yaw_rate_radps(&agent.history);
-            let modes = PHYSICS6_MODES
+            let hypotheses = physics6_modes(agent.kind);
+            let modes = hypotheses
                 .iter()
                 .map(|m| {
                     let base = if m.straight { 0.0 } else { yaw_rate_radps };
@@ -320,7 +378,7 @@ impl Predictor for Physics6 {
                     rollout(&s, mode, age)
                 })
                 .collect();
-            let probabilities = PHYSICS6_MODES.iter().map(|m| m.probability).collect();
+            let probabilities = hypotheses.iter().map(|m| m.probability).collect();
             Ok(prediction_from_modes(&agent.id, modes, probabilities))
         })
     }

@@ -115,3 +115,24 @@ mod tests {
         assert!(!point_in_polygon([-1.0, 0.5], &l));
     }
 }
+
+/// The point of `line` closest to `p`: `(point, along_m, length_m)`, with
+/// how far along the line it lies and the line's whole length (metres);
+/// `None` for a line of fewer than 2 points.
+pub fn closest_on_polyline(p: [f64; 2], line: &[[f64; 2]]) -> Option<([f64; 2], f64, f64)> {
+    use parry2d_f64::query::PointQuery;
+    use parry2d_f64::shape::Segment;
+    let q = Point::new(p[0], p[1]);
+    let mut best: Option<(f64, [f64; 2], f64)> = None;
+    let mut start_m = 0.0;
+    for w in line.windows(2) {
+        let (a, b) = (Point::new(w[0][0], w[0][1]), Point::new(w[1][0], w[1][1]));
+        let proj = Segment::new(a, b).project_local_point(&q, true).point;
+        let d = (proj - q).norm();
+        if best.as_ref().is_none_or(|(bd, _, _)| d < *bd) {
+            best = Some((d, [proj.x, proj.y], start_m + (proj - a).norm()));
+        }
+        start_m += (b - a).norm();
+    }
+    best.map(|(_, point, along_m)| (point, along_m, start_m))
+}

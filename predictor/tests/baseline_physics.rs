@@ -3,8 +3,8 @@
 //! `physics6` has six modes whose probabilities sum to 1.
 
 use destine_predictor::baseline::{
-    baseline_by_name, estimate_yaw_rate_radps, wrap_angle_rad, ConstantTurnRate, ConstantVelocity,
-    Physics6, BASELINE_NAMES, PHYSICS6_MODES,
+    baseline_by_name, estimate_yaw_rate_radps, physics6_modes, wrap_angle_rad, ConstantTurnRate,
+    ConstantVelocity, Physics6, BASELINE_NAMES, PEDESTRIAN_MODES, PHYSICS6_MODES,
 };
 use destine_predictor::{
     AgentKind, AgentState, PredictError, Prediction, Predictor, Scene, SceneAgent, DT_S, T_OBS,
@@ -186,8 +186,10 @@ fn invalid_current_state_extrapolates_from_last_valid() {
 
 #[test]
 fn physics6_has_six_modes_with_probabilities_summing_to_one() {
-    let total: f64 = PHYSICS6_MODES.iter().map(|m| m.probability).sum();
-    assert!((total - 1.0).abs() < 1e-12);
+    for modes in [&PHYSICS6_MODES, &PEDESTRIAN_MODES] {
+        let total: f64 = modes.iter().map(|m| m.probability).sum();
+        assert!((total - 1.0).abs() < 1e-12);
+    }
     let agents = vec![agent_from(&circle, &[]), agent_from(&straight, &[3])];
     let pred = match Physics6.predict(&scene(agents)) {
         Ok(p) => p,
@@ -252,4 +254,37 @@ fn baselines_by_name() {
         assert_eq!(p.map(|p| p.name().to_owned()), Some(name.to_owned()));
     }
     assert!(baseline_by_name("destine").is_none());
+}
+
+#[test]
+fn physics6_spreads_pedestrians_by_turning_not_by_braking() {
+    assert_eq!(physics6_modes(AgentKind::Pedestrian), &PEDESTRIAN_MODES);
+    assert_eq!(physics6_modes(AgentKind::Bicycle), &PHYSICS6_MODES);
+    // A walker at 1.4 m/s heading +x: the vehicle spread would brake it at
+    // 2.5 m/s^2; the pedestrian one keeps every mode within walking reach
+    // and turns some of them sideways.
+    let walk = |t_s: f64| AgentState {
+        x_m: 1.4 * t_s,
+        y_m: 0.0,
+        heading_rad: 0.0,
+        speed_mps: 1.4,
+        valid: true,
+    };
+    let mut person = agent_from(&walk, &[]);
+    person.kind = AgentKind::Pedestrian;
+    let mut car = person.clone();
+    car.kind = AgentKind::Passenger;
+    let pred = Physics6.predict(&scene(vec![person, car])).unwrap();
+    let end_y = |a: usize| -> Vec<f64> {
+        pred.agents[a]
+            .modes
+            .iter()
+            .map(|m| m[T_PRED - 1][1].abs())
+            .collect()
+    };
+    let spread = |v: Vec<f64>| v.into_iter().fold(0.0f64, f64::max);
+    assert!(
+        spread(end_y(0)) > spread(end_y(1)),
+        "pedestrian modes should fan out more sideways"
+    );
 }

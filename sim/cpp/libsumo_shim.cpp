@@ -104,11 +104,50 @@ private:
     std::string recent_;
 };
 
+// The states of vehicles or persons, column by column.
+struct Columns {
+    std::vector<double> x, y, angle, speed, length, width;
+    StrList ids, lanes, roads, classes, types;
+
+    void clear() {
+        for (std::vector<double>* v : {&x, &y, &angle, &speed, &length, &width}) {
+            v->clear();
+        }
+        for (StrList* l : {&ids, &lanes, &roads, &classes, &types}) {
+            l->clear();
+        }
+    }
+
+    // One object's values, read before any is stored (see read_vehicle).
+    void push(const std::string& id, const libsumo::TraCIPosition& p, double a, double s,
+              double l, double w, const std::string& lane, const std::string& road,
+              const std::string& cls, const std::string& type) {
+        x.push_back(p.x);
+        y.push_back(p.y);
+        angle.push_back(a);
+        speed.push_back(s);
+        length.push_back(l);
+        width.push_back(w);
+        ids.push(id);
+        lanes.push(lane);
+        roads.push(road);
+        classes.push(cls);
+        types.push(type);
+    }
+
+    destine_ls_columns view() const {
+        return destine_ls_columns{x.size(),   x.data(),      y.data(),      angle.data(),
+                                  speed.data(), length.data(), width.data(),  ids.view(),
+                                  lanes.view(), roads.view(),  classes.view(), types.view()};
+    }
+};
+
 // The shim's one simulation (libsumo is a process-wide singleton).
 struct State {
     bool loaded = false;
     bool started = false;
     std::set<std::string> followed;
+    std::set<std::string> followed_persons;
 
     // Out-buffers: valid until the next call.
     std::string last_error;
@@ -119,8 +158,9 @@ struct State {
     std::string chars;
 
     // The step view's columns.
-    std::vector<double> x, y, angle, speed, length, width;
-    StrList ids, lanes, roads, classes, types, departed, arrived, teleporting, unreadable;
+    Columns vehicles, persons;
+    StrList departed, arrived, teleporting, unreadable;
+    StrList persons_departed, persons_arrived, persons_unreadable;
 
     // SUMO's console output, redirected while loaded.
     LogBuf* log = nullptr;
@@ -216,35 +256,72 @@ std::string sumo_message(const std::string& written, const std::string& what) {
 // Read the 9 variables of one vehicle into the step columns (all read
 // before any is stored, so a refusal leaves the columns aligned).
 void read_vehicle(State& st, const std::string& id) {
-    const libsumo::TraCIPosition p = libsumo::Vehicle::getPosition(id);
-    const double angle = libsumo::Vehicle::getAngle(id);
-    const double speed = libsumo::Vehicle::getSpeed(id);
-    const double length = libsumo::Vehicle::getLength(id);
-    const double width = libsumo::Vehicle::getWidth(id);
-    const std::string lane = libsumo::Vehicle::getLaneID(id);
-    const std::string road = libsumo::Vehicle::getRoadID(id);
-    const std::string cls = libsumo::Vehicle::getVehicleClass(id);
-    const std::string type = libsumo::Vehicle::getTypeID(id);
-    st.x.push_back(p.x);
-    st.y.push_back(p.y);
-    st.angle.push_back(angle);
-    st.speed.push_back(speed);
-    st.length.push_back(length);
-    st.width.push_back(width);
-    st.ids.push(id);
-    st.lanes.push(lane);
-    st.roads.push(road);
-    st.classes.push(cls);
-    st.types.push(type);
+    using V = libsumo::Vehicle;
+    const libsumo::TraCIPosition p = V::getPosition(id);
+    const double angle = V::getAngle(id);
+    const double speed = V::getSpeed(id);
+    const double length = V::getLength(id);
+    const double width = V::getWidth(id);
+    const std::string lane = V::getLaneID(id);
+    const std::string road = V::getRoadID(id);
+    const std::string cls = V::getVehicleClass(id);
+    const std::string type = V::getTypeID(id);
+    st.vehicles.push(id, p, angle, speed, length, width, lane, road, cls, type);
+}
+
+// The same for a person, and whether it rides a vehicle (then it is read,
+// as the TCP subscription reads it, but not stored).
+void read_person(State& st, const std::string& id) {
+    using P = libsumo::Person;
+    const libsumo::TraCIPosition p = P::getPosition(id);
+    const double angle = P::getAngle(id);
+    const double speed = P::getSpeed(id);
+    const double length = P::getLength(id);
+    const double width = P::getWidth(id);
+    const std::string lane = P::getLaneID(id);
+    const std::string road = P::getRoadID(id);
+    const std::string cls = P::getVehicleClass(id);
+    const std::string type = P::getTypeID(id);
+    const std::string vehicle = P::getVehicle(id);
+    if (vehicle.empty()) {
+        st.persons.push(id, p, angle, speed, length, width, lane, road, cls, type);
+    }
 }
 
 void clear_step(State& st) {
-    for (std::vector<double>* v : {&st.x, &st.y, &st.angle, &st.speed, &st.length, &st.width}) {
-        v->clear();
-    }
-    for (StrList* l : {&st.ids, &st.lanes, &st.roads, &st.classes, &st.types, &st.departed,
-                       &st.arrived, &st.teleporting, &st.unreadable}) {
+    st.vehicles.clear();
+    st.persons.clear();
+    for (StrList* l : {&st.departed, &st.arrived, &st.teleporting, &st.unreadable,
+                       &st.persons_departed, &st.persons_arrived, &st.persons_unreadable}) {
         l->clear();
+    }
+}
+
+// Read the followed objects, then the departed ones (following them), as
+// the TCP client's subscription results and subscribe round trip do; one
+// SUMO cannot read is listed with its reason.
+template <typename Read>
+void read_followed(State& st, std::set<std::string>& followed,
+                   const std::vector<std::string>& departed, StrList& unreadable, Read read) {
+    for (const std::string& id : followed) {
+        try {
+            read(st, id);
+        } catch (const libsumo::TraCIException& e) {
+            unreadable.push(id);
+            unreadable.push(e.what());
+        }
+    }
+    for (const std::string& id : departed) {
+        if (followed.count(id) != 0) {
+            continue;
+        }
+        try {
+            read(st, id);
+            followed.insert(id);
+        } catch (const libsumo::TraCIException& e) {
+            unreadable.push(id);
+            unreadable.push(e.what());
+        }
     }
 }
 
@@ -288,6 +365,7 @@ int32_t destine_ls_load(const destine_ls_str* args, size_t n_args, destine_ls_st
         st.saved_cout = std::cout.rdbuf(st.log);
         st.saved_cerr = std::cerr.rdbuf(st.log);
         st.followed.clear();
+        st.followed_persons.clear();
         st.started = false;
         try {
             libsumo::Simulation::load(argv);
@@ -316,6 +394,7 @@ int32_t destine_ls_close(void) {
         }
         st.loaded = false;
         st.followed.clear();
+        st.followed_persons.clear();
         try {
             libsumo::Simulation::close();
         } catch (...) {
@@ -343,67 +422,49 @@ int32_t destine_ls_step(destine_ls_step_view* out) {
     return guarded([&](State& st) {
         require_loaded(st);
         if (!st.started) {
-            // As the TCP client: follow every vehicle present before the first step.
+            // As the TCP client: follow everyone present before the first step.
             for (const std::string& id : libsumo::Vehicle::getIDList()) {
                 st.followed.insert(id);
+            }
+            for (const std::string& id : libsumo::Person::getIDList()) {
+                st.followed_persons.insert(id);
             }
             st.started = true;
         }
         clear_step(st);
         libsumo::Simulation::step();
-        const double time_s = libsumo::Simulation::getTime();
-        const int min_expected = libsumo::Simulation::getMinExpectedNumber();
-        const std::vector<std::string> departed = libsumo::Simulation::getDepartedIDList();
-        const std::vector<std::string> arrived = libsumo::Simulation::getArrivedIDList();
-        const std::vector<std::string> teleporting = libsumo::Simulation::getStartingTeleportIDList();
+        using S = libsumo::Simulation;
+        const double time_s = S::getTime();
+        const int min_expected = S::getMinExpectedNumber();
+        const std::vector<std::string> departed = S::getDepartedIDList();
+        const std::vector<std::string> arrived = S::getArrivedIDList();
+        const std::vector<std::string> teleporting = S::getStartingTeleportIDList();
+        const std::vector<std::string> p_departed = S::getDepartedPersonIDList();
+        const std::vector<std::string> p_arrived = S::getArrivedPersonIDList();
         st.departed.assign(departed);
         st.arrived.assign(arrived);
         st.teleporting.assign(teleporting);
+        st.persons_departed.assign(p_departed);
+        st.persons_arrived.assign(p_arrived);
         for (const std::string& id : arrived) {
             st.followed.erase(id);
         }
-        // Vehicles followed since an earlier step: the TCP subscription
-        // results. One SUMO cannot read is listed with its reason.
-        for (const std::string& id : st.followed) {
-            try {
-                read_vehicle(st, id);
-            } catch (const libsumo::TraCIException& e) {
-                st.unreadable.push(id);
-                st.unreadable.push(e.what());
-            }
+        for (const std::string& id : p_arrived) {
+            st.followed_persons.erase(id);
         }
-        // Vehicles that departed in this step: the TCP client's subscribe
-        // round trip, which reads them at once; a refusal is unreadable.
-        for (const std::string& id : departed) {
-            if (st.followed.count(id) != 0) {
-                continue;
-            }
-            try {
-                read_vehicle(st, id);
-                st.followed.insert(id);
-            } catch (const libsumo::TraCIException& e) {
-                st.unreadable.push(id);
-                st.unreadable.push(e.what());
-            }
-        }
+        read_followed(st, st.followed, departed, st.unreadable, read_vehicle);
+        read_followed(st, st.followed_persons, p_departed, st.persons_unreadable, read_person);
         out->time_s = time_s;
         out->min_expected_vehicles = min_expected;
-        out->n = st.x.size();
-        out->front_x_m = st.x.data();
-        out->front_y_m = st.y.data();
-        out->angle_deg = st.angle.data();
-        out->speed_mps = st.speed.data();
-        out->length_m = st.length.data();
-        out->width_m = st.width.data();
-        out->ids = st.ids.view();
-        out->lane_ids = st.lanes.view();
-        out->road_ids = st.roads.view();
-        out->classes = st.classes.view();
-        out->type_ids = st.types.view();
+        out->vehicles = st.vehicles.view();
         out->departed = st.departed.view();
         out->arrived = st.arrived.view();
         out->teleporting = st.teleporting.view();
         out->unreadable = st.unreadable.view();
+        out->persons = st.persons.view();
+        out->persons_departed = st.persons_departed.view();
+        out->persons_arrived = st.persons_arrived.view();
+        out->persons_unreadable = st.persons_unreadable.view();
     });
 }
 
@@ -497,6 +558,12 @@ int32_t destine_ls_get_string(int32_t domain, int32_t var, destine_ls_str id, de
             case DESTINE_LS_DOMAIN_TLS:
                 switch (var) {
                     case libsumo::TL_RED_YELLOW_GREEN_STATE: st.str = libsumo::TrafficLight::getRedYellowGreenState(oid); break;
+                    default: known = false;
+                }
+                break;
+            case DESTINE_LS_DOMAIN_PERSON:
+                switch (var) {
+                    case libsumo::VAR_NEXT_EDGE: st.str = libsumo::Person::getNextEdge(oid); break;
                     default: known = false;
                 }
                 break;
@@ -680,6 +747,36 @@ int32_t destine_ls_vehicle_move_to_xy(destine_ls_str id, destine_ls_str edge_id,
         require_loaded(st);
         libsumo::Vehicle::moveToXY(to_string(id), to_string(edge_id), lane_index, x_m, y_m, angle_deg,
                                    keep_route);
+    });
+}
+
+int32_t destine_ls_person_move_to_xy(destine_ls_str id, destine_ls_str edge_id, double x_m,
+                                     double y_m, double angle_deg, int32_t keep_route) {
+    return guarded([&](State& st) {
+        require_loaded(st);
+        libsumo::Person::moveToXY(to_string(id), to_string(edge_id), x_m, y_m, angle_deg, keep_route);
+    });
+}
+
+int32_t destine_ls_person_set_type(destine_ls_str id, destine_ls_str type_id) {
+    return guarded([&](State& st) {
+        require_loaded(st);
+        libsumo::Person::setType(to_string(id), to_string(type_id));
+    });
+}
+
+int32_t destine_ls_vehicletype_copy(destine_ls_str type_id, destine_ls_str new_type_id) {
+    return guarded([&](State& st) {
+        require_loaded(st);
+        libsumo::VehicleType::copy(to_string(type_id), to_string(new_type_id));
+    });
+}
+
+int32_t destine_ls_vehicletype_set_parameter(destine_ls_str type_id, destine_ls_str key,
+                                             destine_ls_str value) {
+    return guarded([&](State& st) {
+        require_loaded(st);
+        libsumo::VehicleType::setParameter(to_string(type_id), to_string(key), to_string(value));
     });
 }
 

@@ -38,6 +38,7 @@ extern "C" {
 #define DESTINE_LS_DOMAIN_LANE 0xa3
 #define DESTINE_LS_DOMAIN_VEHICLE 0xa4
 #define DESTINE_LS_DOMAIN_EDGE 0xaa
+#define DESTINE_LS_DOMAIN_PERSON 0xae
 #define DESTINE_LS_DOMAIN_SIM 0xab
 
 /* A string: `len` bytes at `ptr` (no terminating NUL required). */
@@ -54,15 +55,9 @@ typedef struct {
     size_t count;
 } destine_ls_strlist;
 
-/* Everything one step observed. The `n` vehicles are the ones the TCP client
- * follows with subscriptions (see destine_ls_step); column i of every array
- * is vehicle i. */
+/* The states of `n` vehicles (or walking persons): column i of every array
+ * is object i. */
 typedef struct {
-    /* Simulation time after the step, seconds. */
-    double time_s;
-    /* Vehicles in the network plus those waiting to depart. */
-    int32_t min_expected_vehicles;
-    /* Number of vehicles observed. */
     size_t n;
     const double* front_x_m;  /* n: front bumper x, metres */
     const double* front_y_m;  /* n: front bumper y, metres */
@@ -70,16 +65,32 @@ typedef struct {
     const double* speed_mps;  /* n */
     const double* length_m;   /* n */
     const double* width_m;    /* n */
-    destine_ls_strlist ids;          /* n */
-    destine_ls_strlist lane_ids;     /* n */
-    destine_ls_strlist road_ids;     /* n */
-    destine_ls_strlist classes;      /* n: SUMO vehicle class */
-    destine_ls_strlist type_ids;     /* n */
+    destine_ls_strlist ids;       /* n */
+    destine_ls_strlist lane_ids;  /* n */
+    destine_ls_strlist road_ids;  /* n */
+    destine_ls_strlist classes;   /* n: SUMO vehicle class */
+    destine_ls_strlist type_ids;  /* n */
+} destine_ls_columns;
+
+/* Everything one step observed. The vehicles and persons are the ones the
+ * TCP client follows with subscriptions (see destine_ls_step). */
+typedef struct {
+    /* Simulation time after the step, seconds. */
+    double time_s;
+    /* Vehicles and persons in the network plus those waiting to depart. */
+    int32_t min_expected_vehicles;
+    destine_ls_columns vehicles;
     destine_ls_strlist departed;     /* departed in this step */
     destine_ls_strlist arrived;      /* arrived in this step */
     destine_ls_strlist teleporting;  /* started a teleport in this step */
     /* Pairs (vehicle id, SUMO's reason): 2 strings per unreadable vehicle. */
     destine_ls_strlist unreadable;
+    /* Walking persons (persons riding a vehicle are left out). */
+    destine_ls_columns persons;
+    destine_ls_strlist persons_departed;
+    destine_ls_strlist persons_arrived;
+    /* Pairs (person id, SUMO's reason). */
+    destine_ls_strlist persons_unreadable;
 } destine_ls_step_view;
 
 /* One traffic light ahead of a vehicle (libsumo::TraCINextTLSData). */
@@ -110,9 +121,10 @@ int32_t destine_ls_is_loaded(int32_t* out);
 /* TraCI API version and SUMO's version string. */
 int32_t destine_ls_version(int32_t* api, destine_ls_str* version);
 
-/* Advance one step and observe every vehicle, in one call. The vehicles are
- * those the TCP client's subscriptions return: every vehicle present before
- * the first step, plus each one that departed since, minus the arrived. */
+/* Advance one step and observe every vehicle and walking person, in one
+ * call. They are those the TCP client's subscriptions return: every one
+ * present before the first step, plus each one that departed since, minus
+ * the arrived. */
 int32_t destine_ls_step(destine_ls_step_view* out);
 
 /* Generic getters of `var` (TraCI variable ids) on `id` in `domain`
@@ -125,7 +137,7 @@ int32_t destine_ls_step(destine_ls_step_view* out);
  *            0x52
  *   string:  vehicle road 0x50, lane 0x51, route id 0x53, type 0x4f,
  *            class 0x49; edge from junction 0x7b, to junction 0x7c; tls
- *            state 0x20
+ *            state 0x20; person next edge 0xc1
  *   strlist: id list 0x00 of vehicle/edge/lane/tls; vehicle route 0x54;
  *            sim departed 0x74, arrived 0x7a, teleport starting 0x76
  *   position: vehicle position 0x42 (x, y)
@@ -151,6 +163,14 @@ int32_t destine_ls_vehicle_set_route(destine_ls_str id, const destine_ls_str* ed
 int32_t destine_ls_vehicle_set_accel(destine_ls_str id, double accel_mps2);
 int32_t destine_ls_vehicle_move_to_xy(destine_ls_str id, destine_ls_str edge_id, int32_t lane_index,
                                       double x_m, double y_m, double angle_deg, int32_t keep_route);
+
+/* Person and vehicle-type commands (libsumo::Person::*, VehicleType::*). */
+int32_t destine_ls_person_move_to_xy(destine_ls_str id, destine_ls_str edge_id, double x_m,
+                                     double y_m, double angle_deg, int32_t keep_route);
+int32_t destine_ls_person_set_type(destine_ls_str id, destine_ls_str type_id);
+int32_t destine_ls_vehicletype_copy(destine_ls_str type_id, destine_ls_str new_type_id);
+int32_t destine_ls_vehicletype_set_parameter(destine_ls_str type_id, destine_ls_str key,
+                                             destine_ls_str value);
 
 #ifdef __cplusplus
 }

@@ -175,6 +175,32 @@ pub trait Backend: Send {
     /// Move the vehicle to a position (see [`MoveToXy`]).
     fn move_to_xy(&mut self, id: &str, m: &MoveToXy) -> Result<(), TraciError>;
 
+    // --- Persons and vehicle types (the pedestrian behaviours) ---
+
+    /// The next edge a person walks (`:C_c0` for a crossing).
+    fn person_next_edge(&mut self, id: &str) -> Result<String, TraciError>;
+    /// `person.moveToXY`: `keep_route` 0 (walk on along `edge_id`), 1 (stay
+    /// on the route) or 2 (anywhere).
+    fn person_move_to_xy(
+        &mut self,
+        id: &str,
+        edge_id: &str,
+        xy_m: [f64; 2],
+        angle_deg: f64,
+        keep_route: i8,
+    ) -> Result<(), TraciError>;
+    /// Give a person another vehicle type.
+    fn person_set_type(&mut self, id: &str, type_id: &str) -> Result<(), TraciError>;
+    /// Copy vehicle type `type_id` to `new_id`.
+    fn vehicletype_copy(&mut self, type_id: &str, new_id: &str) -> Result<(), TraciError>;
+    /// Set a generic parameter of a vehicle type.
+    fn vehicletype_set_parameter(
+        &mut self,
+        type_id: &str,
+        key: &str,
+        value: &str,
+    ) -> Result<(), TraciError>;
+
     // --- Network and traffic lights ---
 
     /// A lane's speed limit, m/s.
@@ -277,6 +303,35 @@ impl Backend for SumoProcess {
     }
     fn move_to_xy(&mut self, id: &str, m: &MoveToXy) -> Result<(), TraciError> {
         self.conn.vehicle().move_to_xy(id, m)
+    }
+
+    fn person_next_edge(&mut self, id: &str) -> Result<String, TraciError> {
+        self.conn.person_next_edge(id)
+    }
+    fn person_move_to_xy(
+        &mut self,
+        id: &str,
+        edge_id: &str,
+        xy_m: [f64; 2],
+        angle_deg: f64,
+        keep_route: i8,
+    ) -> Result<(), TraciError> {
+        self.conn
+            .person_move_to_xy(id, edge_id, xy_m, angle_deg, keep_route)
+    }
+    fn person_set_type(&mut self, id: &str, type_id: &str) -> Result<(), TraciError> {
+        self.conn.person_set_type(id, type_id)
+    }
+    fn vehicletype_copy(&mut self, type_id: &str, new_id: &str) -> Result<(), TraciError> {
+        self.conn.vehicletype_copy(type_id, new_id)
+    }
+    fn vehicletype_set_parameter(
+        &mut self,
+        type_id: &str,
+        key: &str,
+        value: &str,
+    ) -> Result<(), TraciError> {
+        self.conn.vehicletype_set_parameter(type_id, key, value)
     }
 
     fn lane_max_speed(&mut self, lane_id: &str) -> Result<f64, TraciError> {
@@ -386,6 +441,34 @@ impl Backend for LibsumoSim {
     }
     fn move_to_xy(&mut self, id: &str, m: &MoveToXy) -> Result<(), TraciError> {
         LibsumoSim::move_to_xy(self, id, m)
+    }
+
+    fn person_next_edge(&mut self, id: &str) -> Result<String, TraciError> {
+        LibsumoSim::person_next_edge(self, id)
+    }
+    fn person_move_to_xy(
+        &mut self,
+        id: &str,
+        edge_id: &str,
+        xy_m: [f64; 2],
+        angle_deg: f64,
+        keep_route: i8,
+    ) -> Result<(), TraciError> {
+        LibsumoSim::person_move_to_xy(self, id, edge_id, xy_m, angle_deg, keep_route)
+    }
+    fn person_set_type(&mut self, id: &str, type_id: &str) -> Result<(), TraciError> {
+        LibsumoSim::person_set_type(self, id, type_id)
+    }
+    fn vehicletype_copy(&mut self, type_id: &str, new_id: &str) -> Result<(), TraciError> {
+        LibsumoSim::vehicletype_copy(self, type_id, new_id)
+    }
+    fn vehicletype_set_parameter(
+        &mut self,
+        type_id: &str,
+        key: &str,
+        value: &str,
+    ) -> Result<(), TraciError> {
+        LibsumoSim::vehicletype_set_parameter(self, type_id, key, value)
     }
 
     fn lane_max_speed(&mut self, lane_id: &str) -> Result<f64, TraciError> {

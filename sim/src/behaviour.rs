@@ -115,6 +115,29 @@ pub enum BehaviourKind {
         #[serde(default = "d_go")]
         go_s: f64,
     },
+    /// A pedestrian: once on a sidewalk at least [`JAYWALK_CLEAR_M`] from
+    /// either end of it (away from the crossings at the junctions), leave it
+    /// and walk straight across the road at `speed_mps` to the nearest point
+    /// of the sidewalk on the far side, then walk on along that one.
+    Jaywalking {
+        #[serde(default = "d_walk")]
+        speed_mps: f64,
+    },
+    /// A pedestrian: once waiting on a walking area for the crossing it
+    /// walks next, walk onto it against the light (its type gets SUMO's
+    /// `jmDriveAfterRedTime`), for at most `duration_s`.
+    CrossingOnRed {
+        #[serde(default = "d_duration")]
+        duration_s: f64,
+    },
+}
+
+/// How far a jaywalker's sidewalk position must be from both ends of the
+/// sidewalk, metres.
+pub const JAYWALK_CLEAR_M: f64 = 12.0;
+
+fn d_walk() -> f64 {
+    1.6
 }
 
 fn d_decel() -> f64 {
@@ -168,7 +191,18 @@ impl BehaviourKind {
             BehaviourKind::SuddenAcceleration { .. } => "sudden_acceleration",
             BehaviourKind::LateExit => "late_exit",
             BehaviourKind::Hesitation { .. } => "hesitation",
+            BehaviourKind::Jaywalking { .. } => "jaywalking",
+            BehaviourKind::CrossingOnRed { .. } => "crossing_on_red",
         }
+    }
+
+    /// True for the kinds that act on SUMO persons (pedestrians), not on
+    /// vehicles.
+    pub fn targets_persons(&self) -> bool {
+        matches!(
+            self,
+            BehaviourKind::Jaywalking { .. } | BehaviourKind::CrossingOnRed { .. }
+        )
     }
 }
 
@@ -374,6 +408,8 @@ fn validate(n: usize, s: &BehaviourSpec) -> Result<(), BehaviourError> {
             seconds("wait_s", *wait_s)?;
             seconds("go_s", *go_s)?;
         }
+        BehaviourKind::Jaywalking { speed_mps } => positive("speed_mps", *speed_mps, "m/s")?,
+        BehaviourKind::CrossingOnRed { duration_s } => seconds("duration_s", *duration_s)?,
     }
     if !(s.start_s.is_finite() && s.start_s >= 0.0) {
         return Err(bad(
@@ -454,12 +490,30 @@ enum Phase {
         left: u32,
         t: f64,
     },
+    /// Jaywalking: from `from` (at `t0`) straight to `to`, then on along
+    /// `edge`.
+    Walk {
+        from: [f64; 2],
+        to: [f64; 2],
+        t0: f64,
+        edge: String,
+    },
+    /// Crossing on red until `until` with a type that ignores red;
+    /// `original` is the type to restore, `on_crossing` whether the person
+    /// has reached the crossing.
+    Red {
+        until: f64,
+        original: String,
+        on_crossing: bool,
+    },
     Done,
 }
 
-/// One behaviour acting on one vehicle.
+/// One behaviour acting on one vehicle or person.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Injection {
+    /// SUMO's id of the vehicle, or of the person for the kinds that
+    /// [target persons](BehaviourKind::targets_persons).
     pub vehicle: String,
     pub kind: BehaviourKind,
     pub started_s: f64,
@@ -469,6 +523,16 @@ pub struct Injection {
 impl Injection {
     pub fn name(&self) -> &'static str {
         self.kind.name()
+    }
+
+    /// The id of the agent acted on (a person's is
+    /// [`person_agent_id`](crate::observe::person_agent_id)).
+    pub fn agent_id(&self) -> String {
+        if self.kind.targets_persons() {
+            crate::observe::person_agent_id(&self.vehicle)
+        } else {
+            self.vehicle.clone()
+        }
     }
 
     pub fn is_done(&self) -> bool {
@@ -490,6 +554,9 @@ pub struct BehaviourEvent {
 pub struct BehaviourEngine {
     pending: Vec<BehaviourSpec>,
     active: Vec<Injection>,
+    /// Vehicle types copied for persons (`crossing_on_red`), by new id: SUMO
+    /// refuses a second copy to an existing id.
+    copied_types: BTreeSet<String>,
 }
 
 /// The ego a behaviour may target the surroundings of: its id and centre
@@ -550,6 +617,7 @@ impl BehaviourEngine {
         BehaviourEngine {
             pending,
             active: Vec::new(),
+            copied_types: BTreeSet::new(),
         }
     }
 
@@ -558,12 +626,12 @@ impl BehaviourEngine {
         self.pending.is_empty() && self.active.is_empty()
     }
 
-    /// The behaviour acting on each vehicle now.
-    pub fn acting(&self) -> impl Iterator<Item = (&str, &'static str)> {
+    /// The behaviour acting on each agent now, by agent id.
+    pub fn acting(&self) -> impl Iterator<Item = (String, &'static str)> + '_ {
         self.active
             .iter()
             .filter(|i| !i.is_done())
-            .map(|i| (i.vehicle.as_str(), i.name()))
+            .map(|i| (i.agent_id(), i.name()))
     }
 
     /// Every injection so far (done ones included).
@@ -572,18 +640,19 @@ impl BehaviourEngine {
     }
 
     /// Start due behaviours and advance the active ones, after the step that
-    /// reached `time_s` observed `vehicles` (sorted by id). Vehicles that left
-    /// end their injection. SUMO refusing a command for one vehicle ends that
-    /// injection with an event; a fatal error stops the run.
+    /// reached `time_s` observed `vehicles` and walking `persons` (each
+    /// sorted by id). Vehicles and persons that left end their injection.
+    /// SUMO refusing a command for one ends that injection with an event; a
+    /// fatal error stops the run.
     pub fn update(
         &mut self,
         time_s: f64,
         vehicles: &[VehicleSample],
+        persons: &[VehicleSample],
         sim: &mut dyn Backend,
         ego: Option<EgoAt<'_>>,
     ) -> Result<Vec<BehaviourEvent>, BehaviourError> {
         let mut events = Vec::new();
-        let present: Vec<&VehicleSample> = vehicles.iter().collect();
         while self.pending.first().is_some_and(|s| s.start_s <= time_s) {
             let spec = self.pending.remove(0);
             if let Some(every_s) = spec.every_s.filter(|e| *e > 0.0) {
@@ -593,24 +662,26 @@ impl BehaviourEngine {
                 let at = self.pending.partition_point(|s| s.start_s <= next.start_s);
                 self.pending.insert(at, next);
             }
+            let of_persons = spec.kind.targets_persons();
             let busy: BTreeSet<&str> = self
                 .active
                 .iter()
-                .filter(|i| !i.is_done())
+                .filter(|i| !i.is_done() && i.kind.targets_persons() == of_persons)
                 .map(|i| i.vehicle.as_str())
                 .collect();
+            let present = if of_persons { persons } else { vehicles };
             let free: Vec<&VehicleSample> = present
                 .iter()
-                .copied()
                 .filter(|v| !busy.contains(v.id.as_str()))
                 .collect();
             let chosen = choose_targets(&spec, &free, ego);
             if chosen.is_empty() {
+                let what = if of_persons { "person" } else { "vehicle" };
                 events.push(BehaviourEvent {
                     vehicle: String::new(),
                     behaviour: spec.kind.name(),
                     time_s,
-                    text: format!("{}: no vehicle to apply it to", spec.kind.name()),
+                    text: format!("{}: no {what} to apply it to", spec.kind.name()),
                 });
             }
             for vehicle in chosen {
@@ -623,12 +694,23 @@ impl BehaviourEngine {
             }
         }
         for inj in self.active.iter_mut().filter(|i| !i.is_done()) {
-            let Some(v) = present.iter().find(|v| v.id == inj.vehicle) else {
+            let present = if inj.kind.targets_persons() {
+                persons
+            } else {
+                vehicles
+            };
+            let Ok(i) = present.binary_search_by(|v| v.id.as_str().cmp(&inj.vehicle)) else {
                 inj.phase = Phase::Done;
-                events.push(event(inj, time_s, "vehicle left; behaviour ended".into()));
+                events.push(event(inj, time_s, "left; behaviour ended".into()));
                 continue;
             };
-            match advance(inj, v, time_s, sim) {
+            let v = &present[i];
+            let advanced = if inj.kind.targets_persons() {
+                advance_person(inj, v, time_s, sim, &mut self.copied_types)
+            } else {
+                advance(inj, v, time_s, sim)
+            };
+            match advanced {
                 Ok(Some(text)) => events.push(event(inj, time_s, text)),
                 Ok(None) => {}
                 Err(TraciError::Command { message, .. }) => {
@@ -759,6 +841,154 @@ fn opposite_edge(sim: &mut dyn Backend, edge: &str) -> Result<Option<String>, Tr
         }
     }
     Ok(None)
+}
+
+/// SUMO's angle (degrees clockwise from north) of walking from `a` to `b`.
+fn sumo_angle_deg(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (90.0 - (b[1] - a[1]).atan2(b[0] - a[0]).to_degrees()).rem_euclid(360.0)
+}
+
+fn lane_points(sim: &mut dyn Backend, lane: &str) -> Result<Vec<[f64; 2]>, TraciError> {
+    Ok(sim
+        .lane_shape(lane)?
+        .into_iter()
+        .map(|(x, y)| [x, y])
+        .collect())
+}
+
+/// The parameter that lets a person's type walk against red lights (for up
+/// to this many seconds of red).
+const IGNORE_RED_PARAM: &str = "junctionModel.jmDriveAfterRedTime";
+
+/// One step of one pedestrian injection; returns an event text when
+/// something started or ended.
+fn advance_person(
+    inj: &mut Injection,
+    p: &VehicleSample,
+    t: f64,
+    sim: &mut dyn Backend,
+    copied_types: &mut BTreeSet<String>,
+) -> Result<Option<String>, TraciError> {
+    use destine_predictor::geometry::closest_on_polyline;
+    let id = inj.vehicle.clone();
+    let here = [p.front_x_m, p.front_y_m];
+    match (&inj.kind, inj.phase.clone()) {
+        (BehaviourKind::Jaywalking { .. }, Phase::Armed) => {
+            if p.road_id.is_empty() || p.road_id.starts_with(':') {
+                return Ok(None); // on a crossing or walking area: wait
+            }
+            let own = lane_points(sim, &p.lane_id)?;
+            let Some((_, along_m, length_m)) = closest_on_polyline(here, &own) else {
+                return Ok(None);
+            };
+            if along_m < JAYWALK_CLEAR_M || length_m - along_m < JAYWALK_CLEAR_M {
+                return Ok(None); // near a junction: wait for mid-block
+            }
+            let Some(far_edge) = opposite_edge(sim, &p.road_id)? else {
+                inj.phase = Phase::Done;
+                return Ok(Some(format!(
+                    "jaywalking: no far side to {}; skipped",
+                    p.road_id
+                )));
+            };
+            let far = lane_points(sim, &format!("{far_edge}_0"))?;
+            let Some((to, _, _)) = closest_on_polyline(here, &far) else {
+                return Ok(None);
+            };
+            let width_m = (to[0] - here[0]).hypot(to[1] - here[1]);
+            if !(2.0..=40.0).contains(&width_m) {
+                inj.phase = Phase::Done;
+                return Ok(Some(format!(
+                    "jaywalking: the far side of {} is {width_m:.1} m away; skipped",
+                    p.road_id
+                )));
+            }
+            inj.phase = Phase::Walk {
+                from: here,
+                to,
+                t0: t,
+                edge: far_edge.clone(),
+            };
+            Ok(Some(format!(
+                "jaywalking: crossing {} mid-block to {far_edge} ({width_m:.1} m)",
+                p.road_id
+            )))
+        }
+        (BehaviourKind::Jaywalking { speed_mps }, Phase::Walk { from, to, t0, edge }) => {
+            let width_m = (to[0] - from[0]).hypot(to[1] - from[1]);
+            let walked_m = speed_mps * (t - t0);
+            let angle_deg = sumo_angle_deg(from, to);
+            if walked_m < width_m {
+                let f = walked_m / width_m;
+                let xy = [
+                    from[0] + f * (to[0] - from[0]),
+                    from[1] + f * (to[1] - from[1]),
+                ];
+                sim.person_move_to_xy(&id, &edge, xy, angle_deg, 2)?;
+                return Ok(None);
+            }
+            // On the far sidewalk: walk on along it (SUMO keeps the rest of
+            // the person's route).
+            sim.person_move_to_xy(&id, &edge, to, angle_deg, 0)?;
+            inj.phase = Phase::Done;
+            Ok(Some(format!("jaywalking: reached {edge}")))
+        }
+        (BehaviourKind::CrossingOnRed { duration_s }, Phase::Armed) => {
+            let on_walking_area = p.road_id.starts_with(':') && p.road_id.contains("_w");
+            if !on_walking_area || p.speed_mps > 0.1 {
+                return Ok(None);
+            }
+            let next = sim.person_next_edge(&id)?;
+            if !(next.starts_with(':') && next.contains("_c")) {
+                return Ok(None);
+            }
+            let reckless = format!("{}@crossing_on_red", p.type_id);
+            if !copied_types.contains(&reckless) {
+                sim.vehicletype_copy(&p.type_id, &reckless)?;
+                sim.vehicletype_set_parameter(&reckless, IGNORE_RED_PARAM, "100000")?;
+                copied_types.insert(reckless.clone());
+            }
+            sim.person_set_type(&id, &reckless)?;
+            inj.phase = Phase::Red {
+                until: t + duration_s,
+                original: p.type_id.clone(),
+                on_crossing: false,
+            };
+            Ok(Some(format!(
+                "crossing_on_red: walking onto {next} against the light"
+            )))
+        }
+        (
+            BehaviourKind::CrossingOnRed { .. },
+            Phase::Red {
+                until,
+                original,
+                on_crossing,
+            },
+        ) => {
+            let now_on_crossing = p.road_id.starts_with(':') && p.road_id.contains("_c");
+            if now_on_crossing || (!on_crossing && t < until) {
+                inj.phase = Phase::Red {
+                    until,
+                    original,
+                    on_crossing: on_crossing || now_on_crossing,
+                };
+                return Ok(None);
+            }
+            // Across (or out of time): obey the lights again.
+            sim.person_set_type(&id, &original)?;
+            inj.phase = Phase::Done;
+            Ok(Some(if on_crossing {
+                format!("crossing_on_red: across, on {}", p.lane_id)
+            } else {
+                "crossing_on_red: did not reach the crossing; ended".into()
+            }))
+        }
+        _ => {
+            inj.phase = Phase::Done;
+            Ok(None)
+        }
+    }
 }
 
 /// One step of one injection; returns an event text when something started

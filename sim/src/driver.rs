@@ -12,8 +12,8 @@ use std::time::Instant;
 
 use destine_predictor::metrics::{MetricsAccumulator, MetricsSummary};
 use destine_predictor::{
-    AgentPrediction, AgentState, Predictor, PredictorInfo, Scene, SceneAgent, SceneLane, T_OBS,
-    T_PRED,
+    AgentKind, AgentPrediction, AgentState, Predictor, PredictorInfo, Scene, SceneAgent, SceneLane,
+    T_OBS, T_PRED,
 };
 use serde::{Deserialize, Serialize};
 
@@ -21,7 +21,7 @@ use crate::backend::Backend;
 use crate::behaviour::{BehaviourEngine, BehaviourError, BehaviourSpec, EgoAt};
 use crate::ego::controller::{EgoConfig, EgoContext, EgoController, EgoReport, EgoStepOutput};
 use crate::net::RoadMap;
-use crate::observe::{observe, AgentTrack};
+use crate::observe::{observe, observe_person, person_agent_id, AgentTrack};
 use crate::record::{RecordError, Recorder};
 use crate::sumo::SumoError;
 use crate::traci::StepObservation;
@@ -597,8 +597,18 @@ impl<'a> Driver<'a> {
                 self.event(&format!("{id}: not readable from SUMO: {reason}"), "WARN")?;
             }
         }
-        for sample in &obs.vehicles {
-            let o = match observe(sample) {
+        for (id, reason) in &obs.persons_unreadable {
+            if self.warned.insert(format!("unreadable person {id}")) {
+                self.event(
+                    &format!("person {id}: not readable from SUMO: {reason}"),
+                    "WARN",
+                )?;
+            }
+        }
+        let samples = obs.vehicles.iter().map(|s| (s, observe(s)));
+        let persons = obs.persons.iter().map(|s| (s, observe_person(s)));
+        for (sample, observed) in samples.chain(persons) {
+            let o = match observed {
                 Ok(o) => o,
                 Err(e) => {
                     if self.warned.insert(format!("bad {}", sample.id)) {
@@ -622,11 +632,13 @@ impl<'a> Driver<'a> {
                 recorded(&mut self.times.observe_s, &mut self.times.record_s, t);
             }
         }
-        for id in &obs.arrived {
-            if self.tracks.contains_key(id) {
+        let arrived = obs.arrived.iter().cloned();
+        let persons_arrived = obs.persons_arrived.iter().map(|p| person_agent_id(p));
+        for id in arrived.chain(persons_arrived) {
+            if self.tracks.contains_key(&id) {
                 self.gone.insert(id.clone(), self.step);
             }
-            self.behaviours.remove(id);
+            self.behaviours.remove(&id);
         }
         // Forget agents that left once nothing of theirs can mature any more.
         let horizon = T_PRED as u64;
@@ -656,10 +668,13 @@ impl<'a> Driver<'a> {
                 xy: [t.x_m, t.y_m],
             })
         });
-        let events = match self
-            .engine
-            .update(self.time_s, &obs.vehicles, self.sumo.as_mut(), ego)
-        {
+        let events = match self.engine.update(
+            self.time_s,
+            &obs.vehicles,
+            &obs.persons,
+            self.sumo.as_mut(),
+            ego,
+        ) {
             Ok(ev) => ev,
             Err(BehaviourError::Traci(e)) if e.is_fatal() => {
                 return Err(DriverError::Sumo(self.sumo.explain(e)))
@@ -676,7 +691,7 @@ impl<'a> Driver<'a> {
         }
         for inj in &self.engine.injections()[self.watches.len()..] {
             self.watches.push(Watch {
-                agent: inj.vehicle.clone(),
+                agent: inj.agent_id(),
                 behaviour: inj.name().to_string(),
                 started_s: inj.started_s,
                 perturbed: false,
@@ -876,15 +891,22 @@ impl<'a> Driver<'a> {
                 due.push((p, truth, track.kind));
             }
         }
-        // Scored side by side (the drivable-area queries are most of it),
+        // Scored side by side (the on-road queries are most of it),
         // then added in order, so the sums are the same as one by one.
         let map = &self.map;
         let scores: Vec<_> = due
             .par_iter()
-            .map(|(p, truth, _)| {
-                let drivable = |xy: [f64; 2]| map.is_drivable(xy);
+            .map(|(p, truth, kind)| {
+                // People are scored off-road against the walkable area.
+                let on_road = |xy: [f64; 2]| {
+                    if *kind == AgentKind::Pedestrian {
+                        map.is_walkable(xy)
+                    } else {
+                        map.is_drivable(xy)
+                    }
+                };
                 let (xy, valid) = truth_from_states(truth);
-                let (k1, k6) = score_k1_k6(&p.prediction, &xy, &valid, Some(&drivable));
+                let (k1, k6) = score_k1_k6(&p.prediction, &xy, &valid, Some(&on_road));
                 (k1, k6, prediction_diversity(&p.prediction))
             })
             .collect();

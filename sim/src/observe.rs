@@ -47,6 +47,29 @@ pub struct Observed {
     pub state: AgentState,
 }
 
+/// What a person's agent id starts with: SUMO's persons and vehicles have
+/// ids of their own (both may be `"0"`), agents one namespace.
+pub const PERSON_ID_PREFIX: &str = "person:";
+
+/// The agent id of SUMO person `person_id`.
+pub fn person_agent_id(person_id: &str) -> String {
+    format!("{PERSON_ID_PREFIX}{person_id}")
+}
+
+/// The SUMO person id of an agent, when the agent is a person.
+pub fn person_of_agent(agent_id: &str) -> Option<&str> {
+    agent_id.strip_prefix(PERSON_ID_PREFIX)
+}
+
+/// A walking person's sample as an agent: a pedestrian with a
+/// [`person_agent_id`].
+pub fn observe_person(sample: &VehicleSample) -> Result<Observed, BadSample> {
+    let mut o = observe(sample)?;
+    o.id = person_agent_id(&sample.id);
+    o.kind = AgentKind::Pedestrian;
+    Ok(o)
+}
+
 /// Turn a raw sample into an observed state. NaN or infinite values (a
 /// vehicle mid-teleport, a corrupt answer) are an error naming the vehicle,
 /// never a silently wrong number.
@@ -214,6 +237,20 @@ mod tests {
         let e = observe(&s).unwrap_err();
         assert_eq!(e.vehicle, "v");
         assert!(e.reason.contains("speed"));
+    }
+
+    #[test]
+    fn persons_are_pedestrians_with_ids_of_their_own() {
+        let mut s = sample(90.0);
+        s.id = "0".into();
+        s.vehicle_class = "pedestrian".into();
+        s.length_m = 0.215;
+        let o = observe_person(&s).unwrap();
+        assert_eq!(o.id, "person:0");
+        assert_eq!(person_of_agent(&o.id), Some("0"));
+        assert_eq!(person_of_agent("0"), None);
+        assert_eq!(o.kind, AgentKind::Pedestrian);
+        assert!((o.state.x_m - (10.0 - 0.1075)).abs() < 1e-12);
     }
 
     #[test]

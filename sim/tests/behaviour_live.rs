@@ -84,7 +84,7 @@ fn inject(
     };
     let mut engine = BehaviourEngine::new(vec![spec]);
     let mut events = engine
-        .update(obs.time_s, &obs.vehicles, sumo, None)
+        .update(obs.time_s, &obs.vehicles, &obs.persons, sumo, None)
         .expect("engine update");
     let vehicle = engine
         .injections()
@@ -104,7 +104,7 @@ fn inject(
         let o = sumo.step().expect("step");
         events.extend(
             engine
-                .update(o.time_s, &o.vehicles, &mut *sumo, None)
+                .update(o.time_s, &o.vehicles, &o.persons, &mut *sumo, None)
                 .expect("engine update"),
         );
         let Some(v) = o.vehicles.iter().find(|v| v.id == vehicle) else {

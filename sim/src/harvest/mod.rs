@@ -63,7 +63,7 @@ use destine_predictor::{AgentKind, AgentState, DT_S};
 use serde::Serialize;
 
 use crate::net::{NetError, RoadMap};
-use crate::observe::observe;
+use crate::observe::{observe, observe_person};
 
 mod map_catalog;
 use crate::scenario::{Suite, SuiteRun};
@@ -578,11 +578,15 @@ fn harvest_run(
             continue;
         }
         let teleporting: BTreeSet<&str> = obs.teleporting.iter().map(String::as_str).collect();
-        let agents = obs
+        // Walking persons too, as pedestrians with ids of their own.
+        let vehicles = obs
             .vehicles
             .iter()
             .filter(|v| !teleporting.contains(v.id.as_str()))
-            .filter_map(|v| observe(v).ok())
+            .filter_map(|v| observe(v).ok());
+        let persons = obs.persons.iter().filter_map(|p| observe_person(p).ok());
+        let agents = vehicles
+            .chain(persons)
             .map(|o| FrameAgent {
                 id: Arc::from(o.id.as_str()),
                 kind: o.kind,

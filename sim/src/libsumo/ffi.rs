@@ -35,9 +35,8 @@ struct LsStrList {
 }
 
 #[repr(C)]
-struct LsStepView {
-    time_s: f64,
-    min_expected_vehicles: i32,
+#[derive(Clone, Copy)]
+struct LsColumns {
     n: usize,
     front_x_m: *const f64,
     front_y_m: *const f64,
@@ -50,10 +49,21 @@ struct LsStepView {
     road_ids: LsStrList,
     classes: LsStrList,
     type_ids: LsStrList,
+}
+
+#[repr(C)]
+struct LsStepView {
+    time_s: f64,
+    min_expected_vehicles: i32,
+    vehicles: LsColumns,
     departed: LsStrList,
     arrived: LsStrList,
     teleporting: LsStrList,
     unreadable: LsStrList,
+    persons: LsColumns,
+    persons_departed: LsStrList,
+    persons_arrived: LsStrList,
+    persons_unreadable: LsStrList,
 }
 
 #[repr(C)]
@@ -71,27 +81,35 @@ const EMPTY_LIST: LsStrList = LsStrList {
     count: 0,
 };
 
+const EMPTY_COLUMNS: LsColumns = LsColumns {
+    n: 0,
+    front_x_m: std::ptr::null(),
+    front_y_m: std::ptr::null(),
+    angle_deg: std::ptr::null(),
+    speed_mps: std::ptr::null(),
+    length_m: std::ptr::null(),
+    width_m: std::ptr::null(),
+    ids: EMPTY_LIST,
+    lane_ids: EMPTY_LIST,
+    road_ids: EMPTY_LIST,
+    classes: EMPTY_LIST,
+    type_ids: EMPTY_LIST,
+};
+
 impl LsStepView {
     fn empty() -> Self {
         LsStepView {
             time_s: 0.0,
             min_expected_vehicles: 0,
-            n: 0,
-            front_x_m: std::ptr::null(),
-            front_y_m: std::ptr::null(),
-            angle_deg: std::ptr::null(),
-            speed_mps: std::ptr::null(),
-            length_m: std::ptr::null(),
-            width_m: std::ptr::null(),
-            ids: EMPTY_LIST,
-            lane_ids: EMPTY_LIST,
-            road_ids: EMPTY_LIST,
-            classes: EMPTY_LIST,
-            type_ids: EMPTY_LIST,
+            vehicles: EMPTY_COLUMNS,
             departed: EMPTY_LIST,
             arrived: EMPTY_LIST,
             teleporting: EMPTY_LIST,
             unreadable: EMPTY_LIST,
+            persons: EMPTY_COLUMNS,
+            persons_departed: EMPTY_LIST,
+            persons_arrived: EMPTY_LIST,
+            persons_unreadable: EMPTY_LIST,
         }
     }
 }
@@ -155,6 +173,17 @@ shim! {
         angle_deg: f64,
         keep_route: i32,
     ) -> i32;
+    fn destine_ls_person_move_to_xy(
+        id: LsStr,
+        edge_id: LsStr,
+        x_m: f64,
+        y_m: f64,
+        angle_deg: f64,
+        keep_route: i32,
+    ) -> i32;
+    fn destine_ls_person_set_type(id: LsStr, type_id: LsStr) -> i32;
+    fn destine_ls_vehicletype_copy(type_id: LsStr, new_type_id: LsStr) -> i32;
+    fn destine_ls_vehicletype_set_parameter(type_id: LsStr, key: LsStr, value: LsStr) -> i32;
 }
 
 /// Borrow a Rust string for one call (the shim copies it before returning).
@@ -510,6 +539,51 @@ impl Session {
             )
         })
     }
+
+    pub(super) fn person_move_to_xy(
+        &mut self,
+        id: &str,
+        edge_id: &str,
+        xy_m: [f64; 2],
+        angle_deg: f64,
+        keep_route: i32,
+    ) -> Result<(), ShimError> {
+        // SAFETY: both strings outlive the call, which copies them.
+        check(unsafe {
+            destine_ls_person_move_to_xy(
+                ls(id),
+                ls(edge_id),
+                xy_m[0],
+                xy_m[1],
+                angle_deg,
+                keep_route,
+            )
+        })
+    }
+
+    pub(super) fn person_set_type(&mut self, id: &str, type_id: &str) -> Result<(), ShimError> {
+        // SAFETY: both strings outlive the call, which copies them.
+        check(unsafe { destine_ls_person_set_type(ls(id), ls(type_id)) })
+    }
+
+    pub(super) fn vehicletype_copy(
+        &mut self,
+        type_id: &str,
+        new_id: &str,
+    ) -> Result<(), ShimError> {
+        // SAFETY: both strings outlive the call, which copies them.
+        check(unsafe { destine_ls_vehicletype_copy(ls(type_id), ls(new_id)) })
+    }
+
+    pub(super) fn vehicletype_set_parameter(
+        &mut self,
+        type_id: &str,
+        key: &str,
+        value: &str,
+    ) -> Result<(), ShimError> {
+        // SAFETY: the strings outlive the call, which copies them.
+        check(unsafe { destine_ls_vehicletype_set_parameter(ls(type_id), ls(key), ls(value)) })
+    }
 }
 
 impl Drop for Session {
@@ -518,34 +592,79 @@ impl Drop for Session {
     }
 }
 
-/// Copy a step view into an observation (vehicles in the shim's order).
+/// Copy a step view into an observation (vehicles and persons in the
+/// shim's order).
 ///
 /// SAFETY (for callers): `v` must be the shim's answer to the last call.
 unsafe fn copy_step(v: &LsStepView) -> Result<StepObservation, ShimError> {
-    let n = v.n;
     // SAFETY: forwarded: every column has `n` values, every list its offsets.
-    let (x, y, angle, speed, length, width, ids, lanes, roads, classes, types) = unsafe {
+    let (vehicles, persons) = unsafe {
         (
-            array(v.front_x_m, n, "x")?,
-            array(v.front_y_m, n, "y")?,
-            array(v.angle_deg, n, "angles")?,
-            array(v.speed_mps, n, "speeds")?,
-            array(v.length_m, n, "lengths")?,
-            array(v.width_m, n, "widths")?,
-            string_list(v.ids, "vehicle id")?,
-            string_list(v.lane_ids, "lane id")?,
-            string_list(v.road_ids, "road id")?,
-            string_list(v.classes, "vehicle class")?,
-            string_list(v.type_ids, "type id")?,
+            copy_columns(&v.vehicles, "vehicle")?,
+            copy_columns(&v.persons, "person")?,
         )
     };
     // SAFETY: as above.
-    let (departed, arrived, teleporting, unreadable) = unsafe {
-        (
+    let lists = unsafe {
+        [
             string_list(v.departed, "departed id")?,
             string_list(v.arrived, "arrived id")?,
             string_list(v.teleporting, "teleporting id")?,
             string_list(v.unreadable, "unreadable vehicle")?,
+            string_list(v.persons_departed, "departed person id")?,
+            string_list(v.persons_arrived, "arrived person id")?,
+            string_list(v.persons_unreadable, "unreadable person")?,
+        ]
+    };
+    let [departed, arrived, teleporting, unreadable, persons_departed, persons_arrived, persons_unreadable] =
+        lists;
+    Ok(StepObservation {
+        time_s: v.time_s,
+        departed,
+        arrived,
+        teleporting,
+        min_expected_vehicles: v.min_expected_vehicles,
+        vehicles,
+        unreadable: pairs(unreadable)?,
+        persons_departed,
+        persons_arrived,
+        persons,
+        persons_unreadable: pairs(persons_unreadable)?,
+    })
+}
+
+/// `(id, reason)` pairs from a flat list of 2 strings per pair.
+fn pairs(flat: Vec<String>) -> Result<Vec<(String, String)>, ShimError> {
+    if flat.len() % 2 != 0 {
+        return Err(fatal("libsumo gave an unpaired unreadable list"));
+    }
+    let mut it = flat.into_iter();
+    let mut out = Vec::new();
+    while let (Some(id), Some(reason)) = (it.next(), it.next()) {
+        out.push((id, reason));
+    }
+    Ok(out)
+}
+
+/// Copy one set of state columns into samples.
+///
+/// SAFETY (for callers): `c` must be part of the shim's answer to the last call.
+unsafe fn copy_columns(c: &LsColumns, what: &str) -> Result<Vec<VehicleSample>, ShimError> {
+    let n = c.n;
+    // SAFETY: forwarded: every column has `n` values, every list its offsets.
+    let (x, y, angle, speed, length, width, ids, lanes, roads, classes, types) = unsafe {
+        (
+            array(c.front_x_m, n, "x")?,
+            array(c.front_y_m, n, "y")?,
+            array(c.angle_deg, n, "angles")?,
+            array(c.speed_mps, n, "speeds")?,
+            array(c.length_m, n, "lengths")?,
+            array(c.width_m, n, "widths")?,
+            string_list(c.ids, "id")?,
+            string_list(c.lane_ids, "lane id")?,
+            string_list(c.road_ids, "road id")?,
+            string_list(c.classes, "vehicle class")?,
+            string_list(c.type_ids, "type id")?,
         )
     };
     if [
@@ -557,11 +676,12 @@ unsafe fn copy_step(v: &LsStepView) -> Result<StepObservation, ShimError> {
     ]
     .iter()
     .any(|&l| l != n)
-        || unreadable.len() % 2 != 0
     {
-        return Err(fatal("libsumo gave step columns of different lengths"));
+        return Err(fatal(format!(
+            "libsumo gave {what} columns of different lengths"
+        )));
     }
-    let mut vehicles = Vec::with_capacity(n);
+    let mut out = Vec::with_capacity(n);
     let columns = ids
         .into_iter()
         .zip(lanes)
@@ -569,7 +689,7 @@ unsafe fn copy_step(v: &LsStepView) -> Result<StepObservation, ShimError> {
         .zip(classes)
         .zip(types);
     for (i, ((((id, lane_id), road_id), vehicle_class), type_id)) in columns.enumerate() {
-        vehicles.push(VehicleSample {
+        out.push(VehicleSample {
             id,
             front_x_m: x[i],
             front_y_m: y[i],
@@ -583,18 +703,5 @@ unsafe fn copy_step(v: &LsStepView) -> Result<StepObservation, ShimError> {
             type_id,
         });
     }
-    let mut pairs = unreadable.into_iter();
-    let mut unreadable = Vec::new();
-    while let (Some(id), Some(reason)) = (pairs.next(), pairs.next()) {
-        unreadable.push((id, reason));
-    }
-    Ok(StepObservation {
-        time_s: v.time_s,
-        departed,
-        arrived,
-        teleporting,
-        min_expected_vehicles: v.min_expected_vehicles,
-        vehicles,
-        unreadable,
-    })
+    Ok(out)
 }

@@ -185,13 +185,16 @@ impl LibsumoSim {
         &self.config
     }
 
-    /// Advance one step and observe every vehicle: one FFI call.
+    /// Advance one step and observe every vehicle and walking person: one
+    /// FFI call.
     pub fn step(&mut self) -> Result<StepObservation, SumoError> {
         let r = self.live().and_then(|s| s.session.step());
         match r {
             Ok(mut obs) => {
-                obs.vehicles.sort_by(|a, b| a.id.cmp(&b.id));
-                obs.vehicles.dedup_by(|a, b| a.id == b.id);
+                for list in [&mut obs.vehicles, &mut obs.persons] {
+                    list.sort_by(|a, b| a.id.cmp(&b.id));
+                    list.dedup_by(|a, b| a.id == b.id);
+                }
                 Ok(obs)
             }
             Err(e) => {
@@ -482,6 +485,53 @@ impl LibsumoSim {
         })
     }
 
+    // --- Persons and vehicle types -----------------------------------------
+
+    /// The next edge a person walks.
+    pub fn person_next_edge(&mut self, id: &str) -> Result<String, TraciError> {
+        self.get_string(tc::CMD_GET_PERSON_VARIABLE, tc::VAR_NEXT_EDGE, id)
+    }
+
+    /// `person.moveToXY` (see [`crate::traci::Connection::person_move_to_xy`]).
+    pub fn person_move_to_xy(
+        &mut self,
+        id: &str,
+        edge_id: &str,
+        xy_m: [f64; 2],
+        angle_deg: f64,
+        keep_route: i8,
+    ) -> Result<(), TraciError> {
+        self.call(PERSON_SET, tc::MOVE_TO_XY, id, |s| {
+            s.person_move_to_xy(id, edge_id, xy_m, angle_deg, i32::from(keep_route))
+        })
+    }
+
+    /// Give a person another vehicle type.
+    pub fn person_set_type(&mut self, id: &str, type_id: &str) -> Result<(), TraciError> {
+        self.call(PERSON_SET, tc::VAR_TYPE, id, |s| {
+            s.person_set_type(id, type_id)
+        })
+    }
+
+    /// Copy a vehicle type.
+    pub fn vehicletype_copy(&mut self, type_id: &str, new_id: &str) -> Result<(), TraciError> {
+        self.call(TYPE_SET, tc::COPY, type_id, |s| {
+            s.vehicletype_copy(type_id, new_id)
+        })
+    }
+
+    /// Set a generic parameter of a vehicle type.
+    pub fn vehicletype_set_parameter(
+        &mut self,
+        type_id: &str,
+        key: &str,
+        value: &str,
+    ) -> Result<(), TraciError> {
+        self.call(TYPE_SET, tc::VAR_PARAMETER, type_id, |s| {
+            s.vehicletype_set_parameter(type_id, key, value)
+        })
+    }
+
     // --- Network and traffic lights ----------------------------------------
 
     /// A lane's speed limit, m/s.
@@ -530,6 +580,8 @@ impl LibsumoSim {
 
 /// The TCP client's name of a set command.
 const SET: &str = "vehicle.set";
+const PERSON_SET: &str = "person.set";
+const TYPE_SET: &str = "vehicletype.set";
 
 /// The TCP client's name of a get command of `domain`.
 fn get_name(domain: u8) -> &'static str {
@@ -539,6 +591,7 @@ fn get_name(domain: u8) -> &'static str {
         tc::CMD_GET_LANE_VARIABLE => "lane.get",
         tc::CMD_GET_EDGE_VARIABLE => "edge.get",
         CMD_GET_TL_VARIABLE => "trafficlight.get",
+        tc::CMD_GET_PERSON_VARIABLE => "person.get",
         _ => "get",
     }
 }

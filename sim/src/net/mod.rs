@@ -12,7 +12,9 @@
 //! - every junction's polygon.
 //!
 //! Lanes that only pedestrians (and wheelchairs) may use — sidewalks,
-//! crossings, walking areas — are lanes of the map but not drivable.
+//! crossings, walking areas — are lanes of the map but not drivable. They
+//! make the walkable area ([`RoadMap::is_walkable`]), with every other lane
+//! that pedestrians may use.
 //!
 //! ```no_run
 //! # fn main() -> Result<(), destine_sim::net::NetError> {
@@ -462,7 +464,10 @@ impl RoadMap {
             if let Some(&f) = lane_by_id.get(&from) {
                 lanes[f].signals.push(link.clone());
             }
-            if let Some(&t) = lane_by_id.get(&to).filter(|&&t| lanes[t].is_internal()) {
+            // A light controls the junction lane it leads into, and the
+            // pedestrian crossing it leads onto.
+            let controlled = |l: &Lane| l.is_internal() || l.function == EdgeFunction::Crossing;
+            if let Some(&t) = lane_by_id.get(&to).filter(|&&t| controlled(&lanes[t])) {
                 lanes[t].signals.push(link);
             }
         }
@@ -546,6 +551,15 @@ impl RoadMap {
     /// whose boxes hold the point.
     pub fn is_drivable(&self, point: [f64; 2]) -> bool {
         self.index.is_drivable(point)
+    }
+
+    /// Whether `point` lies on the walkable area, where pedestrians are
+    /// scored on-road: every lane pedestrians may use (sidewalks, crossings,
+    /// shared lanes) swept by half its width as the drivable lanes are, and
+    /// every walking area's polygon. The drivable area is not part of it: a
+    /// person on the carriageway away from a crossing is off-road.
+    pub fn is_walkable(&self, point: [f64; 2]) -> bool {
+        self.index.is_walkable(point)
     }
 
     /// The lane whose centre line passes closest to `point`, with that

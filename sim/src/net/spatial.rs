@@ -8,7 +8,7 @@ use parry2d_f64::partitioning::{Bvh, BvhBuildStrategy};
 use parry2d_f64::query::{PointQuery, PointQueryWithLocation};
 use parry2d_f64::shape::{Segment, SegmentPointLocation};
 
-use super::{Junction, Lane};
+use super::{EdgeFunction, Junction, Lane, VehicleClass};
 
 /// Points this close to an outline count as inside it (metres).
 const TOLERANCE_M: f64 = 1e-9;
@@ -24,6 +24,9 @@ struct LaneSegment {
     starts_lane: bool,
     ends_lane: bool,
     drivable: bool,
+    /// Pedestrians may walk on it (a sidewalk, a crossing, a shared lane);
+    /// walking areas are polygons of their own, not segments.
+    walkable: bool,
 }
 
 impl LaneSegment {
@@ -77,8 +80,32 @@ pub(super) struct SpatialIndex {
     /// [`SpatialIndex::is_drivable`], which never needs the others.
     drivable: Vec<usize>,
     drivable_bvh: Bvh,
+    /// The walkable segments only, as `drivable`.
+    walkable: Vec<usize>,
+    walkable_bvh: Bvh,
     junctions: Vec<Vec<Point<f64>>>,
     junction_bvh: Bvh,
+    /// The walking areas' polygons (their lanes' shapes).
+    walking_areas: Vec<Vec<Point<f64>>>,
+    walking_area_bvh: Bvh,
+}
+
+/// A BVH over `polygons`' boxes, leaf `i` for polygon `i`.
+fn polygon_bvh(polygons: &[Vec<Point<f64>>]) -> Bvh {
+    let boxes = polygons
+        .iter()
+        .map(|poly| Aabb::from_points(poly.iter().copied()).loosened(TOLERANCE_M));
+    Bvh::from_iter(BvhBuildStrategy::default(), boxes.enumerate())
+}
+
+/// Whether `p` is in one of the polygons whose boxes `bvh` holds.
+fn in_polygons(bvh: &Bvh, polygons: &[Vec<Point<f64>>], p: &Point<f64>) -> bool {
+    bvh.leaves(|node| node.aabb().contains_local_point(p))
+        .any(|leaf| {
+            polygons
+                .get(leaf as usize)
+                .is_some_and(|poly| point_in_polygon([p.x, p.y], poly))
+        })
 }
 
 fn point(p: [f64; 2]) -> Point<f64> {
@@ -88,7 +115,12 @@ fn point(p: [f64; 2]) -> Point<f64> {
 impl SpatialIndex {
     pub fn new(lanes: &[Lane], junctions: &[Junction]) -> SpatialIndex {
         let mut segments = Vec::new();
+        let mut walking_areas = Vec::new();
         for (lane_index, lane) in lanes.iter().enumerate() {
+            let walking_area = lane.function == EdgeFunction::WalkingArea;
+            if walking_area && lane.centerline.len() >= 3 {
+                walking_areas.push(lane.centerline.iter().copied().map(point).collect());
+            }
             let count = lane.centerline.len().saturating_sub(1);
             for (i, pair) in lane.centerline.windows(2).enumerate() {
                 segments.push(LaneSegment {
@@ -98,6 +130,7 @@ impl SpatialIndex {
                     starts_lane: i == 0,
                     ends_lane: i + 1 == count,
                     drivable: lane.is_drivable(),
+                    walkable: !walking_area && lane.allows(VehicleClass::Pedestrian),
                 });
             }
         }
@@ -110,57 +143,66 @@ impl SpatialIndex {
             BvhBuildStrategy::default(),
             segments.iter().map(segment_box).enumerate(),
         );
-        let drivable: Vec<usize> = (0..segments.len())
-            .filter(|&i| segments[i].drivable)
-            .collect();
-        let drivable_bvh = Bvh::from_iter(
-            BvhBuildStrategy::default(),
-            drivable
-                .iter()
-                .map(|&i| segment_box(&segments[i]))
-                .enumerate(),
-        );
+        let subset = |keep: fn(&LaneSegment) -> bool| {
+            let chosen: Vec<usize> = (0..segments.len())
+                .filter(|&i| keep(&segments[i]))
+                .collect();
+            let bvh = Bvh::from_iter(
+                BvhBuildStrategy::default(),
+                chosen
+                    .iter()
+                    .map(|&i| segment_box(&segments[i]))
+                    .enumerate(),
+            );
+            (chosen, bvh)
+        };
+        let (drivable, drivable_bvh) = subset(|s| s.drivable);
+        let (walkable, walkable_bvh) = subset(|s| s.walkable);
 
         let polygons: Vec<Vec<Point<f64>>> = junctions
             .iter()
             .filter(|j| j.outline.len() >= 3)
             .map(|j| j.outline.iter().copied().map(point).collect())
             .collect();
-        let junction_boxes = polygons
-            .iter()
-            .map(|poly| Aabb::from_points(poly.iter().copied()).loosened(TOLERANCE_M));
-        let junction_bvh = Bvh::from_iter(BvhBuildStrategy::default(), junction_boxes.enumerate());
+        let junction_bvh = polygon_bvh(&polygons);
+        let walking_area_bvh = polygon_bvh(&walking_areas);
 
         SpatialIndex {
             segments,
             segment_bvh,
             drivable,
             drivable_bvh,
+            walkable,
+            walkable_bvh,
             junctions: polygons,
             junction_bvh,
+            walking_areas,
+            walking_area_bvh,
         }
+    }
+
+    /// Whether `p` is on one of the segments `subset` lists, whose boxes
+    /// `bvh` holds.
+    fn on_segments(&self, bvh: &Bvh, subset: &[usize], p: &Point<f64>) -> bool {
+        bvh.leaves(|node| node.aabb().contains_local_point(p))
+            .any(|leaf| {
+                subset
+                    .get(leaf as usize)
+                    .and_then(|&i| self.segments.get(i))
+                    .is_some_and(|s| s.contains(p))
+            })
     }
 
     pub fn is_drivable(&self, p: [f64; 2]) -> bool {
         let p = point(p);
-        let on_lane = self
-            .drivable_bvh
-            .leaves(|node| node.aabb().contains_local_point(&p))
-            .any(|leaf| {
-                self.drivable
-                    .get(leaf as usize)
-                    .and_then(|&i| self.segments.get(i))
-                    .is_some_and(|s| s.contains(&p))
-            });
-        on_lane
-            || self
-                .junction_bvh
-                .leaves(|node| node.aabb().contains_local_point(&p))
-                .any(|leaf| {
-                    self.junctions
-                        .get(leaf as usize)
-                        .is_some_and(|poly| point_in_polygon([p.x, p.y], poly))
-                })
+        self.on_segments(&self.drivable_bvh, &self.drivable, &p)
+            || in_polygons(&self.junction_bvh, &self.junctions, &p)
+    }
+
+    pub fn is_walkable(&self, p: [f64; 2]) -> bool {
+        let p = point(p);
+        self.on_segments(&self.walkable_bvh, &self.walkable, &p)
+            || in_polygons(&self.walking_area_bvh, &self.walking_areas, &p)
     }
 
     /// The nearest lane for which `keep` holds, by distance from `p` to its

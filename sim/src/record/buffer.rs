@@ -7,7 +7,7 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use rerun::external::arrow::array::{Float64Array, UInt16Array, UInt32Array};
+use rerun::external::arrow::array::{Float32Array, Float64Array, UInt16Array, UInt32Array};
 use rerun::log::TimeColumn;
 use rerun::{
     Color, LineStrips2D, Points2D, RecordingStream, Scalars, SerializedComponentBatch,
@@ -31,6 +31,11 @@ pub const METRICS_FLUSH_EVERY_STEPS: usize = 10 * FLUSH_EVERY_STEPS;
 
 /// The entity of every agent's box.
 pub const AGENTS_ENTITY: &str = "agents";
+/// The entity of every person: a disc ([`PEOPLE_HEADING_ENTITY`] holds the
+/// heading ticks).
+pub const PEOPLE_ENTITY: &str = "people";
+/// One heading tick per person, centre to front.
+pub const PEOPLE_HEADING_ENTITY: &str = "people/heading";
 /// The entity of every prediction's K modes.
 pub const MODES_ENTITY: &str = "predictions/modes";
 /// The entity of every prediction's goals.
@@ -133,6 +138,19 @@ struct AgentColumns {
     class_ids: Vec<u16>,
 }
 
+/// People of `people` and `people/heading`, flat: one disc (centre, radius),
+/// tick, label and class id per person.
+#[derive(Debug, Clone, Default)]
+struct PeopleColumns {
+    rows: Rows,
+    /// `[N * 2]` centres, m.
+    xy: Vec<f32>,
+    radii: Vec<f32>,
+    ticks: Strips,
+    labels: Strings,
+    class_ids: Vec<u16>,
+}
+
 /// Modes of `predictions/modes`, flat: one strip, color and label per mode.
 #[derive(Debug, Clone, Default)]
 struct ModeColumns {
@@ -175,6 +193,7 @@ pub(super) struct StepBuffer {
     steps: usize,
     metric_steps: usize,
     agents: AgentColumns,
+    people: PeopleColumns,
     modes: ModeColumns,
     goals: GoalColumns,
     scores: ScoreColumns,
@@ -196,6 +215,7 @@ impl StepBuffer {
         self.steps += 1;
         self.metric_steps += 1;
         self.agents.rows.open(at);
+        self.people.rows.open(at);
     }
 
     /// The step now being logged, if any.
@@ -221,6 +241,27 @@ impl StepBuffer {
         a.strips.push(corners)?;
         a.labels.push(id).map_err(log_err)?;
         a.class_ids.push(class_id);
+        Ok(())
+    }
+
+    /// A person's disc (centre and radius, m), heading tick (centre to
+    /// front), id and class id.
+    pub(super) fn push_person(
+        &mut self,
+        centre: [f32; 2],
+        radius_m: f32,
+        front: [f32; 2],
+        id: &str,
+        class_id: u16,
+    ) -> Result<(), RecordError> {
+        let at = self.now()?;
+        let p = &mut self.people;
+        p.rows.add(at);
+        p.xy.extend(centre);
+        p.radii.push(radius_m);
+        p.ticks.push([centre, front])?;
+        p.labels.push(id).map_err(log_err)?;
+        p.class_ids.push(class_id);
         Ok(())
     }
 
@@ -284,6 +325,7 @@ impl StepBuffer {
     pub(super) fn write(&mut self, rec: &RecordingStream, all: bool) -> Result<(), RecordError> {
         self.steps = 0;
         write_agents(rec, std::mem::take(&mut self.agents))?;
+        write_people(rec, std::mem::take(&mut self.people))?;
         write_modes(rec, std::mem::take(&mut self.modes))?;
         write_goals(rec, std::mem::take(&mut self.goals))?;
         // The score rows are read, not moved: keep their allocation.
@@ -337,6 +379,34 @@ fn write_agents(rec: &RecordingStream, a: AgentColumns) -> Result<(), RecordErro
         ),
     ];
     send(rec, AGENTS_ENTITY, &a.rows, batches)
+}
+
+fn write_people(rec: &RecordingStream, p: PeopleColumns) -> Result<(), RecordError> {
+    let class_ids = Arc::new(UInt16Array::from(p.class_ids));
+    let discs = vec![
+        SerializedComponentBatch::new(
+            Arc::new(points_array(p.xy).map_err(log_err)?),
+            Points2D::descriptor_positions(),
+        ),
+        SerializedComponentBatch::new(
+            Arc::new(Float32Array::from(p.radii)),
+            Points2D::descriptor_radii(),
+        ),
+        SerializedComponentBatch::new(
+            p.labels.into_array().map_err(log_err)?,
+            Points2D::descriptor_labels(),
+        ),
+        SerializedComponentBatch::new(class_ids.clone(), Points2D::descriptor_class_ids()),
+    ];
+    send(rec, PEOPLE_ENTITY, &p.rows, discs)?;
+    let ticks = vec![
+        SerializedComponentBatch::new(
+            strips_array(p.ticks.xy, p.ticks.offsets).map_err(log_err)?,
+            LineStrips2D::descriptor_strips(),
+        ),
+        SerializedComponentBatch::new(class_ids, LineStrips2D::descriptor_class_ids()),
+    ];
+    send(rec, PEOPLE_HEADING_ENTITY, &p.rows, ticks)
 }
 
 fn write_modes(rec: &RecordingStream, m: ModeColumns) -> Result<(), RecordError> {

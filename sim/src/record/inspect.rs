@@ -6,7 +6,9 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
+use destine_predictor::dataset::object_type_from_agent_kind;
 use destine_predictor::metrics::{MetricsAccumulator, MetricsSummary};
+use destine_predictor::AgentKind;
 use serde::{Deserialize, Serialize};
 
 use super::read::{read_recording_with_steps, EntityInfo, Range, RecordingContents, RrdReadError};
@@ -49,7 +51,7 @@ pub struct Event {
 pub struct SummaryCheck {
     /// Whether the recording has a `summary` (that parses as JSON).
     pub present: bool,
-    /// `metrics`, `by_behaviour` and `scored` agree (within 1e-9 relative);
+    /// `metrics`, `by_behaviour`, `by_class` and `scored` agree (within 1e-9 relative);
     /// `None` without a summary.
     pub matches: Option<bool>,
     /// Where they differ: `key: recorded vs recomputed`.
@@ -82,6 +84,9 @@ pub struct InspectReport {
     pub scored: usize,
     pub metrics: MetricsSummary,
     pub by_behaviour: BTreeMap<String, MetricsSummary>,
+    /// By AV2 object type (`vehicle`, `bus`, `motorcyclist`, `cyclist`,
+    /// `pedestrian`), from each agent's recorded class id.
+    pub by_class: BTreeMap<String, MetricsSummary>,
     /// `scores` rows (steps) that could not be read (not counted).
     pub unreadable_scores: usize,
     pub summary_check: SummaryCheck,
@@ -197,19 +202,29 @@ pub fn inspect_contents(contents: &RecordingContents) -> InspectReport {
 
     let mut overall = MetricsAccumulator::new();
     let mut by_behaviour: BTreeMap<String, MetricsAccumulator> = BTreeMap::new();
+    let mut by_class: BTreeMap<String, MetricsAccumulator> = BTreeMap::new();
     let records = &contents.scores;
     for r in records {
-        overall.add_scores(&r.k1, &r.k6);
-        overall.diversity_m.add(r.diversity_m);
-        let tagged = by_behaviour.entry(r.behaviour.clone()).or_default();
-        tagged.add_scores(&r.k1, &r.k6);
-        tagged.diversity_m.add(r.diversity_m);
+        let class = contents
+            .agent_classes
+            .get(&r.agent)
+            .and_then(|&c| AgentKind::ALL.get(usize::from(c)))
+            .map_or("unknown", |&k| object_type_from_agent_kind(k).as_str());
+        for acc in [
+            &mut overall,
+            by_behaviour.entry(r.behaviour.clone()).or_default(),
+            by_class.entry(class.to_owned()).or_default(),
+        ] {
+            acc.add_scores(&r.k1, &r.k6);
+            acc.diversity_m.add(r.diversity_m);
+        }
     }
     let metrics = overall.summary();
-    let by_behaviour: BTreeMap<String, MetricsSummary> = by_behaviour
-        .into_iter()
-        .map(|(k, v)| (k, v.summary()))
-        .collect();
+    let summaries = |m: BTreeMap<String, MetricsAccumulator>| -> BTreeMap<String, MetricsSummary> {
+        m.into_iter().map(|(k, v)| (k, v.summary())).collect()
+    };
+    let by_behaviour = summaries(by_behaviour);
+    let by_class = summaries(by_class);
     let scored = records.len();
 
     // Worst by K = 6 minFDE; ties keep time order.
@@ -251,11 +266,14 @@ pub fn inspect_contents(contents: &RecordingContents) -> InspectReport {
         let pairs = [
             ("metrics", serde_json::to_value(metrics).ok()),
             ("by_behaviour", serde_json::to_value(&by_behaviour).ok()),
+            ("by_class", serde_json::to_value(&by_class).ok()),
             ("scored", Some(serde_json::Value::from(scored))),
         ];
         for (key, mine) in pairs {
             match (s.get(key), mine) {
                 (Some(rec), Some(mine)) => compare_json(key, rec, &mine, &mut mism),
+                // A summary leaves out an empty `by_class`.
+                (None, Some(mine)) if mine.as_object().is_some_and(|o| o.is_empty()) => {}
                 (None, _) => mism.push(format!("{key}: absent from the summary")),
                 (_, None) => mism.push(format!("{key}: could not be recomputed")),
             }
@@ -305,6 +323,7 @@ pub fn inspect_contents(contents: &RecordingContents) -> InspectReport {
         scored,
         metrics,
         by_behaviour,
+        by_class,
         unreadable_scores: contents.unreadable_scores.len(),
         summary_check: check,
         recorded_summary: summary,

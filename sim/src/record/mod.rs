@@ -15,6 +15,9 @@
 //!     world frame, m) per agent present, labelled with its id, class id by
 //!     kind. The history and the realized path of an agent are its box
 //!     centres at the steps before and after: they are not logged again;
+//!   - `people`: `Points2D`, one disc (centre, radius half the width) per
+//!     walking person, labelled and classed as `agents` (the same annotation
+//!     context), and `people/heading`: `LineStrips2D`, its heading tick;
 //!   - `predictions/modes`: `LineStrips2D`, every mode (`[T]` points) of
 //!     every prediction made at this step, colored with opacity by
 //!     probability, labelled with the agent id (K consecutive strips per
@@ -36,6 +39,9 @@ pub mod render;
 pub mod scores;
 pub mod write;
 
-pub use buffer::{AGENTS_ENTITY, FLUSH_EVERY_STEPS, GOALS_ENTITY, MODES_ENTITY, SCORES_ENTITY};
+pub use buffer::{
+    AGENTS_ENTITY, FLUSH_EVERY_STEPS, GOALS_ENTITY, MODES_ENTITY, PEOPLE_ENTITY,
+    PEOPLE_HEADING_ENTITY, SCORES_ENTITY,
+};
 pub use scores::ScoreRow;
 pub use write::*;

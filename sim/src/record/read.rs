@@ -13,12 +13,12 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
 
 use rerun::external::arrow::array::{Array, ArrayRef, AsArray, ListArray};
-use rerun::external::arrow::datatypes::{Float32Type, Float64Type, UInt32Type};
+use rerun::external::arrow::datatypes::{Float32Type, Float64Type, UInt16Type, UInt32Type};
 use rerun::external::re_log_encoding::DecoderApp;
 use rerun::log::{Chunk, LogMsg, RowId};
 use rerun::{ComponentIdentifier, EntityPath, StoreKind, TimelineName};
 
-use super::buffer::{AGENTS_ENTITY, SCORES_ENTITY};
+use super::buffer::{AGENTS_ENTITY, PEOPLE_ENTITY, SCORES_ENTITY};
 use super::scores::{rows_from_batches, score_component, ScoreRow};
 use serde::{Deserialize, Serialize};
 
@@ -171,6 +171,18 @@ fn f64s(arr: &dyn Array) -> Vec<f64> {
         .unwrap_or_default()
 }
 
+pub(super) fn f32s(arr: &dyn Array) -> Vec<f32> {
+    arr.as_primitive_opt::<Float32Type>()
+        .map(|a| a.iter().flatten().collect())
+        .unwrap_or_default()
+}
+
+fn u16s(arr: &dyn Array) -> Vec<u16> {
+    arr.as_primitive_opt::<UInt16Type>()
+        .map(|a| a.iter().flatten().collect())
+        .unwrap_or_default()
+}
+
 pub(super) fn u32s(arr: &dyn Array) -> Vec<u32> {
     arr.as_primitive_opt::<UInt32Type>()
         .map(|a| a.iter().flatten().collect())
@@ -236,7 +248,7 @@ fn entity_string(path: &EntityPath) -> String {
     s.strip_prefix('/').map(str::to_owned).unwrap_or(s)
 }
 
-/// `[N]` the labels of one row of a chunk's `LineStrips2D:labels`.
+/// `[N]` the labels of one row of a chunk's `labels` component.
 pub(super) fn labels_of_row(labels: Option<&ListArray>, row: usize) -> Vec<String> {
     labels
         .and_then(|l| row_batch(l, row))
@@ -333,8 +345,12 @@ pub struct RecordingContents {
     pub events: Vec<TextRow>,
     /// The last value of each `metrics/...` and `ego/...` scalar, by entity path.
     pub metrics_last: BTreeMap<String, LastScalar>,
-    /// The distinct agent ids (labels) of the `agents` boxes.
+    /// The distinct agent ids (labels) of the `agents` boxes and `people`
+    /// discs.
     pub agents: BTreeSet<String>,
+    /// Each agent's class id (the annotation context's: an index into
+    /// [`AgentKind::ALL`](destine_predictor::AgentKind::ALL)), as first logged.
+    pub agent_classes: BTreeMap<String, u16>,
     /// The static map: lane centre lines (`map/lanes`).
     #[serde(skip)]
     pub map_lanes: Vec<Vec<[f32; 2]>>,
@@ -418,10 +434,23 @@ impl RecordingContents {
                     }
                 }
             }
-            AGENTS_ENTITY => {
-                let labels = component(chunk, "LineStrips2D:labels");
+            AGENTS_ENTITY | PEOPLE_ENTITY => {
+                let archetype = if name == AGENTS_ENTITY {
+                    "LineStrips2D"
+                } else {
+                    "Points2D"
+                };
+                let labels = component(chunk, &format!("{archetype}:labels"));
+                let classes = component(chunk, &format!("{archetype}:class_ids"));
                 for i in 0..times.len() {
-                    for id in labels_of_row(labels, i) {
+                    let class_ids = classes
+                        .and_then(|c| row_batch(c, i))
+                        .map(|b| u16s(&b))
+                        .unwrap_or_default();
+                    for (j, id) in labels_of_row(labels, i).into_iter().enumerate() {
+                        if let Some(&class) = class_ids.get(j) {
+                            self.agent_classes.entry(id.clone()).or_insert(class);
+                        }
                         if !self.agents.contains(&id) {
                             self.agents.insert(id);
                         }

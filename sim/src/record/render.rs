@@ -9,11 +9,11 @@ use std::path::{Path, PathBuf};
 use destine_predictor::{T_OBS, T_PRED};
 use rerun::EntityPath;
 
-use super::buffer::{AGENTS_ENTITY, GOALS_ENTITY, MODES_ENTITY};
+use super::buffer::{AGENTS_ENTITY, GOALS_ENTITY, MODES_ENTITY, PEOPLE_ENTITY};
 use super::inspect::{InspectReport, WorstCase};
 use super::read::{
-    component, for_each_chunk, io_err, labels_of_row, points2, row_batch, row_times, strips2, u32s,
-    RecordingContents, RrdReadError,
+    component, f32s, for_each_chunk, io_err, labels_of_row, points2, row_batch, row_times, strips2,
+    u32s, RecordingContents, RrdReadError,
 };
 use super::write::box_centre;
 
@@ -70,10 +70,15 @@ pub fn read_case_geometry(
     let agents = EntityPath::from(AGENTS_ENTITY);
     let modes = EntityPath::from(MODES_ENTITY);
     let goals = EntityPath::from(GOALS_ENTITY);
+    let people = EntityPath::from(PEOPLE_ENTITY);
     for_each_chunk(path, |chunk| {
         let entity = chunk.entity_path();
         let is_agents = *entity == agents;
         let is_modes = *entity == modes;
+        if *entity == people {
+            person_geometry(chunk, cases, &windows, &mut out, &mut centres);
+            return;
+        }
         if !(is_agents || is_modes || *entity == goals) {
             return;
         }
@@ -154,6 +159,53 @@ pub fn read_case_geometry(
         g.realized = c.range(w.made + 1..=w.last).map(|(_, p)| *p).collect();
     }
     Ok(out)
+}
+
+/// The people's part of [`read_case_geometry`]: a person's disc centres are
+/// its history and realized path, its disc (a 12-gon) at the made step its
+/// footprint.
+fn person_geometry(
+    chunk: &rerun::log::Chunk,
+    cases: &[WorstCase],
+    windows: &[Window],
+    out: &mut [CaseGeometry],
+    centres: &mut [BTreeMap<i64, [f32; 2]>],
+) {
+    let labels = component(chunk, "Points2D:labels");
+    let positions = component(chunk, "Points2D:positions");
+    let radii = component(chunk, "Points2D:radii");
+    for (row, t) in row_times(chunk).iter().enumerate() {
+        let Some(step) = t.step else { continue };
+        let ids = labels_of_row(labels, row);
+        let pts = positions
+            .and_then(|c| row_batch(c, row))
+            .map(|b| points2(&b))
+            .unwrap_or_default();
+        let rs = radii
+            .and_then(|c| row_batch(c, row))
+            .map(|b| f32s(&b))
+            .unwrap_or_default();
+        for (i, case) in cases.iter().enumerate() {
+            let w = windows[i];
+            if !(w.first..=w.last).contains(&step) {
+                continue;
+            }
+            let Some(j) = ids.iter().position(|id| *id == case.agent) else {
+                continue;
+            };
+            let Some(&c) = pts.get(j) else { continue };
+            centres[i].insert(step, c);
+            if step == w.made {
+                let r = rs.get(j).copied().unwrap_or(0.25);
+                out[i].footprint = (0..=12)
+                    .map(|k| {
+                        let a = std::f32::consts::TAU * k as f32 / 12.0;
+                        [c[0] + r * a.cos(), c[1] + r * a.sin()]
+                    })
+                    .collect();
+            }
+        }
+    }
 }
 
 /// A file name made of `s` (ASCII letters, digits, `-`, `_`, `.` kept).

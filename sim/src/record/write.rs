@@ -13,7 +13,8 @@ use rerun::{
 };
 
 use super::buffer::{
-    StepBuffer, StepTime, AGENTS_ENTITY, GOALS_ENTITY, MODES_ENTITY, SCORES_ENTITY,
+    StepBuffer, StepTime, AGENTS_ENTITY, GOALS_ENTITY, MODES_ENTITY, PEOPLE_ENTITY,
+    PEOPLE_HEADING_ENTITY, SCORES_ENTITY,
 };
 use super::read::{SIM_TIME_TIMELINE, STEP_TIMELINE};
 use super::scores::{value_names_batch, ScoreRow};
@@ -72,6 +73,19 @@ pub fn box_corners(state: &AgentState, length_m: f64, width_m: f64) -> Vec<[f32;
         corner(-hl, hw),
         corner(hl, hw),
     ]
+}
+
+/// The length of a person's heading tick, m.
+pub const PERSON_TICK_M: f64 = 0.6;
+
+/// A person's disc and heading tick: `(centre, radius_m, tick end)`. The
+/// radius is half the person's width (SUMO's default pedestrian: 0.478 m
+/// wide), at least 0.2 m so that a person stays visible.
+pub fn person_disc(state: &AgentState, width_m: f64) -> ([f32; 2], f32, [f32; 2]) {
+    let (s, c) = state.heading_rad.sin_cos();
+    let centre = [state.x_m, state.y_m];
+    let front = [state.x_m + PERSON_TICK_M * c, state.y_m + PERSON_TICK_M * s];
+    (f32x2(centre), (0.5 * width_m).max(0.2) as f32, f32x2(front))
 }
 
 /// The centre of a box logged by [`box_corners`] (the mean of its 4 corners).
@@ -148,14 +162,26 @@ impl Recorder {
                 )
             })
             .collect();
+        let context = AnnotationContext::new(
+            classes
+                .iter()
+                .map(|(id, name, color)| (*id, name.as_str(), *color)),
+        );
+        for entity in [AGENTS_ENTITY, PEOPLE_ENTITY] {
+            self.rec.log_static(entity, &context).map_err(log_err)?;
+        }
         self.rec
             .log_static(
-                AGENTS_ENTITY,
-                &AnnotationContext::new(
-                    classes
-                        .iter()
-                        .map(|(id, name, color)| (*id, name.as_str(), *color)),
-                ),
+                PEOPLE_ENTITY,
+                &Points2D::update_fields().with_draw_order(10.0),
+            )
+            .map_err(log_err)?;
+        self.rec
+            .log_static(
+                PEOPLE_HEADING_ENTITY,
+                &LineStrips2D::update_fields()
+                    .with_radii([0.05])
+                    .with_draw_order(11.0),
             )
             .map_err(log_err)?;
         self.rec
@@ -274,6 +300,12 @@ impl Recorder {
         length_m: f64,
         width_m: f64,
     ) -> Result<(), RecordError> {
+        if kind == AgentKind::Pedestrian {
+            let (centre, radius_m, front) = person_disc(state, width_m);
+            return self
+                .buffer()
+                .push_person(centre, radius_m, front, id, kind_class_id(kind));
+        }
         self.buffer().push_agent(
             box_corners(state, length_m, width_m),
             id,

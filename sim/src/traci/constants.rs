@@ -15,6 +15,22 @@ pub const CMD_GET_VEHICLE_VARIABLE: u8 = 0xa4;
 pub const CMD_SET_VEHICLE_VARIABLE: u8 = 0xc4;
 pub const CMD_SUBSCRIBE_VEHICLE_VARIABLE: u8 = 0xd4;
 
+// Person domain.
+pub const CMD_GET_PERSON_VARIABLE: u8 = 0xae;
+pub const CMD_SET_PERSON_VARIABLE: u8 = 0xce;
+pub const CMD_SUBSCRIBE_PERSON_VARIABLE: u8 = 0xde;
+/// Person: the vehicle it rides in ("" while walking).
+pub const VAR_VEHICLE: u8 = 0xc3;
+/// Person: the next edge it walks (a crossing or walking area included).
+pub const VAR_NEXT_EDGE: u8 = 0xc1;
+
+// Vehicle-type domain.
+pub const CMD_SET_VEHICLETYPE_VARIABLE: u8 = 0xc5;
+/// Vehicle type: copy it to a new type (set, string).
+pub const COPY: u8 = 0x88;
+/// A generic parameter (set: compound of key and value strings).
+pub const VAR_PARAMETER: u8 = 0x7e;
+
 // Simulation domain.
 pub const CMD_GET_SIM_VARIABLE: u8 = 0xab;
 pub const CMD_SET_SIM_VARIABLE: u8 = 0xcb;
@@ -83,6 +99,8 @@ pub const VAR_TELEPORT_ENDING_VEHICLES_IDS: u8 = 0x78;
 pub const VAR_ARRIVED_VEHICLES_IDS: u8 = 0x7a;
 pub const VAR_DELTA_T: u8 = 0x7b;
 pub const VAR_MIN_EXPECTED_VEHICLES: u8 = 0x7d;
+pub const VAR_DEPARTED_PERSONS_IDS: u8 = 0x25;
+pub const VAR_ARRIVED_PERSONS_IDS: u8 = 0x27;
 /// The configured end time (`--end`), seconds; -1 when none.
 pub const VAR_END: u8 = 0x1d;
 
@@ -96,6 +114,9 @@ pub fn command_name(id: u8) -> &'static str {
         CMD_GET_VEHICLE_VARIABLE => "vehicle.get",
         CMD_SET_VEHICLE_VARIABLE => "vehicle.set",
         CMD_SUBSCRIBE_VEHICLE_VARIABLE => "vehicle.subscribe",
+        CMD_GET_PERSON_VARIABLE => "person.get",
+        CMD_SET_PERSON_VARIABLE => "person.set",
+        CMD_SUBSCRIBE_PERSON_VARIABLE => "person.subscribe",
         CMD_GET_SIM_VARIABLE => "simulation.get",
         CMD_SET_SIM_VARIABLE => "simulation.set",
         CMD_SUBSCRIBE_SIM_VARIABLE => "simulation.subscribe",

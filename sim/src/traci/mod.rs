@@ -6,6 +6,7 @@ pub mod codec;
 pub mod connection;
 pub mod constants;
 pub mod error;
+pub mod person;
 pub mod simulation;
 pub mod subscription;
 pub mod trafficlight;

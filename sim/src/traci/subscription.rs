@@ -1,5 +1,6 @@
-//! Variable subscriptions that follow vehicles as they depart, so that one
-//! simulation step returns the state of every vehicle.
+//! Variable subscriptions that follow vehicles and persons as they depart,
+//! so that one simulation step returns the state of every vehicle and of
+//! every walking person.
 //!
 //! Each step is one round trip (`simulationStep`, answered with every
 //! subscribed vehicle's variables and the simulation's departed/arrived
@@ -31,20 +32,70 @@ pub const VEHICLE_VARS: [u8; 9] = [
     tc::VAR_TYPE,
 ];
 
+/// The person variables every step reads, in this order: the vehicle ones,
+/// then the vehicle the person rides in (persons riding are not observed:
+/// their vehicle is).
+pub const PERSON_VARS: [u8; 10] = [
+    tc::VAR_POSITION,
+    tc::VAR_ANGLE,
+    tc::VAR_SPEED,
+    tc::VAR_LENGTH,
+    tc::VAR_WIDTH,
+    tc::VAR_LANE_ID,
+    tc::VAR_ROAD_ID,
+    tc::VAR_VEHICLECLASS,
+    tc::VAR_TYPE,
+    tc::VAR_VEHICLE,
+];
+
 /// The simulation variables every step reads.
-pub const SIM_VARS: [u8; 5] = [
+pub const SIM_VARS: [u8; 7] = [
     tc::VAR_TIME,
     tc::VAR_DEPARTED_VEHICLES_IDS,
     tc::VAR_ARRIVED_VEHICLES_IDS,
     tc::VAR_TELEPORT_STARTING_VEHICLES_IDS,
     tc::VAR_MIN_EXPECTED_VEHICLES,
+    tc::VAR_DEPARTED_PERSONS_IDS,
+    tc::VAR_ARRIVED_PERSONS_IDS,
 ];
 
-/// One vehicle's raw state at one step, in SUMO's own conventions.
+/// Which kind of SUMO object a subscription follows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Domain {
+    Vehicle,
+    Person,
+}
+
+impl Domain {
+    fn subscribe_command(self) -> u8 {
+        match self {
+            Domain::Vehicle => tc::CMD_SUBSCRIBE_VEHICLE_VARIABLE,
+            Domain::Person => tc::CMD_SUBSCRIBE_PERSON_VARIABLE,
+        }
+    }
+
+    fn vars(self) -> &'static [u8] {
+        match self {
+            Domain::Vehicle => &VEHICLE_VARS,
+            Domain::Person => &PERSON_VARS,
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Domain::Vehicle => "vehicle",
+            Domain::Person => "person",
+        }
+    }
+}
+
+/// One vehicle's (or walking person's) raw state at one step, in SUMO's own
+/// conventions.
 #[derive(Debug, Clone, PartialEq)]
 pub struct VehicleSample {
     pub id: String,
-    /// Front-bumper position, metres, network frame.
+    /// Front-bumper position, metres, network frame (a person's position,
+    /// which SUMO also takes as its front).
     pub front_x_m: f64,
     pub front_y_m: f64,
     /// Degrees clockwise from north (SUMO's convention).
@@ -73,13 +124,23 @@ pub struct StepObservation {
     pub vehicles: Vec<VehicleSample>,
     /// Vehicles that could not be read this step, with SUMO's reason.
     pub unreadable: Vec<(String, String)>,
+    /// Persons that departed / arrived in this step.
+    pub persons_departed: Vec<String>,
+    pub persons_arrived: Vec<String>,
+    /// Every walking person observed (riding ones are not), sorted by id.
+    /// Their ids are SUMO's person ids, a namespace apart from vehicles'.
+    pub persons: Vec<VehicleSample>,
+    /// Persons that could not be read this step, with SUMO's reason.
+    pub persons_unreadable: Vec<(String, String)>,
 }
 
-/// Keeps a vehicle-variable subscription on every vehicle in the network.
+/// Keeps a variable subscription on every vehicle and person in the
+/// network.
 #[derive(Debug, Default)]
 pub struct VehicleFollower {
     started: bool,
     subscribed: BTreeSet<String>,
+    persons: BTreeSet<String>,
     w: Writer,
 }
 
@@ -116,7 +177,17 @@ impl VehicleFollower {
         resp.subscription()?;
         let existing = conn.vehicle().id_list()?;
         let mut scratch = StepObservation::default();
-        self.subscribe_vehicles(conn, &existing, &mut scratch)?;
+        self.subscribe(conn, Domain::Vehicle, &existing, &mut scratch)?;
+        let persons = match conn.get(tc::CMD_GET_PERSON_VARIABLE, tc::TRACI_ID_LIST, "")? {
+            Value::StringList(l) => l,
+            other => {
+                return Err(protocol(format!(
+                    "person id list came as {}",
+                    other.type_name()
+                )))
+            }
+        };
+        self.subscribe(conn, Domain::Person, &persons, &mut scratch)?;
         self.started = true;
         Ok(())
     }
@@ -145,7 +216,12 @@ impl VehicleFollower {
                     id if id
                         == tc::CMD_SUBSCRIBE_VEHICLE_VARIABLE.wrapping_add(tc::RESPONSE_OFFSET) =>
                     {
-                        push_vehicle(result, &mut obs)?
+                        push_sample(result, Domain::Vehicle, &mut obs)?
+                    }
+                    id if id
+                        == tc::CMD_SUBSCRIBE_PERSON_VARIABLE.wrapping_add(tc::RESPONSE_OFFSET) =>
+                    {
+                        push_sample(result, Domain::Person, &mut obs)?
                     }
                     other => {
                         return Err(protocol(format!(
@@ -159,41 +235,56 @@ impl VehicleFollower {
         for id in &obs.arrived {
             self.subscribed.remove(id);
         }
-        let departed = obs.departed.clone();
-        self.subscribe_vehicles(conn, &departed, &mut obs)?;
-        obs.vehicles.sort_by(|a, b| a.id.cmp(&b.id));
-        obs.vehicles.dedup_by(|a, b| a.id == b.id);
+        for id in &obs.persons_arrived {
+            self.persons.remove(id);
+        }
+        let departed = std::mem::take(&mut obs.departed);
+        self.subscribe(conn, Domain::Vehicle, &departed, &mut obs)?;
+        obs.departed = departed;
+        let departed = std::mem::take(&mut obs.persons_departed);
+        self.subscribe(conn, Domain::Person, &departed, &mut obs)?;
+        obs.persons_departed = departed;
+        for list in [&mut obs.vehicles, &mut obs.persons] {
+            list.sort_by(|a, b| a.id.cmp(&b.id));
+            list.dedup_by(|a, b| a.id == b.id);
+        }
         Ok(obs)
     }
 
-    /// Subscribe `ids` in one round trip; their current states go into `obs`.
-    /// A vehicle SUMO refuses (it already left) is listed as unreadable.
-    fn subscribe_vehicles(
+    /// Subscribe `ids` of `domain` in one round trip; their current states go
+    /// into `obs`. One SUMO refuses (it already left) is listed as unreadable.
+    fn subscribe(
         &mut self,
         conn: &mut Connection,
+        domain: Domain,
         ids: &[String],
         obs: &mut StepObservation,
     ) -> Result<()> {
-        let new: Vec<&String> = ids
-            .iter()
-            .filter(|id| !self.subscribed.contains(*id))
-            .collect();
+        let followed = match domain {
+            Domain::Vehicle => &self.subscribed,
+            Domain::Person => &self.persons,
+        };
+        let new: Vec<&String> = ids.iter().filter(|id| !followed.contains(*id)).collect();
         if new.is_empty() {
             return Ok(());
         }
         self.w.clear();
         for id in &new {
             self.w.subscribe_command(
-                tc::CMD_SUBSCRIBE_VEHICLE_VARIABLE,
+                domain.subscribe_command(),
                 INVALID_DOUBLE,
                 INVALID_DOUBLE,
                 id,
-                &VEHICLE_VARS,
+                domain.vars(),
             )?;
         }
         let mut resp: Response<'_> = conn.exchange(&self.w)?;
+        let followed = match domain {
+            Domain::Vehicle => &mut self.subscribed,
+            Domain::Person => &mut self.persons,
+        };
         for id in new {
-            match resp.status(tc::CMD_SUBSCRIBE_VEHICLE_VARIABLE, id, 0) {
+            match resp.status(domain.subscribe_command(), id, 0) {
                 Ok(()) => {
                     let result = resp.subscription()?;
                     if result.object != *id {
@@ -202,11 +293,11 @@ impl VehicleFollower {
                             result.object
                         )));
                     }
-                    push_vehicle(result, obs)?;
-                    self.subscribed.insert(id.clone());
+                    push_sample(result, domain, obs)?;
+                    followed.insert(id.clone());
                 }
                 Err(TraciError::Command { message, .. }) => {
-                    obs.unreadable.push((id.clone(), message));
+                    unreadable_of(obs, domain).push((id.clone(), message));
                 }
                 Err(e) => return Err(e),
             }
@@ -240,6 +331,12 @@ fn read_simulation(result: SubscriptionResult, obs: &mut StepObservation) -> Res
             tc::VAR_TELEPORT_STARTING_VEHICLES_IDS => {
                 obs.teleporting = string_list(v, "teleporting ids")?
             }
+            tc::VAR_DEPARTED_PERSONS_IDS => {
+                obs.persons_departed = string_list(v, "departed person ids")?
+            }
+            tc::VAR_ARRIVED_PERSONS_IDS => {
+                obs.persons_arrived = string_list(v, "arrived person ids")?
+            }
             tc::VAR_MIN_EXPECTED_VEHICLES => {
                 obs.min_expected_vehicles = match &v.value {
                     Ok(Value::Int(n)) => *n,
@@ -252,10 +349,23 @@ fn read_simulation(result: SubscriptionResult, obs: &mut StepObservation) -> Res
     Ok(())
 }
 
-/// Turn one vehicle's subscription result into a sample; a vehicle whose
-/// variables SUMO could not read goes to `obs.unreadable`.
-fn push_vehicle(result: SubscriptionResult, obs: &mut StepObservation) -> Result<()> {
+fn unreadable_of(obs: &mut StepObservation, domain: Domain) -> &mut Vec<(String, String)> {
+    match domain {
+        Domain::Vehicle => &mut obs.unreadable,
+        Domain::Person => &mut obs.persons_unreadable,
+    }
+}
+
+/// Turn one vehicle's or person's subscription result into a sample; one
+/// whose variables SUMO could not read goes to the domain's unreadable list,
+/// a person riding a vehicle is left out.
+fn push_sample(
+    result: SubscriptionResult,
+    domain: Domain,
+    obs: &mut StepObservation,
+) -> Result<()> {
     let SubscriptionResult { object, vars, .. } = result;
+    let mut riding = false;
     let mut s = VehicleSample {
         id: object,
         front_x_m: f64::NAN,
@@ -274,7 +384,7 @@ fn push_vehicle(result: SubscriptionResult, obs: &mut StepObservation) -> Result
         let value = match value {
             Ok(v) => v,
             Err(reason) => {
-                obs.unreadable.push((s.id, reason));
+                unreadable_of(obs, domain).push((s.id, reason));
                 return Ok(());
             }
         };
@@ -307,9 +417,13 @@ fn push_vehicle(result: SubscriptionResult, obs: &mut StepObservation) -> Result
             (tc::VAR_TYPE, Value::String(v)) => {
                 s.type_id = v;
             }
+            (tc::VAR_VEHICLE, Value::String(v)) if domain == Domain::Person => {
+                riding = !v.is_empty();
+            }
             (var, other) => {
                 return Err(protocol(format!(
-                    "vehicle '{}' variable 0x{var:02x} came as {}",
+                    "{} '{}' variable 0x{var:02x} came as {}",
+                    domain.name(),
                     s.id,
                     other.type_name()
                 )))
@@ -317,16 +431,16 @@ fn push_vehicle(result: SubscriptionResult, obs: &mut StepObservation) -> Result
         }
         seen += 1;
     }
-    if seen != VEHICLE_VARS.len() {
-        obs.unreadable.push((
-            s.id,
-            format!(
-                "{seen} of {} subscribed variables came back",
-                VEHICLE_VARS.len()
-            ),
-        ));
+    let expected = domain.vars().len();
+    if seen != expected {
+        let reason = format!("{seen} of {expected} subscribed variables came back");
+        unreadable_of(obs, domain).push((s.id, reason));
         return Ok(());
     }
-    obs.vehicles.push(s);
+    match domain {
+        Domain::Vehicle => obs.vehicles.push(s),
+        Domain::Person if !riding => obs.persons.push(s),
+        Domain::Person => {}
+    }
     Ok(())
 }

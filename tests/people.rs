@@ -1,0 +1,152 @@
+//! People in the loop end to end (issue #16): the `destine` binary on
+//! `scenarios/walkers` (sidewalks, crossings, people walking) against a real
+//! sumo. Per-class metrics in the summary, people as discs in the recording,
+//! `inspect` recomputing the per-class metrics from the file, and harvests
+//! writing pedestrians as AV2 `pedestrian` tracks.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::collections::BTreeMap;
+use std::process::Output;
+
+use destine_predictor::dataset::{read_scenario_dir, Av2ObjectType};
+use destine_predictor::AgentKind;
+use serde_json::Value;
+
+mod common;
+use common::{destine, read_json, rerun_verify, scenario};
+
+fn ok(out: &Output) {
+    assert!(
+        out.status.success(),
+        "destine failed:\nstdout: {}\nstderr: {}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn people_are_scored_recorded_as_discs_and_inspected_by_class() {
+    let dir = tempfile::tempdir().unwrap();
+    let rrd = dir.path().join("walkers.rrd");
+    let summary = dir.path().join("walkers.json");
+    let out = destine(&[
+        "run",
+        &scenario("walkers"),
+        "--predictor",
+        "physics6",
+        "--duration-s",
+        "70",
+        "--warmup-s",
+        "40",
+        "--record",
+        rrd.to_str().unwrap(),
+        "--summary",
+        summary.to_str().unwrap(),
+    ]);
+    ok(&out);
+    let s = read_json(&summary);
+    assert_eq!(s["complete"], true);
+    let count = |class: &str| s["by_class"][class]["k6"]["count"].as_u64().unwrap_or(0);
+    assert!(count("pedestrian") > 200, "{}", s["by_class"]);
+    assert!(count("vehicle") > 100, "{}", s["by_class"]);
+    let classes: u64 = s["by_class"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|m| m["k6"]["count"].as_u64().unwrap())
+        .sum();
+    assert_eq!(classes, s["scored"].as_u64().unwrap());
+    // Walkers are slow: physics6's pedestrian spread ends near the truth.
+    let fde = s["by_class"]["pedestrian"]["k6"]["min_fde_m"]
+        .as_f64()
+        .unwrap();
+    assert!(fde.is_finite() && fde < 2.0, "pedestrian K=6 minFDE {fde}");
+
+    rerun_verify(&rrd);
+    let contents = destine_sim::rrd_read::read_recording(&rrd).unwrap();
+    for e in ["agents", "people", "people/heading"] {
+        assert!(contents.entities.contains_key(e), "no {e} entity");
+    }
+    let people = &contents.entities["people"];
+    assert!(
+        people.components.contains("Points2D:radii"),
+        "{:?}",
+        people.components
+    );
+    // Every person's agent id is `person:<sumo id>`, classed pedestrian.
+    let pedestrian = AgentKind::ALL
+        .iter()
+        .position(|k| *k == AgentKind::Pedestrian)
+        .unwrap() as u16;
+    let mut by_kind: BTreeMap<bool, usize> = BTreeMap::new();
+    for (id, class) in &contents.agent_classes {
+        let is_person = id.starts_with("person:");
+        assert_eq!(is_person, *class == pedestrian, "{id}: class {class}");
+        *by_kind.entry(is_person).or_default() += 1;
+    }
+    assert!(by_kind.get(&true).copied().unwrap_or(0) > 10, "{by_kind:?}");
+    assert_eq!(
+        contents.agents.len() as u64,
+        s["agents_seen"].as_u64().unwrap()
+    );
+
+    let out = destine(&["inspect", rrd.to_str().unwrap(), "--json"]);
+    ok(&out);
+    let report: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        report["summary_check"]["matches"], true,
+        "{}",
+        report["summary_check"]
+    );
+    assert_eq!(report["by_class"], s["by_class"]);
+    let out = destine(&["inspect", rrd.to_str().unwrap()]);
+    ok(&out);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("pedestrian K=6"), "{text}");
+}
+
+#[test]
+fn harvest_writes_people_as_pedestrian_tracks() {
+    let dir = tempfile::tempdir().unwrap();
+    let suite = dir.path().join("walkers.toml");
+    std::fs::write(
+        &suite,
+        format!(
+            "name = \"walkers\"\nduration_s = 60\nwarmup_s = 30\n\n[[run]]\nscenario = \"{}\"\nseeds = [5]\n",
+            scenario("walkers")
+        ),
+    )
+    .unwrap();
+    let data = dir.path().join("data");
+    let out = destine(&[
+        "harvest",
+        suite.to_str().unwrap(),
+        "--out",
+        data.to_str().unwrap(),
+        "--quiet",
+    ]);
+    ok(&out);
+    let mut pedestrians = 0;
+    let mut windows = 0;
+    for e in std::fs::read_dir(&data).unwrap().flatten() {
+        if !e.path().is_dir() {
+            continue;
+        }
+        let (sc, map) = read_scenario_dir(&e.path()).unwrap();
+        windows += 1;
+        for t in sc
+            .tracks
+            .iter()
+            .filter(|t| t.track_id.starts_with("person:"))
+        {
+            assert_eq!(t.object_type, Av2ObjectType::Pedestrian, "{}", t.track_id);
+            pedestrians += 1;
+        }
+        assert!(!map.pedestrian_crossings.is_empty(), "{}", sc.scenario_id);
+    }
+    assert!(windows > 0);
+    assert!(
+        pedestrians > 20,
+        "{pedestrians} pedestrian tracks in {windows} windows"
+    );
+}
