@@ -65,9 +65,13 @@ fn every_manifest_is_complete_and_its_files_exist() {
         assert!(!window.cut_by_config, "{name}: demand ends before the run");
         let net = scenario.net_file().unwrap();
         assert!(net.exists(), "{}", net.display());
-        let routes = dir.join(sumocfg_value(&config, "route-files").unwrap());
-        assert_eq!(routes, dir.join(format!("{name}.rou.xml")));
-        assert!(routes.exists(), "{}", routes.display());
+        // The vehicles' routes first, then any others (walkers: its people).
+        let routes = sumocfg_value(&config, "route-files").unwrap();
+        let routes: Vec<PathBuf> = routes.split(',').map(|r| dir.join(r)).collect();
+        assert_eq!(routes[0], dir.join(format!("{name}.rou.xml")));
+        for r in &routes {
+            assert!(r.exists(), "{}", r.display());
+        }
         let map = RoadMap::from_file(&net).unwrap();
         // `crossing` (issue #15's scripted conflict) is one junction: 8 lanes.
         assert!(map.lanes().len() >= 8, "{name}");
@@ -99,7 +103,10 @@ fn suites_name_real_scenarios_and_hold_out_the_test_networks() {
     let train = networks("train");
     let val = networks("val");
     let test = networks("test");
-    assert_eq!(smoke, BTreeSet::from(["grid4".to_owned()]));
+    assert_eq!(
+        smoke,
+        BTreeSet::from(["grid4".to_owned(), "walkers".to_owned()])
+    );
     assert!(val.is_subset(&train), "val uses the training networks");
     assert!(!test.is_empty());
     assert!(

@@ -272,8 +272,9 @@ pub fn inspect_contents(contents: &RecordingContents) -> InspectReport {
         for (key, mine) in pairs {
             match (s.get(key), mine) {
                 (Some(rec), Some(mine)) => compare_json(key, rec, &mine, &mut mism),
-                // A summary leaves out an empty `by_class`.
-                (None, Some(mine)) if mine.as_object().is_some_and(|o| o.is_empty()) => {}
+                // Summaries leave out an empty `by_class`, and older ones
+                // have none: it is checked where it is present.
+                (None, _) if key == "by_class" => {}
                 (None, _) => mism.push(format!("{key}: absent from the summary")),
                 (_, None) => mism.push(format!("{key}: could not be recomputed")),
             }
