@@ -65,6 +65,27 @@ pub fn point_in_polygon(p: [f64; 2], polygon: &[Point<f64>]) -> bool {
     point_in_poly2d(&Point::new(p[0], p[1]), polygon)
 }
 
+/// The point of `line` closest to `p`: `(point, along_m, length_m)`, with
+/// how far along the line it lies and the line's whole length (metres);
+/// `None` for a line of fewer than 2 points.
+pub fn closest_on_polyline(p: [f64; 2], line: &[[f64; 2]]) -> Option<([f64; 2], f64, f64)> {
+    use parry2d_f64::query::PointQuery;
+    use parry2d_f64::shape::Segment;
+    let q = Point::new(p[0], p[1]);
+    let mut best: Option<(f64, [f64; 2], f64)> = None;
+    let mut start_m = 0.0;
+    for w in line.windows(2) {
+        let (a, b) = (Point::new(w[0][0], w[0][1]), Point::new(w[1][0], w[1][1]));
+        let proj = Segment::new(a, b).project_local_point(&q, true).point;
+        let d = (proj - q).norm();
+        if best.as_ref().is_none_or(|(bd, _, _)| d < *bd) {
+            best = Some((d, [proj.x, proj.y], start_m + (proj - a).norm()));
+        }
+        start_m += (b - a).norm();
+    }
+    best.map(|(_, point, along_m)| (point, along_m, start_m))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -114,25 +135,14 @@ mod tests {
         assert!(!point_in_polygon([3.0, 3.0], &l));
         assert!(!point_in_polygon([-1.0, 0.5], &l));
     }
-}
 
-/// The point of `line` closest to `p`: `(point, along_m, length_m)`, with
-/// how far along the line it lies and the line's whole length (metres);
-/// `None` for a line of fewer than 2 points.
-pub fn closest_on_polyline(p: [f64; 2], line: &[[f64; 2]]) -> Option<([f64; 2], f64, f64)> {
-    use parry2d_f64::query::PointQuery;
-    use parry2d_f64::shape::Segment;
-    let q = Point::new(p[0], p[1]);
-    let mut best: Option<(f64, [f64; 2], f64)> = None;
-    let mut start_m = 0.0;
-    for w in line.windows(2) {
-        let (a, b) = (Point::new(w[0][0], w[0][1]), Point::new(w[1][0], w[1][1]));
-        let proj = Segment::new(a, b).project_local_point(&q, true).point;
-        let d = (proj - q).norm();
-        if best.as_ref().is_none_or(|(bd, _, _)| d < *bd) {
-            best = Some((d, [proj.x, proj.y], start_m + (proj - a).norm()));
-        }
-        start_m += (b - a).norm();
+    #[test]
+    fn closest_point_along_a_bent_line() {
+        let line = [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]];
+        let (p, along_m, length_m) = closest_on_polyline([12.0, 4.0], &line).unwrap();
+        assert!((p[0] - 10.0).abs() < 1e-12 && (p[1] - 4.0).abs() < 1e-12);
+        assert!((along_m - 14.0).abs() < 1e-12);
+        assert!((length_m - 20.0).abs() < 1e-12);
+        assert!(closest_on_polyline([0.0, 0.0], &line[..1]).is_none());
     }
-    best.map(|(_, point, along_m)| (point, along_m, start_m))
 }

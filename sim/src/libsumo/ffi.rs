@@ -635,7 +635,7 @@ unsafe fn copy_step(v: &LsStepView) -> Result<StepObservation, ShimError> {
 
 /// `(id, reason)` pairs from a flat list of 2 strings per pair.
 fn pairs(flat: Vec<String>) -> Result<Vec<(String, String)>, ShimError> {
-    if flat.len() % 2 != 0 {
+    if !flat.len().is_multiple_of(2) {
         return Err(fatal("libsumo gave an unpaired unreadable list"));
     }
     let mut it = flat.into_iter();
