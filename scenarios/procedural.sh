@@ -625,6 +625,51 @@ build_p32_rand_grid() {
     finish 0 "irregular grid (netgenerate --rand.grid, 60 iterations, 120 m spacing), 1-2 lanes at 50 km/h, guessed signals, cars of two profiles"
 }
 
+# --- people on foot (issue #16) -----------------------------------------------
+# Sidewalks, crossings at every junction and walking areas, and people walking
+# between random sidewalks (walkers SEED PERIOD_S: NAME.ped.rou.xml, one
+# person every PERIOD_S, added to the sumocfg's route files). The held-out
+# pedestrian network is scenarios/walkers (build.sh), in none of these.
+PEDS=(--sidewalks.guess true --crossings.guess true --walkingareas true)
+
+walkers() {
+    local seed=$1 period_s=$2
+    "$PYTHON" "$RANDOMTRIPS" -n "$NAME.net.xml" -o "$NAME.ped.trips.xml" -r "$NAME.ped.rou.xml" \
+        --seed "$seed" -b 0 -e 900 -p "$period_s" --pedestrians --min-distance 150 \
+        --prefix "$NAME.ped" >/dev/null
+    rm -f "$NAME.ped.trips.xml" "$NAME.ped.rou.alt.xml"
+    strip_header "$NAME.ped.rou.xml"
+    sed -i "s|<route-files value=\"$NAME.rou.xml\"/>|<route-files value=\"$NAME.rou.xml,$NAME.ped.rou.xml\"/>|" \
+        "$NAME.sumocfg"
+}
+
+build_p33_ped_grid() {
+    netgen 42 --grid --grid.x-number 5 --grid.y-number 4 --grid.length 100 --grid.attach-length 80 \
+        --default.lanenumber 2 --default.speed 11.11 "${TLS[@]}" "${PEDS[@]}"
+    vtypes bikes
+    flows 133 2.5 60 --fringe-factor 5 --min-distance 200
+    finish 0 "5x4 grid of fixed-time signals with sidewalks and crossings, 100 m blocks, 2 lanes at 40 km/h, cars, bicycles, motorcycles, people walking"
+    walkers 233 2.0
+}
+build_p34_ped_spider() {
+    netgen 42 --spider --spider.arm-number 5 --spider.circle-number 3 --spider.space-radius 100 \
+        --spider.attach-length 80 --default.lanenumber 1 --default.speed 11.11 \
+        --default-junction-type priority "${PEDS[@]}"
+    vtypes cars3
+    flows 134 2.5 60 --fringe-factor 5 --min-distance 200
+    finish 0 "radial city of 5 arms and 3 rings 100 m apart with sidewalks and crossings, priority junctions, 1 lane at 40 km/h, cars, people walking"
+    walkers 234 2.0
+}
+build_p35_ped_rand() {
+    netgen 35 --rand --rand.iterations 50 --rand.bidi-probability 1 --rand.min-distance 90 \
+        --rand.max-distance 200 --default.lanenumber 1 --default.speed 11.11 \
+        --default-junction-type priority --tls.guess true "${PEDS[@]}"
+    vtypes full
+    flows 135 2.5 60 --fringe-factor 5 --min-distance 200
+    finish 0 "random network with sidewalks and crossings, guessed signals, 1 lane at 40 km/h, full vehicle mix, people walking"
+    walkers 235 2.0
+}
+
 ALL=()
 while read -r _ _ fn; do
     if [[ $fn == build_p* ]]; then ALL+=("${fn#build_}"); fi

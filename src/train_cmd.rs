@@ -32,6 +32,12 @@ pub struct TrainArgs {
     /// Where checkpoints, the best weights and the curves go.
     #[arg(long, default_value = "runs/train")]
     pub out: PathBuf,
+    /// Start from these weights instead of a fresh initialization: a
+    /// fine-tune, with their own config and --preset's recipe without
+    /// teacher forcing at a quarter of its learning rate. --resume wins when
+    /// --out holds a checkpoint.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
     /// Continue from the checkpoint in --out.
     #[arg(long)]
     pub resume: bool,
@@ -88,11 +94,24 @@ fn load_all(root: &Path, limit: Option<usize>) -> anyhow::Result<Vec<TrainSample
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let cfg = PredictorConfig::preset(&args.preset)?.module_variant(&args.variant)?;
+    let recipe = TrainConfig::for_preset(&args.preset);
+    let tc = if args.init.is_some() {
+        // A fine-tune: the goals are already learned (no teacher forcing,
+        // no restart) and the weights move less (a quarter of the rate).
+        TrainConfig {
+            teacher_forcing_frac: 0.0,
+            lr_restart_after_tf: false,
+            learning_rate: recipe.learning_rate / 4.0,
+            ..recipe
+        }
+    } else {
+        recipe
+    };
     let tc = TrainConfig {
         epochs: args.epochs,
         batch_size: args.batch_size,
         seed: args.seed,
-        ..TrainConfig::for_preset(&args.preset)
+        ..tc
     };
     let train_set = load_all(&args.train, args.limit)?;
     let val_set = load_all(&args.val, None)?;
@@ -107,6 +126,16 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let (n_train, n_val) = (train_set.len(), val_set.len());
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
+    // A fine-tune keeps the architecture of the weights it starts from.
+    let (cfg, init) = match &args.init {
+        Some(path) => {
+            let model = destine_predictor::model::Destine::load(path, &candle_core::Device::Cpu)
+                .with_context(|| format!("loading --init {}", path.display()))?;
+            eprintln!("starting from {} (its own config)", path.display());
+            (model.config().clone(), Some(model))
+        }
+        None => (cfg, None),
+    };
     let rec = Recorder::create(&args.out.join("curves.rrd"), "destine training")?;
     let mut log_err = None;
     let outcome = train(
@@ -116,6 +145,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         &val_set,
         &args.out,
         args.resume,
+        init,
         &mut |e| {
             let values = [
                 ("train/loss", e.train_loss),

@@ -933,7 +933,9 @@ pub struct TrainOutcome {
 }
 
 /// Trains a model of `cfg` on `train`, validating on `val`, writing into
-/// `out_dir`; with `resume` and a checkpoint there, continues that run.
+/// `out_dir`; with `resume` and a checkpoint there, continues that run, else
+/// starts from `init`'s weights (fine-tuning: fresh optimizer and schedule)
+/// or from a fresh initialization.
 pub fn train(
     cfg: &PredictorConfig,
     tc: &TrainConfig,
@@ -941,11 +943,14 @@ pub fn train(
     val: &[TrainSample],
     out_dir: &Path,
     resume: bool,
+    init: Option<Destine>,
     on_epoch: &mut dyn FnMut(&EpochStats),
 ) -> Result<TrainOutcome, TrainError> {
     let ckpt = out_dir.join(CHECKPOINT_FILE);
     let mut trainer = if resume && ckpt.exists() {
         Trainer::resume(out_dir, cfg, tc, train.len())?
+    } else if let Some(model) = init {
+        Trainer::from_model(model, tc, train.len())?
     } else {
         Trainer::new(cfg, tc, train.len())?
     };

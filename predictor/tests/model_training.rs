@@ -65,6 +65,7 @@ fn same_seed_same_run_and_resume_continues_it() {
         &val_set,
         dir_a.path(),
         false,
+        None,
         &mut |_| {},
     )
     .unwrap();
@@ -77,6 +78,7 @@ fn same_seed_same_run_and_resume_continues_it() {
         &val_set,
         dir_b.path(),
         false,
+        None,
         &mut |_| {},
     )
     .unwrap();
@@ -118,6 +120,7 @@ fn same_seed_same_run_and_resume_continues_it() {
         &val_set,
         dir_c.path(),
         true,
+        None,
         &mut |e| seen.push(e.epoch),
     )
     .unwrap();
@@ -161,7 +164,17 @@ fn cpu2_recipe_repeats_and_resumes_bit_for_bit() {
         ..TrainConfig::for_preset("cpu2")
     };
     let run = |dir: &std::path::Path, resume: bool| {
-        train(&cfg, &tc, &train_set, &val_set, dir, resume, &mut |_| {}).unwrap()
+        train(
+            &cfg,
+            &tc,
+            &train_set,
+            &val_set,
+            dir,
+            resume,
+            None,
+            &mut |_| {},
+        )
+        .unwrap()
     };
     let dir_a = tempfile::tempdir().unwrap();
     let a = run(dir_a.path(), false);
