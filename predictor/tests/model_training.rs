@@ -267,3 +267,45 @@ fn cpu2_overfits_straight_turning_braking_scenes() {
     assert!(eval.loss <= 0.1 * l0, "loss {l0} -> {}", eval.loss);
     assert!(eval.min_fde_m < 0.5, "minFDE {} m", eval.min_fde_m);
 }
+
+/// `init` starts a run from given weights: its first epoch begins where
+/// those weights are, not at a fresh initialization's loss.
+#[test]
+fn a_run_from_init_weights_starts_from_them() {
+    use destine_predictor::model::Destine;
+    let train_set: Vec<_> = (0..4).map(|i| synthetic_sample(300 + i, 6)).collect();
+    let val_set: Vec<_> = (0..2).map(|i| synthetic_sample(400 + i, 6)).collect();
+    let cfg = PredictorConfig::cpu();
+    let dir_a = tempfile::tempdir().unwrap();
+    let a = train(
+        &cfg,
+        &small_run_config(6),
+        &train_set,
+        &val_set,
+        dir_a.path(),
+        false,
+        None,
+        &mut |_| {},
+    )
+    .unwrap();
+    let trained = a.history.last().unwrap().train_loss;
+    let fresh_first = a.history[0].train_loss;
+    let init = Destine::load(&a.best_path, &candle_core::Device::Cpu).unwrap();
+    let dir_b = tempfile::tempdir().unwrap();
+    let b = train(
+        &cfg,
+        &small_run_config(1),
+        &train_set,
+        &val_set,
+        dir_b.path(),
+        false,
+        Some(init),
+        &mut |_| {},
+    )
+    .unwrap();
+    let first = b.history[0].train_loss;
+    assert!(
+        first < fresh_first,
+        "from init {first} vs fresh {fresh_first} (trained to {trained})"
+    );
+}
