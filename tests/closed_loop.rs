@@ -4,22 +4,13 @@
 
 use std::collections::BTreeSet;
 
-use std::process::{Command, Output};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
 mod common;
-use common::{children_named, destine, grid4, read_json, rerun_verify};
-
-fn ok(out: &Output) {
-    assert!(
-        out.status.success(),
-        "destine failed:\nstdout: {}\nstderr: {}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
+use common::{children_named, destine, grid4, ok, read_json, rerun_verify};
 
 const SUMMARY_KEYS: [&str; 11] = [
     "scenario",

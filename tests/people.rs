@@ -6,23 +6,13 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::collections::BTreeMap;
-use std::process::Output;
 
 use destine_predictor::dataset::{read_scenario_dir, Av2ObjectType};
 use destine_predictor::AgentKind;
 use serde_json::Value;
 
 mod common;
-use common::{destine, read_json, rerun_verify, scenario};
-
-fn ok(out: &Output) {
-    assert!(
-        out.status.success(),
-        "destine failed:\nstdout: {}\nstderr: {}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
+use common::{destine, ok, read_json, rerun_verify, scenario};
 
 #[test]
 fn people_are_scored_recorded_as_discs_and_inspected_by_class() {

@@ -35,18 +35,15 @@ pub const VEHICLE_VARS: [u8; 9] = [
 /// The person variables every step reads, in this order: the vehicle ones,
 /// then the vehicle the person rides in (persons riding are not observed:
 /// their vehicle is).
-pub const PERSON_VARS: [u8; 10] = [
-    tc::VAR_POSITION,
-    tc::VAR_ANGLE,
-    tc::VAR_SPEED,
-    tc::VAR_LENGTH,
-    tc::VAR_WIDTH,
-    tc::VAR_LANE_ID,
-    tc::VAR_ROAD_ID,
-    tc::VAR_VEHICLECLASS,
-    tc::VAR_TYPE,
-    tc::VAR_VEHICLE,
-];
+pub const PERSON_VARS: [u8; 10] = {
+    let mut vars = [tc::VAR_VEHICLE; 10];
+    let mut i = 0;
+    while i < VEHICLE_VARS.len() {
+        vars[i] = VEHICLE_VARS[i];
+        i += 1;
+    }
+    vars
+};
 
 /// The simulation variables every step reads.
 pub const SIM_VARS: [u8; 7] = [
