@@ -6,7 +6,7 @@ PYTHON ?= python3
 STAMP  := $(VENV)/.installed
 CARGO  ?= cargo
 
-.PHONY: setup build run test bench harvest train train-cpu2 ablation eval clean-venv
+.PHONY: setup build run test bench harvest train train-cpu2 train-people ablation eval clean-venv
 
 # SUMO 1.28.0 (official eclipse-sumo wheel), traci, sumolib into a project-local venv.
 setup: $(STAMP)
@@ -65,6 +65,27 @@ train-cpu2: harvest
 	  --weights $(CPU2_OUT)/best.safetensors --json $(CPU2_OUT)/test.json
 	cp $(CPU2_OUT)/best.safetensors predictor/weights/destine_cpu2.safetensors
 	cp $(CPU2_OUT)/best.config.json predictor/weights/destine_cpu2.config.json
+
+# Issue #16: the cpu2 weights fine-tuned on people (`--init`: their config,
+# no teacher forcing, a quarter of the learning rate) on the people_ft
+# suites (two pedestrian networks plus 13 vehicle networks against
+# forgetting; validation on a third pedestrian network), then shipped as the
+# default destine_cpu2p.
+PEOPLE ?= runs/ped
+PEOPLE_OUT ?= runs/ped_ft
+train-people: build
+	scenarios/procedural.sh p33_ped_grid p34_ped_spider p35_ped_rand p01_grid_tls p02_grid_act \
+	  p03_grid_rbl p04_grid_stop p05_grid_prio p06_grid_wide p11_spider_a4 p12_spider_a5 p17_rand_sparse \
+	  p20_rand_tls p25_rbt_3arm p30_art_grid
+	for s in train val; do \
+	  test -f $(PEOPLE)/$$s.json || $(CARGO) run -q -- harvest scenarios/suites/people_ft_$$s.toml \
+	    --out $(PEOPLE)/$$s --stride-s 2 --jobs 2 --quiet --summary $(PEOPLE)/$$s.json || exit 1; \
+	done
+	$(CARGO) run -- train --train $(PEOPLE)/train --val $(PEOPLE)/val --preset cpu2 \
+	  --init predictor/weights/destine_cpu2.safetensors --epochs 4 --batch-size 4 --seed 42 \
+	  --out $(PEOPLE_OUT) --resume
+	cp $(PEOPLE_OUT)/best.safetensors predictor/weights/destine_cpu2p.safetensors
+	cp $(PEOPLE_OUT)/best.config.json predictor/weights/destine_cpu2p.config.json
 
 # The weights shipped before issue #13 (predictor/weights/README.md): the cpu
 # preset on the six small training networks at a 5 s stride.
