@@ -1,10 +1,11 @@
-//! The shipped DESTINE weights. `destine_cpu2.safetensors` (issue #13,
-//! trained on the procedural and RESCO networks; the default of `--predictor
-//! destine`): it loads under the cpu2 preset, it is not the random
-//! initialization, and on freshly harvested windows of the held-out `test`
-//! suite it beats physics6 at K = 6 and constant velocity at K = 1. The
-//! older `destine_cpu.safetensors` (cpu preset, six small networks) loads
-//! and on the same windows beats constant velocity.
+//! The shipped DESTINE weights. `destine_cpu2p.safetensors` (the default of
+//! `--predictor destine`: `destine_cpu2.safetensors` of issue #13, trained on
+//! the procedural and RESCO networks, fine-tuned with people for issue #16):
+//! it loads under the cpu2 preset, it is not the random initialization, and
+//! on freshly harvested windows of the held-out `test` suite it beats
+//! physics6 at K = 6 and constant velocity at K = 1. `destine_cpu2` loads
+//! as trained too. The older `destine_cpu.safetensors` (cpu preset, six
+//! small networks) loads and on the same windows beats constant velocity.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::PathBuf;
@@ -52,10 +53,9 @@ fn destine(args: &[&str]) -> std::process::Output {
 #[test]
 fn shipped_weights_load_and_are_trained() {
     trained(&cpu_weights(), &PredictorConfig::cpu());
-    trained(
-        &shipped("destine_cpu2.safetensors"),
-        &PredictorConfig::cpu2(),
-    );
+    for file in ["destine_cpu2.safetensors", "destine_cpu2p.safetensors"] {
+        trained(&shipped(file), &PredictorConfig::cpu2());
+    }
 }
 
 /// `weights` load under `config`, differ from the random initialization and
@@ -171,7 +171,7 @@ fn the_older_cpu_weights_beat_constant_velocity_on_held_out_windows() {
 /// velocity's, fewer misses than physics6.
 #[test]
 fn the_default_cpu2_weights_beat_physics6_on_held_out_windows() {
-    shipped("destine_cpu2.safetensors");
+    shipped("destine_cpu2p.safetensors");
     let (tmp, data) = held_out_windows();
     let cv = eval(tmp.path(), &data, "cv", &[]);
     let physics = eval(tmp.path(), &data, "physics6", &[]);

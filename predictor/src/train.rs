@@ -936,6 +936,7 @@ pub struct TrainOutcome {
 /// `out_dir`; with `resume` and a checkpoint there, continues that run, else
 /// starts from `init`'s weights (fine-tuning: fresh optimizer and schedule)
 /// or from a fresh initialization.
+#[allow(clippy::too_many_arguments)] // the data, where, and how to start
 pub fn train(
     cfg: &PredictorConfig,
     tc: &TrainConfig,
