@@ -181,11 +181,28 @@ pub fn find_sumo(explicit: Option<&Path>) -> Result<SumoInstall, SumoError> {
     })
 }
 
-/// Ask the OS for a free TCP port on loopback.
+/// Ask the OS for a free TCP port on loopback, never one this process
+/// handed out before: the port is released before sumo binds it, so two
+/// threads launching at once could otherwise be given the same one (and
+/// both clients connect to one sumo).
 pub fn free_port() -> Result<u16, SumoError> {
-    let l =
-        TcpListener::bind(SocketAddrV4::new(Ipv4Addr::LOCALHOST, 0)).map_err(SumoError::Port)?;
-    Ok(l.local_addr().map_err(SumoError::Port)?.port())
+    use std::collections::HashSet;
+    use std::sync::{Mutex, OnceLock};
+    static GIVEN: OnceLock<Mutex<HashSet<u16>>> = OnceLock::new();
+    let given = GIVEN.get_or_init(|| Mutex::new(HashSet::new()));
+    let mut given = given.lock().unwrap_or_else(|e| e.into_inner());
+    for _ in 0..64 {
+        let l = TcpListener::bind(SocketAddrV4::new(Ipv4Addr::LOCALHOST, 0))
+            .map_err(SumoError::Port)?;
+        let port = l.local_addr().map_err(SumoError::Port)?.port();
+        if given.insert(port) {
+            return Ok(port);
+        }
+    }
+    Err(SumoError::Port(std::io::Error::new(
+        std::io::ErrorKind::AddrInUse,
+        "no loopback port this process has not used already",
+    )))
 }
 
 /// How to start SUMO.
@@ -434,4 +451,24 @@ pub fn venv_python() -> Option<PathBuf> {
         .into_iter()
         .map(|v| v.join("bin").join("python"))
         .find(|p| p.is_file())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::free_port;
+
+    #[test]
+    fn free_ports_are_never_handed_out_twice() {
+        let ports: Vec<u16> = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..8)
+                .map(|_| s.spawn(|| (0..50).map(|_| free_port().unwrap()).collect::<Vec<_>>()))
+                .collect();
+            handles
+                .into_iter()
+                .flat_map(|h| h.join().unwrap())
+                .collect()
+        });
+        let distinct: std::collections::BTreeSet<u16> = ports.iter().copied().collect();
+        assert_eq!(distinct.len(), ports.len());
+    }
 }
