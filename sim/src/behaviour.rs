@@ -856,6 +856,16 @@ fn lane_points(sim: &mut dyn Backend, lane: &str) -> Result<Vec<[f64; 2]>, Traci
         .collect())
 }
 
+/// Whether `edge` is one of the pedestrian edges SUMO builds inside a
+/// junction: `':<node>_<tag><index>'` with `tag` `'w'` (a walking area) or
+/// `'c'` (a crossing).
+fn is_junction_edge(edge: &str, tag: char) -> bool {
+    edge.strip_prefix(':')
+        .and_then(|e| e.rsplit_once('_'))
+        .and_then(|(_, last)| last.strip_prefix(tag))
+        .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
+}
+
 /// The parameter that lets a person's type walk against red lights (for up
 /// to this many seconds of red).
 const IGNORE_RED_PARAM: &str = "junctionModel.jmDriveAfterRedTime";
@@ -934,12 +944,11 @@ fn advance_person(
             Ok(Some(format!("jaywalking: reached {edge}")))
         }
         (BehaviourKind::CrossingOnRed { duration_s }, Phase::Armed) => {
-            let on_walking_area = p.road_id.starts_with(':') && p.road_id.contains("_w");
-            if !on_walking_area || p.speed_mps > 0.1 {
+            if !is_junction_edge(&p.road_id, 'w') || p.speed_mps > 0.1 {
                 return Ok(None);
             }
             let next = sim.person_next_edge(&id)?;
-            if !(next.starts_with(':') && next.contains("_c")) {
+            if !is_junction_edge(&next, 'c') {
                 return Ok(None);
             }
             let reckless = format!("{}@crossing_on_red", p.type_id);
@@ -966,7 +975,7 @@ fn advance_person(
                 on_crossing,
             },
         ) => {
-            let now_on_crossing = p.road_id.starts_with(':') && p.road_id.contains("_c");
+            let now_on_crossing = is_junction_edge(&p.road_id, 'c');
             if now_on_crossing || (!on_crossing && t < until) {
                 inj.phase = Phase::Red {
                     until,
@@ -1327,6 +1336,19 @@ fn advance(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn walking_areas_and_crossings_by_sumo_naming() {
+        assert!(is_junction_edge(":C2_w3", 'w'));
+        assert!(is_junction_edge(":C2_c12", 'c'));
+        assert!(is_junction_edge(":a_w_b_w0", 'w'));
+        // An internal lane of a junction whose id holds `_w` / `_c`.
+        assert!(!is_junction_edge(":x_west_0", 'w'));
+        assert!(!is_junction_edge(":n_c_3", 'c'));
+        assert!(!is_junction_edge("C2B2", 'w'));
+        assert!(!is_junction_edge(":C2_w", 'w'));
+        assert!(!is_junction_edge(":C2_w3", 'c'));
+    }
 
     fn car(id: &str, x_m: f64) -> VehicleSample {
         VehicleSample {
