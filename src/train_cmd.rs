@@ -38,6 +38,12 @@ pub struct TrainArgs {
     /// --out holds a checkpoint.
     #[arg(long)]
     pub init: Option<PathBuf>,
+    /// Give the model each lane's traffic-light state at t = 0
+    /// (`lane_features.signals`). With --init, the init weights' lane
+    /// embedding grows by zero weights for them, so the fine-tune starts
+    /// from their exact predictions.
+    #[arg(long)]
+    pub lane_signals: bool,
     /// Continue from the checkpoint in --out.
     #[arg(long)]
     pub resume: bool,
@@ -93,7 +99,8 @@ fn load_all(root: &Path, limit: Option<usize>) -> anyhow::Result<Vec<TrainSample
 }
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
-    let cfg = PredictorConfig::preset(&args.preset)?.module_variant(&args.variant)?;
+    let mut cfg = PredictorConfig::preset(&args.preset)?.module_variant(&args.variant)?;
+    cfg.lane_features.signals |= args.lane_signals;
     let recipe = TrainConfig::for_preset(&args.preset);
     let tc = if args.init.is_some() {
         // A fine-tune: the goals are already learned (no teacher forcing,
@@ -129,8 +136,14 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     // A fine-tune keeps the architecture of the weights it starts from.
     let (cfg, init) = match &args.init {
         Some(path) => {
-            let model = destine_predictor::model::Destine::load(path, &candle_core::Device::Cpu)
-                .with_context(|| format!("loading --init {}", path.display()))?;
+            let mut model =
+                destine_predictor::model::Destine::load(path, &candle_core::Device::Cpu)
+                    .with_context(|| format!("loading --init {}", path.display()))?;
+            if args.lane_signals {
+                model = model
+                    .with_lane_signals()
+                    .with_context(|| format!("adding lane signals to {}", path.display()))?;
+            }
             eprintln!("starting from {} (its own config)", path.display());
             (model.config().clone(), Some(model))
         }

@@ -12,7 +12,11 @@ use candle_nn::{Init, VarBuilder, VarMap};
 use crate::config::{ConfigError, PredictorConfig};
 use crate::decoder::{anchor_path, CoarseDecoder, FineCondition, FineDecoder};
 use crate::encoder::{Encoder, Encoding};
-use crate::features::{build_features, FeatureBatch};
+use crate::features::{build_features, FeatureBatch, LANE_SIGNAL_FEATURES};
+
+/// The lane embedding's first weight `[C, lane_feature_dim]`, whose last
+/// columns are the signal features.
+const LANE_EMBED_WEIGHT: &str = "encoder.local.lane_embed.l1.weight";
 use crate::goal::{GoalOutput, GoalPredictor};
 use crate::nn::{frozen_tensors, positive_scale, softmax_last, LayerNorm, Linear, SeededInit};
 use crate::tta::Tta;
@@ -545,6 +549,31 @@ impl Destine {
         Ok(model)
     }
 
+    /// This model with `lane_features.signals` turned on: the lane
+    /// embedding's input grows by the [`LANE_SIGNAL_FEATURES`] signal
+    /// features, their weights zero, so the grown model predicts what this one
+    /// does until it is trained. A model that has them already is returned as
+    /// it is.
+    pub fn with_lane_signals(self) -> Result<Self, ModelError> {
+        if self.cfg.lane_features.signals {
+            return Ok(self);
+        }
+        let mut cfg = self.cfg.clone();
+        cfg.lane_features.signals = true;
+        let mut tensors = frozen_tensors(&self.varmap)?;
+        let name = LANE_EMBED_WEIGHT.to_string();
+        let w = tensors
+            .get(&name)
+            .ok_or_else(|| ModelError::MissingTensor { name: name.clone() })?;
+        let (out_dim, _) = w.dims2()?;
+        let pad = Tensor::zeros((out_dim, LANE_SIGNAL_FEATURES), w.dtype(), w.device())?;
+        let grown = Tensor::cat(&[w, &pad], 1)?;
+        tensors.insert(name, grown);
+        let mut model = Self::new(&cfg, 0, &self.device)?;
+        model.assign(&tensors)?;
+        Ok(model)
+    }
+
     /// Sets every variable from `tensors` (names as [`Destine::named_tensors`]);
     /// missing, extra or mis-shaped tensors are errors.
     pub fn assign(&mut self, tensors: &HashMap<String, Tensor>) -> Result<(), ModelError> {
@@ -818,4 +847,54 @@ mod tests {
         let same: Vec<f32> = crate::nn::dropout(&x, 0.0, 9).unwrap().to_vec1().unwrap();
         assert!(same.iter().all(|v| *v == 1.0));
     }
+
+    #[test]
+    fn grown_lane_signals_predict_as_before_until_trained() {
+        let model = Destine::new(&PredictorConfig::cpu2(), 5, &Device::Cpu).unwrap();
+        assert!(!model.config().lane_features.signals);
+        let mut scene = synthetic_sample(3, 6).scene;
+        assert!(!scene.lanes.is_empty());
+        for (i, lane) in scene.lanes.iter_mut().enumerate() {
+            lane.signal = [None, Some(crate::scene::SignalState::Red)][i % 2];
+        }
+        let before = model.predict(&scene).unwrap();
+        let grown = model.with_lane_signals().unwrap();
+        assert!(grown.config().lane_features.signals);
+        let w = grown
+            .named_tensors()
+            .unwrap()
+            .into_iter()
+            .find(|(n, _)| n == LANE_EMBED_WEIGHT)
+            .unwrap()
+            .1;
+        let (_, in_dim) = w.dims2().unwrap();
+        assert_eq!(in_dim, crate::features::lane_feature_dim(grown.config()));
+        let added: Vec<f32> = w
+            .narrow(1, in_dim - LANE_SIGNAL_FEATURES, LANE_SIGNAL_FEATURES)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert!(added.iter().all(|v| *v == 0.0));
+        let after = grown.predict(&scene).unwrap();
+        assert_eq!(before.agents.len(), after.agents.len());
+        for (a, b) in before.agents.iter().zip(&after.agents) {
+            for (ma, mb) in a.modes.iter().zip(&b.modes) {
+                for (pa, pb) in ma.iter().zip(mb) {
+                    assert!((pa[0] - pb[0]).abs() < 1e-4 && (pa[1] - pb[1]).abs() < 1e-4);
+                }
+            }
+            for (pa, pb) in a.probabilities.iter().zip(&b.probabilities) {
+                assert!((pa - pb).abs() < 1e-5);
+            }
+        }
+        // Growing twice is growing once.
+        let again = grown.with_lane_signals().unwrap();
+        assert_eq!(
+            crate::features::lane_feature_dim(again.config()),
+            in_dim
+        );
+    }
+
 }
