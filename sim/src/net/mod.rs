@@ -29,6 +29,7 @@
 //! # }
 //! ```
 
+mod cells;
 mod parse;
 mod spatial;
 mod vclass;
@@ -547,8 +548,10 @@ impl RoadMap {
 
     /// Whether `point` lies on the drivable area (boundary included).
     ///
-    /// Performance: a BVH descent to the few lane segments and junctions
-    /// whose boxes hold the point.
+    /// Performance: most points are answered by the lazily classified
+    /// 0.5 m cell they fall in (one array read); points in cells the
+    /// outline crosses by a BVH descent to the few lane segments and
+    /// junctions whose boxes hold them.
     pub fn is_drivable(&self, point: [f64; 2]) -> bool {
         self.index.is_drivable(point)
     }

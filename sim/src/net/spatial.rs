@@ -8,6 +8,7 @@ use parry2d_f64::partitioning::{Bvh, BvhBuildStrategy};
 use parry2d_f64::query::{PointQuery, PointQueryWithLocation};
 use parry2d_f64::shape::{Segment, SegmentPointLocation};
 
+use super::cells::{corners, segment_meets_box, AreaCells, Cell, Tile, TILE_CELLS};
 use super::{EdgeFunction, Junction, Lane, VehicleClass};
 
 /// Points this close to an outline count as inside it (metres).
@@ -30,6 +31,13 @@ struct LaneSegment {
 }
 
 impl LaneSegment {
+    /// The box of the whole lane piece (so it serves the area tests and is
+    /// a lower bound for distances to the centre line).
+    fn aabb(&self) -> Aabb {
+        Aabb::from_points([self.segment.a, self.segment.b])
+            .loosened(self.half_width_m + TOLERANCE_M)
+    }
+
     /// Whether `point` is inside this segment's piece of the lane outline:
     /// the rectangle along the segment, plus a disc of half the width at each
     /// inner vertex of the lane (the round join with the next segment).
@@ -88,6 +96,15 @@ pub(super) struct SpatialIndex {
     /// The walking areas' polygons (their lanes' shapes).
     walking_areas: Vec<Vec<Point<f64>>>,
     walking_area_bvh: Bvh,
+    drivable_cells: AreaCells,
+    walkable_cells: AreaCells,
+}
+
+/// One of the two areas points are tested against.
+#[derive(Debug, Clone, Copy)]
+enum Area {
+    Drivable,
+    Walkable,
 }
 
 /// A BVH over `polygons`' boxes, leaf `i` for polygon `i`.
@@ -134,14 +151,9 @@ impl SpatialIndex {
                 });
             }
         }
-        // Boxes hold the whole lane piece, so that they serve the drivable
-        // test and are lower bounds for distances to the centre line.
-        let segment_box = |s: &LaneSegment| {
-            Aabb::from_points([s.segment.a, s.segment.b]).loosened(s.half_width_m + TOLERANCE_M)
-        };
         let segment_bvh = Bvh::from_iter(
             BvhBuildStrategy::default(),
-            segments.iter().map(segment_box).enumerate(),
+            segments.iter().map(LaneSegment::aabb).enumerate(),
         );
         let subset = |keep: fn(&LaneSegment) -> bool| {
             let chosen: Vec<usize> = (0..segments.len())
@@ -149,10 +161,7 @@ impl SpatialIndex {
                 .collect();
             let bvh = Bvh::from_iter(
                 BvhBuildStrategy::default(),
-                chosen
-                    .iter()
-                    .map(|&i| segment_box(&segments[i]))
-                    .enumerate(),
+                chosen.iter().map(|&i| segments[i].aabb()).enumerate(),
             );
             (chosen, bvh)
         };
@@ -166,6 +175,15 @@ impl SpatialIndex {
             .collect();
         let junction_bvh = polygon_bvh(&polygons);
         let walking_area_bvh = polygon_bvh(&walking_areas);
+        let bounds = |subset: &[usize], polygons: &[Vec<Point<f64>>]| {
+            subset
+                .iter()
+                .map(|&i| segments[i].aabb())
+                .chain(polygons.iter().map(|p| Aabb::from_points(p.iter().copied())))
+                .reduce(|a, b| a.merged(&b))
+        };
+        let drivable_cells = AreaCells::new(bounds(&drivable, &polygons));
+        let walkable_cells = AreaCells::new(bounds(&walkable, &walking_areas));
 
         SpatialIndex {
             segments,
@@ -178,7 +196,106 @@ impl SpatialIndex {
             junction_bvh,
             walking_areas,
             walking_area_bvh,
+            drivable_cells,
+            walkable_cells,
         }
+    }
+
+    /// The segments (their BVH and index list) and polygons of `area`.
+    fn area_parts(&self, area: Area) -> (&Bvh, &[usize], &Bvh, &[Vec<Point<f64>>]) {
+        match area {
+            Area::Drivable => (
+                &self.drivable_bvh,
+                &self.drivable,
+                &self.junction_bvh,
+                &self.junctions,
+            ),
+            Area::Walkable => (
+                &self.walkable_bvh,
+                &self.walkable,
+                &self.walking_area_bvh,
+                &self.walking_areas,
+            ),
+        }
+    }
+
+    /// The cells of one tile of `area` (row-major), `None` when no shape of
+    /// the area comes near it. A cell is inside when one lane piece holds
+    /// its four corners (the piece is convex) or when a polygon holds its
+    /// centre and no edge of that polygon meets it; outside when no shape's
+    /// box meets it.
+    fn classify_tile(&self, area: Area, tile: Tile) -> Option<Box<[Cell]>> {
+        let (bvh, subset, polygon_bvh, polygons) = self.area_parts(area);
+        let tile_box = tile.aabb();
+        let pieces: Vec<(&LaneSegment, Aabb)> = bvh
+            .intersect_aabb(&tile_box)
+            .filter_map(|leaf| {
+                let s = self.segments.get(*subset.get(leaf as usize)?)?;
+                Some((s, s.aabb()))
+            })
+            .collect();
+        let shapes: Vec<(&[Point<f64>], Aabb)> = polygon_bvh
+            .intersect_aabb(&tile_box)
+            .filter_map(|leaf| {
+                let poly = polygons.get(leaf as usize)?;
+                Some((poly.as_slice(), Aabb::from_points(poly.iter().copied())))
+            })
+            .collect();
+        if pieces.is_empty() && shapes.is_empty() {
+            return None;
+        }
+        let classify = |cell: &Aabb| {
+            let mut crossed = false;
+            for (piece, piece_box) in &pieces {
+                if !piece_box.intersects(cell) {
+                    continue;
+                }
+                if corners(cell).iter().all(|c| piece.contains(c)) {
+                    return Cell::Inside;
+                }
+                crossed = true;
+            }
+            for (poly, poly_box) in &shapes {
+                if !poly_box.intersects(cell) {
+                    continue;
+                }
+                let edges = poly.iter().zip(poly.iter().cycle().skip(1));
+                if edges.clone().any(|(a, b)| segment_meets_box(a, b, cell)) {
+                    crossed = true;
+                } else if point_in_polygon([cell.center().x, cell.center().y], poly) {
+                    return Cell::Inside;
+                }
+            }
+            if crossed {
+                Cell::Check
+            } else {
+                Cell::Outside
+            }
+        };
+        let cells: Vec<Cell> = (0..TILE_CELLS * TILE_CELLS)
+            .map(|k| classify(&tile.cell_aabb(k % TILE_CELLS, k / TILE_CELLS)))
+            .collect();
+        Some(cells.into_boxed_slice())
+    }
+
+    /// Whether `p` is in `area`: its cell when that decides, else the exact
+    /// query over the shapes whose boxes hold `p`.
+    fn in_area(&self, area: Area, p: [f64; 2]) -> bool {
+        let cells = match area {
+            Area::Drivable => &self.drivable_cells,
+            Area::Walkable => &self.walkable_cells,
+        };
+        match cells.cell(p, |tile| self.classify_tile(area, tile)) {
+            Cell::Inside => true,
+            Cell::Outside => false,
+            Cell::Check => self.in_area_exact(area, p),
+        }
+    }
+
+    fn in_area_exact(&self, area: Area, p: [f64; 2]) -> bool {
+        let (bvh, subset, polygon_bvh, polygons) = self.area_parts(area);
+        let p = point(p);
+        self.on_segments(bvh, subset, &p) || in_polygons(polygon_bvh, polygons, &p)
     }
 
     /// Whether `p` is on one of the segments `subset` lists, whose boxes
@@ -194,15 +311,11 @@ impl SpatialIndex {
     }
 
     pub fn is_drivable(&self, p: [f64; 2]) -> bool {
-        let p = point(p);
-        self.on_segments(&self.drivable_bvh, &self.drivable, &p)
-            || in_polygons(&self.junction_bvh, &self.junctions, &p)
+        self.in_area(Area::Drivable, p)
     }
 
     pub fn is_walkable(&self, p: [f64; 2]) -> bool {
-        let p = point(p);
-        self.on_segments(&self.walkable_bvh, &self.walkable, &p)
-            || in_polygons(&self.walking_area_bvh, &self.walking_areas, &p)
+        self.in_area(Area::Walkable, p)
     }
 
     /// The nearest lane for which `keep` holds, by distance from `p` to its
@@ -248,5 +361,98 @@ impl SpatialIndex {
         hits.dedup_by_key(|hit| hit.0);
         hits.sort_unstable_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
         hits
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::net::RoadMap;
+
+    /// The cells never change an answer: on real networks, at random points
+    /// and at points a hair inside and outside every lane's edges and ends,
+    /// both areas' answers equal the exact queries'. And most points are
+    /// decided by their cell.
+    #[test]
+    fn cells_answer_as_the_exact_queries_do() {
+        for net in [
+            "grid4/grid4.net.xml",
+            "roundabout/roundabout.net.xml",
+            "random/random.net.xml",
+            "walkers/walkers.net.xml",
+            "spider/spider.net.xml",
+        ] {
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../scenarios")
+                .join(net);
+            let map = RoadMap::from_file(&path).unwrap();
+            let index = &map.index;
+            let mut points = Vec::new();
+            for s in &index.segments {
+                let (a, b) = (s.segment.a, s.segment.b);
+                let d = b - a;
+                let len = d.norm();
+                if len < 1e-6 {
+                    continue;
+                }
+                let n = [-d.y / len, d.x / len];
+                for t in [0.0, 0.5, 1.0] {
+                    let c = a + d * t;
+                    for side in [-1.0, 1.0] {
+                        for delta in [-1e-3, -1e-7, 0.0, 1e-7, 1e-3, 0.3] {
+                            let r = side * (s.half_width_m + delta);
+                            points.push([c.x + n[0] * r, c.y + n[1] * r]);
+                        }
+                    }
+                    for delta in [-1e-7, 1e-7, 1e-3] {
+                        let e = if t < 0.5 { a - d * (delta / len) } else { b + d * (delta / len) };
+                        points.push([e.x, e.y]);
+                    }
+                }
+            }
+            let bounds = index
+                .segments
+                .iter()
+                .map(LaneSegment::aabb)
+                .reduce(|a, b| a.merged(&b))
+                .unwrap();
+            let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+            let mut unit = || {
+                state = state
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
+                (state >> 11) as f64 / (1u64 << 53) as f64
+            };
+            let random_from = points.len();
+            for _ in 0..50_000 {
+                let x = bounds.mins.x - 5.0 + unit() * (bounds.extents().x + 10.0);
+                let y = bounds.mins.y - 5.0 + unit() * (bounds.extents().y + 10.0);
+                points.push([x, y]);
+            }
+            for area in [Area::Drivable, Area::Walkable] {
+                let cells = match area {
+                    Area::Drivable => &index.drivable_cells,
+                    Area::Walkable => &index.walkable_cells,
+                };
+                let (mut inside, mut checked) = (0usize, 0usize);
+                for (i, p) in points.iter().enumerate() {
+                    let exact = index.in_area_exact(area, *p);
+                    assert_eq!(index.in_area(area, *p), exact, "{net} {area:?} at {p:?}");
+                    if i >= random_from && exact {
+                        inside += 1;
+                        let cell = cells.cell(*p, |t| index.classify_tile(area, t));
+                        checked += usize::from(cell == Cell::Check);
+                    }
+                }
+                // The fast path answers most points that lie on the area.
+                if inside > 0 {
+                    assert!(
+                        checked * 4 < inside,
+                        "{net} {area:?}: {checked} of {inside} points needed the exact query"
+                    );
+                }
+            }
+        }
     }
 }
