@@ -3,19 +3,22 @@
 //!
 //! A cell is [`Cell::Inside`] when every point of it is in the area,
 //! [`Cell::Outside`] when none is, and [`Cell::Check`] when the area's
-//! outline may cross it: only those points need the exact query. Cells come
-//! in tiles of [`TILE_CELLS`] x [`TILE_CELLS`], each classified the first
-//! time a point falls in it (thread-safe, once).
+//! outline may cross it: only those points need the exact query. A cell is
+//! classified the first time a point falls in it, and remembered: predicted
+//! and realized paths come back to the same cells step after step. Cells
+//! are kept in tiles of [`TILE_CELLS`] x [`TILE_CELLS`], allocated when
+//! first touched.
 
+use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::OnceLock;
 
 use parry2d_f64::bounding_volume::Aabb;
 use parry2d_f64::math::Point;
 
 /// A cell's side, metres.
-pub(super) const CELL_M: f64 = 0.5;
+const CELL_M: f64 = 0.5;
 /// Cells per tile side.
-pub(super) const TILE_CELLS: usize = 32;
+const TILE_CELLS: usize = 32;
 /// Cells are classified as if this much larger on every side: a point that
 /// rounding places in a neighbouring cell is still covered, and an inside
 /// cell's points are all at least this far from the outline.
@@ -27,94 +30,72 @@ const MAX_TILES: usize = 1 << 20;
 /// What a cell is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Cell {
-    Outside,
-    Inside,
+    Outside = 1,
+    Inside = 2,
     /// The outline may cross the cell: ask the exact query.
-    Check,
+    Check = 3,
 }
 
-/// One tile's place, for the classifier.
-#[derive(Debug, Clone, Copy)]
-pub(super) struct Tile {
-    /// The tile's lower-left corner, metres.
-    min: [f64; 2],
-}
-
-impl Tile {
-    /// The whole tile, with the margin.
-    pub fn aabb(&self) -> Aabb {
-        let side_m = CELL_M * TILE_CELLS as f64;
-        Aabb::new(
-            Point::new(self.min[0] - CELL_MARGIN_M, self.min[1] - CELL_MARGIN_M),
-            Point::new(
-                self.min[0] + side_m + CELL_MARGIN_M,
-                self.min[1] + side_m + CELL_MARGIN_M,
-            ),
-        )
-    }
-
-    /// Cell `(i, j)` (column, row) of the tile, with the margin.
-    pub fn cell_aabb(&self, i: usize, j: usize) -> Aabb {
-        let x0 = self.min[0] + CELL_M * i as f64;
-        let y0 = self.min[1] + CELL_M * j as f64;
-        Aabb::new(
-            Point::new(x0 - CELL_MARGIN_M, y0 - CELL_MARGIN_M),
-            Point::new(x0 + CELL_M + CELL_MARGIN_M, y0 + CELL_M + CELL_MARGIN_M),
-        )
+impl Cell {
+    /// The stored byte back (0: not classified yet).
+    fn from_byte(b: u8) -> Option<Cell> {
+        match b {
+            1 => Some(Cell::Outside),
+            2 => Some(Cell::Inside),
+            3 => Some(Cell::Check),
+            _ => None,
+        }
     }
 }
 
-/// The cells over the box of an area. `Sync`: tiles are built once, by
-/// whichever thread asks first.
+/// The cells over the box of an area. `Sync`: a cell classified by two
+/// threads at once gets the same class from both.
 pub(super) struct AreaCells {
     origin: [f64; 2],
     tiles_x: usize,
     tiles_y: usize,
-    /// `[tiles_y * tiles_x]`, row-major; `None` inside: no shape near the tile.
-    tiles: Vec<OnceLock<Option<Box<[Cell]>>>>,
+    /// `[tiles_y * tiles_x]` tiles, row-major, each `[TILE_CELLS^2]` cells
+    /// (row-major, 0 = not classified yet).
+    tiles: Vec<OnceLock<Box<[AtomicU8]>>>,
+    /// The map is too large for cells: every query is exact.
+    disabled: bool,
 }
 
 impl AreaCells {
     /// Cells over `bounds` (the union of the area's shapes' boxes; `None`
     /// for an empty area, whose every point is outside).
     pub fn new(bounds: Option<Aabb>) -> Self {
-        let empty = Self {
+        let mut cells = Self {
             origin: [0.0, 0.0],
             tiles_x: 0,
             tiles_y: 0,
             tiles: Vec::new(),
+            disabled: false,
         };
         let Some(b) = bounds else {
-            return empty;
+            return cells;
         };
         let side_m = CELL_M * TILE_CELLS as f64;
         let count = |extent_m: f64| (extent_m / side_m).floor() + 1.0;
         let (nx, ny) = (count(b.maxs.x - b.mins.x), count(b.maxs.y - b.mins.y));
         if !(nx.is_finite() && ny.is_finite()) || nx * ny > MAX_TILES as f64 {
-            return Self {
-                tiles_x: usize::MAX,
-                ..empty
-            };
+            cells.disabled = true;
+            return cells;
         }
-        let (tiles_x, tiles_y) = (nx as usize, ny as usize);
-        Self {
-            origin: [b.mins.x, b.mins.y],
-            tiles_x,
-            tiles_y,
-            tiles: (0..tiles_x * tiles_y).map(|_| OnceLock::new()).collect(),
-        }
+        cells.origin = [b.mins.x, b.mins.y];
+        cells.tiles_x = nx as usize;
+        cells.tiles_y = ny as usize;
+        cells.tiles = (0..cells.tiles_x * cells.tiles_y)
+            .map(|_| OnceLock::new())
+            .collect();
+        cells
     }
 
-    /// The cell holding `p`; `classify` builds a tile's cells the first time
-    /// (`[TILE_CELLS * TILE_CELLS]`, row-major, `None` when none is inside or
-    /// crossed).
-    pub fn cell(
-        &self,
-        p: [f64; 2],
-        classify: impl FnOnce(Tile) -> Option<Box<[Cell]>>,
-    ) -> Cell {
-        if self.tiles_x == usize::MAX {
-            return Cell::Check; // too large a map for cells
+    /// The class of the cell holding `p`; `classify` is asked the first
+    /// time, with the cell's box (margin included).
+    pub fn cell(&self, p: [f64; 2], classify: impl FnOnce(&Aabb) -> Cell) -> Cell {
+        if self.disabled {
+            return Cell::Check;
         }
         let fx = (p[0] - self.origin[0]) / CELL_M;
         let fy = (p[1] - self.origin[1]) / CELL_M;
@@ -127,24 +108,34 @@ impl AreaCells {
             return Cell::Outside;
         }
         let (cx, cy) = (fx as usize, fy as usize);
-        let (tx, ty) = (cx / TILE_CELLS, cy / TILE_CELLS);
-        let Some(slot) = self.tiles.get(ty * self.tiles_x + tx) else {
+        let Some(tile) = self
+            .tiles
+            .get((cy / TILE_CELLS) * self.tiles_x + cx / TILE_CELLS)
+        else {
             return Cell::Check;
         };
-        let side_m = CELL_M * TILE_CELLS as f64;
-        let tile = Tile {
-            min: [
-                self.origin[0] + side_m * tx as f64,
-                self.origin[1] + side_m * ty as f64,
-            ],
+        let tile = tile.get_or_init(|| {
+            (0..TILE_CELLS * TILE_CELLS)
+                .map(|_| AtomicU8::new(0))
+                .collect()
+        });
+        let Some(slot) = tile.get((cy % TILE_CELLS) * TILE_CELLS + cx % TILE_CELLS) else {
+            return Cell::Check;
         };
-        match slot.get_or_init(|| classify(tile)) {
-            None => Cell::Outside,
-            Some(cells) => cells
-                .get((cy % TILE_CELLS) * TILE_CELLS + cx % TILE_CELLS)
-                .copied()
-                .unwrap_or(Cell::Check),
+        if let Some(known) = Cell::from_byte(slot.load(Ordering::Relaxed)) {
+            return known;
         }
+        let (x0, y0) = (
+            self.origin[0] + CELL_M * cx as f64,
+            self.origin[1] + CELL_M * cy as f64,
+        );
+        let cell_box = Aabb::new(
+            Point::new(x0 - CELL_MARGIN_M, y0 - CELL_MARGIN_M),
+            Point::new(x0 + CELL_M + CELL_MARGIN_M, y0 + CELL_M + CELL_MARGIN_M),
+        );
+        let class = classify(&cell_box);
+        slot.store(class as u8, Ordering::Relaxed);
+        class
     }
 }
 
@@ -207,38 +198,38 @@ mod tests {
     }
 
     #[test]
-    fn points_find_their_tile_once_and_beyond_the_grid_are_outside() {
+    fn cells_are_classified_once_and_beyond_the_grid_are_outside() {
         let cells = AreaCells::new(Some(Aabb::new(
             Point::new(10.0, 20.0),
             Point::new(50.0, 30.0),
         )));
-        let built = std::sync::atomic::AtomicUsize::new(0);
-        let classify = |tile: Tile| {
-            built.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-            let mut v = vec![Cell::Outside; TILE_CELLS * TILE_CELLS];
-            // Inside: the tile's first column of cells.
-            for j in 0..TILE_CELLS {
-                v[j * TILE_CELLS] = Cell::Inside;
+        let asked = std::sync::atomic::AtomicUsize::new(0);
+        // Inside: cells whose box starts left of x = 11.
+        let classify = |b: &Aabb| {
+            asked.fetch_add(1, Ordering::SeqCst);
+            assert!((b.maxs.x - b.mins.x - CELL_M).abs() < 1e-5);
+            if b.mins.x < 11.0 {
+                Cell::Inside
+            } else {
+                Cell::Outside
             }
-            assert!(tile.aabb().mins.x < tile.min[0]);
-            Some(v.into_boxed_slice())
         };
         assert_eq!(cells.cell([10.1, 20.1], classify), Cell::Inside);
-        assert_eq!(cells.cell([10.6, 21.0], classify), Cell::Outside);
-        assert_eq!(cells.cell([10.2, 29.0], classify), Cell::Inside);
-        assert_eq!(built.load(std::sync::atomic::Ordering::SeqCst), 1);
-        // The second tile along x starts 16 m on.
-        assert_eq!(cells.cell([26.1, 20.1], classify), Cell::Inside);
-        assert_eq!(built.load(std::sync::atomic::Ordering::SeqCst), 2);
+        assert_eq!(cells.cell([10.2, 20.2], classify), Cell::Inside);
+        assert_eq!(asked.load(Ordering::SeqCst), 1); // the same cell
+        assert_eq!(cells.cell([10.6, 20.1], classify), Cell::Inside);
+        assert_eq!(cells.cell([11.6, 20.1], classify), Cell::Outside);
+        assert_eq!(cells.cell([49.9, 29.9], classify), Cell::Outside);
+        assert_eq!(asked.load(Ordering::SeqCst), 4);
         for p in [[9.9, 21.0], [10.5, 19.0], [1e9, 25.0], [f64::NAN, 25.0]] {
             assert_eq!(cells.cell(p, classify), Cell::Outside, "{p:?}");
         }
-        assert_eq!(AreaCells::new(None).cell([0.0, 0.0], classify), Cell::Outside);
-        let huge = AreaCells::new(Some(Aabb::new(
-            Point::new(0.0, 0.0),
-            Point::new(1e6, 1e6),
-        )));
+        assert_eq!(
+            AreaCells::new(None).cell([0.0, 0.0], classify),
+            Cell::Outside
+        );
+        let huge = AreaCells::new(Some(Aabb::new(Point::new(0.0, 0.0), Point::new(1e6, 1e6))));
         assert_eq!(huge.cell([5.0, 5.0], classify), Cell::Check);
-        assert_eq!(built.load(std::sync::atomic::Ordering::SeqCst), 2);
+        assert_eq!(asked.load(Ordering::SeqCst), 4);
     }
 }

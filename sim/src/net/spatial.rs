@@ -8,7 +8,7 @@ use parry2d_f64::partitioning::{Bvh, BvhBuildStrategy};
 use parry2d_f64::query::{PointQuery, PointQueryWithLocation};
 use parry2d_f64::shape::{Segment, SegmentPointLocation};
 
-use super::cells::{corners, segment_meets_box, AreaCells, Cell, Tile, TILE_CELLS};
+use super::cells::{corners, segment_meets_box, AreaCells, Cell};
 use super::{EdgeFunction, Junction, Lane, VehicleClass};
 
 /// Points this close to an outline count as inside it (metres).
@@ -179,7 +179,11 @@ impl SpatialIndex {
             subset
                 .iter()
                 .map(|&i| segments[i].aabb())
-                .chain(polygons.iter().map(|p| Aabb::from_points(p.iter().copied())))
+                .chain(
+                    polygons
+                        .iter()
+                        .map(|p| Aabb::from_points(p.iter().copied())),
+                )
                 .reduce(|a, b| a.merged(&b))
         };
         let drivable_cells = AreaCells::new(bounds(&drivable, &polygons));
@@ -219,63 +223,42 @@ impl SpatialIndex {
         }
     }
 
-    /// The cells of one tile of `area` (row-major), `None` when no shape of
-    /// the area comes near it. A cell is inside when one lane piece holds
-    /// its four corners (the piece is convex) or when a polygon holds its
-    /// centre and no edge of that polygon meets it; outside when no shape's
-    /// box meets it.
-    fn classify_tile(&self, area: Area, tile: Tile) -> Option<Box<[Cell]>> {
+    /// The class of one cell (`cell`: its box) of `area`: inside when one
+    /// lane piece holds its four corners (a piece is convex) or when a
+    /// polygon holds its centre and no edge of that polygon meets it;
+    /// outside when no shape's box meets it; else to be checked point by
+    /// point.
+    fn classify_cell(&self, area: Area, cell: &Aabb) -> Cell {
         let (bvh, subset, polygon_bvh, polygons) = self.area_parts(area);
-        let tile_box = tile.aabb();
-        let pieces: Vec<(&LaneSegment, Aabb)> = bvh
-            .intersect_aabb(&tile_box)
-            .filter_map(|leaf| {
-                let s = self.segments.get(*subset.get(leaf as usize)?)?;
-                Some((s, s.aabb()))
-            })
-            .collect();
-        let shapes: Vec<(&[Point<f64>], Aabb)> = polygon_bvh
-            .intersect_aabb(&tile_box)
-            .filter_map(|leaf| {
-                let poly = polygons.get(leaf as usize)?;
-                Some((poly.as_slice(), Aabb::from_points(poly.iter().copied())))
-            })
-            .collect();
-        if pieces.is_empty() && shapes.is_empty() {
-            return None;
+        let mut crossed = false;
+        for leaf in bvh.intersect_aabb(cell) {
+            let Some(piece) = subset
+                .get(leaf as usize)
+                .and_then(|&i| self.segments.get(i))
+            else {
+                continue;
+            };
+            if corners(cell).iter().all(|c| piece.contains(c)) {
+                return Cell::Inside;
+            }
+            crossed = true;
         }
-        let classify = |cell: &Aabb| {
-            let mut crossed = false;
-            for (piece, piece_box) in &pieces {
-                if !piece_box.intersects(cell) {
-                    continue;
-                }
-                if corners(cell).iter().all(|c| piece.contains(c)) {
-                    return Cell::Inside;
-                }
+        for leaf in polygon_bvh.intersect_aabb(cell) {
+            let Some(poly) = polygons.get(leaf as usize) else {
+                continue;
+            };
+            let mut edges = poly.iter().zip(poly.iter().cycle().skip(1));
+            if edges.any(|(a, b)| segment_meets_box(a, b, cell)) {
                 crossed = true;
+            } else if point_in_polygon([cell.center().x, cell.center().y], poly) {
+                return Cell::Inside;
             }
-            for (poly, poly_box) in &shapes {
-                if !poly_box.intersects(cell) {
-                    continue;
-                }
-                let edges = poly.iter().zip(poly.iter().cycle().skip(1));
-                if edges.clone().any(|(a, b)| segment_meets_box(a, b, cell)) {
-                    crossed = true;
-                } else if point_in_polygon([cell.center().x, cell.center().y], poly) {
-                    return Cell::Inside;
-                }
-            }
-            if crossed {
-                Cell::Check
-            } else {
-                Cell::Outside
-            }
-        };
-        let cells: Vec<Cell> = (0..TILE_CELLS * TILE_CELLS)
-            .map(|k| classify(&tile.cell_aabb(k % TILE_CELLS, k / TILE_CELLS)))
-            .collect();
-        Some(cells.into_boxed_slice())
+        }
+        if crossed {
+            Cell::Check
+        } else {
+            Cell::Outside
+        }
     }
 
     /// Whether `p` is in `area`: its cell when that decides, else the exact
@@ -285,7 +268,7 @@ impl SpatialIndex {
             Area::Drivable => &self.drivable_cells,
             Area::Walkable => &self.walkable_cells,
         };
-        match cells.cell(p, |tile| self.classify_tile(area, tile)) {
+        match cells.cell(p, |cell| self.classify_cell(area, cell)) {
             Cell::Inside => true,
             Cell::Outside => false,
             Cell::Check => self.in_area_exact(area, p),
@@ -406,7 +389,11 @@ mod tests {
                         }
                     }
                     for delta in [-1e-7, 1e-7, 1e-3] {
-                        let e = if t < 0.5 { a - d * (delta / len) } else { b + d * (delta / len) };
+                        let e = if t < 0.5 {
+                            a - d * (delta / len)
+                        } else {
+                            b + d * (delta / len)
+                        };
                         points.push([e.x, e.y]);
                     }
                 }
@@ -441,7 +428,7 @@ mod tests {
                     assert_eq!(index.in_area(area, *p), exact, "{net} {area:?} at {p:?}");
                     if i >= random_from && exact {
                         inside += 1;
-                        let cell = cells.cell(*p, |t| index.classify_tile(area, t));
+                        let cell = cells.cell(*p, |c| index.classify_cell(area, c));
                         checked += usize::from(cell == Cell::Check);
                     }
                 }
