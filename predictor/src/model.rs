@@ -891,10 +891,6 @@ mod tests {
         }
         // Growing twice is growing once.
         let again = grown.with_lane_signals().unwrap();
-        assert_eq!(
-            crate::features::lane_feature_dim(again.config()),
-            in_dim
-        );
+        assert_eq!(crate::features::lane_feature_dim(again.config()), in_dim);
     }
-
 }
