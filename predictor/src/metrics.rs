@@ -745,6 +745,10 @@ pub fn score_k1_k6(
     drivable: Option<&dyn DrivableArea>,
 ) -> (AgentScore, AgentScore) {
     let s1 = score_agent(&MetricInput::new(pred, truth_xy, truth_valid, 1, drivable));
+    // With one mode (or none) K = 6 selects what K = 1 does.
+    if pred.probabilities.len() <= 1 {
+        return (s1, s1);
+    }
     // The off-road counts are the top-1 mode's at every K: checked once.
     let mut s6 = score_agent(&MetricInput::new(pred, truth_xy, truth_valid, 6, None));
     s6.offroad = s1.offroad;
@@ -855,6 +859,23 @@ mod diversity_tests {
             prediction_diversity(&pred(&[[0.0, 0.0], [0.0, 2.0]])).get(),
             Some(2.0)
         );
+    }
+
+    #[test]
+    fn one_mode_scores_alike_at_k1_and_k6() {
+        let truth: Vec<[f64; 2]> = vec![[0.0, 0.0], [1.0, 0.5]];
+        let valid = vec![true, true];
+        let on_road = |p: [f64; 2]| p[0] < 0.5;
+        for p in [
+            pred(&[[3.0, 1.0]]),
+            pred(&[]),
+            pred(&[[1.0, 0.4], [2.0, 0.0]]),
+        ] {
+            let (s1, s6) = score_k1_k6(&p, &truth, &valid, Some(&on_road));
+            let mut full = score_agent(&MetricInput::new(&p, &truth, &valid, 6, None));
+            full.offroad = s1.offroad;
+            assert_eq!(format!("{s6:?}"), format!("{full:?}"));
+        }
     }
 
     #[test]

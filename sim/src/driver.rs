@@ -121,6 +121,18 @@ fn recorded(stage_s: &mut f64, record_s: &mut f64, t: Instant) {
     *stage_s -= dt;
 }
 
+/// The accumulator under `key`, made when missing (without allocating a key
+/// for the ones that exist); always `Some`.
+fn entry<'a>(
+    map: &'a mut BTreeMap<String, MetricsAccumulator>,
+    key: &str,
+) -> Option<&'a mut MetricsAccumulator> {
+    if !map.contains_key(key) {
+        map.insert(key.to_owned(), MetricsAccumulator::default());
+    }
+    map.get_mut(key)
+}
+
 /// Adds the time since `t` to `acc` and restarts `t`.
 fn lap(acc: &mut f64, t: &mut Instant) {
     let now = Instant::now();
@@ -914,13 +926,17 @@ impl<'a> Driver<'a> {
         for ((p, _, kind), (k1, k6, diversity_m)) in due.into_iter().zip(scores) {
             self.overall.add_scores(&k1, &k6);
             self.overall.diversity_m.add(diversity_m);
-            let tagged = self.by_behaviour.entry(p.behaviour.clone()).or_default();
-            tagged.add_scores(&k1, &k6);
-            tagged.diversity_m.add(diversity_m);
             let class = destine_predictor::dataset::object_type_from_agent_kind(kind);
-            let class = self.by_class.entry(class.as_str().to_owned()).or_default();
-            class.add_scores(&k1, &k6);
-            class.diversity_m.add(diversity_m);
+            for acc in [
+                entry(&mut self.by_behaviour, &p.behaviour),
+                entry(&mut self.by_class, class.as_str()),
+            ]
+            .into_iter()
+            .flatten()
+            {
+                acc.add_scores(&k1, &k6);
+                acc.diversity_m.add(diversity_m);
+            }
             self.scored += 1;
             n += 1;
             if let Some(fde) = k6.min_fde_m.get() {
