@@ -1,5 +1,6 @@
 //! The spatial index of a [`super::RoadMap`]: parry BVHs over the lanes'
-//! centre-line segments and over the junction polygons.
+//! centre-line segments and over the junction polygons, and the cells
+//! ([`super::cells`]) that answer most drivable and walkable queries.
 
 use destine_predictor::geometry::point_in_polygon;
 use parry2d_f64::bounding_volume::{Aabb, BoundingVolume};
