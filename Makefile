@@ -6,7 +6,7 @@ PYTHON ?= python3
 STAMP  := $(VENV)/.installed
 CARGO  ?= cargo
 
-.PHONY: setup build run test bench harvest train train-cpu2 train-people ablation eval clean-venv
+.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals ablation eval clean-venv
 
 # SUMO 1.28.0 (official eclipse-sumo wheel), traci, sumolib into a project-local venv.
 setup: $(STAMP)
@@ -86,6 +86,19 @@ train-people: build
 	  --out $(PEOPLE_OUT) --resume
 	cp $(PEOPLE_OUT)/best.safetensors predictor/weights/destine_cpu2p.safetensors
 	cp $(PEOPLE_OUT)/best.config.json predictor/weights/destine_cpu2p.config.json
+
+# Issue #13: destine_cpu2p given the lanes' traffic-light states
+# (`--lane-signals`: its lane embedding grows by zero weights for them, so the
+# fine-tune starts from cpu2p's predictions), fine-tuned on the train_big
+# harvest (which has people since issue #16); shipped as destine_cpu2ps
+# (predictor/weights/README.md: the file there is epoch 1 of this run).
+SIGNALS_OUT ?= runs/cpu3
+train-signals: harvest
+	$(CARGO) run -- train --train $(DATA)/train --val $(DATA)/val --preset cpu2 \
+	  --init predictor/weights/destine_cpu2p.safetensors --lane-signals --epochs 5 --batch-size 4 \
+	  --seed 42 --out $(SIGNALS_OUT) --resume
+	cp $(SIGNALS_OUT)/best.safetensors predictor/weights/destine_cpu2ps.safetensors
+	cp $(SIGNALS_OUT)/best.config.json predictor/weights/destine_cpu2ps.config.json
 
 # The weights shipped before issue #13 (predictor/weights/README.md): the cpu
 # preset on the six small training networks at a 5 s stride.

@@ -56,6 +56,10 @@ fn shipped_weights_load_and_are_trained() {
     for file in ["destine_cpu2.safetensors", "destine_cpu2p.safetensors"] {
         trained(&shipped(file), &PredictorConfig::cpu2());
     }
+    // cpu2p with the lanes' traffic-light states (`train --lane-signals`).
+    let mut signals = PredictorConfig::cpu2();
+    signals.lane_features.signals = true;
+    trained(&shipped("destine_cpu2ps.safetensors"), &signals);
 }
 
 /// `weights` load under `config`, differ from the random initialization and
