@@ -231,6 +231,7 @@ impl SpatialIndex {
     /// point.
     fn classify_cell(&self, area: Area, cell: &Aabb) -> Cell {
         let (bvh, subset, polygon_bvh, polygons) = self.area_parts(area);
+        let cell_corners = corners(cell);
         let mut crossed = false;
         for leaf in bvh.intersect_aabb(cell) {
             let Some(piece) = subset
@@ -239,7 +240,7 @@ impl SpatialIndex {
             else {
                 continue;
             };
-            if corners(cell).iter().all(|c| piece.contains(c)) {
+            if cell_corners.iter().all(|c| piece.contains(c)) {
                 return Cell::Inside;
             }
             crossed = true;
