@@ -3,6 +3,8 @@
 //! allocations) by one pass over contiguous f32 data, in training and in
 //! inference alike; [`crate::nn`] keeps the basic-op versions to test them.
 
+use std::ops::Range;
+
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
@@ -271,20 +273,47 @@ impl HeadKv {
     /// Softmax weights `p` `[Lkp]` of query head `qh` `[dh]` under the
     /// additive `bias` `[Lk]` (masked keys, bias <= SKIP_BIAS, and the padding
     /// get exactly 0; a row with every key masked gets uniform weights over
-    /// the Lk keys, as a softmax over equal biases does).
+    /// the Lk keys, as a softmax over equal biases does). Only the 8-key
+    /// chunks `live` ([`live_chunks`]) are scored and written: the rest of
+    /// `p` is left as it was and must be read as 0.
     #[inline(always)]
-    fn weights(&self, qh: &[f32], bias: &[f32], scale: f32, p: &mut [f32]) {
+    fn weights(&self, qh: &[f32], bias: &[f32], scale: f32, live: Range<usize>, p: &mut [f32]) {
+        let (k0, k1) = (live.start * 8, live.end * 8);
+        let real = self.lk.min(k1) - k0;
+        let p = &mut p[k0..k1];
         // Masked keys start at -inf and stay there (-inf + finite).
-        for (pj, &bj) in p.iter_mut().zip(bias) {
+        for (pj, &bj) in p.iter_mut().zip(&bias[k0..k0 + real]) {
             *pj = if bj > SKIP_BIAS {
                 bj
             } else {
                 f32::NEG_INFINITY
             };
         }
-        p[self.lk..].fill(f32::NEG_INFINITY);
-        self.rows_dot(&self.kt, qh, scale, p);
-        softmax_masked(p, self.lk);
+        p[real..].fill(f32::NEG_INFINITY);
+        let chunk = self.dh * 8;
+        self.rows_dot(&self.kt[live.start * chunk..live.end * chunk], qh, scale, p);
+        // A row with every key masked has every chunk live, so `real` is Lk.
+        softmax_masked(p, real);
+    }
+
+    /// Every 8-key chunk of `[Lkp]`.
+    fn all_chunks(&self) -> Range<usize> {
+        0..self.lkp / 8
+    }
+}
+
+/// The 8-key chunks that hold every unmasked key of `bias` `[Lk]` (a
+/// window or causal mask leaves the rest out); every chunk when no key is
+/// unmasked, so that the row gets its uniform weights. Scores and softmax
+/// over these chunks alone equal those over all keys bit for bit: the
+/// chunks start on 8-key boundaries, so each key keeps its lane in
+/// [`sum8`] and [`max8`], and the chunks left out would add exact zeros.
+#[inline(always)]
+fn live_chunks(bias: &[f32]) -> Range<usize> {
+    let live = |b: &f32| *b > SKIP_BIAS;
+    match (bias.iter().position(live), bias.iter().rposition(live)) {
+        (Some(first), Some(last)) => first / 8..last / 8 + 1,
+        _ => 0..bias.len().div_ceil(8),
     }
 }
 
@@ -328,6 +357,17 @@ fn row_weights(q: &[f32], keys: &[f32], stride: usize, bias: &[f32], scale: f32,
     softmax_masked(p, bias.len());
 }
 
+/// The keys from the first to the last of non-zero weight in `p` (empty
+/// when every weight is 0).
+#[inline(always)]
+fn live_keys(p: &[f32]) -> Range<usize> {
+    let live = |w: &f32| *w != 0.0;
+    match (p.iter().position(live), p.iter().rposition(live)) {
+        (Some(first), Some(last)) => first..last + 1,
+        _ => 0..0,
+    }
+}
+
 /// Attention of one query over one batch row, head by head, straight from
 /// the unpacked rows (packing the keys would cost more than one query's
 /// scores): q `[C]`, kv_b `[Lk, 2C]`, bias `[Lk]`, out `[C]`, p scratch
@@ -346,7 +386,14 @@ fn attend_one_query(
     for hh in 0..heads {
         let qh = &q[hh * dh..][..dh];
         row_weights(qh, &kv_b[hh * dh..], 2 * c, bias, scale, p);
-        weighted_sum(p, &kv_b[c + hh * dh..], 2 * c, &mut out[hh * dh..][..dh]);
+        // Keys outside the first..=last unmasked one add exact zeros.
+        let keys = live_keys(p);
+        weighted_sum(
+            &p[keys.clone()],
+            &kv_b[keys.start * 2 * c + c + hh * dh..],
+            2 * c,
+            &mut out[hh * dh..][..dh],
+        );
     }
 }
 
@@ -371,8 +418,16 @@ fn attend_rows(
         head.fill(kv_b, c, hh);
         for i in 0..lq {
             let qh = &q_b[i * c + hh * dh..][..dh];
-            head.weights(qh, d.bias_row(bias, bi, i), scale, p);
-            weighted_sum(&p[..lk], &head.v, dh, &mut out_b[i * c + hh * dh..][..dh]);
+            let bias_i = d.bias_row(bias, bi, i);
+            let live = live_chunks(bias_i);
+            let keys = live.start * 8..lk.min(live.end * 8);
+            head.weights(qh, bias_i, scale, live, p);
+            weighted_sum(
+                &p[keys.clone()],
+                &head.v[keys.start * dh..],
+                dh,
+                &mut out_b[i * c + hh * dh..][..dh],
+            );
         }
     }
 }
@@ -432,7 +487,7 @@ fn attend_rows_bwd(
         for i in 0..lq {
             let qh = &q_b[i * c + hh * dh..][..dh];
             let gh = &g_b[i * c + hh * dh..][..dh];
-            head.weights(qh, d.bias_row(bias, bi, i), scale, p);
+            head.weights(qh, d.bias_row(bias, bi, i), scale, head.all_chunks(), p);
             // dp_j = g . v_j (into ds), D = sum_j p_j dp_j,
             // ds_j = scale p_j (dp_j - D).
             ds.fill(0.0);

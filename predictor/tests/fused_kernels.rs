@@ -68,6 +68,47 @@ fn fused_attention_gradients_match_basic_ops() {
     }
 }
 
+/// Masks that leave whole 8-key chunks out (a sliding window over many
+/// keys, as TTA's; live keys only in the middle chunks; a query row with
+/// no live key): the fused attention scores only the chunks that hold live
+/// keys, and still equals the basic ops, outputs and gradients.
+#[test]
+fn fused_attention_skips_masked_chunks_exactly() {
+    let dev = Device::Cpu;
+    let vm = VarMap::new();
+    let attn = MultiHeadAttention::new(16, 2, SeededInit::var_builder(&vm, 11, &dev)).unwrap();
+    let weights: Vec<Var> = vm.all_vars();
+    let (b, lq, lk) = (2usize, 30usize, 40usize);
+    let q = Var::randn(0f32, 1.0, (b, lq, 16), &dev).unwrap();
+    let kv_in = Var::randn(0f32, 1.0, (b, lk, 16), &dev).unwrap();
+    let r = Tensor::randn(0f32, 1.0, (b, lq, 16), &dev).unwrap();
+    let masked = MASK_BIAS as f32;
+    let mut mask = vec![masked; b * lq * lk];
+    for i in 0..lq {
+        // Batch 0: query i sees keys i..=i + 5 (a window).
+        for j in i..=i + 5 {
+            mask[i * lk + j] = 0.0;
+        }
+        // Batch 1: keys 17..=25 only, but query 3 sees none.
+        if i != 3 {
+            mask[(lq + i) * lk + 17..(lq + i) * lk + 26].fill(0.0);
+        }
+    }
+    let bias = Tensor::from_vec(mask, (b, 1, lq, lk), &dev).unwrap();
+    let fused = attn.forward(&q, &kv_in, &kv_in, Some(&bias)).unwrap();
+    let basic = attn.forward_basic(&q, &kv_in, &kv_in, Some(&bias)).unwrap();
+    let d = max_abs_diff(&fused, &basic);
+    assert!(d < 1e-5, "outputs {d} apart");
+    let mut wrt: Vec<&Tensor> = weights.iter().map(|v| v.as_tensor()).collect();
+    wrt.push(q.as_tensor());
+    wrt.push(kv_in.as_tensor());
+    assert_grads_match(
+        &grads(&fused, &r, &wrt),
+        &grads(&basic, &r, &wrt),
+        "chunked masks",
+    );
+}
+
 /// One query over a set that gives keys and values, with the projections
 /// moved off the set (`forward_set`), equals plain multi-head attention over
 /// that set: outputs and gradients, with masked members and a row whose
