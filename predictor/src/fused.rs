@@ -11,6 +11,87 @@ use rayon::prelude::*;
 /// Biases at or below this mark a masked key (see [`crate::nn::MASK_BIAS`]).
 const SKIP_BIAS: f32 = -1e8;
 
+/// `fn $name(args)` calling `$body(args)` (an `#[inline(always)]` kernel),
+/// compiled a second time for AVX2 and run that way where the CPU has it:
+/// the kernels' 8-lane accumulators then fill one 256-bit register instead
+/// of two SSE ones. The results are bit for bit the same, since the lanes
+/// and the order of every sum are fixed by the code and Rust never fuses a
+/// multiply and an add on its own.
+macro_rules! wide {
+    ($(fn $name:ident => $body:ident($($arg:ident: $ty:ty),* $(,)?);)*) => {$(
+        #[allow(clippy::too_many_arguments, unsafe_code)]
+        fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2")]
+                #[allow(clippy::too_many_arguments)]
+                fn avx2($($arg: $ty),*) {
+                    $body($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU has the one feature `avx2` is built for.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            $body($($arg),*)
+        }
+    )*};
+}
+
+wide! {
+    fn attend_one_query => attend_one_query_body(
+        q: &[f32],
+        kv_b: &[f32],
+        bias: &[f32],
+        heads: usize,
+        scale: f32,
+        p: &mut [f32],
+        out: &mut [f32],
+    );
+    fn attend_rows => attend_rows_body(
+        q_b: &[f32],
+        kv_b: &[f32],
+        d: &AttnDims,
+        bias: &[f32],
+        bi: usize,
+        scale: f32,
+        head: &mut HeadKv,
+        p: &mut [f32],
+        out_b: &mut [f32],
+    );
+    fn attend_rows_bwd => attend_rows_bwd_body(
+        q_b: &[f32],
+        g_b: &[f32],
+        kv_b: &[f32],
+        d: &AttnDims,
+        bias: &[f32],
+        bi: usize,
+        scale: f32,
+        scratch: &mut BwdScratch,
+        dq_b: &mut [f32],
+        dkv_b: &mut [f32],
+    );
+    fn shared_rows => shared_rows_body(
+        q_b: &[f32],
+        e_b: &[f32],
+        bias_b: &[f32],
+        scale: f32,
+        p: &mut [f32],
+        out_b: &mut [f32],
+    );
+    fn shared_rows_bwd => shared_rows_bwd_body(
+        q_b: &[f32],
+        g_b: &[f32],
+        e_b: &[f32],
+        bias_b: &[f32],
+        scale: f32,
+        p: &mut [f32],
+        ds: &mut [f32],
+        dq_b: &mut [f32],
+        de_b: &mut [f32],
+    );
+}
+
 /// The contiguous f32 data of an argument.
 fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
     match l.contiguous_offsets() {
@@ -372,7 +453,8 @@ fn live_keys(p: &[f32]) -> Range<usize> {
 /// the unpacked rows (packing the keys would cost more than one query's
 /// scores): q `[C]`, kv_b `[Lk, 2C]`, bias `[Lk]`, out `[C]`, p scratch
 /// `[Lk]`.
-fn attend_one_query(
+#[inline(always)]
+fn attend_one_query_body(
     q: &[f32],
     kv_b: &[f32],
     bias: &[f32],
@@ -401,7 +483,8 @@ fn attend_one_query(
 /// `[Lq, C]`, kv_b `[Lk, 2C]`, out_b `[Lq, C]` (zeroed), `head` and `p`
 /// scratch.
 #[allow(clippy::too_many_arguments)]
-fn attend_rows(
+#[inline(always)]
+fn attend_rows_body(
     q_b: &[f32],
     kv_b: &[f32],
     d: &AttnDims,
@@ -459,7 +542,8 @@ impl BwdScratch {
 /// The backward pass of [`attend_rows`] for batch row `bi`: g_b `[Lq, C]`
 /// the output's gradient; writes dq_b `[Lq, C]` and dkv_b `[Lk, 2C]`.
 #[allow(clippy::too_many_arguments)]
-fn attend_rows_bwd(
+#[inline(always)]
+fn attend_rows_bwd_body(
     q_b: &[f32],
     g_b: &[f32],
     kv_b: &[f32],
@@ -675,7 +759,8 @@ impl SharedDims {
 
 /// [`SharedKeyAttention`] for one batch row: q_b `[H, C]`, e_b `[M, C]`,
 /// bias_b `[M]`, out_b `[H, C]` (zeroed), p scratch `[M]`.
-fn shared_rows(
+#[inline(always)]
+fn shared_rows_body(
     q_b: &[f32],
     e_b: &[f32],
     bias_b: &[f32],
@@ -698,7 +783,8 @@ fn shared_rows(
 /// gradient; adds into dq_b `[H, C]` and de_b `[M, C]` (zeroed); p and ds
 /// scratch `[M]`.
 #[allow(clippy::too_many_arguments)]
-fn shared_rows_bwd(
+#[inline(always)]
+fn shared_rows_bwd_body(
     q_b: &[f32],
     g_b: &[f32],
     e_b: &[f32],
