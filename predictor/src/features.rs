@@ -129,6 +129,18 @@ impl AgentFrame {
         [c * dx + s * dy, -s * dx + c * dy]
     }
 
+    /// A world point and a world vector in this agent's frame (one sine and
+    /// cosine for both).
+    pub fn point_and_vector_in_agent(&self, p: [f64; 2], v: [f64; 2]) -> ([f64; 2], [f64; 2]) {
+        let (s, c) = self.heading_rad.sin_cos();
+        let dx = p[0] - self.x_m;
+        let dy = p[1] - self.y_m;
+        (
+            [c * dx + s * dy, -s * dx + c * dy],
+            [c * v[0] + s * v[1], -s * v[0] + c * v[1]],
+        )
+    }
+
     /// A world vector (a displacement) in this agent's frame.
     pub fn vector_in_agent(&self, v: [f64; 2]) -> [f64; 2] {
         let (s, c) = self.heading_rad.sin_cos();
@@ -233,26 +245,33 @@ fn lane_contexts(scene: &Scene) -> Vec<LaneContext> {
         .collect()
 }
 
-/// The optional lane features of vector `l` (topology, then signals), as
-/// `cfg` asks for them; `[lane_feature_dim(cfg) - LANE_FEATURES]`.
-fn lane_extra_features(cfg: &PredictorConfig, l: &LaneVector, ctx: &LaneContext) -> Vec<f64> {
-    let mut f = Vec::with_capacity(LANE_TOPOLOGY_FEATURES + LANE_SIGNAL_FEATURES);
+/// Appends the optional lane features of vector `l` (topology, then
+/// signals), as `cfg` asks for them, to `f`: `[lane_feature_dim(cfg) -
+/// LANE_FEATURES]`.
+fn lane_extra_features(
+    cfg: &PredictorConfig,
+    l: &LaneVector,
+    ctx: &LaneContext,
+    f: &mut impl Extend<f64>,
+) {
     let flag = |b: bool| if b { 1.0 } else { 0.0 };
     if cfg.lane_features.topology {
         let mut ty = [0.0; 4];
         if let Some(t) = ctx.lane_type {
             ty[t.index()] = 1.0;
         }
-        f.extend_from_slice(&ty);
-        f.push(flag(ctx.left));
-        f.push(flag(ctx.right));
-        f.push((ctx.successors as f64 / 3.0).min(1.0));
-        f.push((ctx.predecessors as f64 / 3.0).min(1.0));
+        f.extend(ty);
+        f.extend([
+            flag(ctx.left),
+            flag(ctx.right),
+            (ctx.successors as f64 / 3.0).min(1.0),
+            (ctx.predecessors as f64 / 3.0).min(1.0),
+        ]);
         let mut turn = [0.0; 4];
         turn[ctx.turn.index()] = 1.0;
-        f.extend_from_slice(&turn);
+        f.extend(turn);
         f.extend(ctx.leads.iter().map(|b| flag(*b)));
-        f.push((l.to_lane_end_m / LANE_END_SCALE_M).clamp(0.0, 1.0));
+        f.extend([(l.to_lane_end_m / LANE_END_SCALE_M).clamp(0.0, 1.0)]);
     }
     if cfg.lane_features.signals {
         let mut sig = [0.0; 3];
@@ -262,9 +281,8 @@ fn lane_extra_features(cfg: &PredictorConfig, l: &LaneVector, ctx: &LaneContext)
             Some(SignalState::Green) => sig[2] = 1.0,
             None => {}
         }
-        f.extend_from_slice(&sig);
+        f.extend(sig);
     }
-    f
 }
 
 /// The network's input for a batch of scenes (`A` agents over all scenes,
@@ -493,31 +511,49 @@ fn lanes_for_agent(
     }
 }
 
-/// The features `[lane_feature_dim(cfg)]` of lane vector `l` seen by the
-/// agent of frame `fr`: midpoint, direction (both agent frame, units of
-/// 10 m; the direction doubled), width (doubled, 10 m), intersection flag,
-/// then the optional groups (`contexts`: the scene's [`LaneContext`]s, empty
-/// without them).
+/// Appends the features `[lane_feature_dim(cfg)]` of lane vector `l` seen
+/// by the agent of frame `fr` to `f`: midpoint, direction (both agent
+/// frame, units of 10 m; the direction doubled), width (doubled, 10 m),
+/// intersection flag, then the optional groups (`contexts`: the scene's
+/// [`LaneContext`]s, empty without them).
 fn lane_row(
     cfg: &PredictorConfig,
     fr: AgentFrame,
     l: &LaneVector,
     contexts: &[LaneContext],
-) -> Vec<f64> {
-    let pm = fr.point_in_agent(l.midpoint());
-    let v = fr.vector_in_agent([l.end[0] - l.start[0], l.end[1] - l.start[1]]);
-    let mut f = vec![
+    f: &mut impl Extend<f64>,
+) {
+    let (pm, v) =
+        fr.point_and_vector_in_agent(l.midpoint(), [l.end[0] - l.start[0], l.end[1] - l.start[1]]);
+    f.extend([
         pm[0] * POS_SCALE,
         pm[1] * POS_SCALE,
         v[0] * 2.0 * POS_SCALE,
         v[1] * 2.0 * POS_SCALE,
         l.width_m * 2.0 * POS_SCALE,
         if l.intersection { 1.0 } else { 0.0 },
-    ];
+    ]);
     if let Some(ctx) = contexts.get(l.lane) {
-        f.extend(lane_extra_features(cfg, l, ctx));
+        lane_extra_features(cfg, l, ctx, f);
     }
-    f
+}
+
+/// Writes the f64 values it is extended with, as f32, into a slice from its
+/// start (a lane row straight into the batch's feature buffer).
+struct F32Writer<'a> {
+    out: &'a mut [f32],
+    at: usize,
+}
+
+impl Extend<f64> for F32Writer<'_> {
+    fn extend<I: IntoIterator<Item = f64>>(&mut self, values: I) {
+        for x in values {
+            if let Some(o) = self.out.get_mut(self.at) {
+                *o = x as f32;
+            }
+            self.at += 1;
+        }
+    }
 }
 
 /// Per agent of `scene` with a state at t = 0 (scene order), the feature
@@ -531,7 +567,11 @@ pub fn kept_lane_features(cfg: &PredictorConfig, scene: &Scene) -> Vec<Vec<Vec<f
     } else {
         lane_contexts(scene)
     };
-    map_kept_lanes(cfg, scene, |fr, lane| lane_row(cfg, fr, lane, &contexts))
+    map_kept_lanes(cfg, scene, |fr, lane| {
+        let mut row = Vec::new();
+        lane_row(cfg, fr, lane, &contexts, &mut row);
+        row
+    })
 }
 
 /// Per agent of `scene` with a state at t = 0 (scene order), the midpoints
@@ -814,10 +854,11 @@ fn build_with_frames(
             }
             for (slot, &li) in lc.iter().enumerate() {
                 let o = (gi * ml + slot) * lane_dim;
-                let row = lane_row(cfg, fr, &lanes[li], contexts);
-                for (k, x) in row.iter().enumerate() {
-                    lane_feat[o + k] = *x as f32;
-                }
+                let mut row = F32Writer {
+                    out: &mut lane_feat[o..o + lane_dim],
+                    at: 0,
+                };
+                lane_row(cfg, fr, &lanes[li], contexts, &mut row);
                 lane_bias[gi * ml + slot] = 0.0;
             }
         }
