@@ -784,16 +784,17 @@ impl<'a> Driver<'a> {
             });
         }
         // Lanes near any agent, each once, in first-seen order.
-        let mut lane_ids = BTreeSet::new();
+        let mut seen = vec![false; if lanes { self.map.lanes().len() } else { 0 }];
         let mut scene_lanes: Vec<SceneLane> = Vec::new();
         for a in agents.iter().filter(|_| lanes) {
             if let Some(s) = a.history.last() {
-                for (lane, _) in self
+                let near = self
                     .map
-                    .lanes_within_with_distance([s.x_m, s.y_m], self.opts.lane_radius_m)
-                {
-                    if lane_ids.insert(lane.id.as_str()) {
-                        scene_lanes.push(lane.to_scene_lane());
+                    .lane_indices_within([s.x_m, s.y_m], self.opts.lane_radius_m);
+                for i in near {
+                    if seen.get(i).is_some_and(|&was| !was) {
+                        seen[i] = true;
+                        scene_lanes.extend(self.map.scene_lane(i).cloned());
                     }
                 }
             }

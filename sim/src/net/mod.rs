@@ -39,7 +39,7 @@ use std::collections::HashMap;
 use std::fmt;
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use destine_predictor::geometry::offset_polyline;
 use destine_predictor::{LaneType, SceneLane, SignalState};
@@ -401,6 +401,9 @@ pub struct RoadMap {
     lane_by_id: HashMap<LaneId, usize>,
     junctions: Vec<Junction>,
     index: SpatialIndex,
+    /// `[lanes]` each lane as the predictor's [`SceneLane`], made the first
+    /// time a scene asks for it.
+    scene_lanes: Vec<OnceLock<SceneLane>>,
 }
 
 impl fmt::Debug for RoadMap {
@@ -479,6 +482,7 @@ impl RoadMap {
             lane.predecessors.dedup();
         }
         let index = SpatialIndex::new(&lanes, &junctions);
+        let scene_lanes = lanes.iter().map(|_| OnceLock::new()).collect();
         Ok(RoadMap {
             source: source.to_owned(),
             location,
@@ -486,6 +490,7 @@ impl RoadMap {
             lane_by_id,
             junctions,
             index,
+            scene_lanes,
         })
     }
 
@@ -601,6 +606,24 @@ impl RoadMap {
             .into_iter()
             .map(|(lane, distance_m)| (&self.lanes[lane], distance_m))
             .collect()
+    }
+
+    /// The indices (into [`RoadMap::lanes`]) of the lanes within `radius_m`
+    /// of `point`, nearest first.
+    pub fn lane_indices_within(&self, point: [f64; 2], radius_m: f64) -> Vec<usize> {
+        let near = self.index.lanes_within(point, radius_m);
+        near.into_iter().map(|(lane, _)| lane).collect()
+    }
+
+    /// Lane `index` (of [`RoadMap::lanes`]) as the predictor's [`SceneLane`],
+    /// converted once per map; `None` past the last lane.
+    pub fn scene_lane(&self, index: usize) -> Option<&SceneLane> {
+        let lane = self.lanes.get(index)?;
+        Some(
+            self.scene_lanes
+                .get(index)?
+                .get_or_init(|| lane.to_scene_lane()),
+        )
     }
 
     /// The lanes within `radius_m` of `point` as the predictor's
