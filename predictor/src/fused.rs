@@ -11,85 +11,35 @@ use rayon::prelude::*;
 /// Biases at or below this mark a masked key (see [`crate::nn::MASK_BIAS`]).
 const SKIP_BIAS: f32 = -1e8;
 
-/// `fn $name(args)` calling `$body(args)` (an `#[inline(always)]` kernel),
-/// compiled a second time for AVX2 and run that way where the CPU has it:
-/// the kernels' 8-lane accumulators then fill one 256-bit register instead
-/// of two SSE ones. The results are bit for bit the same, since the lanes
-/// and the order of every sum are fixed by the code and Rust never fuses a
-/// multiply and an add on its own.
+/// Defines each kernel `fn` inside it twice over: as written, and compiled
+/// a second time for AVX2, the one run where the CPU has it. The kernels'
+/// 8-lane accumulators then fill one 256-bit register instead of two SSE
+/// ones. The results are bit for bit the same, since the lanes and the
+/// order of every sum are fixed by the code and Rust never fuses a multiply
+/// and an add on its own.
 macro_rules! wide {
-    ($(fn $name:ident => $body:ident($($arg:ident: $ty:ty),* $(,)?);)*) => {$(
-        #[allow(clippy::too_many_arguments, unsafe_code)]
+    ($($(#[$meta:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block)*) => {$(
+        $(#[$meta])*
+        #[allow(unsafe_code)]
         fn $name($($arg: $ty),*) {
+            #[inline(always)]
+            $(#[$meta])*
+            fn kernel($($arg: $ty),*) $body
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx2")]
-                #[allow(clippy::too_many_arguments)]
+                $(#[$meta])*
                 fn avx2($($arg: $ty),*) {
-                    $body($($arg),*)
+                    kernel($($arg),*)
                 }
                 if std::arch::is_x86_feature_detected!("avx2") {
                     // SAFETY: the CPU has the one feature `avx2` is built for.
                     return unsafe { avx2($($arg),*) };
                 }
             }
-            $body($($arg),*)
+            kernel($($arg),*)
         }
     )*};
-}
-
-wide! {
-    fn attend_one_query => attend_one_query_body(
-        q: &[f32],
-        kv_b: &[f32],
-        bias: &[f32],
-        heads: usize,
-        scale: f32,
-        p: &mut [f32],
-        out: &mut [f32],
-    );
-    fn attend_rows => attend_rows_body(
-        q_b: &[f32],
-        kv_b: &[f32],
-        d: &AttnDims,
-        bias: &[f32],
-        bi: usize,
-        scale: f32,
-        head: &mut HeadKv,
-        p: &mut [f32],
-        out_b: &mut [f32],
-    );
-    fn attend_rows_bwd => attend_rows_bwd_body(
-        q_b: &[f32],
-        g_b: &[f32],
-        kv_b: &[f32],
-        d: &AttnDims,
-        bias: &[f32],
-        bi: usize,
-        scale: f32,
-        scratch: &mut BwdScratch,
-        dq_b: &mut [f32],
-        dkv_b: &mut [f32],
-    );
-    fn shared_rows => shared_rows_body(
-        q_b: &[f32],
-        e_b: &[f32],
-        bias_b: &[f32],
-        scale: f32,
-        p: &mut [f32],
-        out_b: &mut [f32],
-    );
-    fn shared_rows_bwd => shared_rows_bwd_body(
-        q_b: &[f32],
-        g_b: &[f32],
-        e_b: &[f32],
-        bias_b: &[f32],
-        scale: f32,
-        p: &mut [f32],
-        ds: &mut [f32],
-        dq_b: &mut [f32],
-        de_b: &mut [f32],
-    );
 }
 
 /// The contiguous f32 data of an argument.
@@ -449,68 +399,70 @@ fn live_keys(p: &[f32]) -> Range<usize> {
     }
 }
 
-/// Attention of one query over one batch row, head by head, straight from
-/// the unpacked rows (packing the keys would cost more than one query's
-/// scores): q `[C]`, kv_b `[Lk, 2C]`, bias `[Lk]`, out `[C]`, p scratch
-/// `[Lk]`.
-#[inline(always)]
-fn attend_one_query_body(
-    q: &[f32],
-    kv_b: &[f32],
-    bias: &[f32],
-    heads: usize,
-    scale: f32,
-    p: &mut [f32],
-    out: &mut [f32],
-) {
-    let c = q.len();
-    let dh = c / heads;
-    for hh in 0..heads {
-        let qh = &q[hh * dh..][..dh];
-        row_weights(qh, &kv_b[hh * dh..], 2 * c, bias, scale, p);
-        // Keys outside the first..=last unmasked one add exact zeros.
-        let keys = live_keys(p);
-        weighted_sum(
-            &p[keys.clone()],
-            &kv_b[keys.start * 2 * c + c + hh * dh..],
-            2 * c,
-            &mut out[hh * dh..][..dh],
-        );
+wide! {
+    /// Attention of one query over one batch row, head by head, straight from
+    /// the unpacked rows (packing the keys would cost more than one query's
+    /// scores): q `[C]`, kv_b `[Lk, 2C]`, bias `[Lk]`, out `[C]`, p scratch
+    /// `[Lk]`.
+    fn attend_one_query(
+        q: &[f32],
+        kv_b: &[f32],
+        bias: &[f32],
+        heads: usize,
+        scale: f32,
+        p: &mut [f32],
+        out: &mut [f32],
+    ) {
+        let c = q.len();
+        let dh = c / heads;
+        for hh in 0..heads {
+            let qh = &q[hh * dh..][..dh];
+            row_weights(qh, &kv_b[hh * dh..], 2 * c, bias, scale, p);
+            // Keys outside the first..=last unmasked one add exact zeros.
+            let keys = live_keys(p);
+            weighted_sum(
+                &p[keys.clone()],
+                &kv_b[keys.start * 2 * c + c + hh * dh..],
+                2 * c,
+                &mut out[hh * dh..][..dh],
+            );
+        }
     }
 }
 
-/// Attention of the Lq queries of batch row `bi`, head by head: q_b
-/// `[Lq, C]`, kv_b `[Lk, 2C]`, out_b `[Lq, C]` (zeroed), `head` and `p`
-/// scratch.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn attend_rows_body(
-    q_b: &[f32],
-    kv_b: &[f32],
-    d: &AttnDims,
-    bias: &[f32],
-    bi: usize,
-    scale: f32,
-    head: &mut HeadKv,
-    p: &mut [f32],
-    out_b: &mut [f32],
-) {
-    let (lq, lk, c) = (d.lq, d.lk, d.c);
-    let dh = c / d.heads;
-    for hh in 0..d.heads {
-        head.fill(kv_b, c, hh);
-        for i in 0..lq {
-            let qh = &q_b[i * c + hh * dh..][..dh];
-            let bias_i = d.bias_row(bias, bi, i);
-            let live = live_chunks(bias_i);
-            let keys = live.start * 8..lk.min(live.end * 8);
-            head.weights(qh, bias_i, scale, live, p);
-            weighted_sum(
-                &p[keys.clone()],
-                &head.v[keys.start * dh..],
-                dh,
-                &mut out_b[i * c + hh * dh..][..dh],
-            );
+wide! {
+    /// Attention of the Lq queries of batch row `bi`, head by head: q_b
+    /// `[Lq, C]`, kv_b `[Lk, 2C]`, out_b `[Lq, C]` (zeroed), `head` and `p`
+    /// scratch.
+    #[allow(clippy::too_many_arguments)]
+    fn attend_rows(
+        q_b: &[f32],
+        kv_b: &[f32],
+        d: &AttnDims,
+        bias: &[f32],
+        bi: usize,
+        scale: f32,
+        head: &mut HeadKv,
+        p: &mut [f32],
+        out_b: &mut [f32],
+    ) {
+        let (lq, lk, c) = (d.lq, d.lk, d.c);
+        let dh = c / d.heads;
+        for hh in 0..d.heads {
+            head.fill(kv_b, c, hh);
+            for i in 0..lq {
+                let qh = &q_b[i * c + hh * dh..][..dh];
+                let bias_i = d.bias_row(bias, bi, i);
+                let live = live_chunks(bias_i);
+                let keys = live.start * 8..lk.min(live.end * 8);
+                head.weights(qh, bias_i, scale, live, p);
+                weighted_sum(
+                    &p[keys.clone()],
+                    &head.v[keys.start * dh..],
+                    dh,
+                    &mut out_b[i * c + hh * dh..][..dh],
+                );
+            }
         }
     }
 }
@@ -539,63 +491,64 @@ impl BwdScratch {
     }
 }
 
-/// The backward pass of [`attend_rows`] for batch row `bi`: g_b `[Lq, C]`
-/// the output's gradient; writes dq_b `[Lq, C]` and dkv_b `[Lk, 2C]`.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn attend_rows_bwd_body(
-    q_b: &[f32],
-    g_b: &[f32],
-    kv_b: &[f32],
-    d: &AttnDims,
-    bias: &[f32],
-    bi: usize,
-    scale: f32,
-    scratch: &mut BwdScratch,
-    dq_b: &mut [f32],
-    dkv_b: &mut [f32],
-) {
-    let BwdScratch {
-        head,
-        p,
-        ds,
-        dk,
-        dv,
-    } = scratch;
-    let (lq, lk, c) = (d.lq, d.lk, d.c);
-    let dh = c / d.heads;
-    for hh in 0..d.heads {
-        head.fill(kv_b, c, hh);
-        dk.fill(0.0);
-        dv.fill(0.0);
-        for i in 0..lq {
-            let qh = &q_b[i * c + hh * dh..][..dh];
-            let gh = &g_b[i * c + hh * dh..][..dh];
-            head.weights(qh, d.bias_row(bias, bi, i), scale, head.all_chunks(), p);
-            // dp_j = g . v_j (into ds), D = sum_j p_j dp_j,
-            // ds_j = scale p_j (dp_j - D).
-            ds.fill(0.0);
-            head.rows_dot(&head.vt, gh, 1.0, ds);
-            let dsum = dot(p, ds);
-            ds.iter_mut()
-                .zip(p.iter())
-                .for_each(|(dsj, &pj)| *dsj = pj * (*dsj - dsum) * scale);
-            // dv_j += p_j g; dq += ds_j k_j; dk_j += ds_j q.
-            let dqh = &mut dq_b[i * c + hh * dh..][..dh];
-            for j in 0..lk {
-                if p[j] == 0.0 {
-                    continue;
+wide! {
+    /// The backward pass of [`attend_rows`] for batch row `bi`: g_b `[Lq, C]`
+    /// the output's gradient; writes dq_b `[Lq, C]` and dkv_b `[Lk, 2C]`.
+    #[allow(clippy::too_many_arguments)]
+    fn attend_rows_bwd(
+        q_b: &[f32],
+        g_b: &[f32],
+        kv_b: &[f32],
+        d: &AttnDims,
+        bias: &[f32],
+        bi: usize,
+        scale: f32,
+        scratch: &mut BwdScratch,
+        dq_b: &mut [f32],
+        dkv_b: &mut [f32],
+    ) {
+        let BwdScratch {
+            head,
+            p,
+            ds,
+            dk,
+            dv,
+        } = scratch;
+        let (lq, lk, c) = (d.lq, d.lk, d.c);
+        let dh = c / d.heads;
+        for hh in 0..d.heads {
+            head.fill(kv_b, c, hh);
+            dk.fill(0.0);
+            dv.fill(0.0);
+            for i in 0..lq {
+                let qh = &q_b[i * c + hh * dh..][..dh];
+                let gh = &g_b[i * c + hh * dh..][..dh];
+                head.weights(qh, d.bias_row(bias, bi, i), scale, head.all_chunks(), p);
+                // dp_j = g . v_j (into ds), D = sum_j p_j dp_j,
+                // ds_j = scale p_j (dp_j - D).
+                ds.fill(0.0);
+                head.rows_dot(&head.vt, gh, 1.0, ds);
+                let dsum = dot(p, ds);
+                ds.iter_mut()
+                    .zip(p.iter())
+                    .for_each(|(dsj, &pj)| *dsj = pj * (*dsj - dsum) * scale);
+                // dv_j += p_j g; dq += ds_j k_j; dk_j += ds_j q.
+                let dqh = &mut dq_b[i * c + hh * dh..][..dh];
+                for j in 0..lk {
+                    if p[j] == 0.0 {
+                        continue;
+                    }
+                    axpy(p[j], gh, &mut dv[j * dh..(j + 1) * dh]);
+                    axpy(ds[j], &kv_b[j * 2 * c + hh * dh..][..dh], dqh);
+                    axpy(ds[j], qh, &mut dk[j * dh..(j + 1) * dh]);
                 }
-                axpy(p[j], gh, &mut dv[j * dh..(j + 1) * dh]);
-                axpy(ds[j], &kv_b[j * 2 * c + hh * dh..][..dh], dqh);
-                axpy(ds[j], qh, &mut dk[j * dh..(j + 1) * dh]);
             }
-        }
-        for j in 0..lk {
-            let ko = j * 2 * c + hh * dh;
-            dkv_b[ko..ko + dh].copy_from_slice(&dk[j * dh..(j + 1) * dh]);
-            let vo = ko + c;
-            dkv_b[vo..vo + dh].copy_from_slice(&dv[j * dh..(j + 1) * dh]);
+            for j in 0..lk {
+                let ko = j * 2 * c + hh * dh;
+                dkv_b[ko..ko + dh].copy_from_slice(&dk[j * dh..(j + 1) * dh]);
+                let vo = ko + c;
+                dkv_b[vo..vo + dh].copy_from_slice(&dv[j * dh..(j + 1) * dh]);
+            }
         }
     }
 }
@@ -757,73 +710,75 @@ impl SharedDims {
     }
 }
 
-/// [`SharedKeyAttention`] for one batch row: q_b `[H, C]`, e_b `[M, C]`,
-/// bias_b `[M]`, out_b `[H, C]` (zeroed), p scratch `[M]`.
-#[inline(always)]
-fn shared_rows_body(
-    q_b: &[f32],
-    e_b: &[f32],
-    bias_b: &[f32],
-    scale: f32,
-    p: &mut [f32],
-    out_b: &mut [f32],
-) {
-    let c = e_b.len() / bias_b.len().max(1);
-    for (qh, o) in q_b.chunks_exact(c).zip(out_b.chunks_exact_mut(c)) {
-        row_weights(qh, e_b, c, bias_b, scale, p);
-        for (j, &pj) in p.iter().enumerate() {
-            if pj != 0.0 {
-                axpy(pj, &e_b[j * c..][..c], o);
+wide! {
+    /// [`SharedKeyAttention`] for one batch row: q_b `[H, C]`, e_b `[M, C]`,
+    /// bias_b `[M]`, out_b `[H, C]` (zeroed), p scratch `[M]`.
+    fn shared_rows(
+        q_b: &[f32],
+        e_b: &[f32],
+        bias_b: &[f32],
+        scale: f32,
+        p: &mut [f32],
+        out_b: &mut [f32],
+    ) {
+        let c = e_b.len() / bias_b.len().max(1);
+        for (qh, o) in q_b.chunks_exact(c).zip(out_b.chunks_exact_mut(c)) {
+            row_weights(qh, e_b, c, bias_b, scale, p);
+            for (j, &pj) in p.iter().enumerate() {
+                if pj != 0.0 {
+                    axpy(pj, &e_b[j * c..][..c], o);
+                }
             }
         }
     }
 }
 
-/// The backward pass of [`shared_rows`]: g_b `[H, C]` the output's
-/// gradient; adds into dq_b `[H, C]` and de_b `[M, C]` (zeroed); p and ds
-/// scratch `[M]`.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn shared_rows_bwd_body(
-    q_b: &[f32],
-    g_b: &[f32],
-    e_b: &[f32],
-    bias_b: &[f32],
-    scale: f32,
-    p: &mut [f32],
-    ds: &mut [f32],
-    dq_b: &mut [f32],
-    de_b: &mut [f32],
-) {
-    let m = bias_b.len();
-    let c = e_b.len() / m.max(1);
-    for ((qh, gh), dqh) in q_b
-        .chunks_exact(c)
-        .zip(g_b.chunks_exact(c))
-        .zip(dq_b.chunks_exact_mut(c))
-    {
-        row_weights(qh, e_b, c, bias_b, scale, p);
-        // dp_j = g . e_j, D = sum_j p_j dp_j, ds_j = scale p_j (dp_j - D).
-        for (j, dsj) in ds.iter_mut().enumerate() {
-            *dsj = if p[j] != 0.0 {
-                dot(gh, &e_b[j * c..][..c])
-            } else {
-                0.0
-            };
-        }
-        let dsum = dot(p, ds);
-        ds.iter_mut()
-            .zip(p.iter())
-            .for_each(|(dsj, &pj)| *dsj = pj * (*dsj - dsum) * scale);
-        // dq += ds_j e_j; de_j += p_j g + ds_j q.
-        for j in 0..m {
-            if p[j] == 0.0 {
-                continue;
+wide! {
+    /// The backward pass of [`shared_rows`]: g_b `[H, C]` the output's
+    /// gradient; adds into dq_b `[H, C]` and de_b `[M, C]` (zeroed); p and ds
+    /// scratch `[M]`.
+    #[allow(clippy::too_many_arguments)]
+    fn shared_rows_bwd(
+        q_b: &[f32],
+        g_b: &[f32],
+        e_b: &[f32],
+        bias_b: &[f32],
+        scale: f32,
+        p: &mut [f32],
+        ds: &mut [f32],
+        dq_b: &mut [f32],
+        de_b: &mut [f32],
+    ) {
+        let m = bias_b.len();
+        let c = e_b.len() / m.max(1);
+        for ((qh, gh), dqh) in q_b
+            .chunks_exact(c)
+            .zip(g_b.chunks_exact(c))
+            .zip(dq_b.chunks_exact_mut(c))
+        {
+            row_weights(qh, e_b, c, bias_b, scale, p);
+            // dp_j = g . e_j, D = sum_j p_j dp_j, ds_j = scale p_j (dp_j - D).
+            for (j, dsj) in ds.iter_mut().enumerate() {
+                *dsj = if p[j] != 0.0 {
+                    dot(gh, &e_b[j * c..][..c])
+                } else {
+                    0.0
+                };
             }
-            axpy(ds[j], &e_b[j * c..][..c], dqh);
-            let dej = &mut de_b[j * c..][..c];
-            axpy(p[j], gh, dej);
-            axpy(ds[j], qh, dej);
+            let dsum = dot(p, ds);
+            ds.iter_mut()
+                .zip(p.iter())
+                .for_each(|(dsj, &pj)| *dsj = pj * (*dsj - dsum) * scale);
+            // dq += ds_j e_j; de_j += p_j g + ds_j q.
+            for j in 0..m {
+                if p[j] == 0.0 {
+                    continue;
+                }
+                axpy(ds[j], &e_b[j * c..][..c], dqh);
+                let dej = &mut de_b[j * c..][..c];
+                axpy(p[j], gh, dej);
+                axpy(ds[j], qh, dej);
+            }
         }
     }
 }
