@@ -112,44 +112,56 @@ impl LaneTurn {
 /// Static agent features: length, width (m / 10).
 pub const SIZE_FEATURES: usize = 2;
 
-/// An agent's frame: its pose at t = 0 in the world.
+/// An agent's frame: its pose at t = 0 in the world, with the sine and
+/// cosine of its heading computed once (a scene's frames transform every
+/// lane, neighbour and predicted point).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AgentFrame {
-    pub x_m: f64,
-    pub y_m: f64,
-    pub heading_rad: f64,
+    x_m: f64,
+    y_m: f64,
+    heading_rad: f64,
+    sin: f64,
+    cos: f64,
 }
 
 impl AgentFrame {
-    /// A world point in this agent's frame.
-    pub fn point_in_agent(&self, p: [f64; 2]) -> [f64; 2] {
-        let (s, c) = self.heading_rad.sin_cos();
-        let dx = p[0] - self.x_m;
-        let dy = p[1] - self.y_m;
-        [c * dx + s * dy, -s * dx + c * dy]
+    pub fn new(x_m: f64, y_m: f64, heading_rad: f64) -> Self {
+        let (sin, cos) = heading_rad.sin_cos();
+        Self {
+            x_m,
+            y_m,
+            heading_rad,
+            sin,
+            cos,
+        }
     }
 
-    /// A world point and a world vector in this agent's frame (one sine and
-    /// cosine for both).
-    pub fn point_and_vector_in_agent(&self, p: [f64; 2], v: [f64; 2]) -> ([f64; 2], [f64; 2]) {
-        let (s, c) = self.heading_rad.sin_cos();
-        let dx = p[0] - self.x_m;
-        let dy = p[1] - self.y_m;
-        (
-            [c * dx + s * dy, -s * dx + c * dy],
-            [c * v[0] + s * v[1], -s * v[0] + c * v[1]],
-        )
+    pub fn x_m(&self) -> f64 {
+        self.x_m
+    }
+
+    pub fn y_m(&self) -> f64 {
+        self.y_m
+    }
+
+    pub fn heading_rad(&self) -> f64 {
+        self.heading_rad
+    }
+
+    /// A world point in this agent's frame.
+    pub fn point_in_agent(&self, p: [f64; 2]) -> [f64; 2] {
+        self.vector_in_agent([p[0] - self.x_m, p[1] - self.y_m])
     }
 
     /// A world vector (a displacement) in this agent's frame.
     pub fn vector_in_agent(&self, v: [f64; 2]) -> [f64; 2] {
-        let (s, c) = self.heading_rad.sin_cos();
+        let (s, c) = (self.sin, self.cos);
         [c * v[0] + s * v[1], -s * v[0] + c * v[1]]
     }
 
     /// A point of this agent's frame in the world.
     pub fn world_from_agent(&self, p: [f64; 2]) -> [f64; 2] {
-        let (s, c) = self.heading_rad.sin_cos();
+        let (s, c) = (self.sin, self.cos);
         [
             self.x_m + c * p[0] - s * p[1],
             self.y_m + s * p[0] + c * p[1],
@@ -159,7 +171,7 @@ impl AgentFrame {
     /// Per-axis scales of this agent's frame as world-axis scales: the
     /// extent of the rotated scale box, `|R| s`.
     pub fn world_scale_from_agent(&self, s_agent: [f64; 2]) -> [f64; 2] {
-        let (s, c) = self.heading_rad.sin_cos();
+        let (s, c) = (self.sin, self.cos);
         [
             c.abs() * s_agent[0] + s.abs() * s_agent[1],
             s.abs() * s_agent[0] + c.abs() * s_agent[1],
@@ -523,8 +535,8 @@ fn lane_row(
     contexts: &[LaneContext],
     f: &mut impl Extend<f64>,
 ) {
-    let (pm, v) =
-        fr.point_and_vector_in_agent(l.midpoint(), [l.end[0] - l.start[0], l.end[1] - l.start[1]]);
+    let pm = fr.point_in_agent(l.midpoint());
+    let v = fr.vector_in_agent([l.end[0] - l.start[0], l.end[1] - l.start[1]]);
     f.extend([
         pm[0] * POS_SCALE,
         pm[1] * POS_SCALE,
@@ -596,11 +608,7 @@ fn map_kept_lanes<T>(
         .iter()
         .filter_map(|a| a.current())
         .map(|s| {
-            let fr = AgentFrame {
-                x_m: s.x_m,
-                y_m: s.y_m,
-                heading_rad: s.heading_rad,
-            };
+            let fr = AgentFrame::new(s.x_m, s.y_m, s.heading_rad);
             lanes_for_agent(cfg, &lanes, fr, s, r2)
                 .into_iter()
                 .filter_map(|li| lanes.vectors.get(li).map(|l| f(fr, l)))
@@ -665,11 +673,7 @@ pub fn frames_of(scenes: &[&Scene]) -> std::result::Result<Vec<AgentFrame>, Pred
                     reason: "no valid state at t = 0".into(),
                 });
             };
-            frames.push(AgentFrame {
-                x_m: s.x_m,
-                y_m: s.y_m,
-                heading_rad: s.heading_rad,
-            });
+            frames.push(AgentFrame::new(s.x_m, s.y_m, s.heading_rad));
         }
     }
     Ok(frames)

@@ -298,11 +298,7 @@ mod tests {
 
     fn case() -> Case {
         let dev = Device::Cpu;
-        let frame = AgentFrame {
-            x_m: 0.0,
-            y_m: 0.0,
-            heading_rad: 0.0,
-        };
+        let frame = AgentFrame::new(0.0, 0.0, 0.0);
         let future: Vec<AgentState> = (1..=T_PRED)
             .map(|t| AgentState {
                 x_m: t as f64,
