@@ -333,6 +333,13 @@ impl HeadKv {
     }
 }
 
+/// The indices from the first to the last element of `xs` that is `live`
+/// (`None` when none is).
+#[inline(always)]
+fn live_span(xs: &[f32], live: impl Fn(&f32) -> bool) -> Option<Range<usize>> {
+    Some(xs.iter().position(&live)?..xs.iter().rposition(&live)? + 1)
+}
+
 /// The 8-key chunks that hold every unmasked key of `bias` `[Lk]` (a
 /// window or causal mask leaves the rest out); every chunk when no key is
 /// unmasked, so that the row gets its uniform weights. Scores and softmax
@@ -341,10 +348,9 @@ impl HeadKv {
 /// [`sum8`] and [`max8`], and the chunks left out would add exact zeros.
 #[inline(always)]
 fn live_chunks(bias: &[f32]) -> Range<usize> {
-    let live = |b: &f32| *b > SKIP_BIAS;
-    match (bias.iter().position(live), bias.iter().rposition(live)) {
-        (Some(first), Some(last)) => first / 8..last / 8 + 1,
-        _ => 0..bias.len().div_ceil(8),
+    match live_span(bias, |b| *b > SKIP_BIAS) {
+        Some(keys) => keys.start / 8..(keys.end - 1) / 8 + 1,
+        None => 0..bias.len().div_ceil(8),
     }
 }
 
@@ -388,17 +394,6 @@ fn row_weights(q: &[f32], keys: &[f32], stride: usize, bias: &[f32], scale: f32,
     softmax_masked(p, bias.len());
 }
 
-/// The keys from the first to the last of non-zero weight in `p` (empty
-/// when every weight is 0).
-#[inline(always)]
-fn live_keys(p: &[f32]) -> Range<usize> {
-    let live = |w: &f32| *w != 0.0;
-    match (p.iter().position(live), p.iter().rposition(live)) {
-        (Some(first), Some(last)) => first..last + 1,
-        _ => 0..0,
-    }
-}
-
 wide! {
     /// Attention of one query over one batch row, head by head, straight from
     /// the unpacked rows (packing the keys would cost more than one query's
@@ -419,7 +414,7 @@ wide! {
             let qh = &q[hh * dh..][..dh];
             row_weights(qh, &kv_b[hh * dh..], 2 * c, bias, scale, p);
             // Keys outside the first..=last unmasked one add exact zeros.
-            let keys = live_keys(p);
+            let keys = live_span(p, |w| *w != 0.0).unwrap_or(0..0);
             weighted_sum(
                 &p[keys.clone()],
                 &kv_b[keys.start * 2 * c + c + hh * dh..],
@@ -432,7 +427,8 @@ wide! {
 
 wide! {
     /// Attention of the Lq queries of batch row `bi`, head by head: q_b
-    /// `[Lq, C]`, kv_b `[Lk, 2C]`, out_b `[Lq, C]` (zeroed), `head` and `p`
+    /// `[Lq, C]`, kv_b `[Lk, 2C]`, out_b `[Lq, C]` (zeroed); `head`, `p` and
+    /// `live` (each query's [`live_chunks`], found once for all heads)
     /// scratch.
     #[allow(clippy::too_many_arguments)]
     fn attend_rows(
@@ -444,18 +440,19 @@ wide! {
         scale: f32,
         head: &mut HeadKv,
         p: &mut [f32],
+        live: &mut Vec<Range<usize>>,
         out_b: &mut [f32],
     ) {
         let (lq, lk, c) = (d.lq, d.lk, d.c);
         let dh = c / d.heads;
+        live.clear();
+        live.extend((0..lq).map(|i| live_chunks(d.bias_row(bias, bi, i))));
         for hh in 0..d.heads {
             head.fill(kv_b, c, hh);
-            for i in 0..lq {
+            for (i, chunks) in live.iter().enumerate() {
                 let qh = &q_b[i * c + hh * dh..][..dh];
-                let bias_i = d.bias_row(bias, bi, i);
-                let live = live_chunks(bias_i);
-                let keys = live.start * 8..lk.min(live.end * 8);
-                head.weights(qh, bias_i, scale, live, p);
+                let keys = chunks.start * 8..lk.min(chunks.end * 8);
+                head.weights(qh, d.bias_row(bias, bi, i), scale, chunks.clone(), p);
                 weighted_sum(
                     &p[keys.clone()],
                     &head.v[keys.start * dh..],
@@ -598,12 +595,12 @@ impl CustomOp3 for FusedAttention {
             || {
                 let head = HeadKv::new(dh, lk, false);
                 let p = vec![0f32; head.lkp];
-                (head, p)
+                (head, p, Vec::with_capacity(lq))
             },
-            |(head, p), (bi, out_b)| {
+            |(head, p, live), (bi, out_b)| {
                 let kv_b = &kv[bi * lk * 2 * c..][..lk * 2 * c];
                 let q_b = &q[bi * lq * c..][..lq * c];
-                attend_rows(q_b, kv_b, &d, bias, bi, self.scale, head, p, out_b);
+                attend_rows(q_b, kv_b, &d, bias, bi, self.scale, head, p, live, out_b);
             },
         );
         Ok((CpuStorage::F32(out), Shape::from((d.b, lq, c))))

@@ -632,7 +632,7 @@ impl RoadMap {
         self.index
             .lanes_within(point, radius_m)
             .into_iter()
-            .map(|(lane, _)| self.lanes[lane].to_scene_lane())
+            .filter_map(|(lane, _)| self.scene_lane(lane).cloned())
             .collect()
     }
 }
