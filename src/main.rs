@@ -16,6 +16,7 @@ mod train_cmd;
 use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
+use destine_predictor::AgentKind;
 use destine_sim::ego::controller::PlannerKind;
 
 /// Closed-loop SUMO traffic simulation with the DESTINE trajectory predictor.
@@ -89,6 +90,12 @@ enum Command {
         /// predictions, SUMO's checks off) or `sumo` (SUMO's driver model).
         #[arg(long, default_value = "predictive")]
         planner: PlannerKind,
+        /// Leave agents of this kind (passenger, truck, bus, motorcycle,
+        /// bicycle, pedestrian, other; repeatable or comma-separated) out of
+        /// the predictor's scene: SUMO still simulates them, nobody predicts
+        /// or scores them, and the others are predicted without them.
+        #[arg(long, value_delimiter = ',', value_parser = agent_kind)]
+        hide: Vec<AgentKind>,
         #[command(flatten)]
         sumo: SumoArgs,
     },
@@ -238,6 +245,14 @@ fn positive_seconds(s: &str) -> Result<f64, String> {
     }
 }
 
+/// `--hide`: an agent kind by its name.
+fn agent_kind(s: &str) -> Result<AgentKind, String> {
+    AgentKind::from_name(s.trim()).ok_or_else(|| {
+        let names: Vec<&str> = AgentKind::ALL.iter().map(|k| k.as_str()).collect();
+        format!("{s} is not an agent kind ({})", names.join(", "))
+    })
+}
+
 /// `--warmup-s`: a finite number of seconds >= 0.
 fn non_negative_seconds(s: &str) -> Result<f64, String> {
     match s.trim().parse::<f64>() {
@@ -303,6 +318,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
             behaviours,
             ego,
             planner,
+            hide,
             sumo,
         } => {
             let request = predictors::PredictorRequest {
@@ -330,6 +346,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
                 ego: run_ego,
                 progress: true,
                 behaviours,
+                hidden_kinds: hide,
             };
             plan.window()?;
             let predictor = predictors::make_with(&predictor, &request)?;

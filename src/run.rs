@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
-use destine_predictor::Predictor;
+use destine_predictor::{AgentKind, Predictor};
 use destine_sim::backend::BackendKind;
 use destine_sim::driver::{Driver, DriverOptions, RunSummary};
 use destine_sim::ego::controller::{EgoConfig, EgoSelect, PlannerKind};
@@ -34,6 +34,8 @@ pub struct RunPlan {
     pub behaviours: Vec<destine_sim::behaviour::BehaviourSpec>,
     /// An ego and its planner (issue #15), absent: none.
     pub ego: Option<EgoConfig>,
+    /// Agent kinds left out of the predictor's scene (`--hide`).
+    pub hidden_kinds: Vec<AgentKind>,
 }
 
 /// The ego of a run: `--ego` (else the scenario's) with `--planner`.
@@ -167,6 +169,7 @@ pub fn run_plan(
         predict_every: plan.predict_every,
         // The driver compares absolute simulation times.
         warmup_s: window.begin_s + plan.warmup_s,
+        hidden_kinds: plan.hidden_kinds.clone(),
         ..DriverOptions::default()
     };
     let mut driver = Driver::new(
@@ -205,6 +208,7 @@ pub fn run_plan(
         "planner": plan.ego.as_ref().map(|e| e.planner.name()),
         "sumo_version": sumo_version,
         "backend": plan.backend.name(),
+        "hidden": plan.hidden_kinds.iter().map(|k| k.as_str()).collect::<Vec<_>>(),
     }))?;
     if let Some(info) = predictor.map(|p| p.info()).filter(|i| !i.trained) {
         driver.event(

@@ -363,6 +363,7 @@ fn plan_for(
     ego: Option<destine_sim::ego::controller::EgoConfig>,
 ) -> RunPlan {
     RunPlan {
+        hidden_kinds: Vec::new(),
         scenario: r.scenario.clone(),
         seed: r.seed,
         duration_s: r.duration_s,

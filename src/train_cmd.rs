@@ -44,6 +44,11 @@ pub struct TrainArgs {
     /// from their exact predictions.
     #[arg(long)]
     pub lane_signals: bool,
+    /// Give the model the pedestrian crossings among its lane vectors
+    /// (`lanes_keep_crossings`). The input width is unchanged, so --init
+    /// weights load as they are.
+    #[arg(long)]
+    pub lane_crossings: bool,
     /// Continue from the checkpoint in --out.
     #[arg(long)]
     pub resume: bool,
@@ -101,6 +106,7 @@ fn load_all(root: &Path, limit: Option<usize>) -> anyhow::Result<Vec<TrainSample
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let mut cfg = PredictorConfig::preset(&args.preset)?.module_variant(&args.variant)?;
     cfg.lane_features.signals |= args.lane_signals;
+    cfg.lanes_keep_crossings |= args.lane_crossings;
     let recipe = TrainConfig::for_preset(&args.preset);
     let tc = if args.init.is_some() {
         // A fine-tune: the goals are already learned (no teacher forcing,
@@ -143,6 +149,11 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
                 model = model
                     .with_lane_signals()
                     .with_context(|| format!("adding lane signals to {}", path.display()))?;
+            }
+            if args.lane_crossings {
+                model = model
+                    .with_lane_crossings()
+                    .with_context(|| format!("adding lane crossings to {}", path.display()))?;
             }
             eprintln!("starting from {} (its own config)", path.display());
             (model.config().clone(), Some(model))

@@ -139,11 +139,16 @@ pub struct PredictorConfig {
     /// `max_lane_segments`.
     #[serde(default = "default_lane_selection")]
     pub lane_selection: LaneSelection,
-    /// Leave out lanes that carry no vehicles (`LaneType::Pedestrian`: the
-    /// sidewalks and crossings a closed-loop scene holds and a harvested map
-    /// archive does not).
+    /// Leave out the sidewalks and walking areas (`LaneType::Pedestrian`),
+    /// which a closed-loop scene holds and a harvested map archive does not.
     #[serde(default)]
     pub lanes_drivable_only: bool,
+    /// Show the model the pedestrian crossings
+    /// ([`crate::LaneType::Crossing`]), where vehicles yield to people
+    /// (issue #16). Off, as every model before it was trained, they are left
+    /// out.
+    #[serde(default)]
+    pub lanes_keep_crossings: bool,
     /// Extra lane features (topology, signals).
     #[serde(default)]
     pub lane_features: LaneFeatureConfig,
@@ -215,6 +220,7 @@ impl PredictorConfig {
             lane_segment_m: 5.0,
             lane_selection: LaneSelection::Nearest,
             lanes_drivable_only: false,
+            lanes_keep_crossings: false,
             lane_features: LaneFeatureConfig::default(),
             canonical_agent_attributes: false,
             dropout: 0.0,

@@ -33,7 +33,7 @@ pub const GLOBAL_FEATURES: usize = 4;
 /// [`lane_feature_dim`].
 pub const LANE_FEATURES: usize = 6;
 /// Topology features of a lane vector (after the basic ones): lane type
-/// one-hot in [`LaneType::ALL`] order (4), a drivable left / right neighbour
+/// one-hot in [`LaneType::index`] order (4), a drivable left / right neighbour
 /// in the scene (2), drivable successors and predecessors in the scene / 3,
 /// at most 1 (2), the lane's turn one-hot straight / left / right / U-turn
 /// (4), whether some successor turns left (U-turns included) / goes straight
@@ -190,8 +190,10 @@ struct LaneVector {
     lane: usize,
     /// Distance along the centre line from the piece's end to the lane's end, metres.
     to_lane_end_m: f64,
-    /// The lane carries no vehicles (`LaneType::Pedestrian`).
+    /// The lane carries no vehicles ([`LaneType::is_pedestrian`]).
     pedestrian: bool,
+    /// The lane is a pedestrian crossing (`LaneType::Crossing`).
+    crossing: bool,
 }
 
 /// What the topology and signal features say of one lane of a scene.
@@ -224,10 +226,11 @@ fn lane_contexts(scene: &Scene) -> Vec<LaneContext> {
         .map(|l| LaneTurn::of_centerline(&l.centerline))
         .collect();
     let drivable = |id: &str| -> Option<usize> {
-        by_id
-            .get(id)
-            .copied()
-            .filter(|&j| scene.lanes[j].lane_type != Some(LaneType::Pedestrian))
+        by_id.get(id).copied().filter(|&j| {
+            !scene.lanes[j]
+                .lane_type
+                .is_some_and(LaneType::is_pedestrian)
+        })
     };
     scene
         .lanes
@@ -251,7 +254,9 @@ fn lane_contexts(scene: &Scene) -> Vec<LaneContext> {
                 predecessors: l.predecessors.iter().filter_map(|id| drivable(id)).count(),
                 turn: turns[i],
                 leads,
-                signal: l.signal,
+                // A crossing's light is the pedestrians': harvested map
+                // archives do not hold it, so the closed loop does not show it.
+                signal: l.signal.filter(|_| l.lane_type != Some(LaneType::Crossing)),
             }
         })
         .collect()
@@ -268,7 +273,7 @@ fn lane_extra_features(
 ) {
     let flag = |b: bool| if b { 1.0 } else { 0.0 };
     if cfg.lane_features.topology {
-        let mut ty = [0.0; 4];
+        let mut ty = [0.0; LaneType::ONE_HOT];
         if let Some(t) = ctx.lane_type {
             ty[t.index()] = 1.0;
         }
@@ -421,7 +426,8 @@ fn lane_vectors(scene: &Scene, max_len_m: f64) -> Vec<LaneVector> {
                     intersection: lane.is_intersection,
                     lane: lane_index,
                     to_lane_end_m: (total_m - (along_m + f1 * len)).max(0.0),
-                    pedestrian: lane.lane_type == Some(LaneType::Pedestrian),
+                    pedestrian: lane.lane_type.is_some_and(LaneType::is_pedestrian),
+                    crossing: lane.lane_type == Some(LaneType::Crossing),
                 });
             }
             along_m += len;
@@ -449,22 +455,26 @@ fn neighbours_near(scene: &Scene, ai: usize, p0: [f64; 2], r2: f64, cap: usize) 
     cands.into_iter().map(|(_, j)| j).collect()
 }
 
-/// Indices of the lane vectors whose midpoints lie within r of `p0`, the
-/// nearest first (ties by index), at most `cap`.
-fn lanes_near(lanes: &IndexedLanes, p0: [f64; 2], r2: f64, cap: usize) -> Vec<usize> {
-    lanes_ranked(lanes, p0, p0, r2, cap, false)
+/// Whether agents attend to lane vector `l` under `cfg`: a crossing with
+/// `lanes_keep_crossings`, a sidewalk or walking area without
+/// `lanes_drivable_only`, any other lane always.
+fn lane_kept(cfg: &PredictorConfig, l: &LaneVector) -> bool {
+    if l.crossing {
+        cfg.lanes_keep_crossings
+    } else {
+        !(l.pedestrian && cfg.lanes_drivable_only)
+    }
 }
 
-/// Indices of the lane vectors whose midpoints lie within r of `p0` (and
-/// carry vehicles, with `drivable_only`), nearest to `focus` first (ties by
-/// index), at most `cap`.
+/// Indices of the lane vectors whose midpoints lie within r of `p0` and that
+/// `cfg` keeps ([`lane_kept`]), nearest to `focus` first (ties by index), at
+/// most `cfg.max_lane_segments`.
 fn lanes_ranked(
+    cfg: &PredictorConfig,
     lanes: &IndexedLanes,
     p0: [f64; 2],
     focus: [f64; 2],
     r2: f64,
-    cap: usize,
-    drivable_only: bool,
 ) -> Vec<usize> {
     // The full sort below makes the result independent of the order in
     // which the grid hands out its candidates.
@@ -473,14 +483,14 @@ fn lanes_ranked(
         .candidates(p0, r2.sqrt())
         .into_iter()
         .filter_map(|li| Some((li, lanes.vectors.get(li)?)))
-        .filter(|(_, l)| !(drivable_only && l.pedestrian))
+        .filter(|(_, l)| lane_kept(cfg, l))
         .filter_map(|(li, l)| {
             let m = l.midpoint();
             (dist2(p0, m) <= r2).then_some((dist2(focus, m), li))
         })
         .collect();
     lc.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    lc.truncate(cap);
+    lc.truncate(cfg.max_lane_segments);
     lc.into_iter().map(|(_, li)| li).collect()
 }
 
@@ -495,10 +505,7 @@ fn lanes_for_agent(
 ) -> Vec<usize> {
     let p0 = [fr.x_m, fr.y_m];
     match cfg.lane_selection {
-        LaneSelection::Nearest if !cfg.lanes_drivable_only => {
-            lanes_near(lanes, p0, r2, cfg.max_lane_segments)
-        }
-        LaneSelection::Nearest => lanes_ranked(lanes, p0, p0, r2, cfg.max_lane_segments, true),
+        LaneSelection::Nearest => lanes_ranked(cfg, lanes, p0, p0, r2),
         LaneSelection::Ahead {
             lead_s,
             min_lead_m,
@@ -511,14 +518,7 @@ fn lanes_for_agent(
             };
             let lead_m = (lead_s * speed).clamp(min_lead_m, max_lead_m);
             let focus = fr.world_from_agent([lead_m, 0.0]);
-            lanes_ranked(
-                lanes,
-                p0,
-                focus,
-                r2,
-                cfg.max_lane_segments,
-                cfg.lanes_drivable_only,
-            )
+            lanes_ranked(cfg, lanes, p0, focus, r2)
         }
     }
 }
@@ -1102,13 +1102,38 @@ mod tests {
         assert_eq!(kept(&cfg, &scene).len(), 80);
         let only = PredictorConfig {
             lanes_drivable_only: true,
-            ..cfg
+            ..cfg.clone()
         };
         let v = kept(&only, &scene);
         assert_eq!(v.len(), 60);
         assert!(v
             .iter()
             .all(|f| (f64::from(f[1]) / POS_SCALE - 1.0).abs() > 0.1));
+        // A crossing is dropped unless lanes_keep_crossings, with or
+        // without the sidewalks.
+        scene.lanes.push(SceneLane {
+            lane_type: Some(LaneType::Crossing),
+            ..straight("zebra", -2.0, 2.0, -1.0)
+        });
+        assert_eq!(kept(&only, &scene).len(), 60);
+        let crossings = PredictorConfig {
+            lanes_keep_crossings: true,
+            ..only.clone()
+        };
+        let v = kept(&crossings, &scene);
+        assert_eq!(v.len(), 61);
+        assert_eq!(
+            v.iter()
+                .filter(|f| (f64::from(f[1]) / POS_SCALE + 1.0).abs() < 0.1)
+                .count(),
+            1
+        );
+        let everything = PredictorConfig {
+            lanes_drivable_only: false,
+            ..crossings.clone()
+        };
+        assert_eq!(kept(&everything, &scene).len(), 81);
+        assert_eq!(kept(&cfg, &scene).len(), 80);
     }
 
     #[test]

@@ -574,6 +574,21 @@ impl Destine {
         Ok(model)
     }
 
+    /// This model with `lanes_keep_crossings` turned on: the same weights,
+    /// shown the pedestrian crossings among its lane vectors too. A model
+    /// that has them is returned as it is.
+    pub fn with_lane_crossings(self) -> Result<Self, ModelError> {
+        if self.cfg.lanes_keep_crossings {
+            return Ok(self);
+        }
+        let mut cfg = self.cfg.clone();
+        cfg.lanes_keep_crossings = true;
+        let tensors = frozen_tensors(&self.varmap)?;
+        let mut model = Self::new(&cfg, 0, &self.device)?;
+        model.assign(&tensors)?;
+        Ok(model)
+    }
+
     /// Sets every variable from `tensors` (names as [`Destine::named_tensors`]);
     /// missing, extra or mis-shaped tensors are errors.
     pub fn assign(&mut self, tensors: &HashMap<String, Tensor>) -> Result<(), ModelError> {

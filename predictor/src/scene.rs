@@ -61,6 +61,11 @@ impl AgentKind {
         }
     }
 
+    /// The kind of a snake_case name ([`AgentKind::as_str`]).
+    pub fn from_name(name: &str) -> Option<AgentKind> {
+        AgentKind::ALL.into_iter().find(|k| k.as_str() == name)
+    }
+
     /// The snake_case name used in summaries and recordings.
     pub fn as_str(self) -> &'static str {
         match self {
@@ -131,27 +136,35 @@ pub enum LaneType {
     Bus,
     /// Bicycles only.
     Bike,
-    /// No vehicle at all (SUMO sidewalks, crossings and walking areas).
+    /// No vehicle at all (SUMO sidewalks and walking areas).
     Pedestrian,
+    /// A pedestrian crossing over a carriageway (SUMO crossings, Argoverse
+    /// 2 `pedestrian_crossings`): people walk along it, vehicles across.
+    Crossing,
 }
 
 impl LaneType {
-    /// All types, in the order of the lane-type one-hot features.
-    pub const ALL: [LaneType; 4] = [
-        LaneType::Vehicle,
-        LaneType::Bus,
-        LaneType::Bike,
-        LaneType::Pedestrian,
-    ];
+    /// Columns of the lane-type one-hot features: vehicle, bus, bike, no
+    /// vehicles.
+    pub const ONE_HOT: usize = 4;
 
-    /// Index into [`LaneType::ALL`].
+    /// Column of the lane-type one-hot features. A crossing shares the
+    /// no-vehicles column with the sidewalks, so that the lane input keeps
+    /// its width (see
+    /// [`crate::config::PredictorConfig::lanes_keep_crossings`]).
     pub fn index(self) -> usize {
         match self {
             LaneType::Vehicle => 0,
             LaneType::Bus => 1,
             LaneType::Bike => 2,
-            LaneType::Pedestrian => 3,
+            LaneType::Pedestrian | LaneType::Crossing => 3,
         }
+    }
+
+    /// True for lanes no vehicle drives along (sidewalks, walking areas,
+    /// crossings).
+    pub fn is_pedestrian(self) -> bool {
+        matches!(self, LaneType::Pedestrian | LaneType::Crossing)
     }
 }
 

@@ -17,7 +17,7 @@ use destine_predictor::dataset::{
     Av2TrackCategory, CenterlineSource, DatasetError, DrivablePolygons, ScenarioFiles,
 };
 use destine_predictor::metrics::{DrivableArea, MetricsAccumulator};
-use destine_predictor::{AgentKind, AgentState, Predictor, T_OBS, T_PRED};
+use destine_predictor::{AgentKind, AgentState, LaneType, Predictor, T_OBS, T_PRED};
 
 const SAMPLE_ID: &str = "0a1e6f0a-1817-4a98-b02e-db8c9327d151";
 
@@ -140,7 +140,24 @@ fn real_sample_becomes_a_sensible_scene() {
         let step_m = (w[1].x_m - w[0].x_m).hypot(w[1].y_m - w[0].y_m);
         assert!(step_m < 4.0, "{step_m}");
     }
-    assert_eq!(scene.lanes.len(), 71);
+    // 71 lane segments, then the 6 pedestrian crossings.
+    assert_eq!(scene.lanes.len(), 77);
+    assert!(scene.lanes[..71]
+        .iter()
+        .all(|l| l.lane_type != Some(LaneType::Crossing)));
+    assert!(scene.lanes[71..]
+        .iter()
+        .all(|l| l.lane_type == Some(LaneType::Crossing) && l.is_intersection));
+    // Each crossing runs from kerb to kerb: 12-16 m in the sample.
+    for l in &scene.lanes[71..] {
+        let (a, b) = (l.centerline[0], l.centerline[l.centerline.len() - 1]);
+        let len_m = (b[0] - a[0]).hypot(b[1] - a[1]);
+        assert!(
+            (10.0..20.0).contains(&len_m),
+            "crossing {}: {len_m} m",
+            l.id
+        );
+    }
     assert!(scene
         .lanes
         .iter()

@@ -55,6 +55,10 @@ pub struct DriverOptions {
     pub lane_radius_m: f64,
     /// No predictions before this simulation time (the network fills up).
     pub warmup_s: f64,
+    /// Agents of these kinds are simulated but left out of the predictor's
+    /// scene, so they are neither predicted nor scored, and nothing else is
+    /// predicted from them: an input ablation (issue #16).
+    pub hidden_kinds: Vec<AgentKind>,
 }
 
 impl Default for DriverOptions {
@@ -64,6 +68,7 @@ impl Default for DriverOptions {
             min_history_steps: 10,
             lane_radius_m: 50.0,
             warmup_s: 0.0,
+            hidden_kinds: Vec::new(),
         }
     }
 }
@@ -173,6 +178,10 @@ pub struct RunSummary {
     /// The ego's episodes and metrics (absent when the run has no ego).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ego: Option<EgoReport>,
+    /// The agent kinds left out of the predictor's scene
+    /// ([`DriverOptions::hidden_kinds`]; absent when none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub hidden: Vec<String>,
     /// Warnings about the behaviour schedule (targets that never appeared,
     /// start times the run never reached), also in the recording's events.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -768,7 +777,10 @@ impl<'a> Driver<'a> {
     fn scene_with(&self, lanes: bool) -> Scene {
         let mut agents = Vec::new();
         for (id, t) in &self.tracks {
-            if self.gone.contains_key(id) || t.last_step != self.step {
+            if self.gone.contains_key(id)
+                || t.last_step != self.step
+                || self.opts.hidden_kinds.contains(&t.kind)
+            {
                 continue;
             }
             let history = t.history(T_OBS);
@@ -1005,6 +1017,7 @@ impl<'a> Driver<'a> {
             watches,
             mut warnings,
             ego,
+            opts,
             ..
         } = self;
         let mut by_name: BTreeMap<String, (usize, usize, Vec<f64>)> = BTreeMap::new();
@@ -1048,6 +1061,11 @@ impl<'a> Driver<'a> {
             error,
             recovery,
             ego: ego.map(|e| e.report()),
+            hidden: opts
+                .hidden_kinds
+                .iter()
+                .map(|k| k.as_str().to_owned())
+                .collect(),
             warnings: {
                 warnings.extend(end_warnings.iter().cloned());
                 warnings

@@ -27,7 +27,7 @@ use crate::sample::TrainSample;
 pub const CACHE_DIR: &str = ".destine-cache";
 /// Bumped whenever [`TrainSample`] or the conversion of a scenario folder
 /// into one changes, so that old caches are converted again.
-pub const CACHE_FORMAT: u32 = 1;
+pub const CACHE_FORMAT: u32 = 2;
 /// Samples per shard (~30-60 MB at harvest sizes).
 const SHARD_SAMPLES: usize = 256;
 const MANIFEST: &str = "manifest.json";

@@ -2,7 +2,7 @@
 //! timestep and the realized future), and the small conversions between AV2's
 //! vocabulary and ours.
 
-use super::map::{Av2LaneSegment, Av2LaneType, Av2Map};
+use super::map::{Av2LaneSegment, Av2LaneType, Av2Map, Av2PedestrianCrossing, Av2Point};
 use super::scenario::{Av2ObjectType, Av2Scenario, Av2Track};
 use super::DatasetError;
 use crate::sample::TrainSample;
@@ -182,12 +182,59 @@ pub fn lane_type_from_av2(t: Av2LaneType) -> LaneType {
     }
 }
 
-/// `[L]` every lane segment of the map, by ascending id.
+/// One pedestrian crossing as a [`SceneLane`] of type
+/// [`LaneType::Crossing`] (id = the crossing id in decimal): its centre line
+/// runs between `edge2` (left) and `edge1` (right), pointwise where the two
+/// have as many points (as harvests write them and AV2's two-point edges
+/// are), else as [`centerline_from_boundaries`] resamples them. A crossing
+/// lies inside a junction and has no topology. `None` when an edge is empty.
+pub fn crossing_lane(crossing: &Av2PedestrianCrossing) -> Option<SceneLane> {
+    let left: Vec<[f64; 2]> = crossing.edge2.iter().map(Av2Point::xy).collect();
+    let right: Vec<[f64; 2]> = crossing.edge1.iter().map(Av2Point::xy).collect();
+    let (centerline, width_m) = if left.len() == right.len() && left.len() >= 2 {
+        let center = left
+            .iter()
+            .zip(&right)
+            .map(|(a, b)| [0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1])])
+            .collect();
+        let width_m = left
+            .iter()
+            .zip(&right)
+            .map(|(a, b)| (a[0] - b[0]).hypot(a[1] - b[1]))
+            .sum::<f64>()
+            / left.len() as f64;
+        (center, width_m)
+    } else {
+        centerline_from_boundaries(&left, &right)?
+    };
+    Some(SceneLane {
+        id: crossing.id.to_string(),
+        centerline,
+        width_m,
+        is_intersection: true,
+        lane_type: Some(LaneType::Crossing),
+        successors: Vec::new(),
+        predecessors: Vec::new(),
+        left_neighbor: None,
+        right_neighbor: None,
+        signal: None,
+    })
+}
+
+/// `[L]` every lane segment of the map by ascending id, then every
+/// pedestrian crossing whose id no lane segment has, by ascending id
+/// ([`crossing_lane`]).
 pub fn lanes_from_map(map: &Av2Map, source: CenterlineSource) -> Vec<SceneLane> {
-    map.lane_segments
+    let segments = map
+        .lane_segments
         .values()
-        .filter_map(|l| scene_lane(l, source))
-        .collect()
+        .filter_map(|l| scene_lane(l, source));
+    let crossings = map
+        .pedestrian_crossings
+        .values()
+        .filter(|c| !map.lane_segments.contains_key(&c.id))
+        .filter_map(crossing_lane);
+    segments.chain(crossings).collect()
 }
 
 /// The last timestep at which the focal track is observed (`observed` flag):

@@ -217,28 +217,31 @@ mod tests {
     use super::*;
     use destine_predictor::config::PredictorConfig;
     use destine_predictor::dataset::{lanes_from_map, CenterlineSource};
-    use destine_predictor::features::kept_lane_features;
+    use destine_predictor::features::{kept_lane_features, LANE_FEATURES};
     use destine_predictor::sample::{synthetic_track, SyntheticMotion};
-    use destine_predictor::{AgentKind, Scene, SceneAgent, SceneLane};
+    use destine_predictor::{AgentKind, LaneType, Scene, SceneAgent, SceneLane};
 
-    /// The `cpu2` lane inputs of an agent are the same whether its lanes come
-    /// from a harvested map archive (training) or from the network as the
-    /// driver gathers them (closed loop): same vectors, same topology
-    /// features, widths to the archive's millimetres.
-    #[test]
-    fn harvested_and_closed_loop_lanes_give_the_same_inputs() {
+    /// The lane inputs of an agent under `cfg` are the same whether its
+    /// lanes come from a harvested map archive (training) or from the network
+    /// as the driver gathers them (closed loop): same vectors, same topology
+    /// features, widths to the archive's millimetres. Returns how many agents
+    /// were compared (one on every `step`-th lane) and how many of their lane
+    /// rows are crossings.
+    fn same_lane_inputs(net_file: &str, cfg: &PredictorConfig, step: usize) -> (usize, usize) {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../scenarios/random/random.net.xml");
+            .join("../scenarios")
+            .join(net_file);
         let net = RoadMap::from_file(path).unwrap();
         let catalog = MapCatalog::new(&net);
-        let cfg = PredictorConfig::cpu2();
+        let crossing_column = LANE_FEATURES + LaneType::Crossing.index();
+        let mut crossing_rows = 0;
         let mut compared = 0;
         let mut worst_width_m = 0.0f64;
         for lane in net
             .lanes()
             .iter()
             .filter(|l| l.function == EdgeFunction::Normal && l.allows(VehicleClass::Passenger))
-            .step_by(7)
+            .step_by(step)
         {
             let (p, q) = (lane.centerline[0], lane.centerline[1]);
             let mid = [(p[0] + q[0]) / 2.0, (p[1] + q[1]) / 2.0];
@@ -273,7 +276,7 @@ mod tests {
             // boundaries and so reads up to ~6 % wider on sharp curves
             // (3.38 m for a 3.2 m lane): compared after, to 0.25 m.
             let rows = |s: &Scene| -> Vec<(Vec<i64>, f64)> {
-                let mut v: Vec<(Vec<i64>, f64)> = kept_lane_features(&cfg, s)[0]
+                let mut v: Vec<(Vec<i64>, f64)> = kept_lane_features(cfg, s)[0]
                     .iter()
                     .map(|r| {
                         let key = r
@@ -299,11 +302,38 @@ mod tests {
                     lane.id
                 );
             }
+            crossing_rows += kept_lane_features(cfg, &harvested)[0]
+                .iter()
+                .filter(|r| r[crossing_column] == 1.0)
+                .count();
             compared += 1;
         }
-        assert!(compared > 20, "{compared}");
         eprintln!(
-            "{compared} agents: same cpu2 lane inputs; widths differ by up to {worst_width_m:.3} m"
+            "{net_file}: {compared} agents, same lane inputs, {crossing_rows} crossing rows; \
+             widths differ by up to {worst_width_m:.3} m"
         );
+        (compared, crossing_rows)
+    }
+
+    #[test]
+    fn harvested_and_closed_loop_lanes_give_the_same_inputs() {
+        let (compared, crossing_rows) =
+            same_lane_inputs("random/random.net.xml", &PredictorConfig::cpu2(), 7);
+        assert!(compared > 20, "{compared}");
+        assert_eq!(crossing_rows, 0);
+    }
+
+    /// With `lanes_keep_crossings`, the crossings of a network with
+    /// sidewalks reach the model the same way from both sources, and the
+    /// sidewalks and walking areas reach it from neither.
+    #[test]
+    fn harvested_and_closed_loop_crossings_give_the_same_inputs() {
+        let cfg = PredictorConfig {
+            lanes_keep_crossings: true,
+            ..PredictorConfig::cpu2()
+        };
+        let (compared, crossing_rows) = same_lane_inputs("walkers/walkers.net.xml", &cfg, 1);
+        assert!(compared > 20, "{compared}");
+        assert!(crossing_rows > 0, "no crossing reached the model");
     }
 }

@@ -288,8 +288,9 @@ impl Lane {
         outline
     }
 
-    /// What may use the lane, in the predictor's terms: no vehicle at all
-    /// (sidewalks, crossings, walking areas) is `Pedestrian`; buses or
+    /// What may use the lane, in the predictor's terms: a crossing is
+    /// `Crossing`, any other lane without vehicles (sidewalks, walking
+    /// areas) `Pedestrian`; buses or
     /// bicycles only (no passenger cars, no trucks) `Bus` or `Bike`, as the
     /// harvest's AV2 `lane_type`; anything else `Vehicle`.
     pub fn lane_type(&self) -> LaneType {
@@ -299,7 +300,11 @@ impl Lane {
                 && !self.allows(VehicleClass::Truck)
         };
         if !self.is_drivable() {
-            LaneType::Pedestrian
+            if self.function == EdgeFunction::Crossing {
+                LaneType::Crossing
+            } else {
+                LaneType::Pedestrian
+            }
         } else if only(VehicleClass::Bus) {
             LaneType::Bus
         } else if only(VehicleClass::Bicycle) && !self.allows(VehicleClass::Bus) {
