@@ -95,6 +95,61 @@ fn people_are_scored_recorded_as_discs_and_inspected_by_class() {
     assert!(text.contains("pedestrian K=6"), "{text}");
 }
 
+/// `--hide pedestrian`: SUMO still walks the people (the vehicles' motion is
+/// the same), but nobody predicts or scores them, and a predictor that needs
+/// no neighbours (physics6) scores the vehicles exactly as with them.
+#[test]
+fn hidden_people_are_simulated_but_neither_predicted_nor_scored() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, extra: &[&str]| {
+        let summary = dir.path().join(name);
+        let mut args = vec![
+            "run",
+            "--predictor",
+            "physics6",
+            "--duration-s",
+            "60",
+            "--warmup-s",
+            "40",
+            "--summary",
+            summary.to_str().unwrap(),
+        ];
+        let walkers = scenario("walkers");
+        args.insert(1, &walkers);
+        args.extend_from_slice(extra);
+        ok(&destine(&args));
+        read_json(&summary)
+    };
+    let seen = run("seen.json", &[]);
+    let hidden = run("hidden.json", &["--hide", "pedestrian"]);
+    assert!(seen.get("hidden").is_none(), "{}", seen["hidden"]);
+    assert_eq!(hidden["hidden"], serde_json::json!(["pedestrian"]));
+    assert!(
+        seen["by_class"]["pedestrian"]["k6"]["count"]
+            .as_u64()
+            .unwrap()
+            > 100
+    );
+    assert!(
+        hidden["by_class"].get("pedestrian").is_none(),
+        "{}",
+        hidden["by_class"]
+    );
+    assert!(
+        hidden["by_class"]["vehicle"]["k6"]["count"]
+            .as_u64()
+            .unwrap()
+            > 50
+    );
+    assert_eq!(hidden["by_class"]["vehicle"], seen["by_class"]["vehicle"]);
+    assert!(hidden["scored"].as_u64() < seen["scored"].as_u64());
+
+    let out = destine(&["run", &scenario("walkers"), "--hide", "walker"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("walker is not an agent kind"), "{err}");
+}
+
 #[test]
 fn harvest_writes_people_as_pedestrian_tracks() {
     let dir = tempfile::tempdir().unwrap();
