@@ -130,20 +130,27 @@ pub fn centerline_from_boundaries(
         .max(right.len())
         .max(by_spacing)
         .clamp(2, MAX_CENTERLINE_POINTS);
-    let l = resample_polyline(left, n);
-    let r = resample_polyline(right, n);
-    let center = l
+    Some(mean_of_pairs(
+        &resample_polyline(left, n),
+        &resample_polyline(right, n),
+    ))
+}
+
+/// The midpoints of the point pairs of two boundaries of equal length
+/// (`[P, 2]` each, P >= 1), and the mean distance between the pairs.
+fn mean_of_pairs(left: &[[f64; 2]], right: &[[f64; 2]]) -> (Vec<[f64; 2]>, f64) {
+    let center = left
         .iter()
-        .zip(&r)
+        .zip(right)
         .map(|(a, b)| [0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1])])
         .collect();
-    let width_m = l
+    let width_m = left
         .iter()
-        .zip(&r)
+        .zip(right)
         .map(|(a, b)| (a[0] - b[0]).hypot(a[1] - b[1]))
         .sum::<f64>()
-        / n as f64;
-    Some((center, width_m))
+        / left.len().max(1) as f64;
+    (center, width_m)
 }
 
 /// One lane segment as a [`SceneLane`] (id = the segment id in decimal;
@@ -192,18 +199,7 @@ pub fn crossing_lane(crossing: &Av2PedestrianCrossing) -> Option<SceneLane> {
     let left: Vec<[f64; 2]> = crossing.edge2.iter().map(Av2Point::xy).collect();
     let right: Vec<[f64; 2]> = crossing.edge1.iter().map(Av2Point::xy).collect();
     let (centerline, width_m) = if left.len() == right.len() && left.len() >= 2 {
-        let center = left
-            .iter()
-            .zip(&right)
-            .map(|(a, b)| [0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1])])
-            .collect();
-        let width_m = left
-            .iter()
-            .zip(&right)
-            .map(|(a, b)| (a[0] - b[0]).hypot(a[1] - b[1]))
-            .sum::<f64>()
-            / left.len() as f64;
-        (center, width_m)
+        mean_of_pairs(&left, &right)
     } else {
         centerline_from_boundaries(&left, &right)?
     };
