@@ -963,6 +963,7 @@ mod tests {
     use super::*;
     use crate::sample::{mirror_scene, synthetic_track, SyntheticMotion};
     use crate::{SceneAgent, SceneLane};
+    use std::sync::Arc;
 
     /// One agent at the origin heading +x at `speed` m/s.
     fn agent(speed: f64) -> SceneAgent {
@@ -1026,11 +1027,13 @@ mod tests {
         Scene {
             time_s: 0.0,
             agents: vec![agent(10.0)],
-            lanes: vec![
+            lanes: [
                 straight("m", -60.0, 60.0, 0.0),
                 straight("l", -60.0, 60.0, 3.5),
                 straight("r", -60.0, 60.0, -3.5),
-            ],
+            ]
+            .map(Arc::new)
+            .to_vec(),
         }
     }
 
@@ -1091,10 +1094,10 @@ mod tests {
     #[test]
     fn drivable_only_drops_pedestrian_lanes() {
         let mut scene = three_lanes();
-        scene.lanes.push(SceneLane {
+        scene.lanes.push(Arc::new(SceneLane {
             lane_type: Some(LaneType::Pedestrian),
             ..straight("walk", -60.0, 60.0, 1.0)
-        });
+        }));
         let cfg = PredictorConfig {
             max_lane_segments: 1000,
             ..PredictorConfig::cpu()
@@ -1111,10 +1114,10 @@ mod tests {
             .all(|f| (f64::from(f[1]) / POS_SCALE - 1.0).abs() > 0.1));
         // A crossing is dropped unless lanes_keep_crossings, with or
         // without the sidewalks.
-        scene.lanes.push(SceneLane {
+        scene.lanes.push(Arc::new(SceneLane {
             lane_type: Some(LaneType::Crossing),
             ..straight("zebra", -2.0, 2.0, -1.0)
-        });
+        }));
         assert_eq!(kept(&only, &scene).len(), 60);
         let crossings = PredictorConfig {
             lanes_keep_crossings: true,
@@ -1182,14 +1185,16 @@ mod tests {
         Scene {
             time_s: 0.0,
             agents: vec![agent],
-            lanes: vec![
+            lanes: [
                 a,
                 b,
                 tl,
                 straight("ts", 0.0, 10.0, 0.0),
                 arc("tr", [0.0, 0.0], -1.0, 1),
                 walk,
-            ],
+            ]
+            .map(Arc::new)
+            .to_vec(),
         }
     }
 

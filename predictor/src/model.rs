@@ -870,7 +870,8 @@ mod tests {
         let mut scene = synthetic_sample(3, 6).scene;
         assert!(!scene.lanes.is_empty());
         for (i, lane) in scene.lanes.iter_mut().enumerate() {
-            lane.signal = [None, Some(crate::scene::SignalState::Red)][i % 2];
+            std::sync::Arc::make_mut(lane).signal =
+                [None, Some(crate::scene::SignalState::Red)][i % 2];
         }
         let before = model.predict(&scene).unwrap();
         let grown = model.with_lane_signals().unwrap();

@@ -1,6 +1,8 @@
 //! [`TrainSample`]: one scene with the motion that followed it, the unit the
 //! training loop consumes. Data loaders (AV2 files, SUMO harvests) fill it.
 
+use std::sync::Arc;
+
 use serde::{Deserialize, Serialize};
 
 use crate::{AgentState, Scene, T_PRED};
@@ -83,6 +85,7 @@ pub fn mirror_scene(scene: &Scene) -> Scene {
         }
     }
     for l in &mut out.lanes {
+        let l = Arc::make_mut(l);
         for p in &mut l.centerline {
             p[1] = -p[1];
         }
@@ -264,7 +267,7 @@ pub fn synthetic_sample(seed: u64, n_agents: usize) -> TrainSample {
         scene: Scene {
             time_s: 0.0,
             agents,
-            lanes,
+            lanes: lanes.into_iter().map(Arc::new).collect(),
         },
         future,
         scored: vec![true; n_agents],
@@ -275,7 +278,7 @@ pub fn synthetic_sample(seed: u64, n_agents: usize) -> TrainSample {
 /// a straight four-lane road) for overfitting checks and examples.
 pub fn motion_zoo() -> Vec<TrainSample> {
     use crate::{AgentKind, SceneAgent, SceneLane};
-    let lanes: Vec<SceneLane> = (0..4usize)
+    let lanes: Vec<Arc<SceneLane>> = (0..4usize)
         .map(|l| SceneLane {
             id: format!("lane{l}"),
             centerline: vec![[-60.0, 3.5 * l as f64], [120.0, 3.5 * l as f64]],
@@ -287,6 +290,7 @@ pub fn motion_zoo() -> Vec<TrainSample> {
             right_neighbor: l.checked_sub(1).map(|r| format!("lane{r}")),
             ..SceneLane::default()
         })
+        .map(Arc::new)
         .collect();
     type Spec = (f64, f64, f64, SyntheticMotion, f64);
     let specs: [&[Spec]; 4] = [

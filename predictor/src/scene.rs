@@ -6,6 +6,8 @@
 //! well under a millimetre far from the origin. Headings are radians,
 //! counter-clockwise from +x.
 
+use std::sync::Arc;
+
 use serde::{Deserialize, Serialize};
 
 /// The class of a traffic participant, as SUMO's vehicle classes and
@@ -221,8 +223,9 @@ pub struct Scene {
     pub time_s: f64,
     /// `[N]` agents; all share the same history length.
     pub agents: Vec<SceneAgent>,
-    /// `[L]` lanes near the agents.
-    pub lanes: Vec<SceneLane>,
+    /// `[L]` lanes near the agents, shared: a closed loop hands out the
+    /// same lane every step without copying it.
+    pub lanes: Vec<Arc<SceneLane>>,
 }
 
 /// The multimodal forecast for one agent.

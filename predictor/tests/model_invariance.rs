@@ -22,7 +22,7 @@ fn transform(scene: &Scene, theta: f64, t: [f64; 2]) -> Scene {
         }
     }
     for l in &mut out.lanes {
-        for p in &mut l.centerline {
+        for p in &mut std::sync::Arc::make_mut(l).centerline {
             *p = f(*p);
         }
     }

@@ -29,13 +29,13 @@ fn dense_scene() -> Scene {
             } else {
                 (180.0, -60.0)
             };
-            scene.lanes.push(SceneLane {
+            scene.lanes.push(std::sync::Arc::new(SceneLane {
                 id: format!("cross{i}_{j}"),
                 centerline: vec![[x + dx, y0], [x + dx, y1]],
                 width_m: 3.5,
                 lane_type: Some(LaneType::Vehicle),
                 ..SceneLane::default()
-            });
+            }));
         }
     }
     scene

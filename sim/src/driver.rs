@@ -8,6 +8,7 @@
 //! pending when the run ends are not scored.
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::sync::Arc;
 use std::time::Instant;
 
 use destine_predictor::metrics::{MetricsAccumulator, MetricsSummary};
@@ -768,7 +769,11 @@ impl<'a> Driver<'a> {
                 };
                 states.insert(link.tls.clone(), state);
             }
-            sl.signal = lane.signal_state(|tls| states.get(tls).and_then(|s| s.as_deref()));
+            let signal = lane.signal_state(|tls| states.get(tls).and_then(|s| s.as_deref()));
+            if sl.signal != signal {
+                // The map's shared lane stays as it is; this scene gets a copy.
+                Arc::make_mut(sl).signal = signal;
+            }
         }
         Ok(())
     }
@@ -797,7 +802,7 @@ impl<'a> Driver<'a> {
         }
         // Lanes near any agent, each once, in first-seen order.
         let mut seen = vec![false; if lanes { self.map.lanes().len() } else { 0 }];
-        let mut scene_lanes: Vec<SceneLane> = Vec::new();
+        let mut scene_lanes: Vec<Arc<SceneLane>> = Vec::new();
         for a in agents.iter().filter(|_| lanes) {
             if let Some(s) = a.history.last() {
                 let near = self

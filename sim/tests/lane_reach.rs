@@ -69,7 +69,7 @@ fn cpu2_lane_inputs_reach_the_road_ahead() {
                 lanes: map
                     .lanes_within_with_distance(mid, 50.0)
                     .into_iter()
-                    .map(|(l, _)| l.to_scene_lane())
+                    .map(|(l, _)| std::sync::Arc::new(l.to_scene_lane()))
                     .collect(),
             };
             let all = PredictorConfig {

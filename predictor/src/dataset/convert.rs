@@ -2,6 +2,8 @@
 //! timestep and the realized future), and the small conversions between AV2's
 //! vocabulary and ours.
 
+use std::sync::Arc;
+
 use super::map::{Av2LaneSegment, Av2LaneType, Av2Map, Av2PedestrianCrossing, Av2Point};
 use super::scenario::{Av2ObjectType, Av2Scenario, Av2Track};
 use super::DatasetError;
@@ -329,7 +331,10 @@ pub fn sample_from_scenario(
         scene: Scene {
             time_s: scenario.timestamp_ns(current_timestep) * 1e-9,
             agents,
-            lanes: lanes_from_map(map, source),
+            lanes: lanes_from_map(map, source)
+                .into_iter()
+                .map(Arc::new)
+                .collect(),
         },
         future,
         scored,

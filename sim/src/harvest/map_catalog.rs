@@ -261,7 +261,7 @@ mod tests {
                     width_m: 1.8,
                     history: history.clone(),
                 }],
-                lanes,
+                lanes: lanes.into_iter().map(std::sync::Arc::new).collect(),
             };
             let closed_loop = scene(
                 net.lanes_within_with_distance(mid, 50.0)

@@ -408,7 +408,7 @@ pub struct RoadMap {
     index: SpatialIndex,
     /// `[lanes]` each lane as the predictor's [`SceneLane`], made the first
     /// time a scene asks for it.
-    scene_lanes: Vec<OnceLock<SceneLane>>,
+    scene_lanes: Vec<OnceLock<Arc<SceneLane>>>,
 }
 
 impl fmt::Debug for RoadMap {
@@ -621,19 +621,19 @@ impl RoadMap {
     }
 
     /// Lane `index` (of [`RoadMap::lanes`]) as the predictor's [`SceneLane`],
-    /// converted once per map; `None` past the last lane.
-    pub fn scene_lane(&self, index: usize) -> Option<&SceneLane> {
+    /// converted once per map and shared; `None` past the last lane.
+    pub fn scene_lane(&self, index: usize) -> Option<&Arc<SceneLane>> {
         let lane = self.lanes.get(index)?;
         Some(
             self.scene_lanes
                 .get(index)?
-                .get_or_init(|| lane.to_scene_lane()),
+                .get_or_init(|| Arc::new(lane.to_scene_lane())),
         )
     }
 
     /// The lanes within `radius_m` of `point` as the predictor's
     /// [`SceneLane`]s, nearest first.
-    pub fn scene_lanes_within(&self, point: [f64; 2], radius_m: f64) -> Vec<SceneLane> {
+    pub fn scene_lanes_within(&self, point: [f64; 2], radius_m: f64) -> Vec<Arc<SceneLane>> {
         self.index
             .lanes_within(point, radius_m)
             .into_iter()
