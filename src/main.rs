@@ -275,8 +275,21 @@ fn at_least_one_usize(s: &str) -> Result<usize, String> {
 fn main() -> std::process::ExitCode {
     keep_freed_memory();
     let cli = Cli::parse();
-    if let Err(e) = signals::install() {
-        eprintln!("warning: no SIGINT/SIGTERM handlers ({e}): a signal ends destine at once");
+    // Only the closed-loop commands look at the flags between steps; any
+    // other (train, eval, bench, ...) would swallow the first Ctrl-C, so a
+    // signal ends it at once, as it would end any program.
+    let stops_between_steps = matches!(
+        cli.command,
+        Command::Run { .. }
+            | Command::Suite { .. }
+            | Command::SuiteJob { .. }
+            | Command::Harvest(_)
+            | Command::HarvestJob(_)
+    );
+    if stops_between_steps {
+        if let Err(e) = signals::install() {
+            eprintln!("warning: no SIGINT/SIGTERM handlers ({e}): a signal ends destine at once");
+        }
     }
     // Compute threads: every core, also for `--jobs N` runs at once (they
     // share the pool: sumo waits while its run's predictor computes). `bench

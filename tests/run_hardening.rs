@@ -526,3 +526,41 @@ fn sigterm_stops_a_suite_and_its_summary_lists_every_run() {
 fn sigterm_stops_a_suite_of_child_processes() {
     interrupted_suite(2);
 }
+
+/// A command that never looks at the stop flags (here `bench predictor`)
+/// ends at the first SIGTERM, as any program does, instead of swallowing it
+/// and running on until a second one.
+#[test]
+fn one_sigterm_ends_a_command_without_steps() {
+    use std::os::unix::process::ExitStatusExt;
+    let mut child = destine()
+        .args([
+            "bench",
+            "predictor",
+            "--preset",
+            "cpu2",
+            "--agents",
+            "64",
+            "--runs",
+            "100000",
+            "--no-train",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    kill("-TERM", child.id());
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if Instant::now() > deadline {
+            child.kill().unwrap();
+            panic!("destine bench ran on 20 s after one SIGTERM");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert_eq!(status.signal(), Some(15), "{status:?}");
+}
