@@ -151,9 +151,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
                     .with_context(|| format!("adding lane signals to {}", path.display()))?;
             }
             if args.lane_crossings {
-                model = model
-                    .with_lane_crossings()
-                    .with_context(|| format!("adding lane crossings to {}", path.display()))?;
+                model = model.with_lane_crossings();
             }
             eprintln!("starting from {} (its own config)", path.display());
             (model.config().clone(), Some(model))

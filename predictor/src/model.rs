@@ -575,18 +575,11 @@ impl Destine {
     }
 
     /// This model with `lanes_keep_crossings` turned on: the same weights,
-    /// shown the pedestrian crossings among its lane vectors too. A model
-    /// that has them is returned as it is.
-    pub fn with_lane_crossings(self) -> Result<Self, ModelError> {
-        if self.cfg.lanes_keep_crossings {
-            return Ok(self);
-        }
-        let mut cfg = self.cfg.clone();
-        cfg.lanes_keep_crossings = true;
-        let tensors = frozen_tensors(&self.varmap)?;
-        let mut model = Self::new(&cfg, 0, &self.device)?;
-        model.assign(&tensors)?;
-        Ok(model)
+    /// shown the pedestrian crossings among its lane vectors too (only the
+    /// feature building reads the switch; the network is unchanged).
+    pub fn with_lane_crossings(mut self) -> Self {
+        self.cfg.lanes_keep_crossings = true;
+        self
     }
 
     /// Sets every variable from `tensors` (names as [`Destine::named_tensors`]);
