@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use destine_sim::backend::BackendKind;
 use destine_sim::harvest::{
-    harvest_one, harvest_runs, ElsewhereRunner, HarvestError, HarvestOptions, RunHarvest,
+    harvest_one, harvest_runs, ElsewhereRunner, HarvestError, HarvestOptions, RunHarvest, StopWhen,
     WindowConfig,
 };
 use destine_sim::scenario::{Suite, SuiteRun};
@@ -137,7 +137,11 @@ pub fn run_job(args: &HarvestJobArgs) -> anyhow::Result<()> {
     let record = harvest_one(run, &args.harvest.out, &opts)?;
     let text = serde_json::to_string(&record)?;
     std::fs::write(&args.result, text)
-        .with_context(|| format!("cannot write {}", args.result.display()))
+        .with_context(|| format!("cannot write {}", args.result.display()))?;
+    match &record.error {
+        Some(why) => anyhow::bail!("run {}: {why}", record.run_id),
+        None => Ok(()),
+    }
 }
 
 fn options(args: &HarvestArgs) -> HarvestOptions {
@@ -154,6 +158,10 @@ fn options(args: &HarvestArgs) -> HarvestOptions {
         progress: !args.quiet,
         backend: args.backend.unwrap_or_default(),
         elsewhere: None,
+        // SIGINT / SIGTERM: stop between steps, keep the windows written.
+        stop: Some(StopWhen(Arc::new(|| {
+            crate::signals::received().map(crate::signals::interrupted_text)
+        }))),
     }
 }
 
@@ -167,11 +175,19 @@ pub fn run(args: &HarvestArgs) -> anyhow::Result<()> {
             harvest_in_child(&child_args, i, run)
         })));
     }
-    let summary = harvest_runs(&suite.name, &runs, &args.out, &opts)?;
+    let (summary, failure) = match harvest_runs(&suite.name, &runs, &args.out, &opts) {
+        Ok(summary) => (summary, None),
+        // Written, marked incomplete, before the error is reported.
+        Err(HarvestError::Incomplete(summary)) => {
+            let failure = anyhow::anyhow!(HarvestError::Incomplete(summary.clone()));
+            (*summary, Some(failure))
+        }
+        Err(e) => return Err(e.into()),
+    };
     eprintln!("{}", summary.report());
     if let Some(path) = &args.summary {
         let text = serde_json::to_string_pretty(&summary)?;
         std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
     }
-    Ok(())
+    failure.map_or(Ok(()), Err)
 }

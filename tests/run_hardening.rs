@@ -564,3 +564,171 @@ fn one_sigterm_ends_a_command_without_steps() {
     };
     assert_eq!(status.signal(), Some(15), "{status:?}");
 }
+
+/// Window folders under `dir` (each a written window).
+fn window_folders(dir: &Path) -> usize {
+    std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(|e| e.path().is_dir())
+        .count()
+}
+
+/// SIGTERM to `destine harvest` (`--jobs 1` over TCP in this process;
+/// libsumo with `--jobs 2`, each run a child): the runs in flight stop
+/// between two steps, the rest never start, the summary is written marked
+/// incomplete, and every window written until then reads back.
+fn interrupted_harvest(backend: &str, jobs: usize) {
+    let dir = tempfile::tempdir().unwrap();
+    let suite = dir.path().join("three.toml");
+    std::fs::write(
+        &suite,
+        format!(
+            "name = \"three\"\nduration_s = 600\nwarmup_s = 5\n[[run]]\nscenario = \"{}\"\nseeds = [1, 2, 3]\n",
+            scenario("grid4")
+        ),
+    )
+    .unwrap();
+    let out_dir = dir.path().join("data");
+    let summary = dir.path().join("harvest.json");
+    let child = destine()
+        .args([
+            "harvest",
+            suite.to_str().unwrap(),
+            "--out",
+            out_dir.to_str().unwrap(),
+            "--stride-s",
+            "1",
+            "--summary",
+            summary.to_str().unwrap(),
+            "--quiet",
+            "--backend",
+            backend,
+            "--jobs",
+            &jobs.to_string(),
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while window_folders(&out_dir) < 2 {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "no window written"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    kill("-TERM", child.id());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(143), "{stderr}");
+    assert!(stderr.contains("interrupted by SIGTERM"), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    let s = read_json(&summary);
+    assert_eq!(s["complete"], false, "{s}");
+    let runs = s["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 3, "{s}");
+    let errors: Vec<&str> = runs.iter().map(|r| r["error"].as_str().unwrap()).collect();
+    let cut = errors
+        .iter()
+        .filter(|e| **e == "interrupted by SIGTERM")
+        .count();
+    assert_eq!(cut, jobs, "{errors:?}");
+    assert_eq!(
+        errors
+            .iter()
+            .filter(|e| **e == "not started: interrupted by SIGTERM")
+            .count(),
+        3 - jobs,
+        "{errors:?}"
+    );
+    // Cut short: none ran its 6000 steps (a second job may have only begun).
+    let steps: Vec<u64> = runs.iter().map(|r| r["steps"].as_u64().unwrap()).collect();
+    assert!(steps.iter().all(|&n| n < 6000), "{steps:?}");
+    assert!(steps.iter().any(|&n| n > 100), "{steps:?}");
+    // Every window the summary counts is on disk, and each one reads back.
+    let windows = s["windows"].as_u64().unwrap() as usize;
+    assert!(windows >= 2, "{s}");
+    assert_eq!(window_folders(&out_dir), windows);
+    let eval = run(&[
+        "eval",
+        "--data",
+        out_dir.to_str().unwrap(),
+        "--predictor",
+        "cv",
+    ]);
+    assert!(eval.status.success(), "{}", text(&eval));
+}
+
+#[test]
+fn sigterm_stops_a_harvest_and_keeps_its_windows() {
+    interrupted_harvest("traci", 1);
+}
+
+#[test]
+fn sigterm_stops_a_harvest_of_child_processes() {
+    interrupted_harvest("libsumo", 2);
+}
+
+/// A run that fails (here its network is missing) does not stop the
+/// others: the summary, marked incomplete, names it and why, and the good
+/// run's windows are all there.
+#[test]
+fn a_failed_run_leaves_the_rest_of_the_harvest() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(
+        dir.path().join("broken.sumocfg"),
+        r#"<configuration><input><net-file value="missing.net.xml"/></input></configuration>"#,
+    )
+    .unwrap();
+    std::fs::write(
+        dir.path().join("broken.toml"),
+        "name = \"broken\"\nsumocfg = \"broken.sumocfg\"\nduration_s = 40\nwarmup_s = 5\n",
+    )
+    .unwrap();
+    let suite = dir.path().join("two.toml");
+    std::fs::write(
+        &suite,
+        format!(
+            "name = \"two\"\nduration_s = 40\nwarmup_s = 5\n[[run]]\nscenario = \"broken.toml\"\nseeds = [1]\n[[run]]\nscenario = \"{}\"\nseeds = [1]\n",
+            scenario("grid4")
+        ),
+    )
+    .unwrap();
+    let out_dir = dir.path().join("data");
+    let summary = dir.path().join("harvest.json");
+    let out = run(&[
+        "harvest",
+        suite.to_str().unwrap(),
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--summary",
+        summary.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert_eq!(out.status.code(), Some(1), "{}", text(&out));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("missing.net.xml"),
+        "{}",
+        text(&out)
+    );
+    let s = read_json(&summary);
+    assert_eq!(s["complete"], false, "{s}");
+    let runs = s["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 2, "{s}");
+    assert_eq!(runs[0]["complete"], false);
+    assert!(
+        runs[0]["error"]
+            .as_str()
+            .unwrap()
+            .contains("missing.net.xml"),
+        "{s}"
+    );
+    assert_eq!(runs[1]["complete"], true, "{s}");
+    assert!(runs[1].get("error").is_none(), "{s}");
+    let windows = runs[1]["windows"].as_u64().unwrap() as usize;
+    assert!(windows >= 1, "{s}");
+    assert_eq!(window_folders(&out_dir), windows);
+}

@@ -51,7 +51,7 @@
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
@@ -100,6 +100,25 @@ pub enum HarvestError {
     WorkerPanicked,
     #[error("run {run}: {message}")]
     Child { run: String, message: String },
+    /// Some runs did not finish; the summary (marked incomplete) says what
+    /// was harvested, and the windows written stay.
+    #[error("{} of {} runs of the harvest did not finish:\n  {}", .0.runs.iter().filter(|r| !r.complete).count(), .0.runs.len(), .0.failures())]
+    Incomplete(Box<HarvestSummary>),
+}
+
+impl HarvestError {
+    /// The message of a run's own error without its `run X:` prefix (a
+    /// run's record names the run already).
+    fn run_message(&self) -> String {
+        match self {
+            HarvestError::Sumo { source, .. } => source.to_string(),
+            HarvestError::Scenario { source, .. } => source.to_string(),
+            HarvestError::Net { source, .. } => source.to_string(),
+            HarvestError::Dataset { source, .. } => source.to_string(),
+            HarvestError::Child { message, .. } => message.clone(),
+            other => other.to_string(),
+        }
+    }
 }
 
 /// How windows are cut from a run.
@@ -199,6 +218,20 @@ impl std::fmt::Debug for ElsewhereRunner {
     }
 }
 
+/// Asked between steps and before each run: `Some(why)` (e.g. "interrupted
+/// by SIGTERM") stops the runs in flight there and starts no new one.
+pub type StopCheck = dyn Fn() -> Option<String> + Send + Sync;
+
+/// A [`StopCheck`] for [`HarvestOptions::stop`].
+#[derive(Clone)]
+pub struct StopWhen(pub std::sync::Arc<StopCheck>);
+
+impl std::fmt::Debug for StopWhen {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("StopWhen")
+    }
+}
+
 /// Everything [`harvest_suite`] needs besides the suite and the output folder.
 #[derive(Debug, Clone, Default)]
 pub struct HarvestOptions {
@@ -215,6 +248,16 @@ pub struct HarvestOptions {
     /// Harvest each run through this (one child process a run) instead of
     /// in this process; the windows written are the same.
     pub elsewhere: Option<ElsewhereRunner>,
+    /// When to stop early (a signal): the windows written so far stay, and
+    /// the summary is marked incomplete.
+    pub stop: Option<StopWhen>,
+}
+
+impl HarvestOptions {
+    /// Why to stop now, if [`HarvestOptions::stop`] says so.
+    fn stop_reason(&self) -> Option<String> {
+        self.stop.as_ref().and_then(|StopWhen(f)| f())
+    }
 }
 
 /// What one run produced.
@@ -235,6 +278,32 @@ pub struct RunHarvest {
     /// Bytes of the files written.
     pub bytes: u64,
     pub wall_s: f64,
+    /// Every step of the run was harvested.
+    pub complete: bool,
+    /// Why not, when not (its windows written until then are kept).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
+
+impl RunHarvest {
+    /// A run with nothing harvested yet (or never started, with `error`).
+    fn empty(run: &SuiteRun, error: Option<String>) -> Self {
+        RunHarvest {
+            run_id: run.id(),
+            scenario: run.scenario.name.clone(),
+            seed: run.seed,
+            steps: 0,
+            sim_time_s: 0.0,
+            vehicle_steps: 0,
+            windows: 0,
+            windows_skipped: 0,
+            rows: 0,
+            bytes: 0,
+            wall_s: 0.0,
+            complete: false,
+            error,
+        }
+    }
 }
 
 /// What a harvest produced, with its speed.
@@ -244,6 +313,8 @@ pub struct HarvestSummary {
     pub split: String,
     pub out_dir: PathBuf,
     pub window: WindowConfig,
+    /// Every run harvested to its end (else see the runs' `error`s).
+    pub complete: bool,
     pub runs: Vec<RunHarvest>,
     /// Windows written per split (one entry: this suite).
     pub windows_by_split: BTreeMap<String, usize>,
@@ -282,6 +353,7 @@ impl HarvestSummary {
             split: split.to_owned(),
             out_dir: out_dir.to_owned(),
             window: window.clone(),
+            complete: runs.iter().all(|r| r.complete),
             windows_by_split: BTreeMap::from([(split.to_owned(), windows)]),
             windows_by_scenario,
             windows,
@@ -322,7 +394,33 @@ impl HarvestSummary {
             self.vehicle_steps_per_s,
             self.windows_per_s
         ));
+        if !self.complete {
+            s.push_str("\nINCOMPLETE (complete: false):");
+            for r in self.runs.iter().filter(|r| !r.complete) {
+                let why = r.error.as_deref().unwrap_or("incomplete");
+                s.push_str(&format!(
+                    "\n  {}: {why} ({} windows kept)",
+                    r.run_id, r.windows
+                ));
+            }
+        }
         s
+    }
+
+    /// The runs that did not finish, one `run: why` per line.
+    pub fn failures(&self) -> String {
+        self.runs
+            .iter()
+            .filter(|r| !r.complete)
+            .map(|r| {
+                format!(
+                    "{}: {}",
+                    r.run_id,
+                    r.error.as_deref().unwrap_or("incomplete")
+                )
+            })
+            .collect::<Vec<_>>()
+            .join("\n  ")
     }
 }
 
@@ -392,39 +490,27 @@ pub fn harvest_runs(
 
     let jobs = opts.jobs.max(1).min(runs.len().max(1));
     let next = AtomicUsize::new(0);
-    let failed = AtomicBool::new(false);
-    let results: Mutex<Vec<Option<Result<RunHarvest, HarvestError>>>> =
-        Mutex::new((0..runs.len()).map(|_| None).collect());
+    let results: Mutex<Vec<Option<RunHarvest>>> = Mutex::new(vec![None; runs.len()]);
     let windows_done = AtomicUsize::new(0);
+    // A failed run does not stop the others; a stop request does (the runs
+    // in flight end between two steps, the rest never start).
     let worker = || loop {
-        if failed.load(Ordering::Relaxed) {
+        if opts.stop_reason().is_some() {
             break;
         }
         let i = next.fetch_add(1, Ordering::Relaxed);
         let Some(run) = runs.get(i) else { break };
         let r = match &opts.elsewhere {
             Some(ElsewhereRunner(job)) => {
-                let r = job(i, run);
+                let r =
+                    job(i, run).unwrap_or_else(|e| RunHarvest::empty(run, Some(e.run_message())));
                 bar.inc(run_steps(run));
-                if let Ok(h) = &r {
-                    let done = windows_done.fetch_add(h.windows, Ordering::Relaxed) + h.windows;
-                    bar.set_message(format!("{done} windows"));
-                }
+                let done = windows_done.fetch_add(r.windows, Ordering::Relaxed) + r.windows;
+                bar.set_message(format!("{done} windows"));
                 r
             }
-            None => harvest_run(
-                run,
-                &install,
-                opts.backend,
-                out_dir,
-                &opts.window,
-                &bar,
-                &windows_done,
-            ),
+            None => harvest_run(run, &install, opts, out_dir, &bar, &windows_done),
         };
-        if r.is_err() {
-            failed.store(true, Ordering::Relaxed);
-        }
         if let Ok(mut v) = results.lock() {
             v[i] = Some(r);
         }
@@ -445,17 +531,27 @@ pub fn harvest_runs(
     let results = results
         .into_inner()
         .map_err(|_| HarvestError::WorkerPanicked)?;
-    let mut done = Vec::with_capacity(runs.len());
-    for r in results.into_iter().flatten() {
-        done.push(r?);
-    }
-    Ok(HarvestSummary::new(
+    let not_started = || {
+        let why = opts.stop_reason().unwrap_or_else(|| "stopped".into());
+        format!("not started: {why}")
+    };
+    let done: Vec<RunHarvest> = results
+        .into_iter()
+        .zip(runs)
+        .map(|(r, run)| r.unwrap_or_else(|| RunHarvest::empty(run, Some(not_started()))))
+        .collect();
+    let summary = HarvestSummary::new(
         split,
         out_dir,
         &opts.window,
         done,
         started.elapsed().as_secs_f64(),
-    ))
+    );
+    if summary.complete {
+        Ok(summary)
+    } else {
+        Err(HarvestError::Incomplete(Box::new(summary)))
+    }
 }
 
 /// The SUMO install of `opts`, with `out_dir` created.
@@ -470,7 +566,8 @@ fn prepare(out_dir: &Path, opts: &HarvestOptions) -> Result<SumoInstall, Harvest
 }
 
 /// Harvests one run in this process (the child side of
-/// [`HarvestOptions::elsewhere`]), without a progress bar.
+/// [`HarvestOptions::elsewhere`]), without a progress bar. A run that did
+/// not finish comes back with `complete: false` and its `error`.
 pub fn harvest_one(
     run: &SuiteRun,
     out_dir: &Path,
@@ -478,15 +575,14 @@ pub fn harvest_one(
 ) -> Result<RunHarvest, HarvestError> {
     opts.window.validate()?;
     let install = prepare(out_dir, opts)?;
-    harvest_run(
+    Ok(harvest_run(
         run,
         &install,
-        opts.backend,
+        opts,
         out_dir,
-        &opts.window,
         &indicatif::ProgressBar::hidden(),
         &AtomicUsize::new(0),
-    )
+    ))
 }
 
 fn run_steps(run: &SuiteRun) -> u64 {
@@ -511,16 +607,40 @@ struct Frame {
     signals: Arc<BTreeMap<String, String>>,
 }
 
+/// Harvests `run`: what it wrote, also when it stopped early (a stop
+/// request, or an error named in `error`).
 fn harvest_run(
     run: &SuiteRun,
     install: &SumoInstall,
-    backend: crate::backend::BackendKind,
+    opts: &HarvestOptions,
     out_dir: &Path,
-    window: &WindowConfig,
     bar: &indicatif::ProgressBar,
     windows_done: &AtomicUsize,
-) -> Result<RunHarvest, HarvestError> {
+) -> RunHarvest {
     let started = Instant::now();
+    let mut out = RunHarvest::empty(run, None);
+    match harvest_steps(run, install, opts, out_dir, bar, windows_done, &mut out) {
+        Ok(None) => out.complete = true,
+        Ok(Some(why)) => out.error = Some(why),
+        Err(e) => out.error = Some(e.run_message()),
+    }
+    out.wall_s = started.elapsed().as_secs_f64();
+    out
+}
+
+/// The steps of [`harvest_run`], adding to `out` as windows are written.
+/// `Ok(Some(why))`: stopped early by [`HarvestOptions::stop`].
+fn harvest_steps(
+    run: &SuiteRun,
+    install: &SumoInstall,
+    opts: &HarvestOptions,
+    out_dir: &Path,
+    bar: &indicatif::ProgressBar,
+    windows_done: &AtomicUsize,
+    out: &mut RunHarvest,
+) -> Result<Option<String>, HarvestError> {
+    let window = &opts.window;
+    let backend = opts.backend;
     let run_id = run.id();
     let scenario_err = |source| HarvestError::Scenario {
         run: run_id.clone(),
@@ -555,22 +675,15 @@ fn harvest_run(
     let w = window.window_steps();
     let stride = window.stride_steps() as u64;
     let mut frames: VecDeque<Frame> = VecDeque::with_capacity(w + 1);
-    let mut out = RunHarvest {
-        run_id: run_id.clone(),
-        scenario: run.scenario.name.clone(),
-        seed: run.seed,
-        steps,
-        sim_time_s: 0.0,
-        vehicle_steps: 0,
-        windows: 0,
-        windows_skipped: 0,
-        rows: 0,
-        bytes: 0,
-        wall_s: 0.0,
-    };
     bar.set_message(run_id.clone());
     for step in 1..=steps {
+        if let Some(why) = opts.stop_reason() {
+            // Windows are written whole, between steps: what is on disk stays valid.
+            sumo.close().map_err(sumo_err)?;
+            return Ok(Some(why));
+        }
         let obs = sumo.step().map_err(sumo_err)?;
+        out.steps = step;
         out.sim_time_s = obs.time_s;
         out.vehicle_steps += obs.vehicles.len() as u64;
         bar.inc(1);
@@ -644,8 +757,7 @@ fn harvest_run(
         }
     }
     sumo.close().map_err(sumo_err)?;
-    out.wall_s = started.elapsed().as_secs_f64();
-    Ok(out)
+    Ok(None)
 }
 
 /// A stable 64-bit FNV-1a hash (the `map_id` of a network).
