@@ -6,7 +6,7 @@ PYTHON ?= python3
 STAMP  := $(VENV)/.installed
 CARGO  ?= cargo
 
-.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals ablation eval clean-venv
+.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 ablation eval clean-venv
 
 # SUMO 1.28.0 (official eclipse-sumo wheel), traci, sumolib into a project-local venv.
 setup: $(STAMP)
@@ -99,6 +99,34 @@ train-signals: harvest
 	  --seed 42 --out $(SIGNALS_OUT) --resume
 	cp $(SIGNALS_OUT)/best.safetensors predictor/weights/destine_cpu2ps.safetensors
 	cp $(SIGNALS_OUT)/best.config.json predictor/weights/destine_cpu2ps.config.json
+
+# Issue #16: destine_cpu2p shown the pedestrian crossings among its lane
+# vectors (`--lane-crossings`: the input width is unchanged, so the fine-tune
+# starts from cpu2p's exact predictions), fine-tuned on the train_big harvest.
+CROSSINGS_OUT ?= runs/cpu2pc
+train-crossings: harvest
+	$(CARGO) run -- train --train $(DATA)/train --val $(DATA)/val --preset cpu2 \
+	  --init predictor/weights/destine_cpu2p.safetensors --lane-crossings --epochs 3 --batch-size 4 \
+	  --seed 42 --out $(CROSSINGS_OUT) --resume
+
+# Issue #16, session 12: the crossings model above fine-tuned further where
+# cars meet people: the six people networks p36-p41 (people2_ft_train,
+# seeds 1-3), the p33/p34 windows of the train harvest and, against
+# forgetting, every third of its other windows (tools/mix_windows.sh links
+# them into one folder); validation on the val harvest as before.
+PEOPLE2 ?= runs/ds/train_people2
+PEOPLE2_MIX ?= runs/ds/train_people2_mix
+PEOPLE2_OUT ?= runs/cpu2pp
+train-people2: train-crossings
+	scenarios/procedural.sh p36_ped_grid_act p37_ped_grid_prio p38_ped_rand_tls p39_ped_spider_tls \
+	  p40_ped_grid_busy p41_ped_rbl
+	test -f $(PEOPLE2).json || $(CARGO) run -q -- harvest scenarios/suites/people2_ft_train.toml \
+	  --out $(PEOPLE2) --stride-s 2 --jobs 2 --quiet --summary $(PEOPLE2).json
+	test -d $(PEOPLE2_MIX) || tools/mix_windows.sh $(PEOPLE2_MIX) $(PEOPLE2) $(DATA)/train:3 \
+	  '$(DATA)/train:1:^p33_|^p34_'
+	$(CARGO) run -- train --train $(PEOPLE2_MIX) --val $(DATA)/val --preset cpu2 \
+	  --init $(CROSSINGS_OUT)/best.safetensors --lane-crossings --epochs 3 --batch-size 4 \
+	  --seed 42 --out $(PEOPLE2_OUT) --resume
 
 # The weights shipped before issue #13 (predictor/weights/README.md): the cpu
 # preset on the six small training networks at a 5 s stride.

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
 # Generates the procedural scenario library (issue #13): 32 networks p01..p32
+# (and the people networks p33..p41 of issue #16)
 # of five families -- netgenerate grids, spiders (radial cities) and random
 # networks, hand-laid roundabouts and arterials (plain .nod/.edg written by
 # python and converted by netconvert) -- each with seed-dependent flow demand
@@ -650,6 +651,58 @@ build_p35_ped_rand() {
     flows 135 2.5 60 --fringe-factor 5 --min-distance 200
     finish 0 "random network with sidewalks and crossings, guessed signals, 1 lane at 40 km/h, full vehicle mix, people walking"
     walkers 235 2.0
+}
+# p36-p41 (session 12): more places where cars meet people -- actuated and
+# priority grids, right-before-left, a signalized spider, a random network
+# of 1-2 lanes and a busy two-lane grid -- with denser walking than p33-p35.
+build_p36_ped_grid_act() {
+    netgen 36 --grid --grid.x-number 4 --grid.y-number 4 --grid.length 150 --grid.attach-length 80 \
+        --default.lanenumber 1 --default.speed 13.89 "${ACT[@]}" "${PEDS[@]}"
+    vtypes cars3
+    flows 136 2.0 60 --fringe-factor 5 --min-distance 250
+    finish 0 "4x4 grid of actuated signals with sidewalks and crossings, 150 m blocks, 1 lane at 50 km/h, cars of three profiles, people walking"
+    walkers 236 1.5
+}
+build_p37_ped_grid_prio() {
+    netgen 37 --grid --grid.x-number 4 --grid.y-number 3 --grid.length 110 --grid.attach-length 70 \
+        --default.lanenumber 1 --default.speed 11.11 --default-junction-type priority "${PEDS[@]}"
+    vtypes bikes
+    flows 137 3.0 50 --fringe-factor 5 --min-distance 200
+    finish 0 "4x3 grid of priority junctions with sidewalks and zebra crossings, 110 m blocks, 1 lane at 40 km/h, cars, bicycles, motorcycles, people walking"
+    walkers 237 1.5
+}
+build_p38_ped_rand_tls() {
+    netgen 38 --rand --rand.iterations 60 --rand.bidi-probability 1 --rand.min-distance 100 \
+        --rand.max-distance 220 --random-lanenumber true --default.lanenumber 2 --default.speed 13.89 \
+        --default-junction-type priority --tls.guess true "${PEDS[@]}"
+    vtypes light
+    flows 138 2.0 60 --fringe-factor 5 --min-distance 250
+    finish 0 "random network with sidewalks and crossings, 1-2 lanes at 50 km/h, guessed signals, cars, trucks, motorcycles, people walking"
+    walkers 238 1.5
+}
+build_p39_ped_spider_tls() {
+    netgen 39 --spider --spider.arm-number 6 --spider.circle-number 3 --spider.space-radius 100 --spider.omit-center true \
+        --spider.attach-length 80 --default.lanenumber 1 --default.speed 13.89 "${TLS[@]}" "${PEDS[@]}"
+    vtypes full
+    flows 139 2.5 60 --fringe-factor 5 --min-distance 200
+    finish 0 "radial city of 6 arms and 3 rings 100 m apart (no centre node) with sidewalks and crossings, fixed-time signals, 1 lane at 50 km/h, full vehicle mix, people walking"
+    walkers 239 1.5
+}
+build_p40_ped_grid_busy() {
+    netgen 40 --grid --grid.x-number 3 --grid.y-number 5 --grid.length 140 --grid.attach-length 80 \
+        --default.lanenumber 2 --default.speed 13.89 "${TLS[@]}" "${PEDS[@]}"
+    vtypes heavy
+    flows 140 1.5 60 --fringe-factor 5 --min-distance 250
+    finish 0 "3x5 grid of fixed-time signals with sidewalks and crossings, 140 m blocks, 2 lanes at 50 km/h, cars, trucks, buses, motorcycles, many people walking"
+    walkers 240 1.0
+}
+build_p41_ped_rbl() {
+    netgen 41 --grid --grid.x-number 4 --grid.y-number 4 --grid.length 90 --grid.attach-length 60 \
+        --default.lanenumber 1 --default.speed 8.33 --default-junction-type right_before_left "${PEDS[@]}"
+    vtypes bikes
+    flows 141 3.0 50 --fringe-factor 5 --min-distance 150
+    finish 0 "4x4 grid of right-before-left junctions with sidewalks and crossings, 90 m blocks, 1 lane at 30 km/h, cars, bicycles, motorcycles, people walking"
+    walkers 241 1.5
 }
 
 ALL=()
