@@ -700,6 +700,26 @@ impl EncoderLayer {
         let y = self.ln_ffn.forward(&x)?;
         &x + self.ffn.forward(&y)?
     }
+
+    /// [`Self::forward`]'s output at the last position alone, `[B, 1, C]`:
+    /// the last token attends over all L tokens as before, and no other
+    /// query, residual or FFN row is computed (for a last layer whose only
+    /// use is a class token at the end).
+    pub fn forward_last(&self, x: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+        let l = x.dim(1)?;
+        let y = self.ln_attn.forward(x)?;
+        let last = |t: &Tensor| t.narrow(1, l - 1, 1);
+        // A per-query bias keeps its last query row; a key mask stays as is.
+        let bias = match bias {
+            Some(b) if b.rank() >= 2 && b.dim(D::Minus2)? == l && l > 1 => {
+                Some(b.narrow(D::Minus2, l - 1, 1)?)
+            }
+            other => other.cloned(),
+        };
+        let x = (last(x)? + self.attn.forward(&last(&y)?, &y, &y, bias.as_ref())?)?;
+        let y = self.ln_ffn.forward(&x)?;
+        &x + self.ffn.forward(&y)?
+    }
 }
 
 /// The largest absolute value of `a - b` (shapes must match): for checks

@@ -6,7 +6,7 @@
 
 use candle_core::{Device, Tensor, Var};
 use candle_nn::VarMap;
-use destine_predictor::nn::{LayerNorm, MultiHeadAttention, SeededInit, MASK_BIAS};
+use destine_predictor::nn::{EncoderLayer, LayerNorm, MultiHeadAttention, SeededInit, MASK_BIAS};
 
 fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
     destine_predictor::nn::max_abs_diff(a, b).unwrap()
@@ -139,6 +139,48 @@ fn set_attention_matches_basic_ops() {
         wrt.push(q.as_tensor());
         wrt.push(set.as_tensor());
         assert_grads_match(&grads(&fused, &r, &wrt), &grads(&basic, &r, &wrt), label);
+    }
+}
+
+/// An encoder layer's output at the last position alone (`forward_last`, the
+/// class token of the temporal encoder) equals that row of the full layer:
+/// outputs and gradients, under a key mask (padded history steps) and under
+/// a per-query mask.
+#[test]
+fn encoder_layer_last_row_matches_the_full_layer() {
+    let dev = Device::Cpu;
+    let vm = VarMap::new();
+    let layer = EncoderLayer::new(16, 4, 32, SeededInit::var_builder(&vm, 5, &dev)).unwrap();
+    let weights: Vec<Var> = vm.all_vars();
+    let (b, l) = (3usize, 7usize);
+    let x = Var::randn(0f32, 1.0, (b, l, 16), &dev).unwrap();
+    let r = Tensor::randn(0f32, 1.0, (b, 1, 16), &dev).unwrap();
+    let mut keys = vec![0f32; b * l];
+    keys[..2].fill(MASK_BIAS as f32);
+    keys[l + 3] = MASK_BIAS as f32;
+    let key_mask = Tensor::from_vec(keys, (b, 1, 1, l), &dev).unwrap();
+    let mut causal = vec![0f32; l * l];
+    for i in 0..l {
+        for j in (i + 1)..l {
+            causal[i * l + j] = MASK_BIAS as f32;
+        }
+    }
+    causal[(l - 1) * l + 1] = MASK_BIAS as f32;
+    let per_query = Tensor::from_vec(causal, (1, 1, l, l), &dev).unwrap();
+    for (label, bias) in [("key mask", &key_mask), ("per-query mask", &per_query)] {
+        let full = layer
+            .forward(x.as_tensor(), Some(bias))
+            .unwrap()
+            .narrow(1, l - 1, 1)
+            .unwrap();
+        let last = layer.forward_last(x.as_tensor(), Some(bias)).unwrap();
+        assert_eq!(last.dims(), &[b, 1, 16]);
+        let d = max_abs_diff(&full, &last);
+        assert!(d < 1e-5, "{label}: outputs {d} apart");
+        assert!(max_abs(&full) > 0.1, "{label}: a trivial output");
+        let mut wrt: Vec<&Tensor> = weights.iter().map(|v| v.as_tensor()).collect();
+        wrt.push(x.as_tensor());
+        assert_grads_match(&grads(&last, &r, &wrt), &grads(&full, &r, &wrt), label);
     }
 }
 

@@ -159,11 +159,17 @@ impl LocalEncoder {
         // Temporal transformer with a class token at the end: [A, T + 1, C].
         let cls = self.cls_token.broadcast_as((a, 1, c))?;
         let mut x = broadcast_add(&Tensor::cat(&[&steps, &cls], 1)?, &self.temporal_pos)?;
-        for layer in &self.temporal {
-            x = layer.forward(&x, Some(&agents(&fb.step_bias)?))?;
+        let step_bias = agents(&fb.step_bias)?;
+        if let Some((last, first)) = self.temporal.split_last() {
+            for layer in first {
+                x = layer.forward(&x, Some(&step_bias))?;
+            }
+            // Only the class token leaves the encoder: [A, 1, C].
+            x = last.forward_last(&x, Some(&step_bias))?;
+        } else {
+            x = x.narrow(1, t, 1)?;
         }
-        // [A, 1, C]
-        let cls_out = self.temporal_ln.forward(&x.narrow(1, t, 1)?)?;
+        let cls_out = self.temporal_ln.forward(&x)?;
         // Agent-lane attention.
         let lanes = self.lane_embed.forward(&agents(&fb.lane_feat)?)?;
         let h = self.agent_lane.forward(
