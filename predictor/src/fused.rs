@@ -1370,3 +1370,132 @@ mod tests {
         assert!(exp_approx(-1e9) > 0.0 && exp_approx(1e9).is_finite());
     }
 }
+
+/// Features of a TTA token (mean x, y; raw scale x, y).
+pub const TOKEN_FEATURES: usize = 4;
+
+/// A whole TTA attention layer over 4-feature tokens, every projection
+/// folded into 4x4 maps (inference only): per head h, the score of query
+/// i on key j is `(M_h y'_i + c_h) . y'_j` and the output
+/// `out_i = sum_h A_h (sum_j p_ij^h y_j) + b`, so nothing runs at the
+/// attention's inner width. kv `[N, T, 8]` (y' = tokens with positions,
+/// then y, the tokens), params `[H * 20 + 4 * (H * 4) + 4]` (per head M_h
+/// `[4, 4]` row-major then c_h `[4]`; then A `[4, H * 4]` row-major, then
+/// b `[4]`), bias `[T, T]` (shared by all N: 0 or [`crate::nn::MASK_BIAS`]).
+/// Returns `[N, T, 4]`. A query whose keys are all masked gets uniform
+/// weights, as the basic softmax gives.
+pub struct TokenAttention {
+    pub heads: usize,
+}
+
+impl CustomOp3 for TokenAttention {
+    fn name(&self) -> &'static str {
+        "destine-token-attention"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        const F: usize = TOKEN_FEATURES;
+        let (kv, params, bias) = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
+        let (n, t, f2) = l1.shape().dims3()?;
+        let (tq, tk) = l3.shape().dims2()?;
+        let h = self.heads.max(1);
+        if f2 != 2 * F || tq != t || tk != t || params.len() != h * (F * F + F) + F * h * F + F {
+            candle_core::bail!(
+                "token attention shapes: kv {:?} params {:?} bias {:?} with {h} heads",
+                l1.shape(),
+                l2.shape(),
+                l3.shape()
+            );
+        }
+        let (heads_p, out_p) = params.split_at(h * (F * F + F));
+        let (a, b) = out_p.split_at(F * h * F);
+        // Each query's span of allowed keys (masked ones inside it get no
+        // weight; none allowed: all keys, uniformly), found once.
+        let spans: Vec<Option<Range<usize>>> = (0..t)
+            .map(|i| live_span(&bias[i * t..][..t], |b| *b > SKIP_BIAS))
+            .collect();
+        let mut out = vec![0f32; n * t * F];
+        out.par_chunks_mut(t * F).enumerate().for_each_init(
+            || (vec![0f32; t], vec![0f32; h * F]),
+            |(p, z), (bi, out_b)| {
+                let kv_b = &kv[bi * t * 2 * F..][..t * 2 * F];
+                for (i, (span, o)) in spans.iter().zip(out_b.chunks_exact_mut(F)).enumerate() {
+                    let yq = &kv_b[i * 2 * F..][..F];
+                    let bias_i = &bias[i * t..][..t];
+                    for (hp, zh) in heads_p.chunks_exact(F * F + F).zip(z.chunks_exact_mut(F)) {
+                        let (m, c) = hp.split_at(F * F);
+                        let mut u = [0f32; F];
+                        for ((ur, mr), cr) in u.iter_mut().zip(m.chunks_exact(F)).zip(c) {
+                            *ur =
+                                cr + mr[0] * yq[0] + mr[1] * yq[1] + mr[2] * yq[2] + mr[3] * yq[3];
+                        }
+                        let keys = span.clone().unwrap_or(0..t);
+                        let toks = &kv_b[keys.start * 2 * F..keys.end * 2 * F];
+                        token_head(&u, toks, &bias_i[keys], span.is_some(), p, zh);
+                    }
+                    for ((or, ar), br) in o.iter_mut().zip(a.chunks_exact(h * F)).zip(b) {
+                        *or = br + ar.iter().zip(z.iter()).map(|(x, y)| x * y).sum::<f32>();
+                    }
+                }
+            },
+        );
+        Ok((CpuStorage::F32(out), Shape::from((n, t, F))))
+    }
+}
+
+/// One query and head of [`TokenAttention`] over the tokens `toks` `[n,
+/// 2F]` of its key span with their `bias` `[n]`: the weights (masked keys
+/// inside the span get none; `masked: false`, uniform ones), then
+/// `z = sum_j p_j y_j`.
+#[inline(always)]
+fn token_head(
+    u: &[f32; TOKEN_FEATURES],
+    toks: &[f32],
+    bias: &[f32],
+    masked: bool,
+    p: &mut [f32],
+    z: &mut [f32],
+) {
+    const F: usize = TOKEN_FEATURES;
+    let p = &mut p[..bias.len()];
+    if masked {
+        let mut max = f32::NEG_INFINITY;
+        for ((pj, row), bj) in p.iter_mut().zip(toks.chunks_exact(2 * F)).zip(bias) {
+            let s = u[0] * row[0] + u[1] * row[1] + u[2] * row[2] + u[3] * row[3];
+            *pj = if *bj > SKIP_BIAS {
+                s + bj
+            } else {
+                f32::NEG_INFINITY
+            };
+            max = max.max(*pj);
+        }
+        for pj in p.iter_mut() {
+            // exp(-inf) would be clamped to a tiny positive weight: keep 0.
+            *pj = if *pj == f32::NEG_INFINITY {
+                0.0
+            } else {
+                exp_approx(*pj - max)
+            };
+        }
+    } else {
+        p.fill(1.0);
+    }
+    let inv = 1.0 / p.iter().sum::<f32>();
+    let mut acc = [0f32; F];
+    for (pj, row) in p.iter().zip(toks.chunks_exact(2 * F)) {
+        for (a, v) in acc.iter_mut().zip(&row[F..]) {
+            *a += pj * v;
+        }
+    }
+    for (zc, a) in z.iter_mut().zip(acc) {
+        *zc = a * inv;
+    }
+}

@@ -550,6 +550,74 @@ impl MultiHeadAttention {
         self.attend(&q, &kv, bias)
     }
 
+    /// [`Self::forward_pos`] for self-attention of TTA's 4-feature tokens
+    /// with positions on queries and keys (eq. 2): `y` `[N, T, 4]` (queries,
+    /// keys and values), `pos` broadcastable to `[1, T, 4]`, `bias` `[T, T]`.
+    /// Inference only (no backward), for a layer of 4 inputs and 4 outputs:
+    /// per head, the query and key projections fold into one 4x4 map on the
+    /// query token (`M_h = s W_k^h^T W_q^h`, `c_h = s W_k^h^T b_q^h`; the key
+    /// bias drops out of the softmax) and the value and output projections
+    /// into one after the weighted sum (`A_h = W_o^h W_v^h`, `b = W_o b_v +
+    /// b_o`, as the weights sum to 1), so that [`crate::fused::TokenAttention`]
+    /// runs over the 4 token features alone. Returns `[N, T, 4]`.
+    pub fn forward_tokens(&self, y: &Tensor, pos: &Tensor, bias: &Tensor) -> Result<Tensor> {
+        const F: usize = crate::fused::TOKEN_FEATURES;
+        let (n, t, f) = y.dims3()?;
+        let (h, c) = (self.heads, self.dim);
+        let dh = c / h;
+        if f != F || self.o.weight.dim(0)? != F {
+            candle_core::bail!("forward_tokens takes {F} features in and out, got {f}");
+        }
+        let yp = crate::fused::broadcast_add(y, pos)?;
+        let scale = 1.0 / (dh as f64).sqrt();
+        let w = &self.kv.weight;
+        let per_head = |m: &Tensor| m.reshape((h, dh, F));
+        // [H, dh, F] each.
+        let (wq, wk, wv) = (
+            per_head(&self.q.weight)?,
+            per_head(&w.narrow(0, 0, c)?)?,
+            per_head(&w.narrow(0, c, c)?)?,
+        );
+        // M_h = s W_k^h^T W_q^h [H, F, F]; c_h = s W_k^h^T b_q^h [H, F, 1].
+        let wk_t = wk.transpose(1, 2)?.contiguous()?;
+        let m = (wk_t.matmul(&wq.contiguous()?)? * scale)?;
+        let cq = match &self.q.bias {
+            Some(bq) => (wk_t.matmul(&bq.reshape((h, dh, 1))?)? * scale)?,
+            None => Tensor::zeros((h, F, 1), DType::F32, y.device())?,
+        };
+        let heads = Tensor::cat(&[&m, &cq.reshape((h, 1, F))?], 1)?.flatten_all()?;
+        // A = [W_o^h W_v^h]_h [F, H F]; b = W_o b_v + b_o [F].
+        let wo = self
+            .o
+            .weight
+            .reshape((F, h, dh))?
+            .transpose(0, 1)?
+            .contiguous()?;
+        let a = wo
+            .matmul(&wv.contiguous()?)?
+            .transpose(0, 1)?
+            .reshape((F, h * F))?;
+        let mut b = match &self.kv.bias {
+            Some(bv) => self
+                .o
+                .weight
+                .matmul(&bv.narrow(0, c, c)?.reshape((c, 1))?)?
+                .reshape(F)?,
+            None => Tensor::zeros(F, DType::F32, y.device())?,
+        };
+        if let Some(bo) = &self.o.bias {
+            b = (b + bo)?;
+        }
+        let params = Tensor::cat(&[&heads, &a.flatten_all()?, &b], 0)?;
+        let kv = Tensor::cat(&[&yp, y], D::Minus1)?.contiguous()?;
+        count_matmul(2 * n * t * h, F, t);
+        kv.apply_op3_no_bwd(
+            &params,
+            &bias.contiguous()?,
+            &crate::fused::TokenAttention { heads: h },
+        )
+    }
+
     /// Projected queries `[B, Lq, C]` and keys/values `[B, Lk, 2C]` -> output.
     fn attend(&self, q: &Tensor, kv: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
         let (b, lq, c) = q.dims3()?;

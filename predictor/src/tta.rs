@@ -150,6 +150,10 @@ impl Tta {
                     let mem = Tensor::cat(&[h, &y], 1)?;
                     attn.forward_pos(&y, Some(&pos_fut), &mem, Some(&self.pos), Some(&bias))?
                 }
+                // Inference: the same attention over the 4 token features.
+                None if !y.track_op() && !pos_fut.track_op() => {
+                    attn.forward_tokens(&y, &pos_fut, &self.bias)?
+                }
                 None => attn.forward_pos(&y, Some(&pos_fut), &y, Some(&pos_fut), Some(&bias))?,
             };
             y = (y + delta)?;

@@ -184,6 +184,47 @@ fn encoder_layer_last_row_matches_the_full_layer() {
     }
 }
 
+/// The TTA's attention over its 4-feature tokens with the projections
+/// absorbed (`forward_tokens`, inference) equals the plain one
+/// (`forward_pos` with positions on queries and keys), for one head and
+/// for two, under TTA's windowed mask and with a query whose keys are all
+/// masked.
+#[test]
+fn token_attention_matches_the_plain_attention() {
+    use destine_predictor::config::TtaMode;
+    use destine_predictor::tta::tta_bias;
+    let dev = Device::Cpu;
+    let (n, t, f) = (5usize, 30usize, 4usize);
+    let y = Tensor::randn(0f32, 1.0, (n, t, f), &dev).unwrap();
+    let pos = Tensor::randn(0f32, 0.5, (1, t, f), &dev).unwrap();
+    let window = tta_bias(TtaMode::Masked, 20, &dev).unwrap();
+    let mut rows = window.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    rows[..t].fill(MASK_BIAS as f32);
+    let blind = Tensor::from_vec(rows, (t, t), &dev).unwrap();
+    for (inner, heads) in [(16usize, 1usize), (16, 2), (64, 8)] {
+        let vm = VarMap::new();
+        let attn = MultiHeadAttention::with_dims(
+            f,
+            inner,
+            f,
+            heads,
+            SeededInit::var_builder(&vm, 3, &dev),
+        )
+        .unwrap();
+        for (label, bias) in [("window", &window), ("a blind query", &blind)] {
+            let bias4 = bias.reshape((1, 1, t, t)).unwrap();
+            let plain = attn
+                .forward_pos(&y, Some(&pos), &y, Some(&pos), Some(&bias4))
+                .unwrap();
+            let tokens = attn.forward_tokens(&y, &pos, bias).unwrap();
+            assert_eq!(tokens.dims(), &[n, t, f]);
+            let d = max_abs_diff(&plain, &tokens);
+            assert!(d < 1e-5, "{inner}/{heads} {label}: outputs {d} apart");
+            assert!(max_abs(&plain) > 0.05, "{label}: a trivial output");
+        }
+    }
+}
+
 #[test]
 fn fused_layer_norm_matches_basic_ops() {
     let dev = Device::Cpu;
