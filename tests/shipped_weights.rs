@@ -60,6 +60,10 @@ fn shipped_weights_load_and_are_trained() {
     let mut signals = PredictorConfig::cpu2();
     signals.lane_features.signals = true;
     trained(&shipped("destine_cpu2ps.safetensors"), &signals);
+    // cpu2p shown the pedestrian crossings (`train --lane-crossings`).
+    let mut crossings = PredictorConfig::cpu2();
+    crossings.lanes_keep_crossings = true;
+    trained(&shipped("destine_cpu2pc.safetensors"), &crossings);
 }
 
 /// `weights` load under `config`, differ from the random initialization and
