@@ -454,20 +454,39 @@ fn summaries_and_recordings_say_what_predicted() {
     );
 }
 
+/// A suite of three grid4 runs (seeds 1-3) of `duration_s`, 5 s warm-up.
+fn three_grid4_runs(dir: &Path, duration_s: u32) -> std::path::PathBuf {
+    let suite = dir.join("three.toml");
+    std::fs::write(
+        &suite,
+        format!(
+            "name = \"three\"\nduration_s = {duration_s}\nwarmup_s = 5\n[[run]]\nscenario = \"{}\"\nseeds = [1, 2, 3]\n",
+            scenario("grid4")
+        ),
+    )
+    .unwrap();
+    suite
+}
+
+/// Of three runs stopped by SIGTERM with `jobs` at once: `jobs` were cut
+/// short, the others never started, and each says so.
+fn cut_and_unstarted(runs: &[Value], jobs: usize) {
+    let errors: Vec<&str> = runs.iter().map(|r| r["error"].as_str().unwrap()).collect();
+    let count = |want: &str| errors.iter().filter(|e| **e == want).count();
+    assert_eq!(count("interrupted by SIGTERM"), jobs, "{errors:?}");
+    assert_eq!(
+        count("not started: interrupted by SIGTERM"),
+        3 - jobs,
+        "{errors:?}"
+    );
+}
+
 /// SIGTERM to `destine suite --jobs N` (libsumo: N > 1 runs each job in a
 /// child process): the runs in flight end as `run` does, the others never
 /// start, and the suite summary lists all of them.
 fn interrupted_suite(jobs: usize) {
     let dir = tempfile::tempdir().unwrap();
-    let suite = dir.path().join("three.toml");
-    std::fs::write(
-        &suite,
-        format!(
-            "name = \"three\"\nduration_s = 300\nwarmup_s = 5\n[[run]]\nscenario = \"{}\"\nseeds = [1, 2, 3]\n",
-            scenario("grid4")
-        ),
-    )
-    .unwrap();
+    let suite = three_grid4_runs(dir.path(), 300);
     let out_dir = dir.path().join("out");
     let child = destine()
         .args([
@@ -494,23 +513,7 @@ fn interrupted_suite(jobs: usize) {
     assert_eq!(s["complete"], false);
     let runs = s["runs"].as_array().unwrap();
     assert_eq!(runs.len(), 3, "{s}");
-    let errors: Vec<&str> = runs.iter().map(|r| r["error"].as_str().unwrap()).collect();
-    assert_eq!(
-        errors
-            .iter()
-            .filter(|e| **e == "interrupted by SIGTERM")
-            .count(),
-        jobs,
-        "{errors:?}"
-    );
-    assert_eq!(
-        errors
-            .iter()
-            .filter(|e| **e == "not started: interrupted by SIGTERM")
-            .count(),
-        3 - jobs,
-        "{errors:?}"
-    );
+    cut_and_unstarted(runs, jobs);
     for cut in runs.iter().filter(|r| r["summary"].is_object()) {
         assert_eq!(cut["summary"]["complete"], false);
         rerun_verify(Path::new(cut["recording"].as_str().unwrap()));
@@ -581,15 +584,7 @@ fn window_folders(dir: &Path) -> usize {
 /// incomplete, and every window written until then reads back.
 fn interrupted_harvest(backend: &str, jobs: usize) {
     let dir = tempfile::tempdir().unwrap();
-    let suite = dir.path().join("three.toml");
-    std::fs::write(
-        &suite,
-        format!(
-            "name = \"three\"\nduration_s = 600\nwarmup_s = 5\n[[run]]\nscenario = \"{}\"\nseeds = [1, 2, 3]\n",
-            scenario("grid4")
-        ),
-    )
-    .unwrap();
+    let suite = three_grid4_runs(dir.path(), 600);
     let out_dir = dir.path().join("data");
     let summary = dir.path().join("harvest.json");
     let child = destine()
@@ -630,20 +625,7 @@ fn interrupted_harvest(backend: &str, jobs: usize) {
     assert_eq!(s["complete"], false, "{s}");
     let runs = s["runs"].as_array().unwrap();
     assert_eq!(runs.len(), 3, "{s}");
-    let errors: Vec<&str> = runs.iter().map(|r| r["error"].as_str().unwrap()).collect();
-    let cut = errors
-        .iter()
-        .filter(|e| **e == "interrupted by SIGTERM")
-        .count();
-    assert_eq!(cut, jobs, "{errors:?}");
-    assert_eq!(
-        errors
-            .iter()
-            .filter(|e| **e == "not started: interrupted by SIGTERM")
-            .count(),
-        3 - jobs,
-        "{errors:?}"
-    );
+    cut_and_unstarted(runs, jobs);
     // Cut short: none ran its 6000 steps (a second job may have only begun).
     let steps: Vec<u64> = runs.iter().map(|r| r["steps"].as_u64().unwrap()).collect();
     assert!(steps.iter().all(|&n| n < 6000), "{steps:?}");
