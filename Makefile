@@ -69,8 +69,8 @@ train-cpu2: harvest
 # Issue #16: the cpu2 weights fine-tuned on people (`--init`: their config,
 # no teacher forcing, a quarter of the learning rate) on the people_ft
 # suites (two pedestrian networks plus 13 vehicle networks against
-# forgetting; validation on a third pedestrian network), then shipped as the
-# default destine_cpu2p.
+# forgetting; validation on a third pedestrian network), then shipped as
+# destine_cpu2p (the default until session 12).
 PEOPLE ?= runs/ped
 PEOPLE_OUT ?= runs/ped_ft
 train-people: build
@@ -113,7 +113,8 @@ train-crossings: harvest
 # cars meet people: the six people networks p36-p41 (people2_ft_train,
 # seeds 1-3), the p33/p34 windows of the train harvest and, against
 # forgetting, every third of its other windows (tools/mix_windows.sh links
-# them into one folder); validation on the val harvest as before.
+# them into one folder); validation on the val harvest as before. Shipped
+# as the default destine_cpu2pp (the file is epoch 0 of this run).
 PEOPLE2 ?= runs/ds/train_people2
 PEOPLE2_MIX ?= runs/ds/train_people2_mix
 PEOPLE2_OUT ?= runs/cpu2pp
@@ -127,6 +128,8 @@ train-people2: train-crossings
 	$(CARGO) run -- train --train $(PEOPLE2_MIX) --val $(DATA)/val --preset cpu2 \
 	  --init $(CROSSINGS_OUT)/best.safetensors --lane-crossings --epochs 3 --batch-size 4 \
 	  --seed 42 --out $(PEOPLE2_OUT) --resume
+	cp $(PEOPLE2_OUT)/best.safetensors predictor/weights/destine_cpu2pp.safetensors
+	cp $(PEOPLE2_OUT)/best.config.json predictor/weights/destine_cpu2pp.config.json
 
 # The weights shipped before issue #13 (predictor/weights/README.md): the cpu
 # preset on the six small training networks at a 5 s stride.
