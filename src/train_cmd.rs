@@ -49,6 +49,11 @@ pub struct TrainArgs {
     /// weights load as they are.
     #[arg(long)]
     pub lane_crossings: bool,
+    /// Show vehicles only the pedestrians within this many metres as
+    /// neighbours (`pedestrian_neighbor_radius_m`; the network is
+    /// unchanged, so --init weights load as they are).
+    #[arg(long, value_name = "M")]
+    pub pedestrian_neighbor_radius_m: Option<f64>,
     /// Continue from the checkpoint in --out.
     #[arg(long)]
     pub resume: bool,
@@ -107,6 +112,9 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let mut cfg = PredictorConfig::preset(&args.preset)?.module_variant(&args.variant)?;
     cfg.lane_features.signals |= args.lane_signals;
     cfg.lanes_keep_crossings |= args.lane_crossings;
+    if args.pedestrian_neighbor_radius_m.is_some() {
+        cfg.pedestrian_neighbor_radius_m = args.pedestrian_neighbor_radius_m;
+    }
     let recipe = TrainConfig::for_preset(&args.preset);
     let tc = if args.init.is_some() {
         // A fine-tune: the goals are already learned (no teacher forcing,
@@ -152,6 +160,11 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
             }
             if args.lane_crossings {
                 model = model.with_lane_crossings();
+            }
+            if let Some(r) = args.pedestrian_neighbor_radius_m {
+                model = model
+                    .with_pedestrian_neighbor_radius(r)
+                    .with_context(|| format!("--pedestrian-neighbor-radius-m {r}"))?;
             }
             eprintln!("starting from {} (its own config)", path.display());
             (model.config().clone(), Some(model))

@@ -131,6 +131,11 @@ pub struct PredictorConfig {
     pub local_radius_m: f64,
     /// Most neighbours per agent inside r (the nearest at t = 0 are kept).
     pub max_neighbors: usize,
+    /// Pedestrians farther than this from a vehicle (any kind but
+    /// pedestrian) are not among its neighbours, metres; `None`: every
+    /// agent within r is (issue #16).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pedestrian_neighbor_radius_m: Option<f64>,
     /// Most lane vectors per agent inside r (ranked by `lane_selection`).
     pub max_lane_segments: usize,
     /// Lane centre lines are cut into vectors at most this long, metres.
@@ -216,6 +221,7 @@ impl PredictorConfig {
             pred_steps: T_PRED,
             local_radius_m: 50.0,
             max_neighbors: 32,
+            pedestrian_neighbor_radius_m: None,
             max_lane_segments: 64,
             lane_segment_m: 5.0,
             lane_selection: LaneSelection::Nearest,
@@ -374,6 +380,11 @@ impl PredictorConfig {
         }
         if !(self.local_radius_m.is_finite() && self.local_radius_m > 0.0) {
             return bad("local_radius_m", format!("{}", self.local_radius_m));
+        }
+        if let Some(r) = self.pedestrian_neighbor_radius_m {
+            if !(r.is_finite() && r > 0.0) {
+                return bad("pedestrian_neighbor_radius_m", format!("{r}"));
+            }
         }
         if !(self.lane_segment_m.is_finite() && self.lane_segment_m > 0.0) {
             return bad("lane_segment_m", format!("{}", self.lane_segment_m));

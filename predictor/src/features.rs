@@ -438,7 +438,18 @@ fn lane_vectors(scene: &Scene, max_len_m: f64) -> Vec<LaneVector> {
 
 /// Indices of the other agents of `scene` within r of `p0` at t = 0, the
 /// nearest first (ties by index), at most `cap`.
-fn neighbours_near(scene: &Scene, ai: usize, p0: [f64; 2], r2: f64, cap: usize) -> Vec<usize> {
+fn neighbours_near(
+    cfg: &PredictorConfig,
+    scene: &Scene,
+    ai: usize,
+    p0: [f64; 2],
+    r2: f64,
+) -> Vec<usize> {
+    // A vehicle's pedestrians count only within their own radius.
+    let ped_r2 = match cfg.pedestrian_neighbor_radius_m {
+        Some(r) if scene.agents[ai].kind != AgentKind::Pedestrian => (r * r).min(r2),
+        _ => r2,
+    };
     let mut cands: Vec<(f64, usize)> = scene
         .agents
         .iter()
@@ -447,11 +458,16 @@ fn neighbours_near(scene: &Scene, ai: usize, p0: [f64; 2], r2: f64, cap: usize) 
         .filter_map(|(j, other)| {
             let s = other.current()?;
             let d2 = dist2(p0, [s.x_m, s.y_m]);
-            (d2 <= r2).then_some((d2, j))
+            let reach2 = if other.kind == AgentKind::Pedestrian {
+                ped_r2
+            } else {
+                r2
+            };
+            (d2 <= reach2).then_some((d2, j))
         })
         .collect();
     cands.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    cands.truncate(cap);
+    cands.truncate(cfg.max_neighbors);
     cands.into_iter().map(|(_, j)| j).collect()
 }
 
@@ -711,7 +727,7 @@ fn build_with_frames(
         for (ai, agent) in scene.agents.iter().enumerate() {
             let fr = frames[base + ai];
             let p0 = [fr.x_m, fr.y_m];
-            let nb = neighbours_near(scene, ai, p0, r2, cfg.max_neighbors);
+            let nb = neighbours_near(cfg, scene, ai, p0, r2);
             let ln = match agent.current() {
                 Some(s) => lanes_for_agent(cfg, &lanes, fr, s, r2),
                 None => Vec::new(),
@@ -1315,6 +1331,52 @@ mod tests {
         assert_eq!(size[0], vec![0.45, 0.2]);
         assert_eq!(size[1], vec![0.45, 0.2]);
         assert_eq!((one_hot[0], one_hot[1]), (1.0, 0.0));
+    }
+
+    #[test]
+    fn vehicles_see_pedestrians_only_within_their_radius() {
+        let mut scene = three_lanes();
+        let mut other = |id: &str, kind: AgentKind, dx: f64, dy: f64| {
+            let mut a = agent(if kind == AgentKind::Pedestrian {
+                1.2
+            } else {
+                10.0
+            });
+            a.id = id.into();
+            a.kind = kind;
+            for s in &mut a.history {
+                s.x_m += dx;
+                s.y_m += dy;
+            }
+            scene.agents.push(a);
+        };
+        other("near", AgentKind::Pedestrian, 0.0, 6.0);
+        other("far", AgentKind::Pedestrian, 0.0, -25.0);
+        other("truck", AgentKind::Truck, 30.0, 3.5);
+        // Per agent, the number of neighbours at t = 0.
+        let counts = |radius: Option<f64>| {
+            let cfg = PredictorConfig {
+                pedestrian_neighbor_radius_m: radius,
+                ..PredictorConfig::cpu2()
+            };
+            cfg.validate().unwrap();
+            let fb = build_features(&cfg, &[&scene], &Device::Cpu).unwrap();
+            let bias: Vec<Vec<f32>> = fb.glob_bias.flatten_from(1).unwrap().to_vec2().unwrap();
+            bias.iter()
+                .map(|row| row.iter().filter(|b| **b == 0.0).count())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(counts(None), vec![3, 3, 3, 3]);
+        // The car and the truck keep the near pedestrian only (the truck is
+        // 30 m from both), the pedestrians keep everyone.
+        assert_eq!(counts(Some(10.0)), vec![2, 3, 3, 1]);
+        assert_eq!(counts(Some(40.0)), vec![3, 3, 3, 2]);
+        let bad = PredictorConfig {
+            pedestrian_neighbor_radius_m: Some(-1.0),
+            ..PredictorConfig::cpu2()
+        };
+        let err = bad.validate().unwrap_err().to_string();
+        assert!(err.contains("pedestrian_neighbor_radius_m"), "{err}");
     }
 
     #[test]

@@ -582,6 +582,15 @@ impl Destine {
         self
     }
 
+    /// This model with vehicles shown only the pedestrians within `radius_m`
+    /// as neighbours ([`PredictorConfig::pedestrian_neighbor_radius_m`]; only
+    /// the feature building reads it).
+    pub fn with_pedestrian_neighbor_radius(mut self, radius_m: f64) -> Result<Self, ModelError> {
+        self.cfg.pedestrian_neighbor_radius_m = Some(radius_m);
+        self.cfg.validate()?;
+        Ok(self)
+    }
+
     /// Sets every variable from `tensors` (names as [`Destine::named_tensors`]);
     /// missing, extra or mis-shaped tensors are errors.
     pub fn assign(&mut self, tensors: &HashMap<String, Tensor>) -> Result<(), ModelError> {
