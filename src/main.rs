@@ -58,6 +58,11 @@ enum Command {
         /// Run DESTINE on random weights when it has none (marked untrained).
         #[arg(long)]
         allow_untrained: bool,
+        /// DESTINE's vehicles see pedestrians as neighbours only within this
+        /// many metres (overrides the weights' config; for studies of what
+        /// the people nearby cost or give the vehicles' predictions).
+        #[arg(long, value_name = "M")]
+        pedestrian_neighbor_radius_m: Option<f64>,
         /// Simulated seconds from the configuration's begin time (default:
         /// the scenario's duration_s, else 60).
         #[arg(long, value_parser = positive_seconds, allow_negative_numbers = true)]
@@ -322,6 +327,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
             predictor,
             weights,
             allow_untrained,
+            pedestrian_neighbor_radius_m,
             duration_s,
             warmup_s,
             predict_every,
@@ -337,6 +343,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
             let request = predictors::PredictorRequest {
                 weights,
                 allow_untrained,
+                pedestrian_neighbor_radius_m,
             };
             request.check_against(std::slice::from_ref(&predictor))?;
             let scenario = destine_sim::scenario::Scenario::load(&scenario)?;
@@ -394,6 +401,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
                 request: predictors::PredictorRequest {
                     weights,
                     allow_untrained,
+                    pedestrian_neighbor_radius_m: None,
                 },
                 jobs,
                 shard: shard.as_deref().map(suite::parse_shard).transpose()?,
@@ -428,6 +436,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
                 request: predictors::PredictorRequest {
                     weights,
                     allow_untrained,
+                    pedestrian_neighbor_radius_m: None,
                 },
                 jobs: 1,
                 shard: None,

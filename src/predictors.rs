@@ -69,6 +69,9 @@ pub struct PredictorRequest {
     pub weights: Option<PathBuf>,
     /// `--allow-untrained`: run DESTINE on random weights when it has none.
     pub allow_untrained: bool,
+    /// `--pedestrian-neighbor-radius-m`: overrides the weights' radius within
+    /// which DESTINE's vehicles see pedestrians.
+    pub pedestrian_neighbor_radius_m: Option<f64>,
 }
 
 impl PredictorRequest {
@@ -84,6 +87,14 @@ impl PredictorRequest {
                 );
             }
         }
+        if let Some(r) = self.pedestrian_neighbor_radius_m {
+            if !names.iter().any(|n| n == "destine" || n.starts_with("destine:")) {
+                bail!(
+                    "--pedestrian-neighbor-radius-m {r} is for DESTINE only (given: {})",
+                    names.join(",")
+                );
+            }
+        }
         Ok(())
     }
 }
@@ -94,10 +105,20 @@ fn sha256_hex(path: &Path) -> anyhow::Result<String> {
     Ok(format!("{:x}", sha2::Sha256::digest(&bytes)))
 }
 
-/// DESTINE with the weights at `path`, named `label`.
-fn load_destine(path: &Path, label: String) -> anyhow::Result<Box<dyn Predictor>> {
-    let model = Destine::load(path, &candle_core::Device::Cpu)
+/// DESTINE with the weights at `path`, named `label`, under `req`'s
+/// overrides.
+fn load_destine(
+    path: &Path,
+    label: String,
+    req: &PredictorRequest,
+) -> anyhow::Result<Box<dyn Predictor>> {
+    let mut model = Destine::load(path, &candle_core::Device::Cpu)
         .with_context(|| format!("loading DESTINE weights {}", path.display()))?;
+    if let Some(r) = req.pedestrian_neighbor_radius_m {
+        model = model
+            .with_pedestrian_neighbor_radius(r)
+            .with_context(|| format!("--pedestrian-neighbor-radius-m {r}"))?;
+    }
     let info = PredictorInfo {
         name: label,
         weights: Some(path.display().to_string()),
@@ -117,6 +138,7 @@ pub fn make(name: &str, weights: Option<&Path>) -> anyhow::Result<Option<Box<dyn
     let req = PredictorRequest {
         weights: weights.map(Path::to_path_buf),
         allow_untrained: false,
+        pedestrian_neighbor_radius_m: None,
     };
     req.check_against(&[name.to_string()])?;
     make_with(name, &req)
@@ -135,7 +157,7 @@ pub fn make_with(name: &str, req: &PredictorRequest) -> anyhow::Result<Option<Bo
             .file_stem()
             .and_then(|s| s.to_str())
             .unwrap_or("weights");
-        return load_destine(path, format!("destine:{stem}")).map(Some);
+        return load_destine(path, format!("destine:{stem}"), req).map(Some);
     }
     match name {
         "none" => Ok(None),
@@ -145,7 +167,7 @@ pub fn make_with(name: &str, req: &PredictorRequest) -> anyhow::Result<Option<Bo
                 d.is_file().then_some(d)
             });
             if let Some(p) = path {
-                return load_destine(&p, "destine".into()).map(Some);
+                return load_destine(&p, "destine".into(), req).map(Some);
             }
             if !req.allow_untrained {
                 bail!(

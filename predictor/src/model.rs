@@ -648,6 +648,7 @@ impl Predictor for Destine {
         crate::PredictorInfo {
             name: self.name().to_string(),
             preset: Some(self.config().preset.clone()),
+            pedestrian_neighbor_radius_m: self.config().pedestrian_neighbor_radius_m,
             parameters: self.num_parameters(),
             ..crate::PredictorInfo::default()
         }

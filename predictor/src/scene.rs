@@ -298,6 +298,10 @@ pub struct PredictorInfo {
     /// The model's config preset (`cpu`, `paper`, ...).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub preset: Option<String>,
+    /// DESTINE's vehicles see pedestrians as neighbours only within this
+    /// radius, metres ([`crate::PredictorConfig::pedestrian_neighbor_radius_m`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pedestrian_neighbor_radius_m: Option<f64>,
     /// Learned parameters (0 for the physics baselines).
     pub parameters: usize,
     /// False for a learned model running on its random initialisation.

@@ -170,3 +170,78 @@ fn predictions_do_not_depend_on_thread_count() {
         }
     }
 }
+
+/// With `pedestrian_neighbor_radius_m`, pedestrians farther from every
+/// vehicle than the radius change no vehicle's prediction (they are nobody's
+/// neighbours but the other pedestrians'), while the same people without the
+/// radius do.
+#[test]
+fn pedestrians_outside_the_radius_leave_vehicles_unchanged() {
+    use destine_predictor::sample::{synthetic_track, SyntheticMotion};
+    use destine_predictor::{AgentKind, SceneAgent};
+    let vehicles = synthetic_sample(5, 24).scene;
+    let mut with_people = vehicles.clone();
+    for i in 0..6 {
+        let (history, _) = synthetic_track(
+            [10.0 + 12.0 * i as f64, -9.0, 0.0],
+            1.3,
+            SyntheticMotion::Straight,
+            1.0,
+        );
+        with_people.agents.push(SceneAgent {
+            id: format!("person:{i}"),
+            kind: AgentKind::Pedestrian,
+            length_m: 0.5,
+            width_m: 0.5,
+            history,
+        });
+    }
+    let radius_m = 4.0;
+    // Every person is outside the radius of every vehicle, inside r of some.
+    let now = |a: &SceneAgent| {
+        let s = a.current().unwrap();
+        [s.x_m, s.y_m]
+    };
+    let gaps: Vec<f64> = with_people.agents[vehicles.agents.len()..]
+        .iter()
+        .map(|p| {
+            vehicles
+                .agents
+                .iter()
+                .map(|v| {
+                    let (a, b) = (now(p), now(v));
+                    (a[0] - b[0]).hypot(a[1] - b[1])
+                })
+                .fold(f64::INFINITY, f64::min)
+        })
+        .collect();
+    assert!(gaps.iter().all(|g| *g > radius_m && *g < 30.0), "{gaps:?}");
+    let vehicle_modes = |cfg: &PredictorConfig, scene: &Scene| {
+        let model = Destine::new(cfg, 6, &Device::Cpu).unwrap();
+        let p = model.predict(scene).unwrap();
+        p.agents[..vehicles.agents.len()]
+            .iter()
+            .map(|a| a.modes.clone())
+            .collect::<Vec<_>>()
+    };
+    let largest_gap = |a: &[Vec<Vec<[f64; 2]>>], b: &[Vec<Vec<[f64; 2]>>]| {
+        let mut worst = 0f64;
+        for (x, y) in a.iter().flatten().flatten().zip(b.iter().flatten().flatten()) {
+            worst = worst.max(max_err(*x, *y));
+        }
+        worst
+    };
+    let plain = PredictorConfig::cpu2();
+    let radius = PredictorConfig {
+        pedestrian_neighbor_radius_m: Some(radius_m),
+        ..PredictorConfig::cpu2()
+    };
+    let alone = vehicle_modes(&radius, &vehicles);
+    let unchanged = largest_gap(&alone, &vehicle_modes(&radius, &with_people));
+    assert!(unchanged < 1e-4, "{unchanged}");
+    let changed = largest_gap(
+        &vehicle_modes(&plain, &vehicles),
+        &vehicle_modes(&plain, &with_people),
+    );
+    assert!(changed > 1e-3, "{changed}");
+}
