@@ -802,7 +802,7 @@ impl<'a> Driver<'a> {
         }
         // Lanes near any agent, each once, in first-seen order.
         let mut seen = vec![false; if lanes { self.map.lanes().len() } else { 0 }];
-        let mut scene_lanes: Vec<Arc<SceneLane>> = Vec::new();
+        let mut picked: Vec<usize> = Vec::new();
         for a in agents.iter().filter(|_| lanes) {
             if let Some(s) = a.history.last() {
                 let near = self
@@ -811,11 +811,28 @@ impl<'a> Driver<'a> {
                 for i in near {
                     if seen.get(i).is_some_and(|&was| !was) {
                         seen[i] = true;
-                        scene_lanes.extend(self.map.scene_lane(i).cloned());
+                        picked.push(i);
                     }
                 }
             }
         }
+        // Then the lanes those name in their topology (successors,
+        // predecessors, side neighbours), so that a lane's topology features
+        // are the map's and not cut where the scene ends, as in a harvested
+        // archive, which covers every agent's whole window. They lie beyond
+        // every agent's lane radius, so no agent gets them as lane vectors.
+        for n in 0..picked.len() {
+            for j in self.map.linked_lane_indices(picked[n]) {
+                if seen.get(j).is_some_and(|&was| !was) {
+                    seen[j] = true;
+                    picked.push(j);
+                }
+            }
+        }
+        let scene_lanes: Vec<Arc<SceneLane>> = picked
+            .into_iter()
+            .filter_map(|i| self.map.scene_lane(i).cloned())
+            .collect();
         Scene {
             time_s: self.time_s,
             agents,

@@ -620,6 +620,21 @@ impl RoadMap {
         near.into_iter().map(|(lane, _)| lane).collect()
     }
 
+    /// The indices of the lanes that lane `index` names in its topology:
+    /// successors, predecessors, and the side neighbours on its edge.
+    pub fn linked_lane_indices(&self, index: usize) -> Vec<usize> {
+        let Some(lane) = self.lanes.get(index) else {
+            return Vec::new();
+        };
+        let sides = [self.left_neighbour(lane), self.right_neighbour(lane)];
+        lane.successors
+            .iter()
+            .chain(&lane.predecessors)
+            .chain(sides.into_iter().flatten().map(|l| &l.id))
+            .filter_map(|id| self.lane_by_id.get(id).copied())
+            .collect()
+    }
+
     /// Lane `index` (of [`RoadMap::lanes`]) as the predictor's [`SceneLane`],
     /// converted once per map and shared; `None` past the last lane.
     pub fn scene_lane(&self, index: usize) -> Option<&Arc<SceneLane>> {
