@@ -6,7 +6,7 @@ PYTHON ?= python3
 STAMP  := $(VENV)/.installed
 CARGO  ?= cargo
 
-.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 ablation eval clean-venv
+.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius ablation eval clean-venv
 
 # SUMO 1.28.0 (official eclipse-sumo wheel), traci, sumolib into a project-local venv.
 setup: $(STAMP)
@@ -118,18 +118,31 @@ train-crossings: harvest
 PEOPLE2 ?= runs/ds/train_people2
 PEOPLE2_MIX ?= runs/ds/train_people2_mix
 PEOPLE2_OUT ?= runs/cpu2pp
-train-people2: train-crossings
+people2-mix: harvest
 	scenarios/procedural.sh p36_ped_grid_act p37_ped_grid_prio p38_ped_rand_tls p39_ped_spider_tls \
 	  p40_ped_grid_busy p41_ped_rbl
 	test -f $(PEOPLE2).json || $(CARGO) run -q -- harvest scenarios/suites/people2_ft_train.toml \
 	  --out $(PEOPLE2) --stride-s 2 --jobs 2 --quiet --summary $(PEOPLE2).json
 	test -d $(PEOPLE2_MIX) || tools/mix_windows.sh $(PEOPLE2_MIX) $(PEOPLE2) $(DATA)/train:3 \
 	  '$(DATA)/train:1:^p33_|^p34_'
+
+train-people2: train-crossings people2-mix
 	$(CARGO) run -- train --train $(PEOPLE2_MIX) --val $(DATA)/val --preset cpu2 \
 	  --init $(CROSSINGS_OUT)/best.safetensors --lane-crossings --epochs 3 --batch-size 4 \
 	  --seed 42 --out $(PEOPLE2_OUT) --resume
 	cp $(PEOPLE2_OUT)/best.safetensors predictor/weights/destine_cpu2pp.safetensors
 	cp $(PEOPLE2_OUT)/best.config.json predictor/weights/destine_cpu2pp.config.json
+
+# Issue #16, session 13: destine_cpu2pp fine-tuned on the same mix with
+# vehicles seeing pedestrians as neighbours only within 10 m
+# (pedestrian_neighbor_radius_m). Shipped as the default destine_cpu2pn.
+RADIUS_OUT ?= runs/cpu2pn
+train-people-radius: people2-mix
+	$(CARGO) run -- train --train $(PEOPLE2_MIX) --val $(DATA)/val --preset cpu2 \
+	  --init predictor/weights/destine_cpu2pp.safetensors --pedestrian-neighbor-radius-m 10 \
+	  --epochs 2 --batch-size 4 --seed 43 --out $(RADIUS_OUT) --resume
+	cp $(RADIUS_OUT)/best.safetensors predictor/weights/destine_cpu2pn.safetensors
+	cp $(RADIUS_OUT)/best.config.json predictor/weights/destine_cpu2pn.config.json
 
 # The weights shipped before issue #13 (predictor/weights/README.md): the cpu
 # preset on the six small training networks at a 5 s stride.

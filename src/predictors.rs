@@ -15,7 +15,7 @@ pub fn default_weights() -> PathBuf {
     match std::env::var_os("DESTINE_WEIGHTS") {
         Some(p) => PathBuf::from(p),
         None => Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("predictor/weights/destine_cpu2pp.safetensors"),
+            .join("predictor/weights/destine_cpu2pn.safetensors"),
     }
 }
 
@@ -88,7 +88,10 @@ impl PredictorRequest {
             }
         }
         if let Some(r) = self.pedestrian_neighbor_radius_m {
-            if !names.iter().any(|n| n == "destine" || n.starts_with("destine:")) {
+            if !names
+                .iter()
+                .any(|n| n == "destine" || n.starts_with("destine:"))
+            {
                 bail!(
                     "--pedestrian-neighbor-radius-m {r} is for DESTINE only (given: {})",
                     names.join(",")

@@ -1,8 +1,10 @@
-//! The shipped DESTINE weights. `destine_cpu2pp.safetensors` (the default of
+//! The shipped DESTINE weights. `destine_cpu2pn.safetensors` (the default of
 //! `--predictor destine`: `destine_cpu2.safetensors` of issue #13, trained on
 //! the procedural and RESCO networks, fine-tuned with people, shown the
-//! crossings and fine-tuned where cars meet people for issue #16): it loads
-//! under the cpu2 preset with crossings, it is not the random initialization, and
+//! crossings, fine-tuned where cars meet people, and then with vehicles
+//! seeing only the pedestrians within 10 m, for issue #16): it loads under
+//! the cpu2 preset with crossings and that radius, it is not the random
+//! initialization, and
 //! on freshly harvested windows of the held-out `test` suite it beats
 //! physics6 at K = 6 and constant velocity at K = 1. `destine_cpu2` loads
 //! as trained too. The older `destine_cpu.safetensors` (cpu preset, six
@@ -65,8 +67,15 @@ fn shipped_weights_load_and_are_trained() {
     let mut crossings = PredictorConfig::cpu2();
     crossings.lanes_keep_crossings = true;
     trained(&shipped("destine_cpu2pc.safetensors"), &crossings);
-    // The default: cpu2pc fine-tuned where cars meet people.
+    // cpu2pc fine-tuned where cars meet people.
     trained(&shipped("destine_cpu2pp.safetensors"), &crossings);
+    // The default: cpu2pp fine-tuned with vehicles seeing the pedestrians
+    // within 10 m only.
+    let radius = PredictorConfig {
+        pedestrian_neighbor_radius_m: Some(10.0),
+        ..crossings
+    };
+    trained(&shipped("destine_cpu2pn.safetensors"), &radius);
 }
 
 /// `weights` load under `config`, differ from the random initialization and
@@ -182,7 +191,7 @@ fn the_older_cpu_weights_beat_constant_velocity_on_held_out_windows() {
 /// velocity's, fewer misses than physics6.
 #[test]
 fn the_default_cpu2_weights_beat_physics6_on_held_out_windows() {
-    shipped("destine_cpu2pp.safetensors");
+    shipped("destine_cpu2pn.safetensors");
     let (tmp, data) = held_out_windows();
     let cv = eval(tmp.path(), &data, "cv", &[]);
     let physics = eval(tmp.path(), &data, "physics6", &[]);
