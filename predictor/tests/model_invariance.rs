@@ -226,7 +226,12 @@ fn pedestrians_outside_the_radius_leave_vehicles_unchanged() {
     };
     let largest_gap = |a: &[Vec<Vec<[f64; 2]>>], b: &[Vec<Vec<[f64; 2]>>]| {
         let mut worst = 0f64;
-        for (x, y) in a.iter().flatten().flatten().zip(b.iter().flatten().flatten()) {
+        for (x, y) in a
+            .iter()
+            .flatten()
+            .flatten()
+            .zip(b.iter().flatten().flatten())
+        {
             worst = worst.max(max_err(*x, *y));
         }
         worst
