@@ -437,7 +437,9 @@ fn lane_vectors(scene: &Scene, max_len_m: f64) -> Vec<LaneVector> {
 }
 
 /// Indices of the other agents of `scene` within r of `p0` at t = 0, the
-/// nearest first (ties by index), at most `cap`.
+/// nearest first (ties by index), at most `cfg.max_neighbors`; an agent that
+/// is not a pedestrian keeps pedestrians only within
+/// `cfg.pedestrian_neighbor_radius_m`.
 fn neighbours_near(
     cfg: &PredictorConfig,
     scene: &Scene,
