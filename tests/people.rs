@@ -150,6 +150,64 @@ fn hidden_people_are_simulated_but_neither_predicted_nor_scored() {
     assert!(err.contains("walker is not an agent kind"), "{err}");
 }
 
+/// DESTINE with every pedestrian out of the vehicles' reach
+/// (`--pedestrian-neighbor-radius-m 0.1`) predicts the vehicles exactly as
+/// with the people hidden from its scene: the people change a vehicle's
+/// inputs only as its neighbours, not through the lanes the scene holds
+/// (whose topology once depended on who stood near them). The summary
+/// records the radius; a baseline refuses it.
+#[test]
+fn vehicles_with_people_out_of_reach_are_predicted_as_without_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, extra: &[&str]| {
+        let summary = dir.path().join(name);
+        let walkers = scenario("walkers");
+        let mut args = vec![
+            "run",
+            &walkers,
+            "--duration-s",
+            "60",
+            "--warmup-s",
+            "40",
+            "--summary",
+            summary.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        ok(&destine(&args));
+        read_json(&summary)
+    };
+    let seen = run("seen.json", &[]);
+    let out_of_reach = run("reach.json", &["--pedestrian-neighbor-radius-m", "0.1"]);
+    let hidden = run("hidden.json", &["--hide", "pedestrian"]);
+    assert_eq!(
+        out_of_reach["predictor_info"]["pedestrian_neighbor_radius_m"],
+        0.1
+    );
+    assert!(
+        out_of_reach["by_class"]["pedestrian"]["k6"]["count"]
+            .as_u64()
+            .unwrap()
+            > 100
+    );
+    let vehicles = |s: &Value| s["by_class"]["vehicle"].clone();
+    assert!(vehicles(&hidden)["k6"]["count"].as_u64().unwrap() > 50);
+    assert_eq!(vehicles(&out_of_reach), vehicles(&hidden));
+    // With the people in reach, they do change the vehicles' predictions.
+    assert_ne!(vehicles(&seen), vehicles(&hidden));
+
+    let out = destine(&[
+        "run",
+        &scenario("walkers"),
+        "--predictor",
+        "cv",
+        "--pedestrian-neighbor-radius-m",
+        "5",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("is for DESTINE only"), "{err}");
+}
+
 #[test]
 fn harvest_writes_people_as_pedestrian_tracks() {
     let dir = tempfile::tempdir().unwrap();
