@@ -95,6 +95,26 @@ fn people_are_scored_recorded_as_discs_and_inspected_by_class() {
     assert!(text.contains("pedestrian K=6"), "{text}");
 }
 
+/// The summary (written to `dir/name`) of 60 s of `walkers` after a 40 s
+/// warm-up, with `extra` arguments.
+fn walkers_summary(dir: &std::path::Path, name: &str, extra: &[&str]) -> Value {
+    let summary = dir.join(name);
+    let walkers = scenario("walkers");
+    let mut args = vec![
+        "run",
+        &walkers,
+        "--duration-s",
+        "60",
+        "--warmup-s",
+        "40",
+        "--summary",
+        summary.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    ok(&destine(&args));
+    read_json(&summary)
+}
+
 /// `--hide pedestrian`: SUMO still walks the people (the vehicles' motion is
 /// the same), but nobody predicts or scores them, and a predictor that needs
 /// no neighbours (physics6) scores the vehicles exactly as with them.
@@ -102,23 +122,9 @@ fn people_are_scored_recorded_as_discs_and_inspected_by_class() {
 fn hidden_people_are_simulated_but_neither_predicted_nor_scored() {
     let dir = tempfile::tempdir().unwrap();
     let run = |name: &str, extra: &[&str]| {
-        let summary = dir.path().join(name);
-        let mut args = vec![
-            "run",
-            "--predictor",
-            "physics6",
-            "--duration-s",
-            "60",
-            "--warmup-s",
-            "40",
-            "--summary",
-            summary.to_str().unwrap(),
-        ];
-        let walkers = scenario("walkers");
-        args.insert(1, &walkers);
+        let mut args = vec!["--predictor", "physics6"];
         args.extend_from_slice(extra);
-        ok(&destine(&args));
-        read_json(&summary)
+        walkers_summary(dir.path(), name, &args)
     };
     let seen = run("seen.json", &[]);
     let hidden = run("hidden.json", &["--hide", "pedestrian"]);
@@ -159,23 +165,7 @@ fn hidden_people_are_simulated_but_neither_predicted_nor_scored() {
 #[test]
 fn vehicles_with_people_out_of_reach_are_predicted_as_without_them() {
     let dir = tempfile::tempdir().unwrap();
-    let run = |name: &str, extra: &[&str]| {
-        let summary = dir.path().join(name);
-        let walkers = scenario("walkers");
-        let mut args = vec![
-            "run",
-            &walkers,
-            "--duration-s",
-            "60",
-            "--warmup-s",
-            "40",
-            "--summary",
-            summary.to_str().unwrap(),
-        ];
-        args.extend_from_slice(extra);
-        ok(&destine(&args));
-        read_json(&summary)
-    };
+    let run = |name: &str, extra: &[&str]| walkers_summary(dir.path(), name, extra);
     let seen = run("seen.json", &[]);
     let out_of_reach = run("reach.json", &["--pedestrian-neighbor-radius-m", "0.1"]);
     let hidden = run("hidden.json", &["--hide", "pedestrian"]);

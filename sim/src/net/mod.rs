@@ -622,17 +622,18 @@ impl RoadMap {
 
     /// The indices of the lanes that lane `index` names in its topology:
     /// successors, predecessors, and the side neighbours on its edge.
-    pub fn linked_lane_indices(&self, index: usize) -> Vec<usize> {
-        let Some(lane) = self.lanes.get(index) else {
-            return Vec::new();
-        };
-        let sides = [self.left_neighbour(lane), self.right_neighbour(lane)];
-        lane.successors
-            .iter()
-            .chain(&lane.predecessors)
-            .chain(sides.into_iter().flatten().map(|l| &l.id))
+    /// None past the last lane.
+    pub fn linked_lane_indices(&self, index: usize) -> impl Iterator<Item = usize> + '_ {
+        let lane = self.lanes.get(index);
+        let sides = lane
+            .into_iter()
+            .flat_map(|l| [self.left_neighbour(l), self.right_neighbour(l)])
+            .flatten()
+            .map(|l| &l.id);
+        lane.into_iter()
+            .flat_map(|l| l.successors.iter().chain(&l.predecessors))
+            .chain(sides)
             .filter_map(|id| self.lane_by_id.get(id).copied())
-            .collect()
     }
 
     /// Lane `index` (of [`RoadMap::lanes`]) as the predictor's [`SceneLane`],
