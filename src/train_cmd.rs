@@ -20,7 +20,8 @@ pub struct TrainArgs {
     pub val: PathBuf,
     /// Model preset: cpu, cpu2 (cpu with the input and training fixes of
     /// issue #13: lanes ahead, topology, dropout; scheduled teacher forcing,
-    /// goal winner-take-all by goal distance, mirroring, ...) or paper.
+    /// goal winner-take-all by goal distance, mirroring, ...), mid (cpu2's
+    /// inputs and recipe, 1.5x as wide, two temporal layers) or paper.
     #[arg(long, default_value = "cpu")]
     pub preset: String,
     #[arg(long, default_value_t = 20)]

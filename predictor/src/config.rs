@@ -192,7 +192,7 @@ pub struct PredictorConfig {
 /// A config that cannot build a model.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ConfigError {
-    #[error("unknown preset {0:?} (expected paper, cpu or cpu2)")]
+    #[error("unknown preset {0:?} (expected paper, cpu, cpu2 or mid)")]
     UnknownPreset(String),
     #[error("unknown variant {0:?} (expected traj, goal, goal+wp, full, learned-goal or an ablation name such as goal=learned4, wp=2hz, tta=nomask1)")]
     UnknownVariant(String),
@@ -299,14 +299,27 @@ impl PredictorConfig {
     }
 
     /// Every preset name, in the order of [`Self::preset`].
-    pub const PRESETS: [&'static str; 3] = ["paper", "cpu", "cpu2"];
+    /// Between `cpu2` and `paper` (issue #13's size study): `cpu2`'s inputs
+    /// and recipe, 1.5x as wide (C = 48, FFN 96) with two temporal layers.
+    pub fn mid() -> Self {
+        Self {
+            preset: "mid".into(),
+            hidden_dim: 48,
+            ffn_dim: 96,
+            temporal_layers: 2,
+            ..Self::cpu2()
+        }
+    }
 
-    /// A preset by name (`paper`, `cpu` or `cpu2`).
+    pub const PRESETS: [&'static str; 4] = ["paper", "cpu", "cpu2", "mid"];
+
+    /// A preset by name (`paper`, `cpu`, `cpu2` or `mid`).
     pub fn preset(name: &str) -> Result<Self, ConfigError> {
         match name {
             "paper" => Ok(Self::paper()),
             "cpu" => Ok(Self::cpu()),
             "cpu2" => Ok(Self::cpu2()),
+            "mid" => Ok(Self::mid()),
             other => Err(ConfigError::UnknownPreset(other.to_string())),
         }
     }
@@ -596,6 +609,7 @@ mod tests {
             PredictorConfig::paper(),
             PredictorConfig::cpu(),
             PredictorConfig::cpu2(),
+            PredictorConfig::mid(),
         ] {
             c.validate().unwrap();
             let s = serde_json::to_string(&c).unwrap();

@@ -210,20 +210,17 @@ struct LaneContext {
     signal: Option<SignalState>,
 }
 
-/// The [`LaneContext`] of every lane of the scene, `[L]`. Neighbours,
-/// successors and predecessors count only where the scene holds them and
-/// they carry vehicles.
-fn lane_contexts(scene: &Scene) -> Vec<LaneContext> {
+/// The [`LaneContext`] of the lanes of the scene that `wanted` names (all
+/// when `None`), `[L]`, `None` for the others. Neighbours, successors and
+/// predecessors count only where the scene holds them and they carry
+/// vehicles.
+fn lane_contexts(scene: &Scene, wanted: Option<&[bool]>) -> Vec<Option<LaneContext>> {
+    use rayon::prelude::*;
     let by_id: HashMap<&str, usize> = scene
         .lanes
         .iter()
         .enumerate()
         .map(|(i, l)| (l.id.as_str(), i))
-        .collect();
-    let turns: Vec<LaneTurn> = scene
-        .lanes
-        .iter()
-        .map(|l| LaneTurn::of_centerline(&l.centerline))
         .collect();
     let drivable = |id: &str| -> Option<usize> {
         by_id.get(id).copied().filter(|&j| {
@@ -234,30 +231,33 @@ fn lane_contexts(scene: &Scene) -> Vec<LaneContext> {
     };
     scene
         .lanes
-        .iter()
+        .par_iter()
         .enumerate()
         .map(|(i, l)| {
+            if wanted.is_some_and(|w| !w.get(i).copied().unwrap_or(false)) {
+                return None;
+            }
             let succ: Vec<usize> = l.successors.iter().filter_map(|id| drivable(id)).collect();
             let mut leads = [false; 3];
             for &j in &succ {
-                match turns[j] {
+                match LaneTurn::of_centerline(&scene.lanes[j].centerline) {
                     LaneTurn::Left | LaneTurn::UTurn => leads[0] = true,
                     LaneTurn::Straight => leads[1] = true,
                     LaneTurn::Right => leads[2] = true,
                 }
             }
-            LaneContext {
+            Some(LaneContext {
                 lane_type: l.lane_type,
                 left: l.left_neighbor.as_deref().and_then(drivable).is_some(),
                 right: l.right_neighbor.as_deref().and_then(drivable).is_some(),
                 successors: succ.len(),
                 predecessors: l.predecessors.iter().filter_map(|id| drivable(id)).count(),
-                turn: turns[i],
+                turn: LaneTurn::of_centerline(&l.centerline),
                 leads,
                 // A crossing's light is the pedestrians': harvested map
                 // archives do not hold it, so the closed loop does not show it.
                 signal: l.signal.filter(|_| l.lane_type != Some(LaneType::Crossing)),
-            }
+            })
         })
         .collect()
 }
@@ -394,44 +394,55 @@ impl IndexedLanes {
     }
 }
 
-/// Lane centre lines cut into vectors at most `max_len_m` long.
+/// Lane centre lines cut into vectors at most `max_len_m` long, lane by
+/// lane in scene order (the lanes side by side on the compute threads).
 fn lane_vectors(scene: &Scene, max_len_m: f64) -> Vec<LaneVector> {
+    use rayon::prelude::*;
+    let per_lane: Vec<Vec<LaneVector>> = scene
+        .lanes
+        .par_iter()
+        .enumerate()
+        .map(|(lane_index, lane)| cut_lane(lane, lane_index, max_len_m))
+        .collect();
+    per_lane.concat()
+}
+
+/// The vectors of one lane (scene index `lane_index`), start to end.
+fn cut_lane(lane: &crate::SceneLane, lane_index: usize, max_len_m: f64) -> Vec<LaneVector> {
     let mut out = Vec::new();
-    for (lane_index, lane) in scene.lanes.iter().enumerate() {
-        let total_m: f64 = lane
-            .centerline
-            .windows(2)
-            .map(|w| dist2(w[0], w[1]).sqrt())
-            .filter(|l| l.is_finite())
-            .sum();
-        let mut along_m = 0.0;
-        for w in lane.centerline.windows(2) {
-            let (a, b) = (w[0], w[1]);
-            let len = dist2(a, b).sqrt();
-            if !len.is_finite() || len <= 1e-6 {
-                along_m += if len.is_finite() { len } else { 0.0 };
-                continue;
-            }
-            // The tolerance keeps the cut count stable under rigid transforms of
-            // the scene (a 400 m lane must not become 81 pieces of 4.94 m).
-            let pieces = (len / max_len_m - 1e-6).ceil().max(1.0) as usize;
-            for p in 0..pieces {
-                let f0 = p as f64 / pieces as f64;
-                let f1 = (p + 1) as f64 / pieces as f64;
-                let lerp = |f: f64| [a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])];
-                out.push(LaneVector {
-                    start: lerp(f0),
-                    end: lerp(f1),
-                    width_m: lane.width_m,
-                    intersection: lane.is_intersection,
-                    lane: lane_index,
-                    to_lane_end_m: (total_m - (along_m + f1 * len)).max(0.0),
-                    pedestrian: lane.lane_type.is_some_and(LaneType::is_pedestrian),
-                    crossing: lane.lane_type == Some(LaneType::Crossing),
-                });
-            }
-            along_m += len;
+    let total_m: f64 = lane
+        .centerline
+        .windows(2)
+        .map(|w| dist2(w[0], w[1]).sqrt())
+        .filter(|l| l.is_finite())
+        .sum();
+    let mut along_m = 0.0;
+    for w in lane.centerline.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let len = dist2(a, b).sqrt();
+        if !len.is_finite() || len <= 1e-6 {
+            along_m += if len.is_finite() { len } else { 0.0 };
+            continue;
         }
+        // The tolerance keeps the cut count stable under rigid transforms of
+        // the scene (a 400 m lane must not become 81 pieces of 4.94 m).
+        let pieces = (len / max_len_m - 1e-6).ceil().max(1.0) as usize;
+        for p in 0..pieces {
+            let f0 = p as f64 / pieces as f64;
+            let f1 = (p + 1) as f64 / pieces as f64;
+            let lerp = |f: f64| [a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])];
+            out.push(LaneVector {
+                start: lerp(f0),
+                end: lerp(f1),
+                width_m: lane.width_m,
+                intersection: lane.is_intersection,
+                lane: lane_index,
+                to_lane_end_m: (total_m - (along_m + f1 * len)).max(0.0),
+                pedestrian: lane.lane_type.is_some_and(LaneType::is_pedestrian),
+                crossing: lane.lane_type == Some(LaneType::Crossing),
+            });
+        }
+        along_m += len;
     }
     out
 }
@@ -507,8 +518,14 @@ fn lanes_ranked(
             (dist2(p0, m) <= r2).then_some((dist2(focus, m), li))
         })
         .collect();
-    lc.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    lc.truncate(cfg.max_lane_segments);
+    // A total order (indices differ), so selecting the first few, then
+    // sorting only them, equals sorting all.
+    let order = |a: &(f64, usize), b: &(f64, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+    if lc.len() > cfg.max_lane_segments {
+        lc.select_nth_unstable_by(cfg.max_lane_segments, order);
+        lc.truncate(cfg.max_lane_segments);
+    }
+    lc.sort_by(order);
     lc.into_iter().map(|(_, li)| li).collect()
 }
 
@@ -550,7 +567,7 @@ fn lane_row(
     cfg: &PredictorConfig,
     fr: AgentFrame,
     l: &LaneVector,
-    contexts: &[LaneContext],
+    contexts: &[Option<LaneContext>],
     f: &mut impl Extend<f64>,
 ) {
     let pm = fr.point_in_agent(l.midpoint());
@@ -563,7 +580,7 @@ fn lane_row(
         l.width_m * 2.0 * POS_SCALE,
         if l.intersection { 1.0 } else { 0.0 },
     ]);
-    if let Some(ctx) = contexts.get(l.lane) {
+    if let Some(ctx) = contexts.get(l.lane).and_then(Option::as_ref) {
         lane_extra_features(cfg, l, ctx, f);
     }
 }
@@ -595,7 +612,7 @@ pub fn kept_lane_features(cfg: &PredictorConfig, scene: &Scene) -> Vec<Vec<Vec<f
     let contexts = if cfg.lane_features == LaneFeatureConfig::default() {
         Vec::new()
     } else {
-        lane_contexts(scene)
+        lane_contexts(scene, None)
     };
     map_kept_lanes(cfg, scene, |fr, lane| {
         let mut row = Vec::new();
@@ -725,24 +742,39 @@ fn build_with_frames(
     let mut near = Vec::with_capacity(n_total);
     let mut base = 0usize;
     for scene in scenes {
+        use rayon::prelude::*;
         let lanes = IndexedLanes::new(scene, cfg);
-        for (ai, agent) in scene.agents.iter().enumerate() {
-            let fr = frames[base + ai];
-            let p0 = [fr.x_m, fr.y_m];
-            let nb = neighbours_near(cfg, scene, ai, p0, r2);
-            let ln = match agent.current() {
-                Some(s) => lanes_for_agent(cfg, &lanes, fr, s, r2),
-                None => Vec::new(),
-            };
-            near.push((nb, ln));
-        }
-        base += scene.agents.len();
-        lanes_of.push(lanes.vectors);
+        // Agent by agent, side by side on the compute threads, in order.
+        let found: Vec<(Vec<usize>, Vec<usize>)> = scene
+            .agents
+            .par_iter()
+            .enumerate()
+            .map(|(ai, agent)| {
+                let fr = frames[base + ai];
+                let p0 = [fr.x_m, fr.y_m];
+                let nb = neighbours_near(cfg, scene, ai, p0, r2);
+                let ln = match agent.current() {
+                    Some(s) => lanes_for_agent(cfg, &lanes, fr, s, r2),
+                    None => Vec::new(),
+                };
+                (nb, ln)
+            })
+            .collect();
         contexts_of.push(if cfg.lane_features == LaneFeatureConfig::default() {
             Vec::new()
         } else {
-            lane_contexts(scene)
+            // Only the lanes some agent attends to.
+            let mut used = vec![false; scene.lanes.len()];
+            for &v in found.iter().flat_map(|(_, ln)| ln) {
+                if let Some(u) = lanes.vectors.get(v).and_then(|l| used.get_mut(l.lane)) {
+                    *u = true;
+                }
+            }
+            lane_contexts(scene, Some(&used))
         });
+        near.extend(found);
+        base += scene.agents.len();
+        lanes_of.push(lanes.vectors);
     }
     let lane_dim = lane_feature_dim(cfg);
     let most = |len: fn(&(Vec<usize>, Vec<usize>)) -> usize| {

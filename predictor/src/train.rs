@@ -140,7 +140,7 @@ impl Default for TrainConfig {
 
 impl TrainConfig {
     /// The training recipe that goes with a model preset: the defaults for
-    /// `paper` and `cpu`; for `cpu2` the fixes of issue #13 (teacher forcing
+    /// `paper` and `cpu`; for `cpu2` and `mid` the fixes of issue #13 (teacher forcing
     /// decaying linearly over the first half of the steps, then a new cosine
     /// cycle, goal winner-take-all by goal distance, label smoothing 0.1,
     /// mirroring half the samples, no weight decay on norms, biases and
@@ -148,7 +148,7 @@ impl TrainConfig {
     /// are the caller's.
     pub fn for_preset(preset: &str) -> Self {
         match preset {
-            "cpu2" => Self {
+            "cpu2" | "mid" => Self {
                 teacher_forcing_frac: 0.5,
                 teacher_forcing_schedule: TeacherForcingSchedule::LinearDecay,
                 lr_restart_after_tf: true,

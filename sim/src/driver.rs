@@ -800,20 +800,28 @@ impl<'a> Driver<'a> {
                 history,
             });
         }
-        // Lanes near any agent, each once, in first-seen order.
+        // Lanes near any agent, each once, in first-seen order (the agents'
+        // searches side by side on the compute threads).
         let mut seen = vec![false; if lanes { self.map.lanes().len() } else { 0 }];
         let mut picked: Vec<usize> = Vec::new();
-        for a in agents.iter().filter(|_| lanes) {
-            if let Some(s) = a.history.last() {
-                let near = self
-                    .map
-                    .lane_indices_within([s.x_m, s.y_m], self.opts.lane_radius_m);
-                for i in near {
-                    if seen.get(i).is_some_and(|&was| !was) {
-                        seen[i] = true;
-                        picked.push(i);
-                    }
-                }
+        let near_each: Vec<Vec<usize>> = if lanes {
+            use rayon::prelude::*;
+            let (map, radius_m) = (&self.map, self.opts.lane_radius_m);
+            agents
+                .par_iter()
+                .map(|a| {
+                    a.history.last().map_or_else(Vec::new, |s| {
+                        map.lane_indices_within([s.x_m, s.y_m], radius_m)
+                    })
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        for i in near_each.into_iter().flatten() {
+            if seen.get(i).is_some_and(|&was| !was) {
+                seen[i] = true;
+                picked.push(i);
             }
         }
         // Then the lanes those name in their topology (successors,
