@@ -724,6 +724,157 @@ pub fn build_features(
     build_with_frames(cfg, scenes, frames, dev).map_err(|e| PredictError::Model(e.to_string()))
 }
 
+/// One agent's rows of every buffer of a [`FeatureBatch`] (per-agent
+/// strides: `agent_steps` `[T_obs * 7]`, `nbr_feat` `[T_obs * M * F]`,
+/// `lane_feat` `[Ml * lane_dim]`, ...).
+struct AgentRows<'a> {
+    agent_steps: &'a mut [f32],
+    step_bias: &'a mut [f32],
+    kind: &'a mut u32,
+    size: &'a mut [f32],
+    nbr_feat: &'a mut [f32],
+    nbr_bias: &'a mut [f32],
+    nbr_any: &'a mut [f32],
+    nbr_index: &'a mut [u32],
+    glob_feat: &'a mut [f32],
+    glob_bias: &'a mut [f32],
+    glob_any: &'a mut f32,
+    lane_feat: &'a mut [f32],
+    lane_bias: &'a mut [f32],
+    lane_any: &'a mut f32,
+    history_m: &'a mut [f32],
+    history_valid: &'a mut [f32],
+}
+
+/// The batch's neighbour slots `m` and the width of a lane row.
+#[derive(Clone, Copy)]
+struct Slots {
+    m: usize,
+    lane_dim: usize,
+}
+
+/// Agent `ai` of `scene`, whose agents start at batch index `base`, with
+/// what the search found for it (`near`: neighbours, lane vectors).
+struct AgentAt<'a> {
+    scene: &'a Scene,
+    base: usize,
+    ai: usize,
+    frames: &'a [AgentFrame],
+    near: &'a (Vec<usize>, Vec<usize>),
+    lanes: &'a [LaneVector],
+    contexts: &'a [Option<LaneContext>],
+}
+
+/// Writes one agent's features into its rows (slots it does not fill keep
+/// their zero features and masked biases).
+fn fill_agent(cfg: &PredictorConfig, r2: f64, slots: Slots, at: &AgentAt<'_>, out: AgentRows<'_>) {
+    let t_obs = T_OBS;
+    let Slots { m, lane_dim } = slots;
+    let n_kinds = AgentKind::ALL.len();
+    let pos = |s: &AgentState| [s.x_m, s.y_m];
+    let agent = &at.scene.agents[at.ai];
+    let fr = at.frames[at.base + at.ai];
+    let (agent_kind, length_m, width_m) = agent_attributes(cfg, agent);
+    *out.kind = agent_kind.index() as u32;
+    out.size[0] = (length_m * POS_SCALE) as f32;
+    out.size[1] = (width_m * POS_SCALE) as f32;
+
+    // Own steps.
+    for t in 0..t_obs {
+        let s = agent.history[t];
+        let o = t * AGENT_STEP_FEATURES;
+        out.step_bias[t] = bias_of(s.valid);
+        if !s.valid {
+            continue;
+        }
+        let p = fr.point_in_agent(pos(&s));
+        out.history_m[t * 2] = p[0] as f32;
+        out.history_m[t * 2 + 1] = p[1] as f32;
+        out.history_valid[t] = 1.0;
+        let motion = match t.checked_sub(1).map(|tp| agent.history[tp]) {
+            Some(prev) if prev.valid => fr.vector_in_agent([s.x_m - prev.x_m, s.y_m - prev.y_m]),
+            _ => [0.0, 0.0],
+        };
+        let dh = s.heading_rad - fr.heading_rad;
+        let f = [
+            motion[0] / (10.0 * crate::DT_S),
+            motion[1] / (10.0 * crate::DT_S),
+            p[0] * POS_SCALE,
+            p[1] * POS_SCALE,
+            dh.cos(),
+            dh.sin(),
+            s.speed_mps * POS_SCALE,
+        ];
+        for (k, v) in f.iter().enumerate() {
+            out.agent_steps[o + k] = *v as f32;
+        }
+    }
+
+    // Neighbours: the nearest within r at t = 0.
+    let (cands, lc) = at.near;
+    if !cands.is_empty() {
+        *out.glob_any = 1.0;
+    }
+    for (slot, &j) in cands.iter().enumerate() {
+        let other = &at.scene.agents[j];
+        out.nbr_index[slot] = (at.base + j) as u32;
+        let oframe = at.frames[at.base + j];
+        let rel = fr.point_in_agent([oframe.x_m, oframe.y_m]);
+        let dh = oframe.heading_rad - fr.heading_rad;
+        let g = [rel[0] * POS_SCALE, rel[1] * POS_SCALE, dh.cos(), dh.sin()];
+        let go = slot * GLOBAL_FEATURES;
+        for (k, v) in g.iter().enumerate() {
+            out.glob_feat[go + k] = *v as f32;
+        }
+        out.glob_bias[slot] = 0.0;
+        for t in 0..t_obs {
+            let si_ = agent.history[t];
+            let sj = other.history[t];
+            if !(si_.valid && sj.valid) || dist2(pos(&si_), pos(&sj)) > r2 {
+                continue;
+            }
+            let rel = fr.vector_in_agent([sj.x_m - si_.x_m, sj.y_m - si_.y_m]);
+            let motion = match t.checked_sub(1).map(|tp| other.history[tp]) {
+                Some(prev) if prev.valid => {
+                    fr.vector_in_agent([sj.x_m - prev.x_m, sj.y_m - prev.y_m])
+                }
+                _ => [0.0, 0.0],
+            };
+            let dh = sj.heading_rad - fr.heading_rad;
+            let o = (t * m + slot) * NEIGHBOR_FEATURES;
+            let f = [
+                rel[0] * POS_SCALE,
+                rel[1] * POS_SCALE,
+                motion[0] / (10.0 * crate::DT_S),
+                motion[1] / (10.0 * crate::DT_S),
+                dh.cos(),
+                dh.sin(),
+            ];
+            for (k, v) in f.iter().enumerate() {
+                out.nbr_feat[o + k] = *v as f32;
+            }
+            let other_kind = agent_attributes(cfg, other).0;
+            out.nbr_feat[o + 6 + other_kind.index().min(n_kinds - 1)] = 1.0;
+            out.nbr_bias[t * m + slot] = 0.0;
+            out.nbr_any[t] = 1.0;
+        }
+    }
+
+    // Lane vectors: midpoints within r, as the config ranks them.
+    if !lc.is_empty() {
+        *out.lane_any = 1.0;
+    }
+    for (slot, &li) in lc.iter().enumerate() {
+        let o = slot * lane_dim;
+        let mut row = F32Writer {
+            out: &mut out.lane_feat[o..o + lane_dim],
+            at: 0,
+        };
+        lane_row(cfg, fr, &at.lanes[li], at.contexts, &mut row);
+        out.lane_bias[slot] = 0.0;
+    }
+}
+
 fn build_with_frames(
     cfg: &PredictorConfig,
     scenes: &[&Scene],
@@ -781,7 +932,6 @@ fn build_with_frames(
         near.iter().map(len).max().unwrap_or(0).max(1)
     };
     let (m, ml) = (most(|n| n.0.len()), most(|n| n.1.len()));
-    let n_kinds = AgentKind::ALL.len();
 
     let mut agent_steps = vec![0f32; n_total * t_obs * AGENT_STEP_FEATURES];
     let mut step_bias = vec![0f32; n_total * (t_obs + 1)];
@@ -801,122 +951,74 @@ fn build_with_frames(
     let mut history_valid = vec![0f32; n_total * t_obs];
     let mut agent_ids = Vec::with_capacity(n_total);
     let mut agents_per_scene = Vec::with_capacity(scenes.len());
-
+    // The batch index of its scene's first agent, per agent.
+    let mut first_of = Vec::with_capacity(n_total);
     let mut base = 0usize;
     for (si, scene) in scenes.iter().enumerate() {
         let n = scene.agents.len();
         agents_per_scene.push(n);
-        let lanes = &lanes_of[si];
-        let contexts = &contexts_of[si];
-        let pos = |s: &AgentState| [s.x_m, s.y_m];
-        for (ai, agent) in scene.agents.iter().enumerate() {
-            let gi = base + ai;
+        for ai in 0..n {
             agent_ids.push((si, ai));
-            let fr = frames[gi];
-            let (agent_kind, length_m, width_m) = agent_attributes(cfg, agent);
-            kind[gi] = agent_kind.index() as u32;
-            size[gi * 2] = (length_m * POS_SCALE) as f32;
-            size[gi * 2 + 1] = (width_m * POS_SCALE) as f32;
-
-            // Own steps.
-            for t in 0..t_obs {
-                let s = agent.history[t];
-                let o = (gi * t_obs + t) * AGENT_STEP_FEATURES;
-                step_bias[gi * (t_obs + 1) + t] = bias_of(s.valid);
-                if !s.valid {
-                    continue;
-                }
-                let p = fr.point_in_agent(pos(&s));
-                history_m[(gi * t_obs + t) * 2] = p[0] as f32;
-                history_m[(gi * t_obs + t) * 2 + 1] = p[1] as f32;
-                history_valid[gi * t_obs + t] = 1.0;
-                let motion = match t.checked_sub(1).map(|tp| agent.history[tp]) {
-                    Some(prev) if prev.valid => {
-                        fr.vector_in_agent([s.x_m - prev.x_m, s.y_m - prev.y_m])
-                    }
-                    _ => [0.0, 0.0],
-                };
-                let dh = s.heading_rad - fr.heading_rad;
-                let f = [
-                    motion[0] / (10.0 * crate::DT_S),
-                    motion[1] / (10.0 * crate::DT_S),
-                    p[0] * POS_SCALE,
-                    p[1] * POS_SCALE,
-                    dh.cos(),
-                    dh.sin(),
-                    s.speed_mps * POS_SCALE,
-                ];
-                for (k, v) in f.iter().enumerate() {
-                    agent_steps[o + k] = *v as f32;
-                }
-            }
-
-            // Neighbours: the nearest within r at t = 0.
-            let (cands, lc) = &near[gi];
-            if !cands.is_empty() {
-                glob_any[gi] = 1.0;
-            }
-            for (slot, &j) in cands.iter().enumerate() {
-                let other = &scene.agents[j];
-                nbr_index[gi * m + slot] = (base + j) as u32;
-                let oframe = frames[base + j];
-                let rel = fr.point_in_agent([oframe.x_m, oframe.y_m]);
-                let dh = oframe.heading_rad - fr.heading_rad;
-                let g = [rel[0] * POS_SCALE, rel[1] * POS_SCALE, dh.cos(), dh.sin()];
-                let go = (gi * m + slot) * GLOBAL_FEATURES;
-                for (k, v) in g.iter().enumerate() {
-                    glob_feat[go + k] = *v as f32;
-                }
-                glob_bias[gi * m + slot] = 0.0;
-                for t in 0..t_obs {
-                    let si_ = agent.history[t];
-                    let sj = other.history[t];
-                    if !(si_.valid && sj.valid) || dist2(pos(&si_), pos(&sj)) > r2 {
-                        continue;
-                    }
-                    let rel = fr.vector_in_agent([sj.x_m - si_.x_m, sj.y_m - si_.y_m]);
-                    let motion = match t.checked_sub(1).map(|tp| other.history[tp]) {
-                        Some(prev) if prev.valid => {
-                            fr.vector_in_agent([sj.x_m - prev.x_m, sj.y_m - prev.y_m])
-                        }
-                        _ => [0.0, 0.0],
-                    };
-                    let dh = sj.heading_rad - fr.heading_rad;
-                    let row = gi * t_obs + t;
-                    let o = (row * m + slot) * NEIGHBOR_FEATURES;
-                    let f = [
-                        rel[0] * POS_SCALE,
-                        rel[1] * POS_SCALE,
-                        motion[0] / (10.0 * crate::DT_S),
-                        motion[1] / (10.0 * crate::DT_S),
-                        dh.cos(),
-                        dh.sin(),
-                    ];
-                    for (k, v) in f.iter().enumerate() {
-                        nbr_feat[o + k] = *v as f32;
-                    }
-                    let other_kind = agent_attributes(cfg, other).0;
-                    nbr_feat[o + 6 + other_kind.index().min(n_kinds - 1)] = 1.0;
-                    nbr_bias[row * m + slot] = 0.0;
-                    nbr_any[row] = 1.0;
-                }
-            }
-
-            // Lane vectors: midpoints within r, as the config ranks them.
-            if !lc.is_empty() {
-                lane_any[gi] = 1.0;
-            }
-            for (slot, &li) in lc.iter().enumerate() {
-                let o = (gi * ml + slot) * lane_dim;
-                let mut row = F32Writer {
-                    out: &mut lane_feat[o..o + lane_dim],
-                    at: 0,
-                };
-                lane_row(cfg, fr, &lanes[li], contexts, &mut row);
-                lane_bias[gi * ml + slot] = 0.0;
-            }
+            first_of.push(base);
         }
         base += n;
+    }
+    {
+        use rayon::prelude::*;
+        let mut steps = agent_steps.chunks_mut(t_obs * AGENT_STEP_FEATURES);
+        let mut sbias = step_bias.chunks_mut(t_obs + 1);
+        let mut kinds = kind.iter_mut();
+        let mut sizes = size.chunks_mut(SIZE_FEATURES);
+        let mut nf = nbr_feat.chunks_mut(t_obs * m * NEIGHBOR_FEATURES);
+        let mut nb = nbr_bias.chunks_mut(t_obs * m);
+        let mut na = nbr_any.chunks_mut(t_obs);
+        let mut ni = nbr_index.chunks_mut(m);
+        let mut gf = glob_feat.chunks_mut(m * GLOBAL_FEATURES);
+        let mut gb = glob_bias.chunks_mut(m);
+        let mut ga = glob_any.iter_mut();
+        let mut lf = lane_feat.chunks_mut(ml * lane_dim);
+        let mut lb = lane_bias.chunks_mut(ml);
+        let mut la = lane_any.iter_mut();
+        let mut hm = history_m.chunks_mut(t_obs * 2);
+        let mut hv = history_valid.chunks_mut(t_obs);
+        let rows: Vec<AgentRows<'_>> = (0..n_total)
+            .map_while(|_| {
+                Some(AgentRows {
+                    agent_steps: steps.next()?,
+                    step_bias: sbias.next()?,
+                    kind: kinds.next()?,
+                    size: sizes.next()?,
+                    nbr_feat: nf.next()?,
+                    nbr_bias: nb.next()?,
+                    nbr_any: na.next()?,
+                    nbr_index: ni.next()?,
+                    glob_feat: gf.next()?,
+                    glob_bias: gb.next()?,
+                    glob_any: ga.next()?,
+                    lane_feat: lf.next()?,
+                    lane_bias: lb.next()?,
+                    lane_any: la.next()?,
+                    history_m: hm.next()?,
+                    history_valid: hv.next()?,
+                })
+            })
+            .collect();
+        // Agent by agent, side by side on the compute threads: each writes
+        // only its own rows.
+        rows.into_par_iter().enumerate().for_each(|(gi, rows)| {
+            let ((si, ai), base) = (agent_ids[gi], first_of[gi]);
+            let slots = Slots { m, lane_dim };
+            let at = AgentAt {
+                scene: scenes[si],
+                base,
+                ai,
+                frames: &frames,
+                near: &near[gi],
+                lanes: &lanes_of[si],
+                contexts: &contexts_of[si],
+            };
+            fill_agent(cfg, r2, slots, &at, rows);
+        });
     }
 
     let a = n_total;
