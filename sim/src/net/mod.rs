@@ -409,6 +409,9 @@ pub struct RoadMap {
     /// `[lanes]` each lane as the predictor's [`SceneLane`], made the first
     /// time a scene asks for it.
     scene_lanes: Vec<OnceLock<Arc<SceneLane>>>,
+    /// `[lanes]` the indices each lane names in its topology
+    /// ([`RoadMap::linked_lane_indices`]), looked up the first time asked.
+    linked: Vec<OnceLock<Box<[usize]>>>,
 }
 
 impl fmt::Debug for RoadMap {
@@ -488,6 +491,7 @@ impl RoadMap {
         }
         let index = SpatialIndex::new(&lanes, &junctions);
         let scene_lanes = lanes.iter().map(|_| OnceLock::new()).collect();
+        let linked = lanes.iter().map(|_| OnceLock::new()).collect();
         Ok(RoadMap {
             source: source.to_owned(),
             location,
@@ -496,6 +500,7 @@ impl RoadMap {
             junctions,
             index,
             scene_lanes,
+            linked,
         })
     }
 
@@ -624,16 +629,24 @@ impl RoadMap {
     /// successors, predecessors, and the side neighbours on its edge.
     /// None past the last lane.
     pub fn linked_lane_indices(&self, index: usize) -> impl Iterator<Item = usize> + '_ {
-        let lane = self.lanes.get(index);
-        let sides = lane
+        let (lane, cell) = (self.lanes.get(index), self.linked.get(index));
+        lane.zip(cell)
+            .map(|(l, cell)| {
+                cell.get_or_init(|| {
+                    let sides = [self.left_neighbour(l), self.right_neighbour(l)]
+                        .into_iter()
+                        .flatten()
+                        .map(|l| &l.id);
+                    l.successors
+                        .iter()
+                        .chain(&l.predecessors)
+                        .chain(sides)
+                        .filter_map(|id| self.lane_by_id.get(id).copied())
+                        .collect()
+                })
+            })
             .into_iter()
-            .flat_map(|l| [self.left_neighbour(l), self.right_neighbour(l)])
-            .flatten()
-            .map(|l| &l.id);
-        lane.into_iter()
-            .flat_map(|l| l.successors.iter().chain(&l.predecessors))
-            .chain(sides)
-            .filter_map(|id| self.lane_by_id.get(id).copied())
+            .flat_map(|ids| ids.iter().copied())
     }
 
     /// Lane `index` (of [`RoadMap::lanes`]) as the predictor's [`SceneLane`],
