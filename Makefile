@@ -6,7 +6,7 @@ PYTHON ?= python3
 STAMP  := $(VENV)/.installed
 CARGO  ?= cargo
 
-.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius ablation eval clean-venv
+.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius size-study ablation eval clean-venv
 
 # SUMO 1.28.0 (official eclipse-sumo wheel), traci, sumolib into a project-local venv.
 setup: $(STAMP)
@@ -143,6 +143,20 @@ train-people-radius: people2-mix
 	  --epochs 2 --batch-size 4 --seed 43 --out $(RADIUS_OUT) --resume
 	cp $(RADIUS_OUT)/best.safetensors predictor/weights/destine_cpu2pn.safetensors
 	cp $(RADIUS_OUT)/best.config.json predictor/weights/destine_cpu2pn.config.json
+
+# Issue #13's size study (session 14): the cpu2 and mid presets from scratch
+# on the same data, recipe and seed, 3 epochs each, one thread each side by
+# side; then both scored on the validation and test splits.
+SIZE_EPOCHS ?= 3
+size-study: harvest
+	for p in cpu2 mid; do \
+	  RAYON_NUM_THREADS=1 $(CARGO) run -q -- train --train $(DATA)/train --val $(DATA)/val --preset $$p \
+	    --epochs $(SIZE_EPOCHS) --batch-size 4 --seed 42 --out runs/size_$$p --resume & \
+	done; wait
+	for p in cpu2 mid; do for s in val test; do \
+	  $(CARGO) run -q -- eval --data $(DATA)/$$s --predictor destine \
+	    --weights runs/size_$$p/best.safetensors --json runs/size_$$p/$$s.json || exit 1; \
+	done; done
 
 # The weights shipped before issue #13 (predictor/weights/README.md): the cpu
 # preset on the six small training networks at a 5 s stride.

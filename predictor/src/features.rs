@@ -1469,6 +1469,66 @@ mod tests {
         assert_eq!((one_hot[0], one_hot[1]), (1.0, 0.0));
     }
 
+    /// Feature building runs agent by agent on the compute threads: one
+    /// thread and four give the same batch, bit for bit, for two scenes
+    /// batched with topology features on (a lane context per lane used).
+    #[test]
+    fn features_do_not_depend_on_thread_count() {
+        let cfg = PredictorConfig::cpu2();
+        use crate::sample::synthetic_sample;
+        let (a, b) = (synthetic_sample(3, 70).scene, synthetic_sample(9, 23).scene);
+        let on = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| build_features(&cfg, &[&a, &b], &Device::Cpu).unwrap())
+        };
+        let (one, four) = (on(1), on(4));
+        let flat = |t: &Tensor| -> Vec<u32> {
+            let t = t.flatten_all().unwrap();
+            match t.dtype() {
+                candle_core::DType::U32 => t.to_vec1::<u32>().unwrap(),
+                _ => t
+                    .to_vec1::<f32>()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.to_bits())
+                    .collect(),
+            }
+        };
+        let fields = |fb: &FeatureBatch| {
+            [
+                &fb.agent_steps,
+                &fb.step_bias,
+                &fb.kind,
+                &fb.size,
+                &fb.nbr_feat,
+                &fb.nbr_bias,
+                &fb.nbr_any,
+                &fb.nbr_index,
+                &fb.glob_feat,
+                &fb.glob_bias,
+                &fb.glob_any,
+                &fb.lane_feat,
+                &fb.lane_bias,
+                &fb.lane_any,
+                &fb.history_m,
+                &fb.history_valid,
+            ]
+            .map(flat)
+        };
+        assert_eq!(one.agent_ids, four.agent_ids);
+        assert_eq!(one.agent_ids.len(), 93);
+        let (x, y) = (fields(&one), fields(&four));
+        for (i, (x, y)) in x.iter().zip(&y).enumerate() {
+            assert_eq!(x, y, "field {i} differs");
+        }
+        // The lanes were seen, with their topology.
+        let lanes = flat(&one.lane_bias);
+        assert!(lanes.iter().filter(|&&v| v == 0f32.to_bits()).count() > 93 * 50);
+    }
+
     #[test]
     fn vehicles_see_pedestrians_only_within_their_radius() {
         let mut scene = three_lanes();
