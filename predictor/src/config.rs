@@ -298,7 +298,6 @@ impl PredictorConfig {
         }
     }
 
-    /// Every preset name, in the order of [`Self::preset`].
     /// Between `cpu2` and `paper` (issue #13's size study): `cpu2`'s inputs
     /// and recipe, 1.5x as wide (C = 48, FFN 96) with two temporal layers.
     pub fn mid() -> Self {
@@ -311,6 +310,7 @@ impl PredictorConfig {
         }
     }
 
+    /// Every preset name, in the order of [`Self::preset`].
     pub const PRESETS: [&'static str; 4] = ["paper", "cpu", "cpu2", "mid"];
 
     /// A preset by name (`paper`, `cpu`, `cpu2` or `mid`).
