@@ -1417,85 +1417,164 @@ impl CustomOp3 for TokenAttention {
         }
         let (heads_p, out_p) = params.split_at(h * (F * F + F));
         let (a, b) = out_p.split_at(F * h * F);
-        // Each query's span of allowed keys (masked ones inside it get no
-        // weight; none allowed: all keys, uniformly), found once.
-        let spans: Vec<Option<Range<usize>>> = (0..t)
-            .map(|i| live_span(&bias[i * t..][..t], |b| *b > SKIP_BIAS))
-            .collect();
+        let proj = TokenProj { heads_p, a, b };
+        let queries = TokenQueries::new(bias, t);
         let mut out = vec![0f32; n * t * F];
         out.par_chunks_mut(t * F).enumerate().for_each_init(
-            || (vec![0f32; t], vec![0f32; h * F]),
-            |(p, z), (bi, out_b)| {
+            || {
+                let chunks = queries.tp / 8;
+                (
+                    vec![0f32; 2 * F * queries.tp],
+                    vec![[0f32; 8]; chunks],
+                    vec![0f32; h * F],
+                )
+            },
+            |(cols, p, z), (bi, out_b)| {
                 let kv_b = &kv[bi * t * 2 * F..][..t * 2 * F];
-                for (i, (span, o)) in spans.iter().zip(out_b.chunks_exact_mut(F)).enumerate() {
-                    let yq = &kv_b[i * 2 * F..][..F];
-                    let bias_i = &bias[i * t..][..t];
-                    for (hp, zh) in heads_p.chunks_exact(F * F + F).zip(z.chunks_exact_mut(F)) {
-                        let (m, c) = hp.split_at(F * F);
-                        let mut u = [0f32; F];
-                        for ((ur, mr), cr) in u.iter_mut().zip(m.chunks_exact(F)).zip(c) {
-                            *ur =
-                                cr + mr[0] * yq[0] + mr[1] * yq[1] + mr[2] * yq[2] + mr[3] * yq[3];
-                        }
-                        let keys = span.clone().unwrap_or(0..t);
-                        let toks = &kv_b[keys.start * 2 * F..keys.end * 2 * F];
-                        token_head(&u, toks, &bias_i[keys], span.is_some(), p, zh);
-                    }
-                    for ((or, ar), br) in o.iter_mut().zip(a.chunks_exact(h * F)).zip(b) {
-                        *or = br + ar.iter().zip(z.iter()).map(|(x, y)| x * y).sum::<f32>();
-                    }
-                }
+                token_rows(kv_b, &proj, &queries, cols, p, z, out_b);
             },
         );
         Ok((CpuStorage::F32(out), Shape::from((n, t, F))))
     }
 }
 
-/// One query and head of [`TokenAttention`] over the tokens `toks` `[n,
-/// 2F]` of its key span with their `bias` `[n]`: the weights (masked keys
-/// inside the span get none; `masked: false`, uniform ones), then
-/// `z = sum_j p_j y_j`.
-#[inline(always)]
-fn token_head(
-    u: &[f32; TOKEN_FEATURES],
-    toks: &[f32],
-    bias: &[f32],
-    masked: bool,
-    p: &mut [f32],
-    z: &mut [f32],
-) {
-    const F: usize = TOKEN_FEATURES;
-    let p = &mut p[..bias.len()];
-    if masked {
-        let mut max = f32::NEG_INFINITY;
-        for ((pj, row), bj) in p.iter_mut().zip(toks.chunks_exact(2 * F)).zip(bias) {
-            let s = u[0] * row[0] + u[1] * row[1] + u[2] * row[2] + u[3] * row[3];
-            *pj = if *bj > SKIP_BIAS {
-                s + bj
-            } else {
-                f32::NEG_INFINITY
-            };
-            max = max.max(*pj);
+/// [`TokenAttention`]'s folded projections: per head M_h and c_h
+/// (`heads_p` `[H * 20]`), A (`a` `[4, H * 4]`) and b (`b` `[4]`).
+struct TokenProj<'a> {
+    heads_p: &'a [f32],
+    a: &'a [f32],
+    b: &'a [f32],
+}
+
+/// [`TokenAttention`]'s mask, prepared once for every sequence: per query
+/// its 8-key chunks that hold an allowed key ([`live_chunks`]), the bias
+/// padded to `Tp` (T rounded up to 8) with masked keys and the padding at
+/// -inf, and whether the scores count (a query with no allowed key gets
+/// uniform weights over the T keys, as the basic softmax gives: bias 0 and
+/// no scores).
+struct TokenQueries {
+    tp: usize,
+    live: Vec<Range<usize>>,
+    /// `[T, Tp]`
+    bias: Vec<f32>,
+    /// `[T]`: 1 or 0.
+    score: Vec<f32>,
+}
+
+impl TokenQueries {
+    fn new(bias: &[f32], t: usize) -> Self {
+        let tp = t.div_ceil(8) * 8;
+        let mut padded = vec![f32::NEG_INFINITY; t * tp];
+        let mut score = vec![1f32; t];
+        let mut live = Vec::with_capacity(t);
+        for (i, (row, out)) in bias
+            .chunks_exact(t)
+            .zip(padded.chunks_exact_mut(tp))
+            .enumerate()
+        {
+            let blind = !row.iter().any(|b| *b > SKIP_BIAS);
+            score[i] = if blind { 0.0 } else { 1.0 };
+            for (o, &b) in out.iter_mut().zip(row) {
+                if blind {
+                    *o = 0.0;
+                } else if b > SKIP_BIAS {
+                    *o = b;
+                }
+            }
+            live.push(live_chunks(row));
         }
-        for pj in p.iter_mut() {
-            // exp(-inf) would be clamped to a tiny positive weight: keep 0.
-            *pj = if *pj == f32::NEG_INFINITY {
-                0.0
-            } else {
-                exp_approx(*pj - max)
-            };
+        Self {
+            tp,
+            live,
+            bias: padded,
+            score,
         }
-    } else {
-        p.fill(1.0);
     }
-    let inv = 1.0 / p.iter().sum::<f32>();
-    let mut acc = [0f32; F];
-    for (pj, row) in p.iter().zip(toks.chunks_exact(2 * F)) {
-        for (a, v) in acc.iter_mut().zip(&row[F..]) {
-            *a += pj * v;
+}
+
+wide! {
+    /// [`TokenAttention`] over one sequence: kv_b `[T, 8]`, out_b `[T, 4]`;
+    /// scratch `cols` `[Tp / 8, 8, 8]` (the tokens transposed in chunks of 8
+    /// keys, as in [`HeadKv`], so that scores and weighted sums run over 8
+    /// keys at a time in registers; the padding is never weighted), `p`
+    /// `[Tp / 8]` (a query's scores, then weights) and `z` `[H * 4]`.
+    #[allow(clippy::too_many_arguments)]
+    fn token_rows(
+        kv_b: &[f32],
+        proj: &TokenProj<'_>,
+        q: &TokenQueries,
+        cols: &mut [f32],
+        p: &mut [[f32; 8]],
+        z: &mut [f32],
+        out_b: &mut [f32],
+    ) {
+        const F: usize = TOKEN_FEATURES;
+        const BLOCK: usize = 2 * F * 8;
+        let tp = q.tp;
+        for (j, row) in kv_b.chunks_exact(2 * F).enumerate() {
+            let at = (j / 8) * BLOCK + j % 8;
+            for (f, &x) in row.iter().enumerate() {
+                cols[at + f * 8] = x;
+            }
         }
-    }
-    for (zc, a) in z.iter_mut().zip(acc) {
-        *zc = a * inv;
+        for (i, (chunks, o)) in q.live.iter().zip(out_b.chunks_exact_mut(F)).enumerate() {
+            let yq = &kv_b[i * 2 * F..][..F];
+            let nc = chunks.len();
+            let blocks = &cols[chunks.start * BLOCK..][..nc * BLOCK];
+            let bias = &q.bias[i * tp + chunks.start * 8..][..nc * 8];
+            let score = q.score[i];
+            for (hp, zh) in proj.heads_p.chunks_exact(F * F + F).zip(z.chunks_exact_mut(F)) {
+                let (m, c) = hp.split_at(F * F);
+                // u = M_h y_i + c_h; key j scores u . y'_j.
+                let mut u = [0f32; F];
+                for ((uf, mr), cr) in u.iter_mut().zip(m.chunks_exact(F)).zip(c) {
+                    let my = mr[0] * yq[0] + mr[1] * yq[1] + mr[2] * yq[2] + mr[3] * yq[3];
+                    *uf = score * (cr + my);
+                }
+                let mut max = [f32::NEG_INFINITY; 8];
+                let keys = blocks.chunks_exact(BLOCK).zip(bias.chunks_exact(8));
+                for (p8, (blk, b8)) in p.iter_mut().zip(keys) {
+                    // A fixed-size block, so that the lanes below vectorize
+                    // (`chunks_exact` makes it always full).
+                    let blk: &[f32; BLOCK] = blk.try_into().unwrap_or(&[0.0; BLOCK]);
+                    for l in 0..8 {
+                        let s = u[0] * blk[l]
+                            + u[1] * blk[8 + l]
+                            + u[2] * blk[16 + l]
+                            + u[3] * blk[24 + l];
+                        // -inf (masked, padding) + finite stays -inf.
+                        p8[l] = b8[l] + s;
+                        max[l] = max[l].max(p8[l]);
+                    }
+                }
+                let max = max.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+                let mut sum = [0f32; 8];
+                let mut acc = [[0f32; 8]; F];
+                for (p8, blk) in p.iter().zip(blocks.chunks_exact(BLOCK)) {
+                    let mut w = [0f32; 8];
+                    for l in 0..8 {
+                        // exp(-inf) would be clamped to a tiny positive
+                        // weight: keep 0.
+                        let keep = p8[l] != f32::NEG_INFINITY;
+                        let e = exp_approx(p8[l] - max);
+                        w[l] = if keep { e } else { 0.0 };
+                        sum[l] += w[l];
+                    }
+                    for (f, af) in acc.iter_mut().enumerate() {
+                        let v8 = &blk[(F + f) * 8..][..8];
+                        for l in 0..8 {
+                            af[l] += w[l] * v8[l];
+                        }
+                    }
+                }
+                let inv = 1.0 / sum.iter().sum::<f32>();
+                for (zc, af) in zh.iter_mut().zip(&acc) {
+                    *zc = af.iter().sum::<f32>() * inv;
+                }
+            }
+            for ((or, ar), br) in o.iter_mut().zip(proj.a.chunks_exact(z.len())).zip(proj.b) {
+                *or = br + dot(ar, z);
+            }
+        }
     }
 }
