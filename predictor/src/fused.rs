@@ -965,16 +965,12 @@ fn ln_rows_bwd(
     }
 }
 
-/// `relu(ln(x + b))` for the rows of xc `[R, C]` into yc; params `[3, C]`:
-/// the bias b, the norm's gain and its bias.
-fn bias_ln_relu_rows(xc: &[f32], params: &[f32], eps: f32, yc: &mut [f32]) {
-    let c = params.len() / 3;
-    let (b, rest) = params.split_at(c);
-    let (w, wb) = rest.split_at(c);
-    for (yr, xr) in yc.chunks_exact_mut(c).zip(xc.chunks_exact(c)) {
-        for j in 0..c {
-            yr[j] = xr[j] + b[j];
-        }
+/// `relu(ln(y))` in place for the rows of yc `[R, C]`; params `[2, C]`: the
+/// norm's gain and its bias.
+fn ln_relu_rows(yc: &mut [f32], params: &[f32], eps: f32) {
+    let c = params.len() / 2;
+    let (w, wb) = params.split_at(c);
+    for yr in yc.chunks_exact_mut(c) {
         let (mean, rstd) = moments(yr, eps);
         for j in 0..c {
             yr[j] = ((yr[j] - mean) * rstd * w[j] + wb[j]).max(0.0);
@@ -982,40 +978,45 @@ fn bias_ln_relu_rows(xc: &[f32], params: &[f32], eps: f32, yc: &mut [f32]) {
     }
 }
 
-/// `relu(layer_norm(x + b))` over the last dimension in one pass, for
-/// inference (no backward pass): x `[R, C]`, params `[3, C]` (b, the norm's
-/// gain and bias). What a linear layer's bias, a layer norm and a ReLU give
-/// in three passes.
-pub struct BiasLayerNormRelu {
+/// `relu(layer_norm(y))` over the last dimension, in place, for inference
+/// (no backward pass): y `[R, C]`, params `[2, C]` (the norm's gain and
+/// bias). After a linear layer's fused product and bias ([`LinearBias`]),
+/// what a layer norm and a ReLU give in two passes and two new tensors.
+pub struct LayerNormReluInPlace {
     pub eps: f32,
 }
 
-impl candle_core::CustomOp2 for BiasLayerNormRelu {
+impl candle_core::InplaceOp2 for LayerNormReluInPlace {
     fn name(&self) -> &'static str {
-        "destine-bias-layer-norm-relu"
+        "destine-layer-norm-relu-in-place"
     }
 
     fn cpu_fwd(
         &self,
-        s1: &CpuStorage,
+        s1: &mut CpuStorage,
         l1: &Layout,
         s2: &CpuStorage,
         l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        let (x, params) = (slice(s1, l1)?, slice(s2, l2)?);
-        let c = params.len() / 3;
-        if c == 0 || params.len() != 3 * c || l1.shape().dims().last() != Some(&c) {
+    ) -> Result<()> {
+        let params = slice(s2, l2)?;
+        let c = params.len() / 2;
+        let Some((a, b)) = l1.contiguous_offsets() else {
+            candle_core::bail!("layer norm relu in place needs a contiguous input");
+        };
+        if c == 0 || params.len() != 2 * c || l1.shape().dims().last() != Some(&c) {
             candle_core::bail!(
-                "bias layer norm relu shapes: x {:?} params {:?}",
+                "layer norm relu shapes: y {:?} params {:?}",
                 l1.shape(),
                 l2.shape()
             );
         }
-        let mut y = vec![0f32; x.len()];
+        let y = match s1 {
+            CpuStorage::F32(v) => &mut v[a..b],
+            _ => candle_core::bail!("layer norm relu in place takes f32"),
+        };
         y.par_chunks_mut(c * LN_ROWS)
-            .zip(x.par_chunks(c * LN_ROWS))
-            .for_each(|(yc, xc)| bias_ln_relu_rows(xc, params, self.eps, yc));
-        Ok((CpuStorage::F32(y), l1.shape().clone()))
+            .for_each(|yc| ln_relu_rows(yc, params, self.eps));
+        Ok(())
     }
 }
 

@@ -286,20 +286,19 @@ impl Linear {
         y.reshape(out_dims)
     }
 
-    /// `relu(ln(self(x)))`. For plain (inference) tensors the bias, the layer
-    /// norm and the ReLU are one pass over the product
-    /// ([`crate::fused::BiasLayerNormRelu`]); otherwise three ops with
+    /// `relu(ln(self(x)))`. For plain (inference) tensors the product and
+    /// its bias are one op ([`crate::fused::LinearBias`]) and the layer norm
+    /// and the ReLU one pass in place over its output
+    /// ([`crate::fused::LayerNormReluInPlace`]); otherwise three ops with
     /// backward passes.
     pub fn forward_ln_relu(&self, ln: &LayerNorm, x: &Tensor) -> Result<Tensor> {
-        let bias = match &self.bias {
-            Some(b) if plain_f32_cpu(&[x, &self.weight, b, &ln.weight, &ln.bias]) => b,
-            _ => return crate::fused::relu(&ln.forward(&self.forward(x)?)?),
-        };
-        let params = Tensor::stack(&[bias, &ln.weight, &ln.bias], 0)?;
-        let y = self
-            .product(x)?
-            .apply_op2_no_bwd(&params, &crate::fused::BiasLayerNormRelu { eps: LN_EPS })?;
-        self.unflatten(x, &y)
+        if !plain_f32_cpu(&[x, &self.weight, &ln.weight, &ln.bias]) {
+            return crate::fused::relu(&ln.forward(&self.forward(x)?)?);
+        }
+        let y = self.forward(x)?.contiguous()?;
+        let params = Tensor::stack(&[&ln.weight, &ln.bias], 0)?;
+        y.inplace_op2(&params, &crate::fused::LayerNormReluInPlace { eps: LN_EPS })?;
+        Ok(y)
     }
 }
 

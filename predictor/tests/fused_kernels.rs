@@ -303,3 +303,53 @@ fn inference_embeddings_match_training_ops() {
         max_abs_diff(&a, &b)
     );
 }
+
+/// A key embedding with plain (inference) weights runs the fused product
+/// and the layer norm and ReLU in place over its output; it equals the
+/// basic ops and leaves its input as it was.
+#[test]
+fn key_embed_in_place_matches_basic_ops() {
+    use candle_nn::VarBuilder;
+    use destine_predictor::nn::KeyEmbed;
+    let dev = Device::Cpu;
+    let (rows, inp, out) = (200usize, 7usize, 20usize);
+    let w = Tensor::randn(0f32, 0.5, (out, inp), &dev).unwrap();
+    let b = Tensor::randn(0f32, 0.5, out, &dev).unwrap();
+    let g = Tensor::randn(1f32, 0.3, out, &dev).unwrap();
+    let gb = Tensor::randn(0f32, 0.3, out, &dev).unwrap();
+    let tensors = std::collections::HashMap::from([
+        ("l1.weight".to_string(), w.clone()),
+        ("l1.bias".to_string(), b.clone()),
+        ("ln.weight".to_string(), g.clone()),
+        ("ln.bias".to_string(), gb.clone()),
+    ]);
+    let vb = VarBuilder::from_tensors(tensors, candle_core::DType::F32, &dev);
+    let embed = KeyEmbed::new(inp, out, vb).unwrap();
+    let x = Tensor::randn(0f32, 1.0, (4, rows / 4, inp), &dev).unwrap();
+    let x_before = x.copy().unwrap();
+    let got = embed.forward(&x).unwrap();
+    // Basic ops: x W^T + b, then layer norm over the last dimension, ReLU.
+    let y = x
+        .reshape((rows, inp))
+        .unwrap()
+        .matmul(&w.t().unwrap())
+        .unwrap()
+        .broadcast_add(&b)
+        .unwrap();
+    let mean = y.mean_keepdim(1).unwrap();
+    let yc = y.broadcast_sub(&mean).unwrap();
+    let var = yc.sqr().unwrap().mean_keepdim(1).unwrap();
+    let norm = yc
+        .broadcast_div(&(var + 1e-5).unwrap().sqrt().unwrap())
+        .unwrap()
+        .broadcast_mul(&g)
+        .unwrap()
+        .broadcast_add(&gb)
+        .unwrap();
+    let want = norm.relu().unwrap().reshape((4, rows / 4, out)).unwrap();
+    assert_eq!(got.dims(), want.dims());
+    let d = max_abs_diff(&got, &want);
+    assert!(d < 1e-5, "outputs {d} apart");
+    assert!(max_abs(&want) > 0.5, "a trivial output");
+    assert_eq!(max_abs_diff(&x, &x_before), 0.0, "the input changed");
+}
