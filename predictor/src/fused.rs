@@ -1293,6 +1293,38 @@ pub fn broadcast_add(x: &Tensor, p: &Tensor) -> Result<Tensor> {
     }
 }
 
+/// [`crate::nn::positive_scale`], `softplus(x) + 1e-2`, in one pass for
+/// inference (no backward pass), with the basic ops' arithmetic step for
+/// step (candle's `x + c` is `x * 1 + c`), so the result is the same bit
+/// for bit; the basic version takes eight passes over strided input.
+struct PositiveScale;
+
+impl candle_core::CustomOp1 for PositiveScale {
+    fn name(&self) -> &'static str {
+        "destine-positive-scale"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = slice(s, l)?;
+        let floor = crate::nn::SCALE_FLOOR_M as f32;
+        let mut y = vec![0f32; x.len()];
+        y.par_chunks_mut(4096)
+            .zip(x.par_chunks(4096))
+            .for_each(|(yc, xc)| {
+                for (o, &v) in yc.iter_mut().zip(xc) {
+                    let tail = ((-v.abs()).exp() * 1.0 + 1.0).ln();
+                    *o = (v.max(0.0) + tail) * 1.0 + floor;
+                }
+            });
+        Ok((CpuStorage::F32(y), l.shape().clone()))
+    }
+}
+
+/// [`PositiveScale`] over a plain f32 tensor on the CPU.
+pub fn positive_scale_plain(x: &Tensor) -> Result<Tensor> {
+    x.contiguous()?.apply_op1_no_bwd(&PositiveScale)
+}
+
 /// `max(x, 0)` with a one-pass backward (candle's takes four passes and as
 /// many buffers: zeros, compare, cast, multiply).
 struct Relu;

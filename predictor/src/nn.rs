@@ -156,9 +156,16 @@ pub fn softplus(x: &Tensor) -> Result<Tensor> {
     pos + tail
 }
 
-/// A positive scale from an unconstrained value: `softplus(x) + 1e-2` metres.
+/// The smallest scale [`positive_scale`] gives, metres.
+pub const SCALE_FLOOR_M: f64 = 1e-2;
+
+/// A positive scale from an unconstrained value: `softplus(x) + 1e-2` metres
+/// (one fused pass for plain tensors, [`crate::fused::positive_scale_plain`]).
 pub fn positive_scale(x: &Tensor) -> Result<Tensor> {
-    softplus(x)? + 1e-2
+    if plain_f32_cpu(&[x]) {
+        return crate::fused::positive_scale_plain(x);
+    }
+    softplus(x)? + SCALE_FLOOR_M
 }
 
 /// Multiply-add FLOPs (2 per multiply-add) of the linear layers and the

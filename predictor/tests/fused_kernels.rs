@@ -353,3 +353,32 @@ fn key_embed_in_place_matches_basic_ops() {
     assert!(max_abs(&want) > 0.5, "a trivial output");
     assert_eq!(max_abs_diff(&x, &x_before), 0.0, "the input changed");
 }
+
+/// The fused positive scale (plain tensors) is the basic ops' `softplus(x)
+/// + 1e-2` bit for bit, on a strided view and at extreme values.
+#[test]
+fn positive_scale_in_one_pass_equals_basic_ops_exactly() {
+    use destine_predictor::nn::{positive_scale, softplus, SCALE_FLOOR_M};
+    let dev = Device::Cpu;
+    let mut v = Tensor::randn(0f32, 3.0, (50, 6, 30, 4), &dev)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    v[..6].copy_from_slice(&[-100.0, -20.0, 0.0, 1e-7, 20.0, 100.0]);
+    let raw = Tensor::from_vec(v, (50, 6, 30, 4), &dev).unwrap();
+    let x = raw.narrow(3, 2, 2).unwrap();
+    let got = positive_scale(&x).unwrap();
+    let want = (softplus(&x).unwrap() + SCALE_FLOOR_M).unwrap();
+    assert_eq!(got.dims(), want.dims());
+    assert_eq!(max_abs_diff(&got, &want), 0.0);
+    let min = got
+        .flatten_all()
+        .unwrap()
+        .min(0)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    assert!(min >= SCALE_FLOOR_M as f32 && max_abs(&got) > 1.0);
+}
