@@ -187,11 +187,7 @@ impl FineDecoder {
         }
         let z = self.decoder.forward(&q, h)?;
         let raw = self.head.forward(&z)?.reshape((a, k, T_PRED, 4))?;
-        let mut mean = (raw.narrow(D::Minus1, 0, 2)? * OUTPUT_UNIT_M)?;
-        if let Some(anchor) = anchor_m {
-            mean = (mean + anchor)?;
-        }
-        let raw = Tensor::cat(&[&mean, &raw.narrow(D::Minus1, 2, 2)?], D::Minus1)?;
+        let raw = crate::fused::scale_mean(&raw, OUTPUT_UNIT_M, anchor_m)?;
         let logit = self.conf.forward(&z)?.squeeze(D::Minus1)?;
         Ok(FineOutput { raw, logit })
     }

@@ -1293,6 +1293,106 @@ pub fn broadcast_add(x: &Tensor, p: &Tensor) -> Result<Tensor> {
     }
 }
 
+/// Features per step of a mode's trajectory: mean x, y, then scale x, y.
+const STEP_FEATURES: usize = 4;
+
+/// `[mean * mul (+ add), scale]` of steps x `[..., 4]` (mean x, y, then
+/// scale x, y), for inference, in one pass: what `cat([x[.., :2] * mul
+/// (+ add), x[.., 2:]], -1)` gives in four, with candle's arithmetic step
+/// for step (`x * c` is `x * c + 0`), so the same bit for bit. `add`, when
+/// given, is `[..., 2]`.
+struct ScaleMean {
+    mul: f64,
+}
+
+impl ScaleMean {
+    fn run(&self, x: &[f32], add: Option<&[f32]>) -> Vec<f32> {
+        const F: usize = STEP_FEATURES;
+        let mul = self.mul as f32;
+        let mut y = x.to_vec();
+        for (i, step) in y.chunks_exact_mut(F).enumerate() {
+            for (d, v) in step[..2].iter_mut().enumerate() {
+                let m = *v * mul + 0.0;
+                *v = match add {
+                    Some(a) => m + a[2 * i + d],
+                    None => m,
+                };
+            }
+        }
+        y
+    }
+
+    fn check(&self, x: &Layout, add: Option<&Layout>) -> Result<()> {
+        let n = x.shape().elem_count();
+        if x.shape().dims().last() != Some(&STEP_FEATURES)
+            || add.is_some_and(|a| a.shape().elem_count() * 2 != n)
+        {
+            candle_core::bail!(
+                "scale mean shapes: x {:?} add {:?}",
+                x.shape(),
+                add.map(|a| a.shape())
+            );
+        }
+        Ok(())
+    }
+}
+
+impl candle_core::CustomOp1 for ScaleMean {
+    fn name(&self) -> &'static str {
+        "destine-scale-mean"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        self.check(l, None)?;
+        Ok((
+            CpuStorage::F32(self.run(slice(s, l)?, None)),
+            l.shape().clone(),
+        ))
+    }
+}
+
+impl candle_core::CustomOp2 for ScaleMean {
+    fn name(&self) -> &'static str {
+        "destine-scale-mean-add"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        self.check(l1, Some(l2))?;
+        let y = self.run(slice(s1, l1)?, Some(slice(s2, l2)?));
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
+    }
+}
+
+/// Steps x `[..., 4]` (mean x, y, scale x, y) with the mean multiplied by
+/// `mul` and, when given, `add` `[..., 2]` added to it: one pass for plain
+/// f32 tensors on the CPU, candle's ops (with backward passes) otherwise.
+pub fn scale_mean(x: &Tensor, mul: f64, add: Option<&Tensor>) -> Result<Tensor> {
+    let plain =
+        |t: &Tensor| !t.track_op() && t.dtype() == candle_core::DType::F32 && t.device().is_cpu();
+    if plain(x) && add.is_none_or(plain) {
+        let op = ScaleMean { mul };
+        let x = x.contiguous()?;
+        return match add {
+            Some(a) => x.apply_op2_no_bwd(&a.contiguous()?, &op),
+            None => x.apply_op1_no_bwd(&op),
+        };
+    }
+    let mut mean = x.narrow(candle_core::D::Minus1, 0, 2)?.affine(mul, 0.0)?;
+    if let Some(a) = add {
+        mean = (mean + a)?;
+    }
+    Tensor::cat(
+        &[&mean, &x.narrow(candle_core::D::Minus1, 2, 2)?],
+        candle_core::D::Minus1,
+    )
+}
+
 /// [`crate::nn::positive_scale`], `softplus(x) + 1e-2`, in one pass for
 /// inference (no backward pass), with the basic ops' arithmetic step for
 /// step (candle's `x + c` is `x * 1 + c`), so the result is the same bit

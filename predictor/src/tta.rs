@@ -8,6 +8,7 @@ use candle_core::{Device, Result, Tensor, D};
 use candle_nn::{Init, VarBuilder};
 
 use crate::config::{PredictorConfig, TtaMode};
+use crate::fused::scale_mean;
 use crate::goal::OUTPUT_UNIT_M;
 use crate::nn::{MultiHeadAttention, MASK_BIAS};
 use crate::{T_OBS, T_PRED};
@@ -114,13 +115,8 @@ impl Tta {
         history_valid: &Tensor,
     ) -> Result<Tensor> {
         let (a, k, t, _) = raw.dims4()?;
-        let mean = (raw.narrow(D::Minus1, 0, 2)? / OUTPUT_UNIT_M)?;
         // [A K, T, 4]
-        let mut y = Tensor::cat(&[&mean, &raw.narrow(D::Minus1, 2, 2)?], D::Minus1)?.reshape((
-            a * k,
-            t,
-            4,
-        ))?;
+        let mut y = scale_mean(raw, 1.0 / OUTPUT_UNIT_M, None)?.reshape((a * k, t, 4))?;
         let (hist_tok, bias) = if self.mode == TtaMode::MaskedWithHistory {
             // History tokens [x, y, 0, 0], keys and values only: [A K, T_OBS, 4].
             let zeros = Tensor::zeros((a, T_OBS, 2), raw.dtype(), raw.device())?;
@@ -158,8 +154,6 @@ impl Tta {
             };
             y = (y + delta)?;
         }
-        let y = y.reshape((a, k, t, 4))?;
-        let mean = (y.narrow(D::Minus1, 0, 2)? * OUTPUT_UNIT_M)?;
-        Tensor::cat(&[&mean, &y.narrow(D::Minus1, 2, 2)?], D::Minus1)
+        scale_mean(&y.reshape((a, k, t, 4))?, OUTPUT_UNIT_M, None)
     }
 }

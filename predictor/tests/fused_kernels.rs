@@ -382,3 +382,44 @@ fn positive_scale_in_one_pass_equals_basic_ops_exactly() {
         .unwrap();
     assert!(min >= SCALE_FLOOR_M as f32 && max_abs(&got) > 1.0);
 }
+
+/// `scale_mean` on plain tensors (one pass) is candle's ops bit for bit,
+/// with and without the addend; on tracked tensors it keeps the gradient.
+#[test]
+fn scale_mean_in_one_pass_equals_basic_ops_exactly() {
+    use candle_core::D;
+    use destine_predictor::fused::scale_mean;
+    let dev = Device::Cpu;
+    let x = Tensor::randn(0f32, 2.0, (3, 6, 30, 4), &dev).unwrap();
+    let add = Tensor::randn(0f32, 5.0, (3, 6, 30, 2), &dev).unwrap();
+    let mean = (x.narrow(D::Minus1, 0, 2).unwrap() * 10.0).unwrap();
+    let scale = x.narrow(D::Minus1, 2, 2).unwrap();
+    let want = Tensor::cat(&[&(&mean + &add).unwrap(), &scale], D::Minus1).unwrap();
+    let got = scale_mean(&x, 10.0, Some(&add)).unwrap();
+    assert_eq!(got.dims(), want.dims());
+    assert_eq!(max_abs_diff(&got, &want), 0.0);
+    let want = Tensor::cat(
+        &[
+            &(x.narrow(D::Minus1, 0, 2).unwrap() / 10.0).unwrap(),
+            &scale,
+        ],
+        D::Minus1,
+    )
+    .unwrap();
+    assert_eq!(
+        max_abs_diff(&scale_mean(&x, 0.1, None).unwrap(), &want),
+        0.0
+    );
+    assert!(max_abs_diff(&got, &x) > 1.0, "the mean was not scaled");
+    let v = Var::from_tensor(&x).unwrap();
+    let tracked = scale_mean(v.as_tensor(), 10.0, Some(&add)).unwrap();
+    assert_eq!(max_abs_diff(&tracked, &got), 0.0);
+    let g = tracked.sum_all().unwrap().backward().unwrap();
+    let gx = g.get(v.as_tensor()).expect("a gradient");
+    let total = gx.sum_all().unwrap().to_scalar::<f32>().unwrap();
+    // d/dx of sum: 10 for each mean entry, 1 for each scale entry.
+    assert!(
+        (total - 3.0 * 6.0 * 30.0 * 22.0).abs() < 1e-2,
+        "gradient sum {total}"
+    );
+}
