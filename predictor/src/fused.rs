@@ -1511,12 +1511,13 @@ pub const TOKEN_FEATURES: usize = 4;
 /// folded into 4x4 maps (inference only): per head h, the score of query
 /// i on key j is `(M_h y'_i + c_h) . y'_j` and the output
 /// `out_i = sum_h A_h (sum_j p_ij^h y_j) + b`, so nothing runs at the
-/// attention's inner width. kv `[N, T, 8]` (y' = tokens with positions,
-/// then y, the tokens), params `[H * 20 + 4 * (H * 4) + 4]` (per head M_h
-/// `[4, 4]` row-major then c_h `[4]`; then A `[4, H * 4]` row-major, then
-/// b `[4]`), bias `[T, T]` (shared by all N: 0 or [`crate::nn::MASK_BIAS`]).
-/// Returns `[N, T, 4]`. A query whose keys are all masked gets uniform
-/// weights, as the basic softmax gives.
+/// attention's inner width; the layer returns `y_i + out_i` (its residual).
+/// y `[N, T, 4]` (the tokens; y' = y + P, their positions added), params
+/// `[H * 20 + 4 * (H * 4) + 4 + T * 4]` (per head M_h `[4, 4]` row-major
+/// then c_h `[4]`; then A `[4, H * 4]` row-major, then b `[4]`, then P
+/// `[T, 4]`), bias `[T, T]` (shared by all N: 0 or
+/// [`crate::nn::MASK_BIAS`]). Returns `[N, T, 4]`. A query whose keys are
+/// all masked gets uniform weights, as the basic softmax gives.
 pub struct TokenAttention {
     pub heads: usize,
 }
@@ -1536,21 +1537,23 @@ impl CustomOp3 for TokenAttention {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         const F: usize = TOKEN_FEATURES;
-        let (kv, params, bias) = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
-        let (n, t, f2) = l1.shape().dims3()?;
+        let (y, params, bias) = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
+        let (n, t, f) = l1.shape().dims3()?;
         let (tq, tk) = l3.shape().dims2()?;
         let h = self.heads.max(1);
-        if f2 != 2 * F || tq != t || tk != t || params.len() != h * (F * F + F) + F * h * F + F {
+        let expected = h * (F * F + F) + F * h * F + F + t * F;
+        if f != F || tq != t || tk != t || params.len() != expected {
             candle_core::bail!(
-                "token attention shapes: kv {:?} params {:?} bias {:?} with {h} heads",
+                "token attention shapes: y {:?} params {:?} bias {:?} with {h} heads",
                 l1.shape(),
                 l2.shape(),
                 l3.shape()
             );
         }
         let (heads_p, out_p) = params.split_at(h * (F * F + F));
-        let (a, b) = out_p.split_at(F * h * F);
-        let proj = TokenProj { heads_p, a, b };
+        let (a, rest) = out_p.split_at(F * h * F);
+        let (b, pos) = rest.split_at(F);
+        let proj = TokenProj { heads_p, a, b, pos };
         let queries = TokenQueries::new(bias, t);
         let mut out = vec![0f32; n * t * F];
         out.par_chunks_mut(t * F).enumerate().for_each_init(
@@ -1563,8 +1566,8 @@ impl CustomOp3 for TokenAttention {
                 )
             },
             |(cols, p, z), (bi, out_b)| {
-                let kv_b = &kv[bi * t * 2 * F..][..t * 2 * F];
-                token_rows(kv_b, &proj, &queries, cols, p, z, out_b);
+                let y_b = &y[bi * t * F..][..t * F];
+                token_rows(y_b, &proj, &queries, cols, p, z, out_b);
             },
         );
         Ok((CpuStorage::F32(out), Shape::from((n, t, F))))
@@ -1572,11 +1575,13 @@ impl CustomOp3 for TokenAttention {
 }
 
 /// [`TokenAttention`]'s folded projections: per head M_h and c_h
-/// (`heads_p` `[H * 20]`), A (`a` `[4, H * 4]`) and b (`b` `[4]`).
+/// (`heads_p` `[H * 20]`), A (`a` `[4, H * 4]`) and b (`b` `[4]`); and the
+/// positions P (`pos` `[T, 4]`).
 struct TokenProj<'a> {
     heads_p: &'a [f32],
     a: &'a [f32],
     b: &'a [f32],
+    pos: &'a [f32],
 }
 
 /// [`TokenAttention`]'s mask, prepared once for every sequence: per query
@@ -1626,14 +1631,14 @@ impl TokenQueries {
 }
 
 wide! {
-    /// [`TokenAttention`] over one sequence: kv_b `[T, 8]`, out_b `[T, 4]`;
+    /// [`TokenAttention`] over one sequence: y_b `[T, 4]`, out_b `[T, 4]`;
     /// scratch `cols` `[Tp / 8, 8, 8]` (the tokens transposed in chunks of 8
     /// keys, as in [`HeadKv`], so that scores and weighted sums run over 8
     /// keys at a time in registers; the padding is never weighted), `p`
     /// `[Tp / 8]` (a query's scores, then weights) and `z` `[H * 4]`.
     #[allow(clippy::too_many_arguments)]
     fn token_rows(
-        kv_b: &[f32],
+        y_b: &[f32],
         proj: &TokenProj<'_>,
         q: &TokenQueries,
         cols: &mut [f32],
@@ -1644,14 +1649,17 @@ wide! {
         const F: usize = TOKEN_FEATURES;
         const BLOCK: usize = 2 * F * 8;
         let tp = q.tp;
-        for (j, row) in kv_b.chunks_exact(2 * F).enumerate() {
+        // The keys y' = y + P, then the values y.
+        for (j, (row, pj)) in y_b.chunks_exact(F).zip(proj.pos.chunks_exact(F)).enumerate() {
             let at = (j / 8) * BLOCK + j % 8;
-            for (f, &x) in row.iter().enumerate() {
-                cols[at + f * 8] = x;
+            for (f, (&x, &pf)) in row.iter().zip(pj).enumerate() {
+                cols[at + f * 8] = x + pf;
+                cols[at + (F + f) * 8] = x;
             }
         }
         for (i, (chunks, o)) in q.live.iter().zip(out_b.chunks_exact_mut(F)).enumerate() {
-            let yq = &kv_b[i * 2 * F..][..F];
+            let (yi, pi) = (&y_b[i * F..][..F], &proj.pos[i * F..][..F]);
+            let yq = [yi[0] + pi[0], yi[1] + pi[1], yi[2] + pi[2], yi[3] + pi[3]];
             let nc = chunks.len();
             let blocks = &cols[chunks.start * BLOCK..][..nc * BLOCK];
             let bias = &q.bias[i * tp + chunks.start * 8..][..nc * 8];
@@ -1705,8 +1713,9 @@ wide! {
                     *zc = af.iter().sum::<f32>() * inv;
                 }
             }
-            for ((or, ar), br) in o.iter_mut().zip(proj.a.chunks_exact(z.len())).zip(proj.b) {
-                *or = br + dot(ar, z);
+            let out = o.iter_mut().zip(yi).zip(proj.a.chunks_exact(z.len())).zip(proj.b);
+            for (((or, &y), ar), br) in out {
+                *or = y + (br + dot(ar, z));
             }
         }
     }

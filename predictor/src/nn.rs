@@ -565,7 +565,8 @@ impl MultiHeadAttention {
     /// bias drops out of the softmax) and the value and output projections
     /// into one after the weighted sum (`A_h = W_o^h W_v^h`, `b = W_o b_v +
     /// b_o`, as the weights sum to 1), so that [`crate::fused::TokenAttention`]
-    /// runs over the 4 token features alone. Returns `[N, T, 4]`.
+    /// runs over the 4 token features alone. Returns the layer's output with
+    /// its residual, `y + attention(y)`, `[N, T, 4]`.
     pub fn forward_tokens(&self, y: &Tensor, pos: &Tensor, bias: &Tensor) -> Result<Tensor> {
         const F: usize = crate::fused::TOKEN_FEATURES;
         let (n, t, f) = y.dims3()?;
@@ -574,7 +575,6 @@ impl MultiHeadAttention {
         if f != F || self.o.weight.dim(0)? != F {
             candle_core::bail!("forward_tokens takes {F} features in and out, got {f}");
         }
-        let yp = crate::fused::broadcast_add(y, pos)?;
         let scale = 1.0 / (dh as f64).sqrt();
         let w = &self.kv.weight;
         let per_head = |m: &Tensor| m.reshape((h, dh, F));
@@ -614,10 +614,10 @@ impl MultiHeadAttention {
         if let Some(bo) = &self.o.bias {
             b = (b + bo)?;
         }
-        let params = Tensor::cat(&[&heads, &a.flatten_all()?, &b], 0)?;
-        let kv = Tensor::cat(&[&yp, y], D::Minus1)?.contiguous()?;
+        let pos = pos.broadcast_as((1, t, F))?.flatten_all()?;
+        let params = Tensor::cat(&[&heads, &a.flatten_all()?, &b, &pos], 0)?;
         count_matmul(2 * n * t * h, F, t);
-        kv.apply_op3_no_bwd(
+        y.contiguous()?.apply_op3_no_bwd(
             &params,
             &bias.contiguous()?,
             &crate::fused::TokenAttention { heads: h },

@@ -146,9 +146,11 @@ impl Tta {
                     let mem = Tensor::cat(&[h, &y], 1)?;
                     attn.forward_pos(&y, Some(&pos_fut), &mem, Some(&self.pos), Some(&bias))?
                 }
-                // Inference: the same attention over the 4 token features.
+                // Inference: the same attention over the 4 token features,
+                // its residual added in the same pass.
                 None if !y.track_op() && !pos_fut.track_op() => {
-                    attn.forward_tokens(&y, &pos_fut, &self.bias)?
+                    y = attn.forward_tokens(&y, &pos_fut, &self.bias)?;
+                    continue;
                 }
                 None => attn.forward_pos(&y, Some(&pos_fut), &y, Some(&pos_fut), Some(&bias))?,
             };

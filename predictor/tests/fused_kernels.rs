@@ -185,7 +185,7 @@ fn encoder_layer_last_row_matches_the_full_layer() {
 }
 
 /// The TTA's attention over its 4-feature tokens with the projections
-/// absorbed (`forward_tokens`, inference) equals the plain one
+/// absorbed (`forward_tokens`, inference, with its residual) equals the plain one
 /// (`forward_pos` with positions on queries and keys), for one head and
 /// for two, under TTA's windowed mask and with a query whose keys are all
 /// masked.
@@ -213,14 +213,15 @@ fn token_attention_matches_the_plain_attention() {
         .unwrap();
         for (label, bias) in [("window", &window), ("a blind query", &blind)] {
             let bias4 = bias.reshape((1, 1, t, t)).unwrap();
-            let plain = attn
+            let delta = attn
                 .forward_pos(&y, Some(&pos), &y, Some(&pos), Some(&bias4))
                 .unwrap();
+            assert!(max_abs(&delta) > 0.05, "{label}: a trivial attention");
+            let plain = (&y + &delta).unwrap();
             let tokens = attn.forward_tokens(&y, &pos, bias).unwrap();
             assert_eq!(tokens.dims(), &[n, t, f]);
             let d = max_abs_diff(&plain, &tokens);
             assert!(d < 1e-5, "{inner}/{heads} {label}: outputs {d} apart");
-            assert!(max_abs(&plain) > 0.05, "{label}: a trivial output");
         }
     }
 }
