@@ -1373,9 +1373,7 @@ impl candle_core::CustomOp2 for ScaleMean {
 /// `mul` and, when given, `add` `[..., 2]` added to it: one pass for plain
 /// f32 tensors on the CPU, candle's ops (with backward passes) otherwise.
 pub fn scale_mean(x: &Tensor, mul: f64, add: Option<&Tensor>) -> Result<Tensor> {
-    let plain =
-        |t: &Tensor| !t.track_op() && t.dtype() == candle_core::DType::F32 && t.device().is_cpu();
-    if plain(x) && add.is_none_or(plain) {
+    if crate::nn::plain_f32_cpu(&[x]) && add.is_none_or(|a| crate::nn::plain_f32_cpu(&[a])) {
         let op = ScaleMean { mul };
         let x = x.contiguous()?;
         return match add {
@@ -1407,15 +1405,14 @@ impl candle_core::CustomOp1 for PositiveScale {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let x = slice(s, l)?;
         let floor = crate::nn::SCALE_FLOOR_M as f32;
-        let mut y = vec![0f32; x.len()];
-        y.par_chunks_mut(4096)
-            .zip(x.par_chunks(4096))
-            .for_each(|(yc, xc)| {
-                for (o, &v) in yc.iter_mut().zip(xc) {
-                    let tail = ((-v.abs()).exp() * 1.0 + 1.0).ln();
-                    *o = (v.max(0.0) + tail) * 1.0 + floor;
-                }
-            });
+        let y: Vec<f32> = x
+            .par_iter()
+            .with_min_len(4096)
+            .map(|&v| {
+                let tail = ((-v.abs()).exp() * 1.0 + 1.0).ln();
+                (v.max(0.0) + tail) * 1.0 + floor
+            })
+            .collect();
         Ok((CpuStorage::F32(y), l.shape().clone()))
     }
 }

@@ -311,7 +311,7 @@ impl Linear {
 
 /// Whether the inference-only kernels (no backward pass, f32 on the CPU)
 /// can take these tensors: none is tracked.
-fn plain_f32_cpu(ts: &[&Tensor]) -> bool {
+pub(crate) fn plain_f32_cpu(ts: &[&Tensor]) -> bool {
     ts.iter()
         .all(|t| !t.track_op() && t.dtype() == DType::F32 && t.device().is_cpu())
 }
