@@ -6,7 +6,7 @@ PYTHON ?= python3
 STAMP  := $(VENV)/.installed
 CARGO  ?= cargo
 
-.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius size-study ablation eval clean-venv
+.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius size-study ablation ablation-seeds eval clean-venv
 
 # SUMO 1.28.0 (official eclipse-sumo wheel), traci, sumolib into a project-local venv.
 setup: $(STAMP)
@@ -187,6 +187,26 @@ ablation: harvest
 	    --out $(ABLATION_OUT)/$$v --resume || exit 1; \
 	  $(CARGO) run -q -- eval --data $(DATA)/test --predictor destine \
 	    --weights $(ABLATION_OUT)/$$v/best.safetensors --json $(ABLATION_OUT)/$$v/test.json || exit 1; \
+	done
+
+# The same ablation under two seeds side by side, one thread each, variant
+# by variant (so that an interrupted run leaves whole pairs); the second
+# seed starts a few minutes after the first, which writes the sample cache.
+ABLATION_SEEDS ?= 42 7
+ABLATION_SEEDS_OUT ?= runs/ablation2
+ablation-seeds: harvest
+	mkdir -p $(ABLATION_SEEDS_OUT)
+	wait_s=240; for v in $(ABLATION); do \
+	  delay=0; for s in $(ABLATION_SEEDS); do \
+	    (sleep $$delay; RAYON_NUM_THREADS=1 $(CARGO) run -q -- train --train $(DATA)/train --val $(DATA)/val \
+	      --preset cpu2 --variant $$v --limit $(ABLATION_LIMIT) --epochs $(ABLATION_EPOCHS) --batch-size 4 \
+	      --seed $$s --out $(ABLATION_SEEDS_OUT)/s$$s/$$v --resume > $(ABLATION_SEEDS_OUT)/s$$s-$$v.log 2>&1 && \
+	     RAYON_NUM_THREADS=1 $(CARGO) run -q -- eval --data $(DATA)/test --predictor destine \
+	      --weights $(ABLATION_SEEDS_OUT)/s$$s/$$v/best.safetensors \
+	      --json $(ABLATION_SEEDS_OUT)/s$$s/$$v/test.json) & \
+	    delay=$$((delay + wait_s)); \
+	  done; wait; wait_s=0; \
+	  for s in $(ABLATION_SEEDS); do test -f $(ABLATION_SEEDS_OUT)/s$$s/$$v/test.json || exit 1; done; \
 	done
 
 # Open loop on the test split: the baselines and the shipped weights.

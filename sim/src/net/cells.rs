@@ -5,9 +5,11 @@
 //! [`Cell::Outside`] when none is, and [`Cell::Check`] when the area's
 //! outline may cross it: only those points need the exact query. A cell is
 //! classified the first time a point falls in it, and remembered: predicted
-//! and realized paths come back to the same cells step after step. Cells
-//! are kept in tiles of [`TILE_CELLS`] x [`TILE_CELLS`], allocated when
-//! first touched.
+//! and realized paths come back to the same cells step after step. The
+//! shapes near a cell are looked up once per block of [`BLOCK_CELLS`] x
+//! [`BLOCK_CELLS`] cells and kept for the block's other cells. Cells are
+//! kept in tiles of [`TILE_CELLS`] x [`TILE_CELLS`], allocated when first
+//! touched.
 
 use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::OnceLock;
@@ -19,6 +21,11 @@ use parry2d_f64::math::Point;
 const CELL_M: f64 = 0.5;
 /// Cells per tile side.
 const TILE_CELLS: usize = 32;
+/// Cells per block side (a divisor of [`TILE_CELLS`]): the shapes near a
+/// block are looked up once for all of its cells.
+const BLOCK_CELLS: usize = 4;
+/// Blocks per tile side.
+const TILE_BLOCKS: usize = TILE_CELLS / BLOCK_CELLS;
 /// Cells are classified as if this much larger on every side: a point that
 /// rounding places in a neighbouring cell is still covered, and an inside
 /// cell's points are all at least this far from the outline.
@@ -48,15 +55,36 @@ impl Cell {
     }
 }
 
+/// One tile of cells.
+struct Tile {
+    /// `[TILE_CELLS^2]` cells, row-major (0 = not classified yet).
+    cells: Box<[AtomicU8]>,
+    /// `[TILE_BLOCKS^2]` blocks, row-major: the shapes whose boxes meet the
+    /// block (`candidates` of [`AreaCells::cell`]), once looked up.
+    blocks: Box<[OnceLock<Box<[u32]>>]>,
+}
+
+impl Tile {
+    fn new() -> Tile {
+        Tile {
+            cells: (0..TILE_CELLS * TILE_CELLS)
+                .map(|_| AtomicU8::new(0))
+                .collect(),
+            blocks: (0..TILE_BLOCKS * TILE_BLOCKS)
+                .map(|_| OnceLock::new())
+                .collect(),
+        }
+    }
+}
+
 /// The cells over the box of an area. `Sync`: a cell classified by two
 /// threads at once gets the same class from both.
 pub(super) struct AreaCells {
     origin: [f64; 2],
     tiles_x: usize,
     tiles_y: usize,
-    /// `[tiles_y * tiles_x]` tiles, row-major, each `[TILE_CELLS^2]` cells
-    /// (row-major, 0 = not classified yet).
-    tiles: Vec<OnceLock<Box<[AtomicU8]>>>,
+    /// `[tiles_y * tiles_x]` tiles, row-major.
+    tiles: Vec<OnceLock<Tile>>,
     /// The map is too large for cells: every query is exact.
     disabled: bool,
 }
@@ -91,9 +119,16 @@ impl AreaCells {
         cells
     }
 
-    /// The class of the cell holding `p`; `classify` is asked the first
-    /// time, with the cell's box (margin included).
-    pub fn cell(&self, p: [f64; 2], classify: impl FnOnce(&Aabb) -> Cell) -> Cell {
+    /// The class of the cell holding `p`. The first time, `classify` is
+    /// asked with the cell's box (margin included) and the shapes near it:
+    /// what `candidates` gave for the box of the cell's block (margin
+    /// included), asked once per block.
+    pub fn cell(
+        &self,
+        p: [f64; 2],
+        candidates: impl FnOnce(&Aabb) -> Vec<u32>,
+        classify: impl FnOnce(&Aabb, &[u32]) -> Cell,
+    ) -> Cell {
         if self.disabled {
             return Cell::Check;
         }
@@ -114,28 +149,40 @@ impl AreaCells {
         else {
             return Cell::Check;
         };
-        let tile = tile.get_or_init(|| {
-            (0..TILE_CELLS * TILE_CELLS)
-                .map(|_| AtomicU8::new(0))
-                .collect()
-        });
-        let Some(slot) = tile.get((cy % TILE_CELLS) * TILE_CELLS + cx % TILE_CELLS) else {
+        let tile = tile.get_or_init(Tile::new);
+        let (tx, ty) = (cx % TILE_CELLS, cy % TILE_CELLS);
+        let Some(slot) = tile.cells.get(ty * TILE_CELLS + tx) else {
             return Cell::Check;
         };
         if let Some(known) = Cell::from_byte(slot.load(Ordering::Relaxed)) {
             return known;
         }
-        let (x0, y0) = (
-            self.origin[0] + CELL_M * cx as f64,
-            self.origin[1] + CELL_M * cy as f64,
-        );
-        let cell_box = Aabb::new(
-            Point::new(x0 - CELL_MARGIN_M, y0 - CELL_MARGIN_M),
-            Point::new(x0 + CELL_M + CELL_MARGIN_M, y0 + CELL_M + CELL_MARGIN_M),
-        );
-        let class = classify(&cell_box);
+        let Some(block) = tile
+            .blocks
+            .get((ty / BLOCK_CELLS) * TILE_BLOCKS + tx / BLOCK_CELLS)
+        else {
+            return Cell::Check;
+        };
+        let near = block.get_or_init(|| {
+            let (bx, by) = (cx - cx % BLOCK_CELLS, cy - cy % BLOCK_CELLS);
+            candidates(&self.cells_box(bx, by, BLOCK_CELLS)).into_boxed_slice()
+        });
+        let class = classify(&self.cells_box(cx, cy, 1), near);
         slot.store(class as u8, Ordering::Relaxed);
         class
+    }
+
+    /// The box of the `n` x `n` cells from cell (`x`, `y`), margin included.
+    fn cells_box(&self, x: usize, y: usize, n: usize) -> Aabb {
+        let (x0, y0) = (
+            self.origin[0] + CELL_M * x as f64,
+            self.origin[1] + CELL_M * y as f64,
+        );
+        let side_m = CELL_M * n as f64;
+        Aabb::new(
+            Point::new(x0 - CELL_MARGIN_M, y0 - CELL_MARGIN_M),
+            Point::new(x0 + side_m + CELL_MARGIN_M, y0 + side_m + CELL_MARGIN_M),
+        )
     }
 }
 
@@ -204,32 +251,57 @@ mod tests {
             Point::new(50.0, 30.0),
         )));
         let asked = std::sync::atomic::AtomicUsize::new(0);
+        let looked_up = std::sync::atomic::AtomicUsize::new(0);
+        // The candidates of a block: the integer part of its left edge.
+        let candidates = |b: &Aabb| {
+            looked_up.fetch_add(1, Ordering::SeqCst);
+            let side_m = CELL_M * BLOCK_CELLS as f64;
+            assert!((b.maxs.x - b.mins.x - side_m).abs() < 1e-5);
+            vec![b.mins.x.round() as u32]
+        };
         // Inside: cells whose box starts left of x = 11.
-        let classify = |b: &Aabb| {
+        let classify = |b: &Aabb, near: &[u32]| {
             asked.fetch_add(1, Ordering::SeqCst);
             assert!((b.maxs.x - b.mins.x - CELL_M).abs() < 1e-5);
+            // The cell lies in the block that `near` was made for.
+            assert_eq!(near.len(), 1);
+            let left_m = f64::from(near[0]);
+            assert!(b.mins.x >= left_m - 1e-5 && b.maxs.x <= left_m + 2.0 + 1e-5);
             if b.mins.x < 11.0 {
                 Cell::Inside
             } else {
                 Cell::Outside
             }
         };
-        assert_eq!(cells.cell([10.1, 20.1], classify), Cell::Inside);
-        assert_eq!(cells.cell([10.2, 20.2], classify), Cell::Inside);
-        assert_eq!(asked.load(Ordering::SeqCst), 1); // the same cell
-        assert_eq!(cells.cell([10.6, 20.1], classify), Cell::Inside);
-        assert_eq!(cells.cell([11.6, 20.1], classify), Cell::Outside);
-        assert_eq!(cells.cell([49.9, 29.9], classify), Cell::Outside);
-        assert_eq!(asked.load(Ordering::SeqCst), 4);
+        let count = |c: &std::sync::atomic::AtomicUsize| c.load(Ordering::SeqCst);
+        assert_eq!(cells.cell([10.1, 20.1], candidates, classify), Cell::Inside);
+        assert_eq!(cells.cell([10.2, 20.2], candidates, classify), Cell::Inside);
+        assert_eq!((count(&asked), count(&looked_up)), (1, 1)); // the same cell
+                                                                // Cells of the same block (x from 10 to 12 m) share its lookup.
+        assert_eq!(cells.cell([10.6, 20.1], candidates, classify), Cell::Inside);
+        assert_eq!(
+            cells.cell([11.6, 21.9], candidates, classify),
+            Cell::Outside
+        );
+        assert_eq!((count(&asked), count(&looked_up)), (3, 1));
+        assert_eq!(
+            cells.cell([12.1, 20.1], candidates, classify),
+            Cell::Outside
+        );
+        assert_eq!(
+            cells.cell([49.9, 29.9], candidates, classify),
+            Cell::Outside
+        );
+        assert_eq!((count(&asked), count(&looked_up)), (5, 3));
         for p in [[9.9, 21.0], [10.5, 19.0], [1e9, 25.0], [f64::NAN, 25.0]] {
-            assert_eq!(cells.cell(p, classify), Cell::Outside, "{p:?}");
+            assert_eq!(cells.cell(p, candidates, classify), Cell::Outside, "{p:?}");
         }
         assert_eq!(
-            AreaCells::new(None).cell([0.0, 0.0], classify),
+            AreaCells::new(None).cell([0.0, 0.0], candidates, classify),
             Cell::Outside
         );
         let huge = AreaCells::new(Some(Aabb::new(Point::new(0.0, 0.0), Point::new(1e6, 1e6))));
-        assert_eq!(huge.cell([5.0, 5.0], classify), Cell::Check);
-        assert_eq!(asked.load(Ordering::SeqCst), 4);
+        assert_eq!(huge.cell([5.0, 5.0], candidates, classify), Cell::Check);
+        assert_eq!((count(&asked), count(&looked_up)), (5, 3));
     }
 }

@@ -14,6 +14,9 @@ use super::{EdgeFunction, Junction, Lane, VehicleClass};
 
 /// Points this close to an outline count as inside it (metres).
 const TOLERANCE_M: f64 = 1e-9;
+/// Marks a polygon among the shapes near a block of cells
+/// ([`SpatialIndex::shapes_near`]).
+const POLYGON_BIT: u32 = 1 << 31;
 
 /// One segment of one lane's centre line.
 struct LaneSegment {
@@ -21,6 +24,8 @@ struct LaneSegment {
     lane: usize,
     segment: Segment,
     half_width_m: f64,
+    /// The box of the whole lane piece ([`LaneSegment::aabb`]).
+    bounds: Aabb,
     /// The segment starts (ends) the lane: its outline is cut flat there
     /// instead of rounded.
     starts_lane: bool,
@@ -32,11 +37,10 @@ struct LaneSegment {
 }
 
 impl LaneSegment {
-    /// The box of the whole lane piece (so it serves the area tests and is
-    /// a lower bound for distances to the centre line).
-    fn aabb(&self) -> Aabb {
-        Aabb::from_points([self.segment.a, self.segment.b])
-            .loosened(self.half_width_m + TOLERANCE_M)
+    /// The box of the whole lane piece of `segment` (so it serves the area
+    /// tests and is a lower bound for distances to the centre line).
+    fn aabb(segment: &Segment, half_width_m: f64) -> Aabb {
+        Aabb::from_points([segment.a, segment.b]).loosened(half_width_m + TOLERANCE_M)
     }
 
     /// Whether `point` is inside this segment's piece of the lane outline:
@@ -63,6 +67,45 @@ impl LaneSegment {
                 !is_lane_end || self.distance_beyond_end_m(point, vertex) <= TOLERANCE_M
             }
         }
+    }
+
+    /// How the box `cell` lies against this piece, decided cheaply and on
+    /// the safe side: `Some(true)` when the rectangle along the segment holds
+    /// its four corners (the rectangle is convex: the whole box is in the
+    /// piece), `None` when the box is too far from the centre line to meet
+    /// the piece, else `Some(false)` (it may meet the outline).
+    fn against_box(&self, cell: &Aabb) -> Option<bool> {
+        let d = self.segment.b - self.segment.a;
+        let length_m = d.norm();
+        if length_m <= TOLERANCE_M {
+            let holds = corners(cell).iter().all(|c| self.contains(c));
+            return Some(holds);
+        }
+        let u = d / length_m;
+        // Along the segment and across it (signed), from its start.
+        let frame = |q: &Point<f64>| {
+            let v = q - self.segment.a;
+            (v.dot(&u), u.x * v.y - u.y * v.x)
+        };
+        let centre = cell.center();
+        let (along_m, across_m) = frame(&centre);
+        let centre_distance_m = if along_m < 0.0 {
+            (centre - self.segment.a).norm()
+        } else if along_m > length_m {
+            (centre - self.segment.b).norm()
+        } else {
+            across_m.abs()
+        };
+        // Every point of the box is within its half diagonal of the centre.
+        let reach_m = self.half_width_m + TOLERANCE_M + cell.half_extents().norm();
+        if centre_distance_m > reach_m {
+            return None;
+        }
+        let in_rectangle = |q: &Point<f64>| {
+            let (along_m, across_m) = frame(q);
+            (0.0..=length_m).contains(&along_m) && across_m.abs() <= self.half_width_m
+        };
+        Some(corners(cell).iter().all(in_rectangle))
     }
 
     /// How far `point` lies beyond the segment's end `vertex` (0 = a,
@@ -93,9 +136,12 @@ pub(super) struct SpatialIndex {
     walkable: Vec<usize>,
     walkable_bvh: Bvh,
     junctions: Vec<Vec<Point<f64>>>,
+    /// `junctions`' boxes (the leaves of `junction_bvh`).
+    junction_boxes: Vec<Aabb>,
     junction_bvh: Bvh,
     /// The walking areas' polygons (their lanes' shapes).
     walking_areas: Vec<Vec<Point<f64>>>,
+    walking_area_boxes: Vec<Aabb>,
     walking_area_bvh: Bvh,
     drivable_cells: AreaCells,
     walkable_cells: AreaCells,
@@ -108,12 +154,17 @@ enum Area {
     Walkable,
 }
 
-/// A BVH over `polygons`' boxes, leaf `i` for polygon `i`.
-fn polygon_bvh(polygons: &[Vec<Point<f64>>]) -> Bvh {
-    let boxes = polygons
+/// `polygons`' boxes and a BVH over them, leaf `i` for polygon `i`.
+fn polygon_bvh(polygons: &[Vec<Point<f64>>]) -> (Vec<Aabb>, Bvh) {
+    let boxes: Vec<Aabb> = polygons
         .iter()
-        .map(|poly| Aabb::from_points(poly.iter().copied()).loosened(TOLERANCE_M));
-    Bvh::from_iter(BvhBuildStrategy::default(), boxes.enumerate())
+        .map(|poly| Aabb::from_points(poly.iter().copied()).loosened(TOLERANCE_M))
+        .collect();
+    let bvh = Bvh::from_iter(
+        BvhBuildStrategy::default(),
+        boxes.iter().copied().enumerate(),
+    );
+    (boxes, bvh)
 }
 
 /// Whether `p` is in one of the polygons whose boxes `bvh` holds.
@@ -141,10 +192,15 @@ impl SpatialIndex {
             }
             let count = lane.centerline.len().saturating_sub(1);
             for (i, pair) in lane.centerline.windows(2).enumerate() {
+                let (segment, half_width_m) = (
+                    Segment::new(point(pair[0]), point(pair[1])),
+                    0.5 * lane.width_m,
+                );
                 segments.push(LaneSegment {
                     lane: lane_index,
-                    segment: Segment::new(point(pair[0]), point(pair[1])),
-                    half_width_m: 0.5 * lane.width_m,
+                    segment,
+                    half_width_m,
+                    bounds: LaneSegment::aabb(&segment, half_width_m),
                     starts_lane: i == 0,
                     ends_lane: i + 1 == count,
                     drivable: lane.is_drivable(),
@@ -154,7 +210,7 @@ impl SpatialIndex {
         }
         let segment_bvh = Bvh::from_iter(
             BvhBuildStrategy::default(),
-            segments.iter().map(LaneSegment::aabb).enumerate(),
+            segments.iter().map(|s| s.bounds).enumerate(),
         );
         let subset = |keep: fn(&LaneSegment) -> bool| {
             let chosen: Vec<usize> = (0..segments.len())
@@ -162,7 +218,7 @@ impl SpatialIndex {
                 .collect();
             let bvh = Bvh::from_iter(
                 BvhBuildStrategy::default(),
-                chosen.iter().map(|&i| segments[i].aabb()).enumerate(),
+                chosen.iter().map(|&i| segments[i].bounds).enumerate(),
             );
             (chosen, bvh)
         };
@@ -174,12 +230,12 @@ impl SpatialIndex {
             .filter(|j| j.outline.len() >= 3)
             .map(|j| j.outline.iter().copied().map(point).collect())
             .collect();
-        let junction_bvh = polygon_bvh(&polygons);
-        let walking_area_bvh = polygon_bvh(&walking_areas);
+        let (junction_boxes, junction_bvh) = polygon_bvh(&polygons);
+        let (walking_area_boxes, walking_area_bvh) = polygon_bvh(&walking_areas);
         let bounds = |subset: &[usize], polygons: &[Vec<Point<f64>>]| {
             subset
                 .iter()
-                .map(|&i| segments[i].aabb())
+                .map(|&i| segments[i].bounds)
                 .chain(
                     polygons
                         .iter()
@@ -198,8 +254,10 @@ impl SpatialIndex {
             walkable,
             walkable_bvh,
             junctions: polygons,
+            junction_boxes,
             junction_bvh,
             walking_areas,
+            walking_area_boxes,
             walking_area_bvh,
             drivable_cells,
             walkable_cells,
@@ -224,42 +282,72 @@ impl SpatialIndex {
         }
     }
 
-    /// The class of one cell (`cell`: its box) of `area`: inside when one
-    /// lane piece holds its four corners (a piece is convex) or when a
-    /// polygon holds its centre and no edge of that polygon meets it;
-    /// outside when no shape's box meets it; else to be checked point by
-    /// point.
-    fn classify_cell(&self, area: Area, cell: &Aabb) -> Cell {
-        let (bvh, subset, polygon_bvh, polygons) = self.area_parts(area);
-        let cell_corners = corners(cell);
+    /// The shapes of `area` whose boxes meet `bounds`: lane pieces as their
+    /// leaf in the area's segment BVH, polygons as their index plus
+    /// [`POLYGON_BIT`].
+    fn shapes_near(&self, area: Area, bounds: &Aabb) -> Vec<u32> {
+        let (bvh, _, polygon_bvh, _) = self.area_parts(area);
+        bvh.intersect_aabb(bounds)
+            .chain(
+                polygon_bvh
+                    .intersect_aabb(bounds)
+                    .map(|leaf| leaf | POLYGON_BIT),
+            )
+            .collect()
+    }
+
+    /// The class of one cell (`cell`: its box) of `area` among the shapes
+    /// `near` it ([`SpatialIndex::shapes_near`]): inside when the rectangle
+    /// of one lane piece holds its four corners ([`LaneSegment::against_box`])
+    /// or when a polygon holds its centre and no edge of that polygon meets
+    /// it; outside when no piece comes within reach and no polygon's edge or
+    /// inside meets it; else to be checked point by point.
+    fn classify_cell(&self, area: Area, cell: &Aabb, near: &[u32]) -> Cell {
+        let (_, subset, _, polygons) = self.area_parts(area);
         let mut crossed = false;
-        for leaf in bvh.intersect_aabb(cell) {
-            let Some(piece) = subset
-                .get(leaf as usize)
-                .and_then(|&i| self.segments.get(i))
-            else {
-                continue;
-            };
-            if cell_corners.iter().all(|c| piece.contains(c)) {
-                return Cell::Inside;
-            }
-            crossed = true;
-        }
-        for leaf in polygon_bvh.intersect_aabb(cell) {
-            let Some(poly) = polygons.get(leaf as usize) else {
-                continue;
-            };
-            let mut edges = poly.iter().zip(poly.iter().cycle().skip(1));
-            if edges.any(|(a, b)| segment_meets_box(a, b, cell)) {
-                crossed = true;
-            } else if point_in_polygon([cell.center().x, cell.center().y], poly) {
-                return Cell::Inside;
+        for &shape in near {
+            let index = (shape & !POLYGON_BIT) as usize;
+            if shape & POLYGON_BIT == 0 {
+                let Some(piece) = subset.get(index).and_then(|&i| self.segments.get(i)) else {
+                    continue;
+                };
+                if !piece.bounds.intersects(cell) {
+                    continue;
+                }
+                match piece.against_box(cell) {
+                    Some(true) => return Cell::Inside,
+                    Some(false) => crossed = true,
+                    None => {}
+                }
+            } else {
+                let (Some(poly), Some(bounds)) =
+                    (polygons.get(index), self.polygon_box(area, index))
+                else {
+                    continue;
+                };
+                if !bounds.intersects(cell) {
+                    continue;
+                }
+                let mut edges = poly.iter().zip(poly.iter().cycle().skip(1));
+                if edges.any(|(a, b)| segment_meets_box(a, b, cell)) {
+                    crossed = true;
+                } else if point_in_polygon([cell.center().x, cell.center().y], poly) {
+                    return Cell::Inside;
+                }
             }
         }
         if crossed {
             Cell::Check
         } else {
             Cell::Outside
+        }
+    }
+
+    /// The box of polygon `i` of `area`.
+    fn polygon_box(&self, area: Area, i: usize) -> Option<&Aabb> {
+        match area {
+            Area::Drivable => self.junction_boxes.get(i),
+            Area::Walkable => self.walking_area_boxes.get(i),
         }
     }
 
@@ -270,7 +358,11 @@ impl SpatialIndex {
             Area::Drivable => &self.drivable_cells,
             Area::Walkable => &self.walkable_cells,
         };
-        match cells.cell(p, |cell| self.classify_cell(area, cell)) {
+        match cells.cell(
+            p,
+            |block| self.shapes_near(area, block),
+            |cell, near| self.classify_cell(area, cell, near),
+        ) {
             Cell::Inside => true,
             Cell::Outside => false,
             Cell::Check => self.in_area_exact(area, p),
@@ -403,7 +495,7 @@ mod tests {
             let bounds = index
                 .segments
                 .iter()
-                .map(LaneSegment::aabb)
+                .map(|s| s.bounds)
                 .reduce(|a, b| a.merged(&b))
                 .unwrap();
             let mut state = 0x9e37_79b9_7f4a_7c15_u64;
@@ -430,7 +522,11 @@ mod tests {
                     assert_eq!(index.in_area(area, *p), exact, "{net} {area:?} at {p:?}");
                     if i >= random_from && exact {
                         inside += 1;
-                        let cell = cells.cell(*p, |c| index.classify_cell(area, c));
+                        let cell = cells.cell(
+                            *p,
+                            |b| index.shapes_near(area, b),
+                            |c, near| index.classify_cell(area, c, near),
+                        );
                         checked += usize::from(cell == Cell::Check);
                     }
                 }
