@@ -13,6 +13,13 @@
 //!
 //! A scenario with fewer future steps than the horizon, and a predicted
 //! trajectory shorter than it, are errors (never scored on what is there).
+//!
+//! # Off-road
+//!
+//! Vehicles' off-road rates (HOR, SOR) are against the map's drivable areas
+//! and lane outlines; pedestrians' against its `walkable_areas` (harvested
+//! maps), as in the closed loop, and not at all where the archive has none
+//! (AV2's own: no sidewalks there).
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -21,10 +28,12 @@ use std::time::Instant;
 use anyhow::{bail, Context};
 use destine_predictor::dataset::{
     check_trajectory_horizon, find_scenario_dirs, future_steps_in_file, observed_current_timestep,
-    read_scenario_dir, read_submission, sample_from_scenario, track_future, CenterlineSource,
-    DrivablePolygons,
+    read_scenario_dir, read_submission, sample_from_scenario, track_future, Av2ObjectType,
+    CenterlineSource, DrivablePolygons,
 };
-use destine_predictor::metrics::{KMetrics, MetricsAccumulator, MetricsSummary, DE_SECONDS};
+use destine_predictor::metrics::{
+    DrivableArea, KMetrics, MetricsAccumulator, MetricsSummary, DE_SECONDS,
+};
 use destine_predictor::{AgentPrediction, Predictor, DT_S, T_PRED};
 use serde::Serialize;
 
@@ -227,6 +236,9 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
             .map(|t| (t.track_id.as_str(), t))
             .collect();
         let drivable = DrivablePolygons::from_av2_map(&map);
+        // People are scored off-road against the walkable area, where the
+        // archive has one (harvested maps), else not at all.
+        let walkable = DrivablePolygons::walkable_from_av2_map(&map);
         let scored: Vec<usize> = (0..sample.scene.agents.len())
             .filter(|&i| sample.scored[i])
             .collect();
@@ -278,7 +290,13 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
             })?;
             let truth = track_future(track, current, steps);
             let cut = cut_to_horizon(pred, steps);
-            let (k1, k6) = acc.add_agent_states(&cut, &truth, Some(&drivable));
+            let area: Option<&dyn DrivableArea> = if track.object_type == Av2ObjectType::Pedestrian
+            {
+                walkable.as_ref().map(|w| w as &dyn DrivableArea)
+            } else {
+                Some(&drivable)
+            };
+            let (k1, k6) = acc.add_agent_states(&cut, &truth, area);
             acc.add_diversity(&cut);
             let class = by_class
                 .entry(track.object_type.as_str().to_owned())

@@ -236,10 +236,29 @@ fn harvest_writes_people_as_pedestrian_tracks() {
             pedestrians += 1;
         }
         assert!(!map.pedestrian_crossings.is_empty(), "{}", sc.scenario_id);
+        assert!(!map.walkable_areas.is_empty(), "{}", sc.scenario_id);
     }
     assert!(windows > 0);
     assert!(
         pedestrians > 20,
         "{pedestrians} pedestrian tracks in {windows} windows"
     );
+    // Open loop scores people off-road against the walkable area, as the
+    // closed loop does: people walk on it, so few constant-velocity
+    // predictions leave it (against the drivable area nearly all would).
+    let report = dir.path().join("eval.json");
+    ok(&destine(&[
+        "eval",
+        "--data",
+        data.to_str().unwrap(),
+        "--predictor",
+        "cv",
+        "--json",
+        report.to_str().unwrap(),
+    ]));
+    let r = read_json(&report);
+    let hor = |class: &str| r["by_class"][class]["k1"]["hor_pct"].as_f64().unwrap();
+    assert!(hor("pedestrian") < 30.0, "{}", r["by_class"]);
+    // Vehicles stay on the drivable area's terms.
+    assert!(hor("vehicle") < 50.0, "{}", r["by_class"]);
 }

@@ -166,8 +166,12 @@ pub fn truth_from_states(states: &[AgentState]) -> (Vec<[f64; 2]>, Vec<bool>) {
     (xy, valid)
 }
 
+/// Euclidean distance. A plain square root, not `hypot`: scoring takes
+/// several per predicted point, `hypot`'s overflow guard costs several times
+/// more, and map coordinates are far from overflowing a square.
 fn distance_m(a: [f64; 2], b: [f64; 2]) -> f64 {
-    (a[0] - b[0]).hypot(a[1] - b[1])
+    let (dx, dy) = (a[0] - b[0], a[1] - b[1]);
+    (dx * dx + dy * dy).sqrt()
 }
 
 /// The steps compared: valid in the truth and present in both arrays.

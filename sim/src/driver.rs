@@ -13,8 +13,8 @@ use std::time::Instant;
 
 use destine_predictor::metrics::{MetricsAccumulator, MetricsSummary};
 use destine_predictor::{
-    AgentKind, AgentPrediction, AgentState, Predictor, PredictorInfo, Scene, SceneAgent, SceneLane,
-    T_OBS, T_PRED,
+    AgentKind, AgentPrediction, Predictor, PredictorInfo, Scene, SceneAgent, SceneLane, T_OBS,
+    T_PRED,
 };
 use serde::{Deserialize, Serialize};
 
@@ -923,7 +923,7 @@ impl<'a> Driver<'a> {
 
     /// Score every prediction whose horizon has been realized.
     fn score_matured(&mut self) -> Result<usize, DriverError> {
-        use destine_predictor::metrics::{prediction_diversity, score_k1_k6, truth_from_states};
+        use destine_predictor::metrics::{prediction_diversity, score_k1_k6};
         use rayon::prelude::*;
         let horizon = T_PRED as u64;
         // The matured predictions with their realized states, in order.
@@ -939,11 +939,15 @@ impl<'a> Driver<'a> {
             let Some(track) = self.tracks.get(&p.prediction.id) else {
                 continue; // teleported: its track restarted
             };
-            let truth: Vec<AgentState> = (p.made_step + 1..=p.made_step + horizon)
-                .map(|s| track.state_at(s).unwrap_or(AgentState::INVALID))
-                .collect();
-            if truth.iter().any(|s| s.valid) {
-                due.push((p, truth, track.kind));
+            // `[T, 2]` realized positions and `[T]` their validity.
+            let (xy, valid): (Vec<[f64; 2]>, Vec<bool>) = (p.made_step + 1..=p.made_step + horizon)
+                .map(|s| match track.state_at(s) {
+                    Some(st) if st.valid => ([st.x_m, st.y_m], true),
+                    _ => ([0.0, 0.0], false),
+                })
+                .unzip();
+            if valid.contains(&true) {
+                due.push((p, (xy, valid), track.kind));
             }
         }
         // Scored side by side (the on-road queries are most of it),
@@ -951,7 +955,7 @@ impl<'a> Driver<'a> {
         let map = &self.map;
         let scores: Vec<_> = due
             .par_iter()
-            .map(|(p, truth, kind)| {
+            .map(|(p, (xy, valid), kind)| {
                 // People are scored off-road against the walkable area.
                 let on_road = |xy: [f64; 2]| {
                     if *kind == AgentKind::Pedestrian {
@@ -960,8 +964,7 @@ impl<'a> Driver<'a> {
                         map.is_drivable(xy)
                     }
                 };
-                let (xy, valid) = truth_from_states(truth);
-                let (k1, k6) = score_k1_k6(&p.prediction, &xy, &valid, Some(&on_road));
+                let (k1, k6) = score_k1_k6(&p.prediction, xy, valid, Some(&on_road));
                 (k1, k6, prediction_diversity(&p.prediction))
             })
             .collect();

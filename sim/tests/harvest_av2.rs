@@ -347,7 +347,10 @@ for f in files:
     sid = set(t.column("scenario_id").to_pylist())
     assert len(sid) == 1 and f.endswith("scenario_" + sid.pop() + ".parquet")
     m = json.load(open(f.replace("scenario_", "log_map_archive_").replace(".parquet", ".json")))
-    assert sorted(m.keys()) == sorted(real_map.keys()), m.keys()
+    # walkable_areas: destine's addition, only where people walk
+    assert sorted(k for k in m.keys() if k != "walkable_areas") == sorted(real_map.keys()), m.keys()
+    if "walkable_areas" in m:
+        assert m["walkable_areas"] and keys(m["walkable_areas"]) == keys(real_map["drivable_areas"])
     assert keys(m["lane_segments"]) == keys(real_map["lane_segments"]), (keys(m["lane_segments"]), keys(real_map["lane_segments"]))
     assert keys(m["drivable_areas"]) == keys(real_map["drivable_areas"])
     if m["pedestrian_crossings"]:

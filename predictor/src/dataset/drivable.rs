@@ -70,6 +70,20 @@ impl DrivablePolygons {
         Self::from_polygons(areas.chain(lanes))
     }
 
+    /// The walkable area of a harvested map (its `walkable_areas`: sidewalks,
+    /// crossings, shared lanes, walking areas), against which pedestrians are
+    /// scored off-road; `None` for a map without one (AV2's own archives).
+    pub fn walkable_from_av2_map(map: &Av2Map) -> Option<Self> {
+        if map.walkable_areas.is_empty() {
+            return None;
+        }
+        let areas = map
+            .walkable_areas
+            .values()
+            .map(|a| a.area_boundary.iter().map(|p| p.xy()).collect::<Vec<_>>());
+        Some(Self::from_polygons(areas))
+    }
+
     /// Number of polygons.
     pub fn len(&self) -> usize {
         self.polygons.len()

@@ -13,10 +13,17 @@
 //!       "left_neighbor_id": int | null, "predecessors": [int],
 //!       "right_lane_boundary": [P...], "right_lane_mark_type": str,
 //!       "right_neighbor_id": int | null, "successors": [int] } },
-//!   "pedestrian_crossings": { "<id>": { "edge1": [P...], "edge2": [P...], "id": int } }
+//!   "pedestrian_crossings": { "<id>": { "edge1": [P...], "edge2": [P...], "id": int } },
+//!   "walkable_areas":       { "<id>": { "area_boundary": [P...], "id": int } }
 //! }
 //! P = { "x": m, "y": m, "z": m }
 //! ```
+//!
+//! `walkable_areas` is destine's own addition (AV2 has no sidewalks): the
+//! outlines of the lanes people may walk on (sidewalks, crossings, shared
+//! lanes) and of the walking areas, against which harvested pedestrians are
+//! scored off-road. It is left out when empty, so real archives read and
+//! write as they are, and other AV2 readers pass over it.
 //!
 //! Keys are written in this (alphabetical) order, ids as JSON object keys in
 //! ascending order. Mark types are kept as strings (`SOLID_WHITE`,
@@ -165,6 +172,10 @@ pub struct Av2Map {
     pub drivable_areas: BTreeMap<u64, Av2DrivableArea>,
     pub lane_segments: BTreeMap<u64, Av2LaneSegment>,
     pub pedestrian_crossings: BTreeMap<u64, Av2PedestrianCrossing>,
+    /// The areas people may walk on (see the module docs); empty in AV2's
+    /// own archives.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub walkable_areas: BTreeMap<u64, Av2DrivableArea>,
 }
 
 impl Av2Map {
@@ -199,12 +210,18 @@ impl Av2Map {
                 ));
             }
         }
-        for (key, area) in &self.drivable_areas {
-            if area.area_boundary.len() < 3 {
-                return Err(DatasetError::invalid(
-                    path,
-                    format!("drivable area {key}: fewer than 3 boundary points"),
-                ));
+        let areas = [
+            ("drivable", &self.drivable_areas),
+            ("walkable", &self.walkable_areas),
+        ];
+        for (what, areas) in areas {
+            for (key, area) in areas {
+                if area.area_boundary.len() < 3 {
+                    return Err(DatasetError::invalid(
+                        path,
+                        format!("{what} area {key}: fewer than 3 boundary points"),
+                    ));
+                }
             }
         }
         Ok(())

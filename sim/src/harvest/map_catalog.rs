@@ -1,5 +1,6 @@
 //! Every map element of a network in AV2 form (lane segments, drivable
-//! areas, pedestrian crossings), computed once per run; a window's map
+//! areas, pedestrian crossings, and destine's walkable areas), computed once
+//! per run; a window's map
 //! archive is the subset near its agents.
 
 use std::collections::{BTreeSet, HashMap};
@@ -21,6 +22,10 @@ pub(super) struct MapCatalog {
     lane_areas: Vec<Option<Vec<Av2Point>>>,
     /// Per network lane: the crossing it is, if it is one.
     crossings: Vec<Option<Av2PedestrianCrossing>>,
+    /// Per network lane: its walkable-area polygon, if people may walk on
+    /// it (a lane's outline, a walking area's shape), as the closed loop's
+    /// walkable area has it.
+    walk_areas: Vec<Option<Vec<Av2Point>>>,
     index_of: HashMap<LaneId, usize>,
     /// Junctions with an outline: (centre, reach = max distance of the
     /// outline from the centre, drivable area).
@@ -93,6 +98,17 @@ impl MapCatalog {
         let mut lane_segments = Vec::with_capacity(lanes.len());
         let mut lane_areas = Vec::with_capacity(lanes.len());
         let mut crossings = Vec::with_capacity(lanes.len());
+        let walk_areas = lanes
+            .iter()
+            .map(|lane| {
+                if lane.function == EdgeFunction::WalkingArea {
+                    (lane.centerline.len() >= 3).then(|| points_mm(&lane.centerline))
+                } else {
+                    (lane.allows(VehicleClass::Pedestrian) && lane.centerline.len() >= 2)
+                        .then(|| points_mm(&lane.outline()))
+                }
+            })
+            .collect();
         for (i, lane) in lanes.iter().enumerate() {
             if lane.function == EdgeFunction::Crossing && lane.centerline.len() >= 2 {
                 crossings.push(Some(Av2PedestrianCrossing {
@@ -163,6 +179,7 @@ impl MapCatalog {
             lane_segments,
             lane_areas,
             crossings,
+            walk_areas,
             index_of,
             junctions,
         }
@@ -196,6 +213,15 @@ impl MapCatalog {
             }
             if let Some(c) = &self.crossings[i] {
                 map.pedestrian_crossings.insert(c.id, c.clone());
+            }
+            if let Some(area) = self.walk_areas.get(i).and_then(Option::as_ref) {
+                map.walkable_areas.insert(
+                    av2_lane_id(i),
+                    Av2DrivableArea {
+                        area_boundary: area.clone(),
+                        id: av2_lane_id(i),
+                    },
+                );
             }
         }
         for (centre, reach_m, area) in &self.junctions {

@@ -846,6 +846,14 @@ fn build_window(
     if map.lane_segments.is_empty() {
         return None;
     }
+    // The walkable area is only for scoring people: a window without any
+    // keeps the real archives' keys and size.
+    if !tracks
+        .values()
+        .any(|(kind, _)| *kind == AgentKind::Pedestrian)
+    {
+        map.walkable_areas.clear();
+    }
     // Each lane's signal at t = 0, the last observed step.
     if let Some(now) = frames.get(window.obs_steps - 1) {
         for seg in map.lane_segments.values_mut() {

@@ -55,6 +55,18 @@ impl Cell {
     }
 }
 
+/// What a cell answers for a point in it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Verdict<'a> {
+    /// The point is in the area (`true`) or not.
+    Known(bool),
+    /// The outline may cross the cell: ask the exact query, among these
+    /// shapes only (those near the cell's block).
+    Among(&'a [u32]),
+    /// No cell holds the point: ask the exact query over the whole area.
+    Exact,
+}
+
 /// One tile of cells.
 struct Tile {
     /// `[TILE_CELLS^2]` cells, row-major (0 = not classified yet).
@@ -83,6 +95,8 @@ pub(super) struct AreaCells {
     origin: [f64; 2],
     tiles_x: usize,
     tiles_y: usize,
+    /// The grid's width and height in cells (`tiles_x * TILE_CELLS`, ...).
+    extent_cells: [f64; 2],
     /// `[tiles_y * tiles_x]` tiles, row-major.
     tiles: Vec<OnceLock<Tile>>,
     /// The map is too large for cells: every query is exact.
@@ -97,6 +111,7 @@ impl AreaCells {
             origin: [0.0, 0.0],
             tiles_x: 0,
             tiles_y: 0,
+            extent_cells: [0.0, 0.0],
             tiles: Vec::new(),
             disabled: false,
         };
@@ -113,63 +128,74 @@ impl AreaCells {
         cells.origin = [b.mins.x, b.mins.y];
         cells.tiles_x = nx as usize;
         cells.tiles_y = ny as usize;
+        cells.extent_cells = [
+            (cells.tiles_x * TILE_CELLS) as f64,
+            (cells.tiles_y * TILE_CELLS) as f64,
+        ];
         cells.tiles = (0..cells.tiles_x * cells.tiles_y)
             .map(|_| OnceLock::new())
             .collect();
         cells
     }
 
-    /// The class of the cell holding `p`. The first time, `classify` is
+    /// What the cell holding `p` says of it. The first time, `classify` is
     /// asked with the cell's box (margin included) and the shapes near it:
     /// what `candidates` gave for the box of the cell's block (margin
-    /// included), asked once per block.
+    /// included), asked once per block. A cell the outline may cross answers
+    /// with those shapes, a superset of every shape whose box holds `p`.
     pub fn cell(
         &self,
         p: [f64; 2],
         candidates: impl FnOnce(&Aabb) -> Vec<u32>,
         classify: impl FnOnce(&Aabb, &[u32]) -> Cell,
-    ) -> Cell {
+    ) -> Verdict<'_> {
         if self.disabled {
-            return Cell::Check;
+            return Verdict::Exact;
         }
-        let fx = (p[0] - self.origin[0]) / CELL_M;
-        let fy = (p[1] - self.origin[1]) / CELL_M;
-        let (wx, wy) = (
-            (self.tiles_x * TILE_CELLS) as f64,
-            (self.tiles_y * TILE_CELLS) as f64,
-        );
+        let fx = (p[0] - self.origin[0]) * (1.0 / CELL_M);
+        let fy = (p[1] - self.origin[1]) * (1.0 / CELL_M);
         // Beyond the grid (or NaN) is beyond every shape of the area.
-        if !(fx >= 0.0 && fx < wx && fy >= 0.0 && fy < wy) {
-            return Cell::Outside;
+        if !(fx >= 0.0 && fx < self.extent_cells[0] && fy >= 0.0 && fy < self.extent_cells[1]) {
+            return Verdict::Known(false);
         }
-        let (cx, cy) = (fx as usize, fy as usize);
+        // In range for `u32` (at most `MAX_TILES * TILE_CELLS` a side), whose
+        // conversion is cheaper than `usize`'s.
+        let (cx, cy) = (fx as u32 as usize, fy as u32 as usize);
         let Some(tile) = self
             .tiles
             .get((cy / TILE_CELLS) * self.tiles_x + cx / TILE_CELLS)
         else {
-            return Cell::Check;
+            return Verdict::Exact;
         };
         let tile = tile.get_or_init(Tile::new);
         let (tx, ty) = (cx % TILE_CELLS, cy % TILE_CELLS);
-        let Some(slot) = tile.cells.get(ty * TILE_CELLS + tx) else {
-            return Cell::Check;
+        let (Some(slot), Some(block)) = (
+            tile.cells.get(ty * TILE_CELLS + tx),
+            tile.blocks
+                .get((ty / BLOCK_CELLS) * TILE_BLOCKS + tx / BLOCK_CELLS),
+        ) else {
+            return Verdict::Exact;
         };
-        if let Some(known) = Cell::from_byte(slot.load(Ordering::Relaxed)) {
-            return known;
+        let class = match Cell::from_byte(slot.load(Ordering::Relaxed)) {
+            Some(known) => known,
+            None => {
+                let near = block.get_or_init(|| {
+                    let (bx, by) = (cx - cx % BLOCK_CELLS, cy - cy % BLOCK_CELLS);
+                    candidates(&self.cells_box(bx, by, BLOCK_CELLS)).into_boxed_slice()
+                });
+                let class = classify(&self.cells_box(cx, cy, 1), near);
+                slot.store(class as u8, Ordering::Relaxed);
+                class
+            }
+        };
+        match class {
+            Cell::Inside => Verdict::Known(true),
+            Cell::Outside => Verdict::Known(false),
+            // A classified cell's block has its shapes.
+            Cell::Check => block
+                .get()
+                .map_or(Verdict::Exact, |near| Verdict::Among(near)),
         }
-        let Some(block) = tile
-            .blocks
-            .get((ty / BLOCK_CELLS) * TILE_BLOCKS + tx / BLOCK_CELLS)
-        else {
-            return Cell::Check;
-        };
-        let near = block.get_or_init(|| {
-            let (bx, by) = (cx - cx % BLOCK_CELLS, cy - cy % BLOCK_CELLS);
-            candidates(&self.cells_box(bx, by, BLOCK_CELLS)).into_boxed_slice()
-        });
-        let class = classify(&self.cells_box(cx, cy, 1), near);
-        slot.store(class as u8, Ordering::Relaxed);
-        class
     }
 
     /// The box of the `n` x `n` cells from cell (`x`, `y`), margin included.
@@ -274,34 +300,58 @@ mod tests {
             }
         };
         let count = |c: &std::sync::atomic::AtomicUsize| c.load(Ordering::SeqCst);
-        assert_eq!(cells.cell([10.1, 20.1], candidates, classify), Cell::Inside);
-        assert_eq!(cells.cell([10.2, 20.2], candidates, classify), Cell::Inside);
+        assert_eq!(
+            cells.cell([10.1, 20.1], candidates, classify),
+            Verdict::Known(true)
+        );
+        assert_eq!(
+            cells.cell([10.2, 20.2], candidates, classify),
+            Verdict::Known(true)
+        );
         assert_eq!((count(&asked), count(&looked_up)), (1, 1)); // the same cell
                                                                 // Cells of the same block (x from 10 to 12 m) share its lookup.
-        assert_eq!(cells.cell([10.6, 20.1], candidates, classify), Cell::Inside);
+        assert_eq!(
+            cells.cell([10.6, 20.1], candidates, classify),
+            Verdict::Known(true)
+        );
         assert_eq!(
             cells.cell([11.6, 21.9], candidates, classify),
-            Cell::Outside
+            Verdict::Known(false)
         );
         assert_eq!((count(&asked), count(&looked_up)), (3, 1));
         assert_eq!(
             cells.cell([12.1, 20.1], candidates, classify),
-            Cell::Outside
+            Verdict::Known(false)
         );
         assert_eq!(
             cells.cell([49.9, 29.9], candidates, classify),
-            Cell::Outside
+            Verdict::Known(false)
         );
         assert_eq!((count(&asked), count(&looked_up)), (5, 3));
         for p in [[9.9, 21.0], [10.5, 19.0], [1e9, 25.0], [f64::NAN, 25.0]] {
-            assert_eq!(cells.cell(p, candidates, classify), Cell::Outside, "{p:?}");
+            assert_eq!(
+                cells.cell(p, candidates, classify),
+                Verdict::Known(false),
+                "{p:?}"
+            );
         }
         assert_eq!(
             AreaCells::new(None).cell([0.0, 0.0], candidates, classify),
-            Cell::Outside
+            Verdict::Known(false)
         );
         let huge = AreaCells::new(Some(Aabb::new(Point::new(0.0, 0.0), Point::new(1e6, 1e6))));
-        assert_eq!(huge.cell([5.0, 5.0], candidates, classify), Cell::Check);
+        assert_eq!(huge.cell([5.0, 5.0], candidates, classify), Verdict::Exact);
         assert_eq!((count(&asked), count(&looked_up)), (5, 3));
+        // A cell the outline may cross answers with its block's shapes.
+        let check = |_: &Aabb, _: &[u32]| Cell::Check;
+        assert_eq!(
+            cells.cell([30.1, 25.1], candidates, check),
+            Verdict::Among(&[30])
+        );
+        assert_eq!(
+            cells.cell([30.1, 25.1], candidates, classify),
+            Verdict::Among(&[30])
+        );
+        assert_eq!(count(&looked_up), 4);
     }
 }

@@ -4,12 +4,12 @@
 
 use destine_predictor::geometry::point_in_polygon;
 use parry2d_f64::bounding_volume::{Aabb, BoundingVolume};
-use parry2d_f64::math::Point;
+use parry2d_f64::math::{Point, Vector};
 use parry2d_f64::partitioning::{Bvh, BvhBuildStrategy};
 use parry2d_f64::query::{PointQuery, PointQueryWithLocation};
 use parry2d_f64::shape::{Segment, SegmentPointLocation};
 
-use super::cells::{corners, segment_meets_box, AreaCells, Cell};
+use super::cells::{corners, segment_meets_box, AreaCells, Cell, Verdict};
 use super::{EdgeFunction, Junction, Lane, VehicleClass};
 
 /// Points this close to an outline count as inside it (metres).
@@ -26,6 +26,10 @@ struct LaneSegment {
     half_width_m: f64,
     /// The box of the whole lane piece ([`LaneSegment::aabb`]).
     bounds: Aabb,
+    /// The segment's length and its unit direction (zero for a point),
+    /// for [`LaneSegment::against_box`].
+    length_m: f64,
+    unit: Vector<f64>,
     /// The segment starts (ends) the lane: its outline is cut flat there
     /// instead of rounded.
     starts_lane: bool,
@@ -75,13 +79,11 @@ impl LaneSegment {
     /// piece), `None` when the box is too far from the centre line to meet
     /// the piece, else `Some(false)` (it may meet the outline).
     fn against_box(&self, cell: &Aabb) -> Option<bool> {
-        let d = self.segment.b - self.segment.a;
-        let length_m = d.norm();
+        let (length_m, u) = (self.length_m, self.unit);
         if length_m <= TOLERANCE_M {
             let holds = corners(cell).iter().all(|c| self.contains(c));
             return Some(holds);
         }
-        let u = d / length_m;
         // Along the segment and across it (signed), from its start.
         let frame = |q: &Point<f64>| {
             let v = q - self.segment.a;
@@ -196,11 +198,19 @@ impl SpatialIndex {
                     Segment::new(point(pair[0]), point(pair[1])),
                     0.5 * lane.width_m,
                 );
+                let d = segment.b - segment.a;
+                let length_m = d.norm();
                 segments.push(LaneSegment {
                     lane: lane_index,
                     segment,
                     half_width_m,
                     bounds: LaneSegment::aabb(&segment, half_width_m),
+                    length_m,
+                    unit: if length_m > TOLERANCE_M {
+                        d / length_m
+                    } else {
+                        Vector::zeros()
+                    },
                     starts_lane: i == 0,
                     ends_lane: i + 1 == count,
                     drivable: lane.is_drivable(),
@@ -352,7 +362,7 @@ impl SpatialIndex {
     }
 
     /// Whether `p` is in `area`: its cell when that decides, else the exact
-    /// query over the shapes whose boxes hold `p`.
+    /// query over the shapes near the cell (or over the whole area).
     fn in_area(&self, area: Area, p: [f64; 2]) -> bool {
         let cells = match area {
             Area::Drivable => &self.drivable_cells,
@@ -363,10 +373,32 @@ impl SpatialIndex {
             |block| self.shapes_near(area, block),
             |cell, near| self.classify_cell(area, cell, near),
         ) {
-            Cell::Inside => true,
-            Cell::Outside => false,
-            Cell::Check => self.in_area_exact(area, p),
+            Verdict::Known(inside) => inside,
+            Verdict::Among(near) => self.in_shapes(area, near, &point(p)),
+            Verdict::Exact => self.in_area_exact(area, p),
         }
+    }
+
+    /// Whether `p` is in one of the shapes `near` lists
+    /// ([`SpatialIndex::shapes_near`]) whose boxes hold it: the exact query
+    /// when `near` holds every shape of `area` whose box holds `p`.
+    fn in_shapes(&self, area: Area, near: &[u32], p: &Point<f64>) -> bool {
+        let (_, subset, _, polygons) = self.area_parts(area);
+        near.iter().any(|&shape| {
+            let index = (shape & !POLYGON_BIT) as usize;
+            if shape & POLYGON_BIT == 0 {
+                subset
+                    .get(index)
+                    .and_then(|&i| self.segments.get(i))
+                    .is_some_and(|s| s.bounds.contains_local_point(p) && s.contains(p))
+            } else {
+                self.polygon_box(area, index)
+                    .is_some_and(|b| b.contains_local_point(p))
+                    && polygons
+                        .get(index)
+                        .is_some_and(|poly| point_in_polygon([p.x, p.y], poly))
+            }
+        })
     }
 
     fn in_area_exact(&self, area: Area, p: [f64; 2]) -> bool {
@@ -527,7 +559,7 @@ mod tests {
                             |b| index.shapes_near(area, b),
                             |c, near| index.classify_cell(area, c, near),
                         );
-                        checked += usize::from(cell == Cell::Check);
+                        checked += usize::from(!matches!(cell, Verdict::Known(_)));
                     }
                 }
                 // The fast path answers most points that lie on the area.
