@@ -6,7 +6,7 @@ PYTHON ?= python3
 STAMP  := $(VENV)/.installed
 CARGO  ?= cargo
 
-.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius size-study ablation ablation-seeds eval clean-venv
+.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius train-full-mix size-study ablation ablation-seeds eval clean-venv
 
 # SUMO 1.28.0 (official eclipse-sumo wheel), traci, sumolib into a project-local venv.
 setup: $(STAMP)
@@ -143,6 +143,23 @@ train-people-radius: people2-mix
 	  --epochs 2 --batch-size 4 --seed 43 --out $(RADIUS_OUT) --resume
 	cp $(RADIUS_OUT)/best.safetensors predictor/weights/destine_cpu2pn.safetensors
 	cp $(RADIUS_OUT)/best.config.json predictor/weights/destine_cpu2pn.config.json
+
+# Issue #13, session 18: destine_cpu2pn trained on toward convergence, on
+# every window of the train harvest plus the people2 networks' third seed
+# (FULL_MIX, 10,300 windows), at a quarter of cpu2's learning rate without
+# teacher forcing: 3 epochs (one cosine), then extended to 6 (--resume; the
+# cosine over 6 goes on from half the rate). Shipped as destine_cpu2pf.
+FULL_MIX ?= runs/ds/train_full_mix
+FULL_OUT ?= runs/cpu2pf
+train-full-mix: people2-mix
+	test -d $(FULL_MIX) || tools/mix_windows.sh $(FULL_MIX) $(DATA)/train $(PEOPLE2)
+	for e in 3 6; do \
+	  $(CARGO) run -- train --train $(FULL_MIX) --val $(DATA)/val --preset cpu2 \
+	    --init predictor/weights/destine_cpu2pn.safetensors --epochs $$e --batch-size 4 \
+	    --seed 44 --out $(FULL_OUT) --resume || exit 1; \
+	done
+	cp $(FULL_OUT)/best.safetensors predictor/weights/destine_cpu2pf.safetensors
+	cp $(FULL_OUT)/best.config.json predictor/weights/destine_cpu2pf.config.json
 
 # Issue #13's size study (session 14): the cpu2 and mid presets from scratch
 # on the same data, recipe and seed, 3 epochs each, one thread each side by

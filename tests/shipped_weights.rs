@@ -1,8 +1,9 @@
-//! The shipped DESTINE weights. `destine_cpu2pn.safetensors` (the default of
+//! The shipped DESTINE weights. `destine_cpu2pf.safetensors` (the default of
 //! `--predictor destine`: `destine_cpu2.safetensors` of issue #13, trained on
 //! the procedural and RESCO networks, fine-tuned with people, shown the
-//! crossings, fine-tuned where cars meet people, and then with vehicles
-//! seeing only the pedestrians within 10 m, for issue #16): it loads under
+//! crossings, fine-tuned where cars meet people, then with vehicles seeing
+//! only the pedestrians within 10 m, for issue #16 (`destine_cpu2pn`), and
+//! trained on over the whole harvest toward convergence): it loads under
 //! the cpu2 preset with crossings and that radius, it is not the random
 //! initialization, and
 //! on freshly harvested windows of the held-out `test` suite it beats
@@ -69,13 +70,15 @@ fn shipped_weights_load_and_are_trained() {
     trained(&shipped("destine_cpu2pc.safetensors"), &crossings);
     // cpu2pc fine-tuned where cars meet people.
     trained(&shipped("destine_cpu2pp.safetensors"), &crossings);
-    // The default: cpu2pp fine-tuned with vehicles seeing the pedestrians
-    // within 10 m only.
+    // cpu2pp fine-tuned with vehicles seeing the pedestrians within 10 m
+    // only, and the default: that trained on over the whole harvest.
     let radius = PredictorConfig {
         pedestrian_neighbor_radius_m: Some(10.0),
         ..crossings
     };
-    trained(&shipped("destine_cpu2pn.safetensors"), &radius);
+    for file in ["destine_cpu2pn.safetensors", "destine_cpu2pf.safetensors"] {
+        trained(&shipped(file), &radius);
+    }
 }
 
 /// `weights` load under `config`, differ from the random initialization and
@@ -191,7 +194,7 @@ fn the_older_cpu_weights_beat_constant_velocity_on_held_out_windows() {
 /// velocity's, fewer misses than physics6.
 #[test]
 fn the_default_cpu2_weights_beat_physics6_on_held_out_windows() {
-    shipped("destine_cpu2pn.safetensors");
+    shipped("destine_cpu2pf.safetensors");
     let (tmp, data) = held_out_windows();
     let cv = eval(tmp.path(), &data, "cv", &[]);
     let physics = eval(tmp.path(), &data, "physics6", &[]);
