@@ -308,8 +308,9 @@ mod tests {
             cells.cell([10.2, 20.2], candidates, classify),
             Verdict::Known(true)
         );
-        assert_eq!((count(&asked), count(&looked_up)), (1, 1)); // the same cell
-                                                                // Cells of the same block (x from 10 to 12 m) share its lookup.
+        // The same cell: classified once.
+        assert_eq!((count(&asked), count(&looked_up)), (1, 1));
+        // Cells of the same block (x from 10 to 12 m) share its lookup.
         assert_eq!(
             cells.cell([10.6, 20.1], candidates, classify),
             Verdict::Known(true)
