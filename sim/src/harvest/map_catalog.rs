@@ -1,7 +1,6 @@
 //! Every map element of a network in AV2 form (lane segments, drivable
 //! areas, pedestrian crossings, and destine's walkable areas), computed once
-//! per run; a window's map
-//! archive is the subset near its agents.
+//! per run; a window's map archive is the subset near its agents.
 
 use std::collections::{BTreeSet, HashMap};
 
