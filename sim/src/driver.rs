@@ -33,6 +33,16 @@ pub const NO_BEHAVIOUR: &str = "none";
 /// Steps of history kept per agent: the observation window plus a whole
 /// prediction horizon, so a prediction's truth is still there when it matures.
 const TRACK_CAPACITY: usize = T_OBS + T_PRED + 4;
+/// A step's matured predictions are scored on the compute threads from this
+/// many predicted paths (modes) on; fewer are scored on the driver's thread,
+/// where handing them over costs more than it saves (session 18,
+/// `ingolstadt21`: 170 one-mode predictions 0.36-0.39 ms a step on the
+/// driver's thread against 0.45-0.58 ms side by side; 156 six-mode ones
+/// 0.55-0.57 ms side by side against 0.76-0.78 ms).
+const PARALLEL_SCORING_MIN_PATHS: usize = 512;
+/// A matured prediction with its realized path (`[T, 2]` positions, `[T]`
+/// validity) and the agent's kind.
+type Due = (Pending, (Vec<[f64; 2]>, Vec<bool>), AgentKind);
 
 #[derive(Debug, thiserror::Error)]
 pub enum DriverError {
@@ -927,7 +937,7 @@ impl<'a> Driver<'a> {
         use rayon::prelude::*;
         let horizon = T_PRED as u64;
         // The matured predictions with their realized states, in order.
-        let mut due = Vec::new();
+        let mut due: Vec<Due> = Vec::new();
         while self
             .pending
             .front()
@@ -950,24 +960,28 @@ impl<'a> Driver<'a> {
                 due.push((p, (xy, valid), track.kind));
             }
         }
-        // Scored side by side (the on-road queries are most of it),
-        // then added in order, so the sums are the same as one by one.
+        // Scored side by side when there is enough of it (the on-road
+        // queries are most of it), then added in order, so the sums are the
+        // same as one by one.
         let map = &self.map;
-        let scores: Vec<_> = due
-            .par_iter()
-            .map(|(p, (xy, valid), kind)| {
-                // People are scored off-road against the walkable area.
-                let on_road = |xy: [f64; 2]| {
-                    if *kind == AgentKind::Pedestrian {
-                        map.is_walkable(xy)
-                    } else {
-                        map.is_drivable(xy)
-                    }
-                };
-                let (k1, k6) = score_k1_k6(&p.prediction, xy, valid, Some(&on_road));
-                (k1, k6, prediction_diversity(&p.prediction))
-            })
-            .collect();
+        let score = |(p, (xy, valid), kind): &Due| {
+            // People are scored off-road against the walkable area.
+            let on_road = |xy: [f64; 2]| {
+                if *kind == AgentKind::Pedestrian {
+                    map.is_walkable(xy)
+                } else {
+                    map.is_drivable(xy)
+                }
+            };
+            let (k1, k6) = score_k1_k6(&p.prediction, xy, valid, Some(&on_road));
+            (k1, k6, prediction_diversity(&p.prediction))
+        };
+        let paths: usize = due.iter().map(|d| d.0.prediction.modes.len()).sum();
+        let scores: Vec<_> = if paths >= PARALLEL_SCORING_MIN_PATHS {
+            due.par_iter().map(score).collect()
+        } else {
+            due.iter().map(score).collect()
+        };
         let mut n = 0;
         for ((p, _, kind), (k1, k6, diversity_m)) in due.into_iter().zip(scores) {
             self.overall.add_scores(&k1, &k6);
