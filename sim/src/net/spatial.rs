@@ -149,6 +149,13 @@ pub(super) struct SpatialIndex {
     walkable_cells: AreaCells,
 }
 
+/// A lane piece or a polygon of an area.
+enum Shape<'a> {
+    Piece(&'a LaneSegment),
+    /// The polygon and its box.
+    Polygon(&'a [Point<f64>], &'a Aabb),
+}
+
 /// One of the two areas points are tested against.
 #[derive(Debug, Clone, Copy)]
 enum Area {
@@ -306,6 +313,23 @@ impl SpatialIndex {
             .collect()
     }
 
+    /// One entry of the shapes near a block ([`SpatialIndex::shapes_near`]).
+    fn shape(&self, area: Area, entry: u32) -> Option<Shape<'_>> {
+        let (_, subset, _, polygons) = self.area_parts(area);
+        let index = (entry & !POLYGON_BIT) as usize;
+        if entry & POLYGON_BIT == 0 {
+            subset
+                .get(index)
+                .and_then(|&i| self.segments.get(i))
+                .map(Shape::Piece)
+        } else {
+            Some(Shape::Polygon(
+                polygons.get(index)?,
+                self.polygon_box(area, index)?,
+            ))
+        }
+    }
+
     /// The class of one cell (`cell`: its box) of `area` among the shapes
     /// `near` it ([`SpatialIndex::shapes_near`]): inside when the rectangle
     /// of one lane piece holds its four corners ([`LaneSegment::against_box`])
@@ -313,37 +337,25 @@ impl SpatialIndex {
     /// it; outside when no piece comes within reach and no polygon's edge or
     /// inside meets it; else to be checked point by point.
     fn classify_cell(&self, area: Area, cell: &Aabb, near: &[u32]) -> Cell {
-        let (_, subset, _, polygons) = self.area_parts(area);
         let mut crossed = false;
-        for &shape in near {
-            let index = (shape & !POLYGON_BIT) as usize;
-            if shape & POLYGON_BIT == 0 {
-                let Some(piece) = subset.get(index).and_then(|&i| self.segments.get(i)) else {
-                    continue;
-                };
-                if !piece.bounds.intersects(cell) {
-                    continue;
+        for shape in near.iter().filter_map(|&entry| self.shape(area, entry)) {
+            match shape {
+                Shape::Piece(piece) if piece.bounds.intersects(cell) => {
+                    match piece.against_box(cell) {
+                        Some(true) => return Cell::Inside,
+                        Some(false) => crossed = true,
+                        None => {}
+                    }
                 }
-                match piece.against_box(cell) {
-                    Some(true) => return Cell::Inside,
-                    Some(false) => crossed = true,
-                    None => {}
+                Shape::Polygon(poly, bounds) if bounds.intersects(cell) => {
+                    let mut edges = poly.iter().zip(poly.iter().cycle().skip(1));
+                    if edges.any(|(a, b)| segment_meets_box(a, b, cell)) {
+                        crossed = true;
+                    } else if point_in_polygon([cell.center().x, cell.center().y], poly) {
+                        return Cell::Inside;
+                    }
                 }
-            } else {
-                let (Some(poly), Some(bounds)) =
-                    (polygons.get(index), self.polygon_box(area, index))
-                else {
-                    continue;
-                };
-                if !bounds.intersects(cell) {
-                    continue;
-                }
-                let mut edges = poly.iter().zip(poly.iter().cycle().skip(1));
-                if edges.any(|(a, b)| segment_meets_box(a, b, cell)) {
-                    crossed = true;
-                } else if point_in_polygon([cell.center().x, cell.center().y], poly) {
-                    return Cell::Inside;
-                }
+                _ => {}
             }
         }
         if crossed {
@@ -383,22 +395,14 @@ impl SpatialIndex {
     /// ([`SpatialIndex::shapes_near`]) whose boxes hold it: the exact query
     /// when `near` holds every shape of `area` whose box holds `p`.
     fn in_shapes(&self, area: Area, near: &[u32], p: &Point<f64>) -> bool {
-        let (_, subset, _, polygons) = self.area_parts(area);
-        near.iter().any(|&shape| {
-            let index = (shape & !POLYGON_BIT) as usize;
-            if shape & POLYGON_BIT == 0 {
-                subset
-                    .get(index)
-                    .and_then(|&i| self.segments.get(i))
-                    .is_some_and(|s| s.bounds.contains_local_point(p) && s.contains(p))
-            } else {
-                self.polygon_box(area, index)
-                    .is_some_and(|b| b.contains_local_point(p))
-                    && polygons
-                        .get(index)
-                        .is_some_and(|poly| point_in_polygon([p.x, p.y], poly))
-            }
-        })
+        near.iter()
+            .filter_map(|&entry| self.shape(area, entry))
+            .any(|shape| match shape {
+                Shape::Piece(piece) => piece.bounds.contains_local_point(p) && piece.contains(p),
+                Shape::Polygon(poly, bounds) => {
+                    bounds.contains_local_point(p) && point_in_polygon([p.x, p.y], poly)
+                }
+            })
     }
 
     fn in_area_exact(&self, area: Area, p: [f64; 2]) -> bool {
