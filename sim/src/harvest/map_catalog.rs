@@ -184,8 +184,16 @@ impl MapCatalog {
         }
     }
 
-    /// The archive of the map elements within `radius_m` of any of `points`.
-    pub(super) fn map_near(&self, net: &RoadMap, points: &[[f64; 2]], radius_m: f64) -> Av2Map {
+    /// The archive of the map elements within `radius_m` of any of `points`,
+    /// with the walkable areas when `walkable` (windows with people: the
+    /// area is only for scoring them).
+    pub(super) fn map_near(
+        &self,
+        net: &RoadMap,
+        points: &[[f64; 2]],
+        radius_m: f64,
+        walkable: bool,
+    ) -> Av2Map {
         let mut selected: BTreeSet<usize> = BTreeSet::new();
         for p in points {
             for (lane, _) in net.lanes_within_with_distance(*p, radius_m) {
@@ -213,7 +221,12 @@ impl MapCatalog {
             if let Some(c) = &self.crossings[i] {
                 map.pedestrian_crossings.insert(c.id, c.clone());
             }
-            if let Some(area) = self.walk_areas.get(i).and_then(Option::as_ref) {
+            if let Some(area) = self
+                .walk_areas
+                .get(i)
+                .and_then(Option::as_ref)
+                .filter(|_| walkable)
+            {
                 map.walkable_areas.insert(
                     av2_lane_id(i),
                     Av2DrivableArea {
@@ -294,7 +307,7 @@ mod tests {
                     .map(|(l, _)| l.to_scene_lane())
                     .collect(),
             );
-            let archive = catalog.map_near(&net, &[mid], 50.0);
+            let archive = catalog.map_near(&net, &[mid], 50.0, false);
             let harvested = scene(lanes_from_map(&archive, CenterlineSource::default()));
             // Every feature to 1e-2 (decimetres of position) but the width
             // (index 4), which the archive derives from its mitred

@@ -842,17 +842,14 @@ fn build_window(
             }
         }
     }
-    let mut map = catalog.map_near(net, &points, window.map_radius_m);
-    if map.lane_segments.is_empty() {
-        return None;
-    }
     // The walkable area is only for scoring people: a window without any
     // keeps the real archives' keys and size.
-    if !tracks
+    let people = tracks
         .values()
-        .any(|(kind, _)| *kind == AgentKind::Pedestrian)
-    {
-        map.walkable_areas.clear();
+        .any(|(kind, _)| *kind == AgentKind::Pedestrian);
+    let mut map = catalog.map_near(net, &points, window.map_radius_m, people);
+    if map.lane_segments.is_empty() {
+        return None;
     }
     // Each lane's signal at t = 0, the last observed step.
     if let Some(now) = frames.get(window.obs_steps - 1) {
