@@ -34,7 +34,8 @@ use destine_predictor::dataset::{
 use destine_predictor::metrics::{
     DrivableArea, KMetrics, MetricsAccumulator, MetricsSummary, DE_SECONDS,
 };
-use destine_predictor::{AgentPrediction, Predictor, DT_S, T_PRED};
+use destine_predictor::trajectory_type::{classify, TrajectoryType};
+use destine_predictor::{AgentPrediction, AgentState, Predictor, DT_S, T_PRED};
 use serde::Serialize;
 
 /// The arguments of `destine eval`.
@@ -110,6 +111,10 @@ pub struct EvalReport {
     /// The same per AV2 object type of the scored tracks (`vehicle`, `bus`,
     /// `motorcyclist`, `cyclist`, `pedestrian`, ...).
     pub by_class: std::collections::BTreeMap<String, MetricsSummary>,
+    /// The same per trajectory type of the truth (WOMD's: `stationary`,
+    /// `straight`, `left_turn`, ...; [`destine_predictor::trajectory_type`]),
+    /// over every class.
+    pub by_trajectory_type: std::collections::BTreeMap<String, MetricsSummary>,
     pub wall_s: f64,
 }
 
@@ -181,6 +186,8 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     }
     let mut acc = MetricsAccumulator::new();
     let mut by_class: std::collections::BTreeMap<String, MetricsAccumulator> =
+        std::collections::BTreeMap::new();
+    let mut by_type: std::collections::BTreeMap<TrajectoryType, MetricsAccumulator> =
         std::collections::BTreeMap::new();
     let mut agents = 0usize;
     let mut missing = 0usize;
@@ -303,6 +310,14 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
                 .or_default();
             class.add_scores(&k1, &k6);
             class.add_diversity(&cut);
+            let start = track
+                .state_at(current)
+                .map_or(AgentState::INVALID, |s| s.to_agent_state());
+            if let Some(kind) = classify(&start, &truth) {
+                let of_type = by_type.entry(kind).or_default();
+                of_type.add_scores(&k1, &k6);
+                of_type.add_diversity(&cut);
+            }
             agents += 1;
         }
     }
@@ -328,6 +343,10 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         by_class: by_class
             .iter()
             .map(|(k, v)| (k.clone(), v.summary()))
+            .collect(),
+        by_trajectory_type: by_type
+            .iter()
+            .map(|(k, v)| (k.as_str().to_owned(), v.summary()))
             .collect(),
         wall_s: started.elapsed().as_secs_f64(),
     })
@@ -397,22 +416,30 @@ pub fn table(r: &EvalReport) -> String {
             cell(Some(d))
         ));
     }
-    if !r.by_class.is_empty() {
-        s.push_str(&format!(
-            "{:<14}{:>8}{:>12}{:>12}{:>10}\n",
-            "class", "agents", "minFDE@1", "minFDE@6", "MR@6"
-        ));
-        for (class, m) in &r.by_class {
-            s.push_str(&format!(
-                "{class:<14}{:>8}{}  {}{}\n",
-                m.k6.count,
-                cell(m.k1.min_fde_m),
-                cell(m.k6.min_fde_m),
-                cell(m.k6.miss_rate)
-            ));
-        }
-    }
+    breakdown(&mut s, "class", &r.by_class);
+    breakdown(&mut s, "trajectory type", &r.by_trajectory_type);
     s
+}
+
+/// Rows of agents, K = 1 and K = 6 minFDE and K = 6 miss rate per key of
+/// `by` (nothing when empty).
+fn breakdown(s: &mut String, what: &str, by: &std::collections::BTreeMap<String, MetricsSummary>) {
+    if by.is_empty() {
+        return;
+    }
+    s.push_str(&format!(
+        "{what:<16}{:>8}{:>10}{:>12}{:>10}\n",
+        "agents", "minFDE@1", "minFDE@6", "MR@6"
+    ));
+    for (key, m) in by {
+        s.push_str(&format!(
+            "{key:<16}{:>8}{}  {}{}\n",
+            m.k6.count,
+            cell(m.k1.min_fde_m),
+            cell(m.k6.min_fde_m),
+            cell(m.k6.miss_rate)
+        ));
+    }
 }
 
 /// `destine eval`.

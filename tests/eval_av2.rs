@@ -73,6 +73,29 @@ const METRICS: [&str; 9] = [
     "sor_pct",
 ];
 
+/// `by_trajectory_type` holds WOMD's types only, and their agents add up to
+/// all of them; returns it.
+fn assert_types_add_up(v: &Value) -> &serde_json::Map<String, Value> {
+    let by_type = v["by_trajectory_type"].as_object().unwrap();
+    let known = [
+        "stationary",
+        "straight",
+        "straight_left",
+        "straight_right",
+        "left_turn",
+        "left_u_turn",
+        "right_turn",
+        "right_u_turn",
+    ];
+    assert!(by_type.keys().all(|k| known.contains(&k.as_str())), "{v}");
+    let per_type: u64 = by_type
+        .values()
+        .map(|m| m["k1"]["count"].as_u64().unwrap())
+        .sum();
+    assert_eq!(Some(per_type), v["agents"].as_u64(), "{v}");
+    by_type
+}
+
 fn assert_finite_metrics(v: &Value) {
     for k in ["k1", "k6"] {
         for m in METRICS {
@@ -120,6 +143,8 @@ fn eval_cv_on_the_real_av2_sample_gives_finite_metrics() {
         .map(|m| m["k1"]["count"].as_u64().unwrap())
         .sum();
     assert_eq!(per_class, agents, "{v}");
+    // Per trajectory type of the truth: every scored AV2 track has a future.
+    assert_types_add_up(&v);
 }
 
 /// Predictions made inside the project, written as an AV2 submission and
@@ -263,6 +288,16 @@ fn harvest_cli_then_eval() {
     // Harvested agents drive on the network's lanes: most CTRV points stay on it.
     let sor = v["metrics"]["k1"]["sor_pct"].as_f64().unwrap();
     assert!(sor < 50.0, "{sor}");
+    // Cars wait and drive straight on grid4 and turn at its junctions; CTRV
+    // is closer for the waiting ones than for the moving ones.
+    let by_type = assert_types_add_up(&v);
+    let fde_of = |t: &str| by_type[t]["k1"]["min_fde_m"].as_f64();
+    let turned = ["left_turn", "right_turn"].iter().any(|t| by_type.contains_key(*t));
+    assert!(turned, "{v}");
+    let (Some(waiting), Some(straight)) = (fde_of("stationary"), fde_of("straight")) else {
+        panic!("no stationary or no straight agents: {v}");
+    };
+    assert!(waiting < straight, "stationary {waiting} m, straight {straight} m");
 }
 
 /// `[7]` modes of 60 steps from the agent's last observed state: constant

@@ -59,4 +59,5 @@ pub mod nn;
 pub mod point_grid;
 pub mod sample;
 pub mod train;
+pub mod trajectory_type;
 pub mod tta;
