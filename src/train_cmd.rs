@@ -55,6 +55,11 @@ pub struct TrainArgs {
     /// unchanged, so --init weights load as they are).
     #[arg(long, value_name = "M")]
     pub pedestrian_neighbor_radius_m: Option<f64>,
+    /// Weigh the agents whose truth turns, U-turns or ends more than 5 m
+    /// sideways by this much in the loss (`manoeuvre_loss_weight`; 1: all
+    /// alike). A weight below 0 or not finite is an error.
+    #[arg(long, value_name = "W", default_value_t = 1.0)]
+    pub manoeuvre_loss_weight: f64,
     /// Continue from the checkpoint in --out.
     #[arg(long)]
     pub resume: bool,
@@ -110,6 +115,10 @@ fn load_all(root: &Path, limit: Option<usize>) -> anyhow::Result<Vec<TrainSample
 }
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
+    let w = args.manoeuvre_loss_weight;
+    if !(w.is_finite() && w >= 0.0) {
+        bail!("--manoeuvre-loss-weight {w}: a finite weight >= 0 is needed");
+    }
     let mut cfg = PredictorConfig::preset(&args.preset)?.module_variant(&args.variant)?;
     cfg.lane_features.signals |= args.lane_signals;
     cfg.lanes_keep_crossings |= args.lane_crossings;
@@ -133,6 +142,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         epochs: args.epochs,
         batch_size: args.batch_size,
         seed: args.seed,
+        manoeuvre_loss_weight: w,
         ..tc
     };
     let train_set = load_all(&args.train, args.limit)?;

@@ -292,12 +292,17 @@ fn harvest_cli_then_eval() {
     // is closer for the waiting ones than for the moving ones.
     let by_type = assert_types_add_up(&v);
     let fde_of = |t: &str| by_type[t]["k1"]["min_fde_m"].as_f64();
-    let turned = ["left_turn", "right_turn"].iter().any(|t| by_type.contains_key(*t));
+    let turned = ["left_turn", "right_turn"]
+        .iter()
+        .any(|t| by_type.contains_key(*t));
     assert!(turned, "{v}");
     let (Some(waiting), Some(straight)) = (fde_of("stationary"), fde_of("straight")) else {
         panic!("no stationary or no straight agents: {v}");
     };
-    assert!(waiting < straight, "stationary {waiting} m, straight {straight} m");
+    assert!(
+        waiting < straight,
+        "stationary {waiting} m, straight {straight} m"
+    );
 }
 
 /// `[7]` modes of 60 steps from the agent's last observed state: constant

@@ -1060,6 +1060,9 @@ pub struct TargetBatch {
     pub future_host: Vec<Vec<[f64; 2]>>,
     /// Host copy of `valid`.
     pub valid_host: Vec<Vec<bool>>,
+    /// `[A]` loss weight of each agent: 1 from [`build_targets`]; a trainer
+    /// may emphasize some ([`crate::train::TrainConfig::manoeuvre_loss_weight`]).
+    pub agent_weight_host: Vec<f32>,
 }
 
 /// Futures (world frame, `[A][T_PRED]`) in the agents' frames; agents not
@@ -1106,6 +1109,7 @@ pub fn build_targets(
         goal_valid: Tensor::from_vec(goal_valid, a, dev)?,
         future_host,
         valid_host,
+        agent_weight_host: vec![1.0; a],
     })
 }
 

@@ -131,6 +131,8 @@ pub fn destine_loss_with(
     let mut agent_w = vec![0f32; a];
     let mut step_w = vec![0f32; a * t];
     let (mut n, mut sum_ade, mut sum_fde) = (0usize, 0.0f64, 0.0f64);
+    // The loss is the agents' weighted mean (their count when all weigh 1).
+    let mut weight_sum = 0.0f64;
     for i in 0..a {
         let valid = &tgt.valid_host[i];
         let nv = valid.iter().filter(|v| **v).count();
@@ -138,7 +140,8 @@ pub fn destine_loss_with(
             continue;
         };
         n += 1;
-        agent_w[i] = 1.0;
+        agent_w[i] = tgt.agent_weight_host.get(i).copied().unwrap_or(1.0);
+        weight_sum += f64::from(agent_w[i]);
         for (s, v) in valid.iter().enumerate() {
             if *v {
                 step_w[i * t + s] = 1.0 / nv as f32;
@@ -166,7 +169,7 @@ pub fn destine_loss_with(
             .sum::<f64>()
             / nv as f64;
     }
-    let denom = n.max(1) as f64;
+    let denom = if weight_sum > 0.0 { weight_sum } else { 1.0 };
     // The goal's mode: by goal distance under GoalWta::Goal (where the goal
     // is observed), else the trajectory's.
     let goal_modes = match (&out.goal, opts.goal_wta) {
@@ -229,7 +232,7 @@ pub fn destine_loss_with(
     let mut goal_v = 0.0;
     if let Some(goal) = &out.goal {
         // Gaussian NLL + Huber at the last step, only where it is observed.
-        let gw = (&tgt.goal_valid / denom)?;
+        let gw = (&tgt.goal_valid * &agent_w)?;
         let g = tgt.goal_m.unsqueeze(1)?;
         let d = goal.mean_m.broadcast_sub(&g)?;
         let s = &goal.scale_m;
@@ -296,18 +299,23 @@ mod tests {
         tgt: TargetBatch,
     }
 
-    fn case() -> Case {
-        let dev = Device::Cpu;
-        let frame = AgentFrame::new(0.0, 0.0, 0.0);
-        let future: Vec<AgentState> = (1..=T_PRED)
+    /// `[T_PRED]` truth along `heading_rad` from the origin, 1 m a step.
+    fn future_along(heading_rad: f64) -> Vec<AgentState> {
+        (1..=T_PRED)
             .map(|t| AgentState {
-                x_m: t as f64,
-                y_m: 0.0,
-                heading_rad: 0.0,
+                x_m: t as f64 * heading_rad.cos(),
+                y_m: t as f64 * heading_rad.sin(),
+                heading_rad,
                 speed_mps: 10.0,
                 valid: true,
             })
-            .collect();
+            .collect()
+    }
+
+    fn case() -> Case {
+        let dev = Device::Cpu;
+        let frame = AgentFrame::new(0.0, 0.0, 0.0);
+        let future = future_along(0.0);
         let tgt = build_targets(&[frame], &[&future], &[true], &dev).unwrap();
         // Trajectories: straight lines to these endpoints.
         let ends = [[29.0, 0.0], [0.0, 30.0], [10.0, 0.0]];
@@ -450,6 +458,50 @@ mod tests {
         assert_eq!(
             a.total.to_scalar::<f32>().unwrap(),
             b.total.to_scalar::<f32>().unwrap()
+        );
+    }
+
+    /// The loss is the agents' weighted mean: two agents with losses l0 and
+    /// l1 alone give (l0 + w l1) / (1 + w) together.
+    #[test]
+    fn agent_weights_give_a_weighted_mean() {
+        let dev = Device::Cpu;
+        let cfg = PredictorConfig::cpu();
+        let frame = AgentFrame::new(0.0, 0.0, 0.0);
+        let total = |c: &Case| {
+            let parts = destine_loss_with(&cfg, &c.out, &c.tgt, &LossOptions::default()).unwrap();
+            f64::from(parts.total.to_scalar::<f32>().unwrap())
+        };
+        let straight = case();
+        let mut left = case();
+        let (f0, f1) = (future_along(0.0), future_along(1.2));
+        left.tgt = build_targets(&[frame], &[&f1], &[true], &dev).unwrap();
+        let (l0, l1) = (total(&straight), total(&left));
+        assert!((l0 - l1).abs() > 1.0, "{l0} {l1}");
+        let o = &straight.out;
+        let g = o.goal.as_ref().unwrap();
+        let twice = |t: &Tensor| Tensor::cat(&[t, t], 0).unwrap();
+        let mut both = case();
+        both.out = ModelOutput {
+            goal: Some(GoalOutput {
+                mean_m: twice(&g.mean_m),
+                scale_m: twice(&g.scale_m),
+                logit: twice(&g.logit),
+            }),
+            waypoints_m: None,
+            traj_scale_m: twice(&o.traj_scale_m),
+            traj_m: twice(&o.traj_m),
+            logits: twice(&o.logits),
+        };
+        both.tgt = build_targets(&[frame, frame], &[&f0, &f1], &[true, true], &dev).unwrap();
+        assert_eq!(both.tgt.agent_weight_host, vec![1.0, 1.0]);
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-5 * b.abs().max(1.0);
+        assert!(close(total(&both), (l0 + l1) / 2.0), "{}", total(&both));
+        both.tgt.agent_weight_host = vec![1.0, 3.0];
+        let weighted = total(&both);
+        assert!(
+            close(weighted, (l0 + 3.0 * l1) / 4.0),
+            "{weighted} {l0} {l1}"
         );
     }
 }

@@ -31,6 +31,7 @@ use crate::model::{
     check_same_config, read_weights_file, save_tensors_with, Destine, ForwardOptions, ModelError,
 };
 use crate::sample::TrainSample;
+use crate::trajectory_type::{classify, TrajectoryType};
 
 /// File names inside the output folder.
 pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
@@ -110,6 +111,16 @@ pub struct TrainConfig {
     /// learned; the closed loop scores them).
     #[serde(default)]
     pub score_all_observed: bool,
+    /// Loss weight of the agents whose truth manoeuvres: turns, U-turns and
+    /// straight runs that end more than 5 m sideways (every trajectory type
+    /// but `stationary` and `straight`, [`crate::trajectory_type`]); 1:
+    /// every agent alike. Validation is never weighted.
+    #[serde(default = "default_one")]
+    pub manoeuvre_loss_weight: f64,
+}
+
+fn default_one() -> f64 {
+    1.0
 }
 
 impl Default for TrainConfig {
@@ -134,6 +145,7 @@ impl Default for TrainConfig {
             mirror_prob: 0.0,
             weight_decay_norms_and_biases: true,
             score_all_observed: false,
+            manoeuvre_loss_weight: 1.0,
         }
     }
 }
@@ -306,7 +318,7 @@ pub fn batch_inputs(
     batch: &[&TrainSample],
     dev: &Device,
 ) -> Result<(crate::features::FeatureBatch, TargetBatch), TrainError> {
-    batch_inputs_scoring(cfg, batch, dev, false)
+    batch_inputs_scoring(cfg, batch, dev, false, 1.0)
 }
 
 /// `[N]` which agents of `sample` enter the loss: the scored ones, and with
@@ -329,12 +341,15 @@ pub fn loss_agents(sample: &TrainSample, all_observed: bool) -> Vec<bool> {
 }
 
 /// [`batch_inputs`], with every fully observed agent in the targets when
-/// `all_observed` (see [`TrainConfig::score_all_observed`]).
+/// `all_observed` (see [`TrainConfig::score_all_observed`]) and the agents
+/// whose truth manoeuvres weighted by `manoeuvre_weight`
+/// ([`TrainConfig::manoeuvre_loss_weight`]).
 pub fn batch_inputs_scoring(
     cfg: &PredictorConfig,
     batch: &[&TrainSample],
     dev: &Device,
     all_observed: bool,
+    manoeuvre_weight: f64,
 ) -> Result<(crate::features::FeatureBatch, TargetBatch), TrainError> {
     let scenes: Vec<&crate::Scene> = batch.iter().map(|s| &s.scene).collect();
     let fb = build_features(cfg, &scenes, dev)?;
@@ -346,7 +361,18 @@ pub fn batch_inputs_scoring(
         .iter()
         .flat_map(|s| loss_agents(s, all_observed))
         .collect();
-    let tgt = build_targets(&fb.frames, &futures, &scored, dev)?;
+    let mut tgt = build_targets(&fb.frames, &futures, &scored, dev)?;
+    if manoeuvre_weight != 1.0 {
+        let starts = batch
+            .iter()
+            .flat_map(|s| s.scene.agents.iter().map(|a| a.current()));
+        for ((w, start), future) in tgt.agent_weight_host.iter_mut().zip(starts).zip(&futures) {
+            let kind = start.and_then(|s| classify(s, future));
+            if kind.is_some_and(TrajectoryType::is_manoeuvre) {
+                *w = manoeuvre_weight as f32;
+            }
+        }
+    }
     Ok((fb, tgt))
 }
 
@@ -614,8 +640,13 @@ impl Trainer {
         dropout_seed: Option<u64>,
     ) -> Result<LossParts, TrainError> {
         let cfg = self.model.config();
-        let (fb, tgt) =
-            batch_inputs_scoring(cfg, batch, self.model.device(), self.tc.score_all_observed)?;
+        let (fb, tgt) = batch_inputs_scoring(
+            cfg,
+            batch,
+            self.model.device(),
+            self.tc.score_all_observed,
+            self.tc.manoeuvre_loss_weight,
+        )?;
         let opts = ForwardOptions {
             teacher_goal_m: teacher_forcing.then_some(&tgt.goal_m),
             dropout_seed,
@@ -1033,6 +1064,33 @@ mod tests {
         let back: TrainConfig =
             serde_json::from_str(&serde_json::to_string(&cpu2).unwrap()).unwrap();
         assert_eq!(back, cpu2);
+    }
+
+    #[test]
+    fn manoeuvring_agents_get_the_manoeuvre_weight() {
+        let cfg = PredictorConfig::cpu();
+        let zoo = motion_zoo();
+        let batch: Vec<&TrainSample> = zoo.iter().collect();
+        let (_, plain) = batch_inputs_scoring(&cfg, &batch, &Device::Cpu, false, 1.0).unwrap();
+        assert!(plain.agent_weight_host.iter().all(|w| *w == 1.0));
+        let (_, tgt) = batch_inputs_scoring(&cfg, &batch, &Device::Cpu, false, 3.0).unwrap();
+        let kinds: Vec<Option<TrajectoryType>> = zoo
+            .iter()
+            .flat_map(|s| s.scene.agents.iter().zip(&s.future))
+            .map(|(a, f)| a.current().and_then(|c| classify(c, f)))
+            .collect();
+        assert_eq!(kinds.len(), tgt.agent_weight_host.len());
+        for (kind, w) in kinds.iter().zip(&tgt.agent_weight_host) {
+            let expect = if kind.is_some_and(TrajectoryType::is_manoeuvre) {
+                3.0
+            } else {
+                1.0
+            };
+            assert_eq!(*w, expect, "{kind:?}");
+        }
+        // The zoo turns and drives straight.
+        assert!(tgt.agent_weight_host.contains(&3.0), "{kinds:?}");
+        assert!(tgt.agent_weight_host.contains(&1.0), "{kinds:?}");
     }
 
     #[test]

@@ -58,6 +58,12 @@ impl TrajectoryType {
             Self::RightUTurn => "right_u_turn",
         }
     }
+
+    /// Every type but `stationary` and `straight`: a turn, a U-turn or a
+    /// straight run that ends more than 5 m sideways.
+    pub fn is_manoeuvre(self) -> bool {
+        !matches!(self, Self::Stationary | Self::Straight)
+    }
 }
 
 /// The type of the motion from `start` (t = 0) to the last valid state of
@@ -142,7 +148,11 @@ mod tests {
             assert_eq!(ends(h0, 12.0, 12.0, FRAC_PI_2, 8.0), LeftTurn, "h0 {h0}");
             assert_eq!(ends(h0, 12.0, -12.0, -FRAC_PI_2, 8.0), RightTurn, "h0 {h0}");
             assert_eq!(ends(h0, -6.0, 8.0, PI - 0.1, 5.0), LeftUTurn, "h0 {h0}");
-            assert_eq!(ends(h0, -6.0, -8.0, -(PI - 0.1), 5.0), RightUTurn, "h0 {h0}");
+            assert_eq!(
+                ends(h0, -6.0, -8.0, -(PI - 0.1), 5.0),
+                RightUTurn,
+                "h0 {h0}"
+            );
         }
     }
 
@@ -157,7 +167,10 @@ mod tests {
     #[test]
     fn classify_reads_the_last_valid_state() {
         let start = state(0.0, 0.0, 0.0, 10.0);
-        let mut future = vec![state(10.0, 0.0, 0.0, 10.0), state(12.0, 12.0, FRAC_PI_2, 8.0)];
+        let mut future = vec![
+            state(10.0, 0.0, 0.0, 10.0),
+            state(12.0, 12.0, FRAC_PI_2, 8.0),
+        ];
         assert_eq!(classify(&start, &future), Some(TrajectoryType::LeftTurn));
         future[1].valid = false;
         assert_eq!(classify(&start, &future), Some(TrajectoryType::Straight));
