@@ -256,6 +256,17 @@ fn render_report(r: &InspectReport) -> String {
                 ),
                 None => out!(s, "summary (unreadable metrics): {summary}"),
             }
+            // Not recomputed: the score rows do not say what the agent did.
+            let by_type: Option<std::collections::BTreeMap<String, MetricsSummary>> = summary
+                .get("by_trajectory_type")
+                .and_then(|m| serde_json::from_value(m.clone()).ok());
+            if let Some(by_type) = by_type.filter(|b| !b.is_empty()) {
+                out!(s, "  by trajectory type (as the run wrote them):");
+                for (kind, m) in &by_type {
+                    out!(s, "{}", metrics_row(&format!("{kind} K=1"), &m.k1));
+                    out!(s, "{}", metrics_row(&format!("{kind} K=6"), &m.k6));
+                }
+            }
             if matches {
                 out!(s, "  -> the recomputed metrics match the summary");
             } else {

@@ -54,6 +54,9 @@ pub struct PredictorAggregate {
     /// The same per class of the scored agents.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub by_class: BTreeMap<String, MetricsSummary>,
+    /// The same per trajectory type of what the agents then did.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub by_trajectory_type: BTreeMap<String, MetricsSummary>,
     /// The ego metrics over the runs (those with an ego).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ego: Option<EgoReport>,
@@ -147,6 +150,7 @@ impl SuiteResult {
                         metrics: acc.overall.summary(),
                         by_behaviour: acc.by_behaviour_summary(),
                         by_class: acc.by_class_summary(),
+                        by_trajectory_type: acc.by_trajectory_type_summary(),
                         ego,
                     },
                 )

@@ -99,6 +99,18 @@ fn run_records_and_inspect_reproduces_the_summary() {
         s["by_behaviour"]["none"]["k1"]["count"].as_u64(),
         Some(scored)
     );
+    // Per trajectory type of what the cars then did: every scored prediction
+    // once; grid4's cars wait, drive on and turn, and a constant-motion
+    // spread misses turns far more often than straight runs.
+    let by_type = s["by_trajectory_type"].as_object().unwrap();
+    let typed: u64 = by_type
+        .values()
+        .map(|m| m["k6"]["count"].as_u64().unwrap())
+        .sum();
+    assert_eq!(typed, scored, "{}", s["by_trajectory_type"]);
+    let miss = |t: &str| by_type[t]["k6"]["miss_rate"].as_f64().unwrap();
+    assert!(by_type.contains_key("stationary"), "{by_type:?}");
+    assert!(miss("right_turn") > miss("straight"), "{by_type:?}");
 
     // The viewer's own tooling (rerun-sdk 0.36.3, the crate's version) accepts it.
     rerun_verify(&rrd);
@@ -159,6 +171,14 @@ fn run_records_and_inspect_reproduces_the_summary() {
     );
     assert_eq!(report["complete"], true);
     assert!(!report["worst"].as_array().unwrap().is_empty());
+    // The text report shows the run's breakdown by trajectory type.
+    let out = destine(&["inspect", rrd.to_str().unwrap()]);
+    ok(&out);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("by trajectory type") && text.contains("right_turn K=6"),
+        "{text}"
+    );
 }
 
 #[test]

@@ -12,6 +12,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use destine_predictor::metrics::{MetricsAccumulator, MetricsSummary};
+use destine_predictor::trajectory_type::{classify_ends, TrajectoryType};
 use destine_predictor::{
     AgentKind, AgentPrediction, Predictor, PredictorInfo, Scene, SceneAgent, SceneLane, T_OBS,
     T_PRED,
@@ -41,8 +42,13 @@ const TRACK_CAPACITY: usize = T_OBS + T_PRED + 4;
 /// 0.55-0.57 ms side by side against 0.76-0.78 ms).
 const PARALLEL_SCORING_MIN_PATHS: usize = 512;
 /// A matured prediction with its realized path (`[T, 2]` positions, `[T]`
-/// validity) and the agent's kind.
-type Due = (Pending, (Vec<[f64; 2]>, Vec<bool>), AgentKind);
+/// validity), the agent's kind and the trajectory type of what it did.
+type Due = (
+    Pending,
+    (Vec<[f64; 2]>, Vec<bool>),
+    AgentKind,
+    Option<TrajectoryType>,
+);
 
 #[derive(Debug, thiserror::Error)]
 pub enum DriverError {
@@ -179,6 +185,11 @@ pub struct RunSummary {
     /// (`vehicle`, `bus`, `motorcyclist`, `cyclist`, `pedestrian`).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub by_class: BTreeMap<String, MetricsSummary>,
+    /// The same per trajectory type of what the agents then did (WOMD's:
+    /// `stationary`, `straight`, `left_turn`, ...;
+    /// [`destine_predictor::trajectory_type`]).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub by_trajectory_type: BTreeMap<String, MetricsSummary>,
     /// Why the run was cut short.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
@@ -263,6 +274,8 @@ pub struct Accumulators {
     pub by_behaviour: BTreeMap<String, MetricsAccumulator>,
     #[serde(default)]
     pub by_class: BTreeMap<String, MetricsAccumulator>,
+    #[serde(default)]
+    pub by_trajectory_type: BTreeMap<String, MetricsAccumulator>,
 }
 
 impl Accumulators {
@@ -274,23 +287,33 @@ impl Accumulators {
         for (k, v) in &other.by_class {
             self.by_class.entry(k.clone()).or_default().merge(v);
         }
+        for (k, v) in &other.by_trajectory_type {
+            self.by_trajectory_type
+                .entry(k.clone())
+                .or_default()
+                .merge(v);
+        }
     }
 
     /// `by_class` as summaries.
     pub fn by_class_summary(&self) -> BTreeMap<String, MetricsSummary> {
-        self.by_class
-            .iter()
-            .map(|(k, v)| (k.clone(), v.summary()))
-            .collect()
+        summaries(&self.by_class)
     }
 
     /// `by_behaviour` as summaries.
     pub fn by_behaviour_summary(&self) -> BTreeMap<String, MetricsSummary> {
-        self.by_behaviour
-            .iter()
-            .map(|(k, v)| (k.clone(), v.summary()))
-            .collect()
+        summaries(&self.by_behaviour)
     }
+
+    /// `by_trajectory_type` as summaries.
+    pub fn by_trajectory_type_summary(&self) -> BTreeMap<String, MetricsSummary> {
+        summaries(&self.by_trajectory_type)
+    }
+}
+
+/// Each accumulator of `by` as its summary.
+fn summaries(by: &BTreeMap<String, MetricsAccumulator>) -> BTreeMap<String, MetricsSummary> {
+    by.iter().map(|(k, v)| (k.clone(), v.summary())).collect()
 }
 
 /// The closed loop over one SUMO run.
@@ -325,6 +348,7 @@ pub struct Driver<'a> {
     overall: MetricsAccumulator,
     by_behaviour: BTreeMap<String, MetricsAccumulator>,
     by_class: BTreeMap<String, MetricsAccumulator>,
+    by_trajectory_type: BTreeMap<String, MetricsAccumulator>,
     agents_seen: BTreeSet<String>,
     warned: BTreeSet<String>,
     scored: usize,
@@ -384,6 +408,7 @@ impl<'a> Driver<'a> {
             overall: MetricsAccumulator::new(),
             by_behaviour: BTreeMap::new(),
             by_class: BTreeMap::new(),
+            by_trajectory_type: BTreeMap::new(),
             agents_seen: BTreeSet::new(),
             warned: BTreeSet::new(),
             scored: 0,
@@ -950,21 +975,27 @@ impl<'a> Driver<'a> {
                 continue; // teleported: its track restarted
             };
             // `[T, 2]` realized positions and `[T]` their validity.
+            let mut end = None;
             let (xy, valid): (Vec<[f64; 2]>, Vec<bool>) = (p.made_step + 1..=p.made_step + horizon)
                 .map(|s| match track.state_at(s) {
-                    Some(st) if st.valid => ([st.x_m, st.y_m], true),
+                    Some(st) if st.valid => {
+                        end = Some(st);
+                        ([st.x_m, st.y_m], true)
+                    }
                     _ => ([0.0, 0.0], false),
                 })
                 .unzip();
+            let start = track.state_at(p.made_step).filter(|s| s.valid);
+            let kind = start.zip(end).map(|(a, b)| classify_ends(&a, &b));
             if valid.contains(&true) {
-                due.push((p, (xy, valid), track.kind));
+                due.push((p, (xy, valid), track.kind, kind));
             }
         }
         // Scored side by side when there is enough of it (the on-road
         // queries are most of it), then added in order, so the sums are the
         // same as one by one.
         let map = &self.map;
-        let score = |(p, (xy, valid), kind): &Due| {
+        let score = |(p, (xy, valid), kind, _): &Due| {
             // People are scored off-road against the walkable area.
             let on_road = |xy: [f64; 2]| {
                 if *kind == AgentKind::Pedestrian {
@@ -983,13 +1014,14 @@ impl<'a> Driver<'a> {
             due.iter().map(score).collect()
         };
         let mut n = 0;
-        for ((p, _, kind), (k1, k6, diversity_m)) in due.into_iter().zip(scores) {
+        for ((p, _, kind, motion), (k1, k6, diversity_m)) in due.into_iter().zip(scores) {
             self.overall.add_scores(&k1, &k6);
             self.overall.diversity_m.add(diversity_m);
             let class = destine_predictor::dataset::object_type_from_agent_kind(kind);
             for acc in [
                 entry(&mut self.by_behaviour, &p.behaviour),
                 entry(&mut self.by_class, class.as_str()),
+                motion.and_then(|m| entry(&mut self.by_trajectory_type, m.as_str())),
             ]
             .into_iter()
             .flatten()
@@ -1059,6 +1091,7 @@ impl<'a> Driver<'a> {
             overall,
             by_behaviour,
             by_class,
+            by_trajectory_type,
             agents_seen,
             scored,
             watches,
@@ -1097,14 +1130,9 @@ impl<'a> Driver<'a> {
             agents_seen: agents_seen.len(),
             scored,
             metrics: overall.summary(),
-            by_behaviour: by_behaviour
-                .iter()
-                .map(|(k, v)| (k.clone(), v.summary()))
-                .collect(),
-            by_class: by_class
-                .iter()
-                .map(|(k, v)| (k.clone(), v.summary()))
-                .collect(),
+            by_behaviour: summaries(&by_behaviour),
+            by_class: summaries(&by_class),
+            by_trajectory_type: summaries(&by_trajectory_type),
             error,
             recovery,
             ego: ego.map(|e| e.report()),
@@ -1121,6 +1149,7 @@ impl<'a> Driver<'a> {
                 overall,
                 by_behaviour,
                 by_class,
+                by_trajectory_type,
             },
         };
         let mut result = Ok(());
