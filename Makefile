@@ -6,7 +6,7 @@ PYTHON ?= python3
 STAMP  := $(VENV)/.installed
 CARGO  ?= cargo
 
-.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius train-full-mix size-study ablation ablation-seeds eval clean-venv
+.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius train-full-mix train-signals-turns size-study ablation ablation-seeds eval clean-venv
 
 # SUMO 1.28.0 (official eclipse-sumo wheel), traci, sumolib into a project-local venv.
 setup: $(STAMP)
@@ -160,6 +160,23 @@ train-full-mix: people2-mix
 	done
 	cp $(FULL_OUT)/best.safetensors predictor/weights/destine_cpu2pf.safetensors
 	cp $(FULL_OUT)/best.config.json predictor/weights/destine_cpu2pf.config.json
+
+# Issue #13, session 19: destine_cpu2pf given the lanes' traffic-light states
+# (--lane-signals, zero-initialized) and fine-tuned on FULL_MIX for 3 epochs
+# (runs/cpu2pfs), then with the agents whose truth turns, U-turns or ends
+# 5 m sideways weighing twice in the loss (--manoeuvre-loss-weight 2), 3
+# more epochs. Shipped as destine_cpu2pfm.
+SIGNALS_FULL_OUT ?= runs/cpu2pfs
+TURNS_OUT ?= runs/cpu2pfm
+train-signals-turns: train-full-mix
+	RAYON_NUM_THREADS=1 $(CARGO) run -- train --train $(FULL_MIX) --val $(DATA)/val --preset cpu2 \
+	  --init predictor/weights/destine_cpu2pf.safetensors --lane-signals --epochs 3 --batch-size 4 \
+	  --seed 45 --out $(SIGNALS_FULL_OUT) --resume
+	RAYON_NUM_THREADS=1 $(CARGO) run -- train --train $(FULL_MIX) --val $(DATA)/val --preset cpu2 \
+	  --init $(SIGNALS_FULL_OUT)/best.safetensors --manoeuvre-loss-weight 2 --epochs 3 --batch-size 4 \
+	  --seed 47 --out $(TURNS_OUT) --resume
+	cp $(TURNS_OUT)/best.safetensors predictor/weights/destine_cpu2pfm.safetensors
+	cp $(TURNS_OUT)/best.config.json predictor/weights/destine_cpu2pfm.config.json
 
 # Issue #13's size study (session 14): the cpu2 and mid presets from scratch
 # on the same data, recipe and seed, 3 epochs each, one thread each side by
