@@ -986,9 +986,9 @@ impl<'a> Driver<'a> {
                 })
                 .unzip();
             let start = track.state_at(p.made_step).filter(|s| s.valid);
-            let kind = start.zip(end).map(|(a, b)| classify_ends(&a, &b));
+            let motion = start.zip(end).map(|(a, b)| classify_ends(&a, &b));
             if valid.contains(&true) {
-                due.push((p, (xy, valid), track.kind, kind));
+                due.push((p, (xy, valid), track.kind, motion));
             }
         }
         // Scored side by side when there is enough of it (the on-road
