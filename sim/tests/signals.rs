@@ -87,6 +87,20 @@ fn the_closed_loop_reads_each_lanes_signal_from_sumo() {
         driver.step().unwrap();
     }
     assert_eq!(driver.sumo().tls_state("c").unwrap(), "yyrr");
+    // A later scene sees the new state; the lanes an earlier scene holds
+    // keep theirs (the map shares one copy per lane and state).
+    let later = driver.scene_with_signals().unwrap();
+    let later_signal = |id: &str| later.lanes.iter().find(|l| l.id == id).map(|l| l.signal);
+    assert_eq!(later_signal("s_c_0"), Some(Some(SignalState::Yellow)));
+    assert_eq!(later_signal("w_c_0"), Some(Some(SignalState::Red)));
+    assert_eq!(signal("s_c_0"), Some(Some(SignalState::Green)));
+    let again = driver.scene_with_signals().unwrap();
+    let shared = |id: &str| {
+        let a = later.lanes.iter().find(|l| l.id == id);
+        let b = again.lanes.iter().find(|l| l.id == id);
+        a.zip(b).is_some_and(|(a, b)| std::sync::Arc::ptr_eq(a, b))
+    };
+    assert!(shared("s_c_0") && shared("w_c_0"));
     let (_, closed) = driver.finish(None);
     closed.unwrap();
 }

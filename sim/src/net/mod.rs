@@ -409,6 +409,9 @@ pub struct RoadMap {
     /// `[lanes]` each lane as the predictor's [`SceneLane`], made the first
     /// time a scene asks for it.
     scene_lanes: Vec<OnceLock<Arc<SceneLane>>>,
+    /// `[lanes]` each lane's [`SceneLane`] with its signal red / yellow /
+    /// green, made the first time a scene sees the lane in that state.
+    signalled_scene_lanes: Vec<[OnceLock<Arc<SceneLane>>; 3]>,
     /// `[lanes]` the indices each lane names in its topology
     /// ([`RoadMap::linked_lane_indices`]), looked up the first time asked.
     linked: Vec<OnceLock<Box<[usize]>>>,
@@ -491,6 +494,7 @@ impl RoadMap {
         }
         let index = SpatialIndex::new(&lanes, &junctions);
         let scene_lanes = lanes.iter().map(|_| OnceLock::new()).collect();
+        let signalled_scene_lanes = lanes.iter().map(|_| Default::default()).collect();
         let linked = lanes.iter().map(|_| OnceLock::new()).collect();
         Ok(RoadMap {
             source: source.to_owned(),
@@ -500,6 +504,7 @@ impl RoadMap {
             junctions,
             index,
             scene_lanes,
+            signalled_scene_lanes,
             linked,
         })
     }
@@ -658,6 +663,25 @@ impl RoadMap {
                 .get(index)?
                 .get_or_init(|| Arc::new(lane.to_scene_lane())),
         )
+    }
+
+    /// The scene lane of the lane named `id` with its signal `state`, made
+    /// once per map and state and shared (light states change every few
+    /// seconds, scenes every step); `None` for an unknown id.
+    pub fn signalled_scene_lane(&self, id: &str, state: SignalState) -> Option<&Arc<SceneLane>> {
+        let index = *self.lane_by_id.get(id)?;
+        let source = self.lanes.get(index)?;
+        let slot = match state {
+            SignalState::Red => 0,
+            SignalState::Yellow => 1,
+            SignalState::Green => 2,
+        };
+        let cell = self.signalled_scene_lanes.get(index)?.get(slot)?;
+        Some(cell.get_or_init(|| {
+            let mut lane = source.to_scene_lane();
+            lane.signal = Some(state);
+            Arc::new(lane)
+        }))
     }
 
     /// The lanes within `radius_m` of `point` as the predictor's
