@@ -55,6 +55,12 @@ pub struct TrainArgs {
     /// unchanged, so --init weights load as they are).
     #[arg(long, value_name = "M")]
     pub pedestrian_neighbor_radius_m: Option<f64>,
+    /// Show vehicles only the pedestrians on the roadway (on a crossing or
+    /// a vehicle lane, not on sidewalks or walking areas) as neighbours
+    /// (`pedestrian_neighbors_on_roadway`; the network is unchanged, so
+    /// --init weights load as they are).
+    #[arg(long)]
+    pub pedestrians_on_roadway: bool,
     /// Weigh the agents whose truth turns, U-turns or ends more than 5 m
     /// sideways by this much in the loss (`manoeuvre_loss_weight`; 1: all
     /// alike). A weight below 0 or not finite is an error.
@@ -125,6 +131,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     if args.pedestrian_neighbor_radius_m.is_some() {
         cfg.pedestrian_neighbor_radius_m = args.pedestrian_neighbor_radius_m;
     }
+    cfg.pedestrian_neighbors_on_roadway |= args.pedestrians_on_roadway;
     let recipe = TrainConfig::for_preset(&args.preset);
     let tc = if args.init.is_some() {
         // A fine-tune: the goals are already learned (no teacher forcing,
@@ -176,6 +183,9 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
                 model = model
                     .with_pedestrian_neighbor_radius(r)
                     .with_context(|| format!("--pedestrian-neighbor-radius-m {r}"))?;
+            }
+            if args.pedestrians_on_roadway {
+                model = model.with_pedestrian_neighbors_on_roadway(true);
             }
             eprintln!("starting from {} (its own config)", path.display());
             (model.config().clone(), Some(model))

@@ -136,6 +136,12 @@ pub struct PredictorConfig {
     /// agent within r is (issue #16).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pedestrian_neighbor_radius_m: Option<f64>,
+    /// A vehicle (any kind but pedestrian) sees as neighbours only the
+    /// pedestrians on the roadway at t = 0: on a crossing or a lane that
+    /// carries vehicles, not on sidewalks or walking areas (issue #16;
+    /// those are the people SUMO's vehicles yield to).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub pedestrian_neighbors_on_roadway: bool,
     /// Most lane vectors per agent inside r (ranked by `lane_selection`).
     pub max_lane_segments: usize,
     /// Lane centre lines are cut into vectors at most this long, metres.
@@ -222,6 +228,7 @@ impl PredictorConfig {
             local_radius_m: 50.0,
             max_neighbors: 32,
             pedestrian_neighbor_radius_m: None,
+            pedestrian_neighbors_on_roadway: false,
             max_lane_segments: 64,
             lane_segment_m: 5.0,
             lane_selection: LaneSelection::Nearest,

@@ -454,20 +454,29 @@ fn cut_lane(lane: &crate::SceneLane, lane_index: usize, max_len_m: f64) -> Vec<L
 fn neighbours_near(
     cfg: &PredictorConfig,
     scene: &Scene,
+    on_roadway: &[bool],
     ai: usize,
     p0: [f64; 2],
     r2: f64,
 ) -> Vec<usize> {
-    // A vehicle's pedestrians count only within their own radius.
+    // A vehicle's pedestrians count only within their own radius, and with
+    // `pedestrian_neighbors_on_roadway` only where they are on the roadway.
+    let vehicle = scene.agents[ai].kind != AgentKind::Pedestrian;
     let ped_r2 = match cfg.pedestrian_neighbor_radius_m {
-        Some(r) if scene.agents[ai].kind != AgentKind::Pedestrian => (r * r).min(r2),
+        Some(r) if vehicle => (r * r).min(r2),
         _ => r2,
     };
+    let roadway_only = vehicle && cfg.pedestrian_neighbors_on_roadway;
     let mut cands: Vec<(f64, usize)> = scene
         .agents
         .iter()
         .enumerate()
         .filter(|(j, _)| *j != ai)
+        .filter(|(j, other)| {
+            !roadway_only
+                || other.kind != AgentKind::Pedestrian
+                || on_roadway.get(*j).copied().unwrap_or(false)
+        })
         .filter_map(|(j, other)| {
             let s = other.current()?;
             let d2 = dist2(p0, [s.x_m, s.y_m]);
@@ -483,6 +492,42 @@ fn neighbours_near(
     cands.truncate(cfg.max_neighbors);
     cands.into_iter().map(|(_, j)| j).collect()
 }
+
+/// `[agents]` whether each pedestrian of `scene` stands on the roadway at
+/// t = 0: within half its width of a crossing's or a vehicle lane's vector
+/// (false for every other agent, and for all without
+/// `cfg.pedestrian_neighbors_on_roadway`).
+fn pedestrians_on_roadway(cfg: &PredictorConfig, scene: &Scene, lanes: &IndexedLanes) -> Vec<bool> {
+    if !cfg.pedestrian_neighbors_on_roadway {
+        return vec![false; scene.agents.len()];
+    }
+    scene
+        .agents
+        .iter()
+        .map(|a| {
+            let Some(s) = a.current().filter(|_| a.kind == AgentKind::Pedestrian) else {
+                return false;
+            };
+            let p = [s.x_m, s.y_m];
+            // A point within w / 2 of a vector lies within w / 2 plus half
+            // the vector's length of its midpoint.
+            let reach_m = cfg.lane_segment_m / 2.0 + ROADWAY_SEARCH_HALF_WIDTH_M;
+            lanes
+                .grid
+                .candidates(p, reach_m)
+                .into_iter()
+                .filter_map(|li| lanes.vectors.get(li))
+                .filter(|l| l.crossing || !l.pedestrian)
+                .any(|l| {
+                    crate::geometry::closest_on_polyline(p, &[l.start, l.end])
+                        .is_some_and(|(q, _, _)| dist2(p, q) <= (l.width_m / 2.0).powi(2))
+                })
+        })
+        .collect()
+}
+
+/// Half the widest lane [`pedestrians_on_roadway`] looks for, metres.
+const ROADWAY_SEARCH_HALF_WIDTH_M: f64 = 10.0;
 
 /// Whether agents attend to lane vector `l` under `cfg`: a crossing with
 /// `lanes_keep_crossings`, a sidewalk or walking area without
@@ -895,6 +940,7 @@ fn build_with_frames(
     for scene in scenes {
         use rayon::prelude::*;
         let lanes = IndexedLanes::new(scene, cfg);
+        let on_roadway = pedestrians_on_roadway(cfg, scene, &lanes);
         // Agent by agent, side by side on the compute threads, in order.
         let found: Vec<(Vec<usize>, Vec<usize>)> = scene
             .agents
@@ -903,7 +949,7 @@ fn build_with_frames(
             .map(|(ai, agent)| {
                 let fr = frames[base + ai];
                 let p0 = [fr.x_m, fr.y_m];
-                let nb = neighbours_near(cfg, scene, ai, p0, r2);
+                let nb = neighbours_near(cfg, scene, &on_roadway, ai, p0, r2);
                 let ln = match agent.current() {
                     Some(s) => lanes_for_agent(cfg, &lanes, fr, s, r2),
                     None => Vec::new(),
@@ -1577,6 +1623,60 @@ mod tests {
         };
         let err = bad.validate().unwrap_err().to_string();
         assert!(err.contains("pedestrian_neighbor_radius_m"), "{err}");
+    }
+
+    #[test]
+    fn vehicles_see_only_the_pedestrians_on_the_roadway_when_asked() {
+        let mut scene = three_lanes();
+        let sidewalk = SceneLane {
+            lane_type: Some(LaneType::Pedestrian),
+            width_m: 2.0,
+            ..straight("sidewalk", -60.0, 60.0, -6.5)
+        };
+        let crossing = SceneLane {
+            id: "crossing".into(),
+            centerline: vec![[20.0, -6.0], [20.0, 6.0]],
+            width_m: 4.0,
+            lane_type: Some(LaneType::Crossing),
+            ..SceneLane::default()
+        };
+        scene.lanes.push(Arc::new(sidewalk));
+        scene.lanes.push(Arc::new(crossing));
+        let mut other = |id: &str, kind: AgentKind, x: f64, y: f64| {
+            let mut a = agent(if kind == AgentKind::Pedestrian {
+                1.2
+            } else {
+                10.0
+            });
+            a.id = id.into();
+            a.kind = kind;
+            for s in &mut a.history {
+                s.x_m += x;
+                s.y_m += y;
+            }
+            scene.agents.push(a);
+        };
+        // On the left lane (a jaywalker), on the sidewalk, on the crossing
+        // (1.5 m off its centre line, inside its 4 m), and a truck.
+        other("road", AgentKind::Pedestrian, 0.0, 3.0);
+        other("walk", AgentKind::Pedestrian, 0.0, -6.5);
+        other("cross", AgentKind::Pedestrian, 21.5, 0.0);
+        other("truck", AgentKind::Truck, 30.0, 3.5);
+        let counts = |on_roadway: bool| {
+            let cfg = PredictorConfig {
+                pedestrian_neighbors_on_roadway: on_roadway,
+                ..PredictorConfig::cpu2()
+            };
+            let fb = build_features(&cfg, &[&scene], &Device::Cpu).unwrap();
+            let bias: Vec<Vec<f32>> = fb.glob_bias.flatten_from(1).unwrap().to_vec2().unwrap();
+            bias.iter()
+                .map(|row| row.iter().filter(|b| **b == 0.0).count())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(counts(false), vec![4, 4, 4, 4, 4]);
+        // The car and the truck lose the pedestrian on the sidewalk; the
+        // pedestrians keep everyone.
+        assert_eq!(counts(true), vec![3, 4, 4, 4, 3]);
     }
 
     #[test]

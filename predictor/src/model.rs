@@ -591,6 +591,14 @@ impl Destine {
         Ok(self)
     }
 
+    /// This model with vehicles shown only the pedestrians on the roadway as
+    /// neighbours ([`PredictorConfig::pedestrian_neighbors_on_roadway`];
+    /// only the feature building reads it).
+    pub fn with_pedestrian_neighbors_on_roadway(mut self, on_roadway: bool) -> Self {
+        self.cfg.pedestrian_neighbors_on_roadway = on_roadway;
+        self
+    }
+
     /// Sets every variable from `tensors` (names as [`Destine::named_tensors`]);
     /// missing, extra or mis-shaped tensors are errors.
     pub fn assign(&mut self, tensors: &HashMap<String, Tensor>) -> Result<(), ModelError> {
