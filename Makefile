@@ -6,7 +6,7 @@ PYTHON ?= python3
 STAMP  := $(VENV)/.installed
 CARGO  ?= cargo
 
-.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius train-full-mix train-signals-turns size-study ablation ablation-seeds eval clean-venv
+.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius train-full-mix train-signals-turns train-roadway size-study ablation ablation-seeds eval clean-venv
 
 # SUMO 1.28.0 (official eclipse-sumo wheel), traci, sumolib into a project-local venv.
 setup: $(STAMP)
@@ -177,6 +177,23 @@ train-signals-turns: train-full-mix
 	  --seed 47 --out $(TURNS_OUT) --resume
 	cp $(TURNS_OUT)/best.safetensors predictor/weights/destine_cpu2pfm.safetensors
 	cp $(TURNS_OUT)/best.config.json predictor/weights/destine_cpu2pfm.config.json
+
+# Issues #13 and #16, session 20: destine_cpu2pfm with manoeuvres weighing 4x
+# (3 epochs, runs/cpu2pfm4), then with vehicles shown only the pedestrians on
+# the roadway (--pedestrians-on-roadway: on crossings and vehicle lanes, not
+# on sidewalks or walking areas) and manoeuvres at 3x, 2 epochs. Shipped as
+# destine_cpu2pfr.
+TURNS4_OUT ?= runs/cpu2pfm4
+ROADWAY_OUT ?= runs/cpu2pfr
+train-roadway: train-signals-turns
+	RAYON_NUM_THREADS=1 $(CARGO) run -- train --train $(FULL_MIX) --val $(DATA)/val --preset cpu2 \
+	  --init predictor/weights/destine_cpu2pfm.safetensors --manoeuvre-loss-weight 4 --epochs 3 \
+	  --batch-size 4 --seed 49 --out $(TURNS4_OUT) --resume
+	RAYON_NUM_THREADS=1 $(CARGO) run -- train --train $(FULL_MIX) --val $(DATA)/val --preset cpu2 \
+	  --init $(TURNS4_OUT)/best.safetensors --pedestrians-on-roadway --manoeuvre-loss-weight 3 \
+	  --epochs 2 --batch-size 4 --seed 51 --out $(ROADWAY_OUT) --resume
+	cp $(ROADWAY_OUT)/best.safetensors predictor/weights/destine_cpu2pfr.safetensors
+	cp $(ROADWAY_OUT)/best.config.json predictor/weights/destine_cpu2pfr.config.json
 
 # Issue #13's size study (session 14): the cpu2 and mid presets from scratch
 # on the same data, recipe and seed, 3 epochs each, one thread each side by

@@ -657,6 +657,7 @@ impl Predictor for Destine {
             name: self.name().to_string(),
             preset: Some(self.config().preset.clone()),
             pedestrian_neighbor_radius_m: self.config().pedestrian_neighbor_radius_m,
+            pedestrian_neighbors_on_roadway: self.config().pedestrian_neighbors_on_roadway,
             parameters: self.num_parameters(),
             ..crate::PredictorInfo::default()
         }

@@ -302,6 +302,10 @@ pub struct PredictorInfo {
     /// radius, metres ([`crate::PredictorConfig::pedestrian_neighbor_radius_m`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pedestrian_neighbor_radius_m: Option<f64>,
+    /// DESTINE's vehicles see as neighbours only the pedestrians on the
+    /// roadway ([`crate::PredictorConfig::pedestrian_neighbors_on_roadway`]).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub pedestrian_neighbors_on_roadway: bool,
     /// Learned parameters (0 for the physics baselines).
     pub parameters: usize,
     /// False for a learned model running on its random initialisation.

@@ -171,16 +171,11 @@ fn predictions_do_not_depend_on_thread_count() {
     }
 }
 
-/// With `pedestrian_neighbor_radius_m`, pedestrians farther from every
-/// vehicle than the radius change no vehicle's prediction (they are nobody's
-/// neighbours but the other pedestrians'), while the same people without the
-/// radius do.
-#[test]
-fn pedestrians_outside_the_radius_leave_vehicles_unchanged() {
+/// `scene` with six people walking along y = -9 m, 12 m apart.
+fn with_people_beside(scene: &Scene) -> Scene {
     use destine_predictor::sample::{synthetic_track, SyntheticMotion};
     use destine_predictor::{AgentKind, SceneAgent};
-    let vehicles = synthetic_sample(5, 24).scene;
-    let mut with_people = vehicles.clone();
+    let mut with_people = scene.clone();
     for i in 0..6 {
         let (history, _) = synthetic_track(
             [10.0 + 12.0 * i as f64, -9.0, 0.0],
@@ -196,6 +191,39 @@ fn pedestrians_outside_the_radius_leave_vehicles_unchanged() {
             history,
         });
     }
+    with_people
+}
+
+/// The modes `[n][K][T]` of the first `n` agents of `scene` under `cfg`.
+fn first_modes(cfg: &PredictorConfig, scene: &Scene, n: usize) -> Vec<Vec<Vec<[f64; 2]>>> {
+    let model = Destine::new(cfg, 6, &Device::Cpu).unwrap();
+    let p = model.predict(scene).unwrap();
+    p.agents[..n].iter().map(|a| a.modes.clone()).collect()
+}
+
+/// The largest pointwise gap between two sets of modes, metres.
+fn largest_gap(a: &[Vec<Vec<[f64; 2]>>], b: &[Vec<Vec<[f64; 2]>>]) -> f64 {
+    let mut worst = 0f64;
+    for (x, y) in a
+        .iter()
+        .flatten()
+        .flatten()
+        .zip(b.iter().flatten().flatten())
+    {
+        worst = worst.max(max_err(*x, *y));
+    }
+    worst
+}
+
+/// With `pedestrian_neighbor_radius_m`, pedestrians farther from every
+/// vehicle than the radius change no vehicle's prediction (they are nobody's
+/// neighbours but the other pedestrians'), while the same people without the
+/// radius do.
+#[test]
+fn pedestrians_outside_the_radius_leave_vehicles_unchanged() {
+    use destine_predictor::SceneAgent;
+    let vehicles = synthetic_sample(5, 24).scene;
+    let with_people = with_people_beside(&vehicles);
     let radius_m = 4.0;
     // Every person is outside the radius of every vehicle, inside r of some.
     let now = |a: &SceneAgent| {
@@ -216,37 +244,72 @@ fn pedestrians_outside_the_radius_leave_vehicles_unchanged() {
         })
         .collect();
     assert!(gaps.iter().all(|g| *g > radius_m && *g < 30.0), "{gaps:?}");
-    let vehicle_modes = |cfg: &PredictorConfig, scene: &Scene| {
-        let model = Destine::new(cfg, 6, &Device::Cpu).unwrap();
-        let p = model.predict(scene).unwrap();
-        p.agents[..vehicles.agents.len()]
-            .iter()
-            .map(|a| a.modes.clone())
-            .collect::<Vec<_>>()
-    };
-    let largest_gap = |a: &[Vec<Vec<[f64; 2]>>], b: &[Vec<Vec<[f64; 2]>>]| {
-        let mut worst = 0f64;
-        for (x, y) in a
-            .iter()
-            .flatten()
-            .flatten()
-            .zip(b.iter().flatten().flatten())
-        {
-            worst = worst.max(max_err(*x, *y));
-        }
-        worst
-    };
+    let n = vehicles.agents.len();
     let plain = PredictorConfig::cpu2();
     let radius = PredictorConfig {
         pedestrian_neighbor_radius_m: Some(radius_m),
         ..PredictorConfig::cpu2()
     };
-    let alone = vehicle_modes(&radius, &vehicles);
-    let unchanged = largest_gap(&alone, &vehicle_modes(&radius, &with_people));
+    let alone = first_modes(&radius, &vehicles, n);
+    let unchanged = largest_gap(&alone, &first_modes(&radius, &with_people, n));
     assert!(unchanged < 1e-4, "{unchanged}");
     let changed = largest_gap(
-        &vehicle_modes(&plain, &vehicles),
-        &vehicle_modes(&plain, &with_people),
+        &first_modes(&plain, &vehicles, n),
+        &first_modes(&plain, &with_people, n),
     );
     assert!(changed > 1e-3, "{changed}");
+}
+
+/// With `pedestrian_neighbors_on_roadway`, people on a sidewalk change no
+/// vehicle's prediction, while the same people stepping onto a crossing
+/// laid under them do, as they do on the sidewalk without the switch.
+#[test]
+fn pedestrians_off_the_roadway_leave_vehicles_unchanged() {
+    use destine_predictor::{LaneType, SceneLane};
+    use std::sync::Arc;
+    let mut vehicles = synthetic_sample(5, 24).scene;
+    let lane = |id: &str, lane_type: LaneType, centerline: Vec<[f64; 2]>| {
+        Arc::new(SceneLane {
+            id: id.into(),
+            centerline,
+            width_m: 2.0,
+            lane_type: Some(lane_type),
+            ..SceneLane::default()
+        })
+    };
+    vehicles.lanes.push(lane(
+        "sidewalk",
+        LaneType::Pedestrian,
+        vec![[-20.0, -9.0], [120.0, -9.0]],
+    ));
+    let n = vehicles.agents.len();
+    let with_people = with_people_beside(&vehicles);
+    let on_roadway = PredictorConfig {
+        pedestrian_neighbors_on_roadway: true,
+        ..PredictorConfig::cpu2()
+    };
+    let alone = first_modes(&on_roadway, &vehicles, n);
+    let unchanged = largest_gap(&alone, &first_modes(&on_roadway, &with_people, n));
+    assert!(unchanged < 1e-4, "{unchanged}");
+    let plain = PredictorConfig::cpu2();
+    let changed = largest_gap(
+        &first_modes(&plain, &vehicles, n),
+        &first_modes(&plain, &with_people, n),
+    );
+    assert!(changed > 1e-3, "{changed}");
+    // A crossing under the people puts them on the roadway (both scenes
+    // get it, so only the people differ).
+    let mut crossing = with_people.clone();
+    crossing.lanes.push(lane(
+        "crossing",
+        LaneType::Crossing,
+        vec![[5.0, -9.0], [75.0, -9.0]],
+    ));
+    let mut crossing_only = vehicles.clone();
+    crossing_only.lanes = crossing.lanes.clone();
+    let seen = largest_gap(
+        &first_modes(&on_roadway, &crossing_only, n),
+        &first_modes(&on_roadway, &crossing, n),
+    );
+    assert!(seen > 1e-3, "{seen}");
 }
