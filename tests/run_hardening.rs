@@ -392,7 +392,7 @@ fn sha256_of(path: &Path) -> String {
 #[test]
 fn summaries_and_recordings_say_what_predicted() {
     let dir = tempfile::tempdir().unwrap();
-    let weights = root().join("predictor/weights/destine_cpu2pfm.safetensors");
+    let weights = root().join("predictor/weights/destine_cpu2pfr.safetensors");
     let rrd = dir.path().join("d.rrd");
     let summary = dir.path().join("d.json");
     let args = |rrd: &Path, summary: &Path| {
@@ -417,8 +417,9 @@ fn summaries_and_recordings_say_what_predicted() {
     assert!(info["weights"]
         .as_str()
         .unwrap()
-        .ends_with("destine_cpu2pfm.safetensors"));
+        .ends_with("destine_cpu2pfr.safetensors"));
     assert_eq!(info["pedestrian_neighbor_radius_m"], 10.0);
+    assert_eq!(info["pedestrian_neighbors_on_roadway"], true);
     assert!(info["parameters"].as_u64().unwrap() > 10_000, "{info}");
     let rec = destine_sim::rrd_read::read_recording(&rrd).unwrap();
     let run_info: Value = serde_json::from_str(rec.run_json.as_deref().unwrap()).unwrap();

@@ -1,12 +1,14 @@
-//! The shipped DESTINE weights. `destine_cpu2pfm.safetensors` (the default of
+//! The shipped DESTINE weights. `destine_cpu2pfr.safetensors` (the default of
 //! `--predictor destine`: `destine_cpu2.safetensors` of issue #13, trained on
 //! the procedural and RESCO networks, fine-tuned with people, shown the
 //! crossings, fine-tuned where cars meet people, then with vehicles seeing
 //! only the pedestrians within 10 m, for issue #16 (`destine_cpu2pn`),
 //! trained on over the whole harvest toward convergence (`destine_cpu2pf`),
-//! then given the lanes' light states and weighing the manoeuvring agents
-//! twice): it loads under the cpu2 preset with crossings, that radius and
-//! the lights, it is not the random initialization, and
+//! given the lanes' light states and weighing the manoeuvring agents
+//! more (`destine_cpu2pfm`), then with vehicles seeing only the pedestrians
+//! on the roadway): it loads under the cpu2 preset with crossings, that
+//! radius, the lights and the roadway switch, it is not the random
+//! initialization, and
 //! on freshly harvested windows of the held-out `test` suite it beats
 //! physics6 at K = 6 and constant velocity at K = 1. `destine_cpu2` loads
 //! as trained too. The older `destine_cpu.safetensors` (cpu preset, six
@@ -80,11 +82,18 @@ fn shipped_weights_load_and_are_trained() {
     for file in ["destine_cpu2pn.safetensors", "destine_cpu2pf.safetensors"] {
         trained(&shipped(file), &radius);
     }
-    // The default: cpu2pf given the lanes' traffic-light states, fine-tuned
-    // with the manoeuvring agents weighing twice.
+    // cpu2pf given the lanes' traffic-light states, fine-tuned with the
+    // manoeuvring agents weighing twice.
     let mut lights = radius;
     lights.lane_features.signals = true;
     trained(&shipped("destine_cpu2pfm.safetensors"), &lights);
+    // The default: that fine-tuned on with vehicles shown only the
+    // pedestrians on the roadway.
+    let roadway = PredictorConfig {
+        pedestrian_neighbors_on_roadway: true,
+        ..lights
+    };
+    trained(&shipped("destine_cpu2pfr.safetensors"), &roadway);
 }
 
 /// `weights` load under `config`, differ from the random initialization and
@@ -200,7 +209,7 @@ fn the_older_cpu_weights_beat_constant_velocity_on_held_out_windows() {
 /// velocity's, fewer misses than physics6.
 #[test]
 fn the_default_cpu2_weights_beat_physics6_on_held_out_windows() {
-    shipped("destine_cpu2pfm.safetensors");
+    shipped("destine_cpu2pfr.safetensors");
     let (tmp, data) = held_out_windows();
     let cv = eval(tmp.path(), &data, "cv", &[]);
     let physics = eval(tmp.path(), &data, "physics6", &[]);
