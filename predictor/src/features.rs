@@ -1579,26 +1579,38 @@ mod tests {
         assert!(lanes.iter().filter(|&&v| v == 0f32.to_bits()).count() > 93 * 50);
     }
 
+    /// Adds to `scene` an agent of `kind` (a pedestrian at 1.2 m/s, else at
+    /// 10 m/s) moved by (dx, dy) from [`agent`]'s track.
+    fn push_other(scene: &mut Scene, id: &str, kind: AgentKind, dx: f64, dy: f64) {
+        let mut a = agent(if kind == AgentKind::Pedestrian {
+            1.2
+        } else {
+            10.0
+        });
+        a.id = id.into();
+        a.kind = kind;
+        for s in &mut a.history {
+            s.x_m += dx;
+            s.y_m += dy;
+        }
+        scene.agents.push(a);
+    }
+
+    /// Per agent of `scene`, its number of neighbours at t = 0 under `cfg`.
+    fn neighbour_counts(cfg: &PredictorConfig, scene: &Scene) -> Vec<usize> {
+        let fb = build_features(cfg, &[scene], &Device::Cpu).unwrap();
+        let bias: Vec<Vec<f32>> = fb.glob_bias.flatten_from(1).unwrap().to_vec2().unwrap();
+        bias.iter()
+            .map(|row| row.iter().filter(|b| **b == 0.0).count())
+            .collect()
+    }
+
     #[test]
     fn vehicles_see_pedestrians_only_within_their_radius() {
         let mut scene = three_lanes();
-        let mut other = |id: &str, kind: AgentKind, dx: f64, dy: f64| {
-            let mut a = agent(if kind == AgentKind::Pedestrian {
-                1.2
-            } else {
-                10.0
-            });
-            a.id = id.into();
-            a.kind = kind;
-            for s in &mut a.history {
-                s.x_m += dx;
-                s.y_m += dy;
-            }
-            scene.agents.push(a);
-        };
-        other("near", AgentKind::Pedestrian, 0.0, 6.0);
-        other("far", AgentKind::Pedestrian, 0.0, -25.0);
-        other("truck", AgentKind::Truck, 30.0, 3.5);
+        push_other(&mut scene, "near", AgentKind::Pedestrian, 0.0, 6.0);
+        push_other(&mut scene, "far", AgentKind::Pedestrian, 0.0, -25.0);
+        push_other(&mut scene, "truck", AgentKind::Truck, 30.0, 3.5);
         // Per agent, the number of neighbours at t = 0.
         let counts = |radius: Option<f64>| {
             let cfg = PredictorConfig {
@@ -1606,11 +1618,7 @@ mod tests {
                 ..PredictorConfig::cpu2()
             };
             cfg.validate().unwrap();
-            let fb = build_features(&cfg, &[&scene], &Device::Cpu).unwrap();
-            let bias: Vec<Vec<f32>> = fb.glob_bias.flatten_from(1).unwrap().to_vec2().unwrap();
-            bias.iter()
-                .map(|row| row.iter().filter(|b| **b == 0.0).count())
-                .collect::<Vec<_>>()
+            neighbour_counts(&cfg, &scene)
         };
         assert_eq!(counts(None), vec![3, 3, 3, 3]);
         // The car and the truck keep the near pedestrian only (the truck is
@@ -1642,36 +1650,18 @@ mod tests {
         };
         scene.lanes.push(Arc::new(sidewalk));
         scene.lanes.push(Arc::new(crossing));
-        let mut other = |id: &str, kind: AgentKind, x: f64, y: f64| {
-            let mut a = agent(if kind == AgentKind::Pedestrian {
-                1.2
-            } else {
-                10.0
-            });
-            a.id = id.into();
-            a.kind = kind;
-            for s in &mut a.history {
-                s.x_m += x;
-                s.y_m += y;
-            }
-            scene.agents.push(a);
-        };
         // On the left lane (a jaywalker), on the sidewalk, on the crossing
         // (1.5 m off its centre line, inside its 4 m), and a truck.
-        other("road", AgentKind::Pedestrian, 0.0, 3.0);
-        other("walk", AgentKind::Pedestrian, 0.0, -6.5);
-        other("cross", AgentKind::Pedestrian, 21.5, 0.0);
-        other("truck", AgentKind::Truck, 30.0, 3.5);
+        push_other(&mut scene, "road", AgentKind::Pedestrian, 0.0, 3.0);
+        push_other(&mut scene, "walk", AgentKind::Pedestrian, 0.0, -6.5);
+        push_other(&mut scene, "cross", AgentKind::Pedestrian, 21.5, 0.0);
+        push_other(&mut scene, "truck", AgentKind::Truck, 30.0, 3.5);
         let counts = |on_roadway: bool| {
             let cfg = PredictorConfig {
                 pedestrian_neighbors_on_roadway: on_roadway,
                 ..PredictorConfig::cpu2()
             };
-            let fb = build_features(&cfg, &[&scene], &Device::Cpu).unwrap();
-            let bias: Vec<Vec<f32>> = fb.glob_bias.flatten_from(1).unwrap().to_vec2().unwrap();
-            bias.iter()
-                .map(|row| row.iter().filter(|b| **b == 0.0).count())
-                .collect::<Vec<_>>()
+            neighbour_counts(&cfg, &scene)
         };
         assert_eq!(counts(false), vec![4, 4, 4, 4, 4]);
         // The car and the truck lose the pedestrian on the sidewalk; the
