@@ -181,10 +181,11 @@ train-signals-turns: train-full-mix
 # Issues #13 and #16, session 20: destine_cpu2pfm with manoeuvres weighing 4x
 # (3 epochs, runs/cpu2pfm4), then with vehicles shown only the pedestrians on
 # the roadway (--pedestrians-on-roadway: on crossings and vehicle lanes, not
-# on sidewalks or walking areas) and manoeuvres at 3x, 2 epochs. Shipped as
-# destine_cpu2pfr.
+# on sidewalks or walking areas) and manoeuvres at 3x, 2 epochs, and the same
+# again for 3 epochs. Shipped as destine_cpu2pfr.
 TURNS4_OUT ?= runs/cpu2pfm4
 ROADWAY_OUT ?= runs/cpu2pfr
+ROADWAY2_OUT ?= runs/cpu2pfr2
 train-roadway: train-signals-turns
 	RAYON_NUM_THREADS=1 $(CARGO) run -- train --train $(FULL_MIX) --val $(DATA)/val --preset cpu2 \
 	  --init predictor/weights/destine_cpu2pfm.safetensors --manoeuvre-loss-weight 4 --epochs 3 \
@@ -192,8 +193,11 @@ train-roadway: train-signals-turns
 	RAYON_NUM_THREADS=1 $(CARGO) run -- train --train $(FULL_MIX) --val $(DATA)/val --preset cpu2 \
 	  --init $(TURNS4_OUT)/best.safetensors --pedestrians-on-roadway --manoeuvre-loss-weight 3 \
 	  --epochs 2 --batch-size 4 --seed 51 --out $(ROADWAY_OUT) --resume
-	cp $(ROADWAY_OUT)/best.safetensors predictor/weights/destine_cpu2pfr.safetensors
-	cp $(ROADWAY_OUT)/best.config.json predictor/weights/destine_cpu2pfr.config.json
+	RAYON_NUM_THREADS=1 $(CARGO) run -- train --train $(FULL_MIX) --val $(DATA)/val --preset cpu2 \
+	  --init $(ROADWAY_OUT)/best.safetensors --pedestrians-on-roadway --manoeuvre-loss-weight 3 \
+	  --epochs 3 --batch-size 4 --seed 53 --out $(ROADWAY2_OUT) --resume
+	cp $(ROADWAY2_OUT)/best.safetensors predictor/weights/destine_cpu2pfr.safetensors
+	cp $(ROADWAY2_OUT)/best.config.json predictor/weights/destine_cpu2pfr.config.json
 
 # Issue #13's size study (session 14): the cpu2 and mid presets from scratch
 # on the same data, recipe and seed, 3 epochs each, one thread each side by
