@@ -501,6 +501,9 @@ fn pedestrians_on_roadway(cfg: &PredictorConfig, scene: &Scene, lanes: &IndexedL
     if !cfg.pedestrian_neighbors_on_roadway {
         return vec![false; scene.agents.len()];
     }
+    // A point within w / 2 of a vector lies within w / 2 plus half the
+    // vector's length of its midpoint.
+    let reach_m = cfg.lane_segment_m / 2.0 + ROADWAY_SEARCH_HALF_WIDTH_M;
     scene
         .agents
         .iter()
@@ -509,9 +512,6 @@ fn pedestrians_on_roadway(cfg: &PredictorConfig, scene: &Scene, lanes: &IndexedL
                 return false;
             };
             let p = [s.x_m, s.y_m];
-            // A point within w / 2 of a vector lies within w / 2 plus half
-            // the vector's length of its midpoint.
-            let reach_m = cfg.lane_segment_m / 2.0 + ROADWAY_SEARCH_HALF_WIDTH_M;
             lanes
                 .grid
                 .candidates(p, reach_m)

@@ -805,7 +805,7 @@ impl<'a> Driver<'a> {
                 states.insert(link.tls.clone(), state);
             }
             let signal = lane.signal_state(|tls| states.get(tls).and_then(|s| s.as_deref()));
-            if let Some(state) = signal.filter(|&s| sl.signal != Some(s)) {
+            if let Some(state) = signal {
                 // The map's shared lane stays as it is; this scene gets the
                 // map's shared copy of it in this state.
                 if let Some(copy) = self.map.signalled_scene_lane(&sl.id, state) {
