@@ -6,7 +6,7 @@ PYTHON ?= python3
 STAMP  := $(VENV)/.installed
 CARGO  ?= cargo
 
-.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius train-full-mix train-signals-turns train-roadway size-study ablation ablation-seeds eval clean-venv
+.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius train-full-mix train-signals-turns train-roadway train-more size-study ablation ablation-seeds eval clean-venv
 
 # SUMO 1.28.0 (official eclipse-sumo wheel), traci, sumolib into a project-local venv.
 setup: $(STAMP)
@@ -198,6 +198,28 @@ train-roadway: train-signals-turns
 	  --epochs 3 --batch-size 4 --seed 53 --out $(ROADWAY2_OUT) --resume
 	cp $(ROADWAY2_OUT)/best.safetensors predictor/weights/destine_cpu2pfr.safetensors
 	cp $(ROADWAY2_OUT)/best.config.json predictor/weights/destine_cpu2pfr.config.json
+
+# Issue #13, session 21: destine_cpu2pfr one more round on FULL_MIX
+# (runs/cpu2pfr3), then nineteen more training networks (scenarios/
+# procedural.sh p42..p60, suite train_more, seeds 1-2: 3914 windows) added
+# to FULL_MIX (FULL_MIX2, 14,214 windows) and 3 epochs on that (runs/cpu2pfx).
+MORE ?= $(DATA)/train_more
+FULL_MIX2 ?= runs/ds/train_full_mix2
+ROADWAY3_OUT ?= runs/cpu2pfr3
+MORE_OUT ?= runs/cpu2pfx
+train-more: train-roadway
+	scenarios/procedural.sh
+	test -f $(MORE).json || $(CARGO) run -q -- harvest scenarios/suites/train_more.toml \
+	  --out $(MORE) --stride-s 2 --jobs 2 --quiet --summary $(MORE).json
+	test -d $(FULL_MIX2) || tools/mix_windows.sh $(FULL_MIX2) $(FULL_MIX) $(MORE)
+	RAYON_NUM_THREADS=1 $(CARGO) run -- train --train $(FULL_MIX) --val $(DATA)/val --preset cpu2 \
+	  --init $(ROADWAY2_OUT)/best.safetensors --pedestrians-on-roadway --manoeuvre-loss-weight 3 \
+	  --epochs 3 --batch-size 4 --seed 55 --out $(ROADWAY3_OUT) --resume
+	RAYON_NUM_THREADS=1 $(CARGO) run -- train --train $(FULL_MIX2) --val $(DATA)/val --preset cpu2 \
+	  --init $(ROADWAY3_OUT)/best.safetensors --pedestrians-on-roadway --manoeuvre-loss-weight 3 \
+	  --epochs 3 --batch-size 4 --seed 63 --out $(MORE_OUT) --resume
+	cp $(MORE_OUT)/best.safetensors predictor/weights/destine_cpu2pfx.safetensors
+	cp $(MORE_OUT)/best.config.json predictor/weights/destine_cpu2pfx.config.json
 
 # Issue #13's size study (session 14): the cpu2 and mid presets from scratch
 # on the same data, recipe and seed, 3 epochs each, one thread each side by

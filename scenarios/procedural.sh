@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Generates the procedural scenario library (issue #13): 32 networks p01..p32
-# (and the people networks p33..p41 of issue #16)
+# (and the people networks p33..p41 of issue #16, and the training-only
+# networks p42..p76 of session 21)
 # of five families -- netgenerate grids, spiders (radial cities) and random
 # networks, hand-laid roundabouts and arterials (plain .nod/.edg written by
 # python and converted by netconvert) -- each with seed-dependent flow demand
@@ -703,6 +704,275 @@ build_p41_ped_rbl() {
     flows 141 3.0 50 --fringe-factor 5 --min-distance 150
     finish 0 "4x4 grid of right-before-left junctions with sidewalks and crossings, 90 m blocks, 1 lane at 30 km/h, cars, bicycles, motorcycles, people walking"
     walkers 241 1.5
+}
+
+# --- more training networks (issue #13, session 21) ------------------------------
+# Thirty-five more networks of the five families (p61..p76 with a people
+# grid), for training only (scenarios/suites/train_more.toml): other sizes,
+# speeds, junction types and vehicle mixes than p01..p32, and more
+# roundabouts.
+
+build_p42_grid_tls2() {
+    netgen 42 --grid --grid.number 4 --grid.length 150 --grid.attach-length 100 \
+        --default.lanenumber 2 --default.speed 13.89 "${TLS[@]}" "${TURN[@]}"
+    vtypes full
+    flows 142 1.4 70 --fringe-factor 5 --min-distance 300
+    finish 0 "4x4 grid of fixed-time signals, 150 m blocks, 2 lanes + left-turn lanes at 50 km/h, full mix"
+}
+build_p43_grid_rbl2() {
+    netgen 42 --grid --grid.x-number 6 --grid.y-number 5 --grid.length 70 --grid.attach-length 50 \
+        --default.lanenumber 1 --default.speed 8.33 --default-junction-type right_before_left
+    vtypes cars2
+    flows 143 1.8 70 --fringe-factor 4 --min-distance 200
+    finish 0 "6x5 grid of right-before-left junctions, 70 m blocks, 1 lane at 30 km/h, cars of two profiles"
+}
+build_p44_grid_stop2() {
+    netgen 42 --grid --grid.x-number 5 --grid.y-number 3 --grid.x-length 130 --grid.y-length 90 \
+        --grid.attach-length 70 --default.lanenumber 1 --default.speed 11.11 --default-junction-type allway_stop
+    vtypes light
+    flows 144 2.0 60 --fringe-factor 4 --min-distance 200
+    finish 1 "5x3 grid of all-way stops, 130 x 90 m blocks, 1 lane at 40 km/h, cars, trucks, motorcycles"
+}
+build_p45_grid_act4() {
+    netgen 42 --grid --grid.number 5 --grid.length 160 --grid.attach-length 120 \
+        --default.lanenumber 2 --default.speed 16.67 "${ACT[@]}" "${TURN[@]}"
+    vtypes heavy
+    flows 145 1.1 80 --fringe-factor 5 --min-distance 400
+    finish 0 "5x5 grid of actuated signals, 160 m blocks, 2 lanes + left-turn lanes at 60 km/h, heavy vehicles"
+}
+build_p46_grid_prio2() {
+    netgen 42 --grid --grid.x-number 7 --grid.y-number 3 --grid.x-length 120 --grid.y-length 80 \
+        --grid.attach-length 80 --default.lanenumber 1 --default.speed 11.11 --default-junction-type priority
+    vtypes bikes
+    flows 146 1.7 70 --fringe-factor 4 --min-distance 250
+    finish 1 "7x3 grid of priority junctions, 120 x 80 m blocks, 1 lane at 40 km/h, cars, bicycles, motorcycles"
+}
+build_p47_spider_a6() {
+    netgen 42 --spider --spider.arm-number 6 --spider.circle-number 4 --spider.space-radius 90 \
+        --spider.attach-length 100 --default.lanenumber 1 --default.speed 11.11 "${TLS[@]}"
+    vtypes cars3
+    flows 147 1.9 60 --fringe-factor 5 --min-distance 250
+    finish 0 "radial city: 6 arms x 4 rings 90 m apart with a centre junction, fixed-time signals, 1 lane at 40 km/h, cars"
+}
+build_p48_spider_a4b() {
+    netgen 42 --spider --spider.arm-number 4 --spider.circle-number 4 --spider.space-radius 140 \
+        --spider.omit-center true --spider.attach-length 140 --default.lanenumber 2 --default.speed 16.67 \
+        --default-junction-type priority --tls.guess true --tls.guess.threshold 40
+    vtypes full
+    flows 148 1.3 70 --fringe-factor 5 --min-distance 350
+    finish 0 "radial city: 4 arms x 4 rings 140 m apart around a ring road, guessed signals, 2 lanes at 60 km/h, full mix"
+}
+build_p49_spider_rbl() {
+    netgen 42 --spider --spider.arm-number 6 --spider.circle-number 3 --spider.space-radius 80 \
+        --spider.attach-length 80 --default.lanenumber 1 --default.speed 8.33 \
+        --default-junction-type right_before_left
+    vtypes bikes
+    flows 149 2.4 50 --fringe-factor 4 --min-distance 200
+    finish 1 "radial city: 6 arms x 3 rings 80 m apart with a centre, right-before-left junctions, 1 lane at 30 km/h, cars, bicycles, motorcycles"
+}
+build_p50_spider_act() {
+    netgen 42 --spider --spider.arm-number 7 --spider.circle-number 4 --spider.space-radius 120 \
+        --spider.omit-center true --spider.attach-length 120 --default.lanenumber 2 --default.speed 13.89 "${ACT[@]}"
+    vtypes light
+    flows 150 1.4 80 --fringe-factor 5 --min-distance 300
+    finish 0 "radial city: 7 arms x 4 rings 120 m apart around a ring road, actuated signals, 2 lanes at 50 km/h, cars, trucks, motorcycles"
+}
+build_p51_rand_mid() {
+    netgen 51 --rand --rand.iterations 50 --rand.bidi-probability 1 \
+        --rand.min-distance 100 --rand.max-distance 200 --rand.min-angle 45 --rand.connectivity 0.95 \
+        --random-lanenumber true --default.lanenumber 2 --default.speed 13.89 --default-junction-type priority
+    vtypes cars3
+    flows 151 1.8 70 --fringe-factor 3 --min-distance 300
+    finish 0 "random network (50 iterations, 100-200 m edges), 1-2 lanes at 50 km/h, priority junctions, cars of three profiles"
+}
+build_p52_rand_act() {
+    netgen 52 --rand --rand.iterations 40 --rand.bidi-probability 1 \
+        --rand.min-distance 140 --rand.max-distance 240 --rand.min-angle 45 --rand.connectivity 0.95 \
+        --default.lanenumber 2 --default.speed 16.67 "${ACT[@]}" "${TURN[@]}"
+    vtypes full
+    flows 152 1.5 60 --fringe-factor 3 --min-distance 350
+    finish 1 "random network (40 iterations, 140-240 m edges), 2 lanes + left-turn lanes at 60 km/h, actuated signals, full mix"
+}
+build_p53_rand_rbl2() {
+    netgen 53 --rand --rand.iterations 60 --rand.bidi-probability 1 \
+        --rand.min-distance 70 --rand.max-distance 130 --rand.min-angle 50 --rand.connectivity 0.95 \
+        --default.lanenumber 1 --default.speed 8.33 --default-junction-type right_before_left
+    vtypes bikes
+    flows 153 2.0 60 --fringe-factor 3 --min-distance 200
+    finish 0 "dense random network (60 iterations, 70-130 m edges), right-before-left junctions, 1 lane at 30 km/h, cars, bicycles, motorcycles"
+}
+build_p54_rand_oneway2() {
+    netgen 54 --rand --rand.iterations 70 --rand.bidi-probability 0.6 \
+        --rand.min-distance 90 --rand.max-distance 170 --rand.min-angle 45 --rand.connectivity 0.95 \
+        --default.lanenumber 1 --default.speed 11.11 --default-junction-type priority --tls.guess true
+    vtypes light
+    flows 154 1.9 70 --fringe-factor 3 --min-distance 250
+    finish 1 "random network with 40% one-way streets (70 iterations, 90-170 m edges), 1 lane at 40 km/h, guessed signals, cars, trucks, motorcycles"
+}
+build_p55_rand_stop2() {
+    netgen 55 --rand --rand.iterations 45 --rand.bidi-probability 1 \
+        --rand.min-distance 90 --rand.max-distance 170 --rand.min-angle 45 --rand.connectivity 0.95 \
+        --default.lanenumber 1 --default.speed 11.11 --default-junction-type allway_stop
+    vtypes cars3
+    flows 155 2.2 50 --fringe-factor 3 --min-distance 200
+    finish 0 "random network (45 iterations, 90-170 m edges), all-way stops, 1 lane at 40 km/h, cars of three profiles"
+}
+build_p56_rbt_4arm() {
+    plain rbt_single r=25 arm=200 angles=0,90,180,270
+    netconv --no-turnarounds true
+    vtypes cars3
+    flows 156 1.6 24 --fringe-factor max
+    finish 0 "single-lane roundabout (radius 25 m) with four 2-way arms of 200 m, cars of three profiles"
+}
+build_p57_rbt_5arm() {
+    plain rbt_single r=35 arm=180 angles=0,72,144,216,288 ring_lanes=2 arm_lanes=2
+    netconv --no-turnarounds true
+    vtypes heavy
+    flows 157 1.5 30 --fringe-factor max
+    finish 1 "2-lane roundabout (radius 35 m) with five 2-lane arms of 180 m, heavy vehicles"
+}
+build_p58_rbt_grid2() {
+    plain rbt_grid nx=2 ny=2 r=20 d=260 arm=160 speed=11.11
+    netconv --no-turnarounds true
+    vtypes light
+    flows 158 1.6 50 --fringe-factor 5 --min-distance 250
+    finish 0 "2x2 grid of single-lane roundabouts (radius 20 m, 260 m apart), 1 lane at 40 km/h, cars, trucks, motorcycles"
+}
+build_p59_rbt_chain2() {
+    plain rbt_chain n=4 r=20 d=250 side=150 arms=3
+    netconv --no-turnarounds true
+    vtypes full
+    flows 159 1.5 50 --fringe-factor max
+    finish 0 "2-lane road at 60 km/h through four 2-lane roundabouts (radius 20 m, 250 m apart) with 1-lane side streets on alternating sides, full mix"
+}
+build_p60_art_grid2() {
+    plain art_grid nx=5 ny=5 dx=140 dy=140 row=2 col=2 attach=150
+    netconv --tls.default-type static --no-turnarounds true
+    vtypes heavy
+    flows 160 1.2 80 -L --fringe-factor 6 --min-distance 350
+    finish 0 "5x5 grid with a 3-lane 60 km/h arterial row and a 2-lane collector column (fixed-time signals), 1-lane local streets, heavy vehicles"
+}
+
+build_p61_grid_tls3() {
+    netgen 61 --grid --grid.x-number 6 --grid.y-number 4 --grid.x-length 100 --grid.y-length 140 \
+        --grid.attach-length 90 --default.lanenumber 1 --default.speed 13.89 "${TLS[@]}"
+    vtypes light
+    flows 161 1.6 70 --fringe-factor 5 --min-distance 300
+    finish 1 "6x4 grid of fixed-time signals, 100 x 140 m blocks, 1 lane at 50 km/h, cars, trucks, motorcycles"
+}
+build_p62_grid_act5() {
+    netgen 62 --grid --grid.number 3 --grid.length 200 --grid.attach-length 150 \
+        --default.lanenumber 3 --default.speed 13.89 "${ACT[@]}" "${TURN[@]}"
+    vtypes cars3
+    flows 162 0.9 60 --fringe-factor 6 --min-distance 400
+    finish 0 "3x3 grid of actuated signals, 200 m blocks, 3 lanes + left-turn lanes at 50 km/h, cars of three profiles"
+}
+build_p63_grid_mixed() {
+    netgen 63 --grid --grid.number 5 --grid.length 120 --grid.attach-length 80 \
+        --random-lanenumber true --default.lanenumber 2 --default.speed 11.11 \
+        --default-junction-type priority --tls.guess true --tls.guess.threshold 40
+    vtypes full
+    flows 163 1.5 80 --fringe-factor 5 --min-distance 250
+    finish 0 "5x5 grid of 1-2 lane streets at 40 km/h, priority junctions with guessed signals, full mix"
+}
+build_p64_grid_fast() {
+    netgen 64 --grid --grid.x-number 3 --grid.y-number 4 --grid.length 300 --grid.attach-length 200 \
+        --default.lanenumber 2 --default.speed 22.22 --default-junction-type priority
+    vtypes suburb
+    flows 164 1.2 60 --fringe-factor 6 --min-distance 600
+    finish 1 "3x4 grid of priority junctions, 300 m blocks, 2 lanes at 80 km/h, cars, trucks, motorcycles"
+}
+build_p65_grid_rbl3() {
+    netgen 65 --grid --grid.number 4 --grid.length 100 --grid.attach-length 60 \
+        --default.lanenumber 1 --default.speed 11.11 --default-junction-type right_before_left
+    vtypes full
+    flows 165 2.0 60 --fringe-factor 4 --min-distance 200
+    finish 0 "4x4 grid of right-before-left junctions, 100 m blocks, 1 lane at 40 km/h, full mix"
+}
+build_p66_spider_a5b() {
+    netgen 66 --spider --spider.arm-number 5 --spider.circle-number 4 --spider.space-radius 130 \
+        --spider.attach-length 120 --default.lanenumber 2 --default.speed 13.89 "${ACT[@]}" "${TURN[@]}"
+    vtypes heavy
+    flows 166 1.3 70 --fringe-factor 5 --min-distance 300
+    finish 0 "radial city: 5 arms x 4 rings 130 m apart with a centre, actuated signals, 2 lanes + left-turn lanes at 50 km/h, heavy vehicles"
+}
+build_p67_spider_stop2() {
+    netgen 67 --spider --spider.arm-number 4 --spider.circle-number 5 --spider.space-radius 90 \
+        --spider.omit-center true --spider.attach-length 90 \
+        --default.lanenumber 1 --default.speed 11.11 --default-junction-type allway_stop
+    vtypes cars2
+    flows 167 2.4 50 --fringe-factor 4 --min-distance 200
+    finish 0 "radial city: 4 arms x 5 rings 90 m apart around a ring road, all-way stops, 1 lane at 40 km/h, cars of two profiles"
+}
+build_p68_spider_a9() {
+    netgen 68 --spider --spider.arm-number 9 --spider.circle-number 3 --spider.space-radius 110 \
+        --spider.attach-length 110 --default.lanenumber 1 --default.speed 13.89 \
+        --default-junction-type priority --tls.guess true --tls.guess.threshold 30
+    vtypes bikes
+    flows 168 1.8 70 --fringe-factor 5 --min-distance 250
+    finish 1 "radial city: 9 arms x 3 rings 110 m apart with a centre, guessed signals, 1 lane at 50 km/h, cars, bicycles, motorcycles"
+}
+build_p69_rand_tls2() {
+    netgen 69 --rand --rand.iterations 55 --rand.bidi-probability 1 \
+        --rand.min-distance 110 --rand.max-distance 200 --rand.min-angle 45 --rand.connectivity 0.95 \
+        --default.lanenumber 1 --default.speed 13.89 "${TLS[@]}"
+    vtypes cars3
+    flows 169 1.8 70 --fringe-factor 3 --min-distance 300
+    finish 0 "random network (55 iterations, 110-200 m edges), fixed-time signals, 1 lane at 50 km/h, cars of three profiles"
+}
+build_p70_rand_fast() {
+    netgen 70 --rand --rand.iterations 40 --rand.bidi-probability 1 \
+        --rand.min-distance 200 --rand.max-distance 400 --rand.min-angle 40 --rand.connectivity 0.95 \
+        --default.lanenumber 2 --default.speed 22.22 --default-junction-type priority --tls.guess true
+    vtypes suburb
+    flows 170 1.3 60 --fringe-factor 3 --min-distance 600
+    finish 0 "fast random network (40 iterations, 200-400 m edges), 2 lanes at 80 km/h, guessed signals, cars, trucks, motorcycles"
+}
+build_p71_rand_grid2() {
+    netgen 71 --rand --rand.grid --rand.iterations 50 --rand.bidi-probability 1 \
+        --rand.min-distance 100 --rand.max-distance 200 --rand.connectivity 0.9 \
+        --default.lanenumber 1 --default.speed 11.11 --default-junction-type right_before_left
+    vtypes bikes
+    flows 171 2.0 60 --fringe-factor 3 --min-distance 250
+    finish 1 "irregular grid (netgenerate --rand.grid, 50 iterations, 100 m spacing), right-before-left, 1 lane at 40 km/h, cars, bicycles, motorcycles"
+}
+build_p72_rand_dense2() {
+    netgen 72 --rand --rand.iterations 90 --rand.bidi-probability 0.85 \
+        --rand.min-distance 70 --rand.max-distance 140 --rand.min-angle 40 --rand.connectivity 0.95 \
+        --random-lanenumber true --default.lanenumber 2 --default.speed 11.11 \
+        --default-junction-type priority --tls.guess true
+    vtypes heavy
+    flows 172 2.0 80 --fringe-factor 3 --min-distance 250
+    finish 0 "dense random network with 15% one-way streets (90 iterations, 70-140 m edges), 1-2 lanes at 40 km/h, guessed signals, heavy vehicles"
+}
+build_p73_rbt_3arm2() {
+    plain rbt_single r=15 arm=180 angles=0,120,240 arm_speed=11.11
+    netconv --no-turnarounds true
+    vtypes bikes
+    flows 173 1.8 18 --fringe-factor max
+    finish 1 "small single-lane roundabout (radius 15 m) with three 2-way arms of 180 m at 40 km/h, cars, bicycles, motorcycles"
+}
+build_p74_rbt_grid3() {
+    plain rbt_grid nx=3 ny=3 r=22 d=200 arm=140 ring_lanes=2
+    netconv --no-turnarounds true
+    vtypes full
+    flows 174 1.6 60 --fringe-factor 5 --min-distance 300
+    finish 0 "3x3 grid of 2-lane roundabouts (radius 22 m, 200 m apart), 1 lane at 50 km/h, full mix"
+}
+build_p75_boulevard2() {
+    plain boulevard n=3 d=300 gap=20 side=140
+    netconv --junctions.join true --junctions.join-dist 24 --tls.default-type actuated --no-turnarounds true
+    vtypes heavy
+    flows 175 1.2 60 -L --fringe-factor 8 --min-distance 400
+    finish 0 "divided boulevard: two one-way 2-lane carriageways at 70 km/h, 3 actuated cross streets, service streets on both sides, heavy vehicles"
+}
+build_p76_ped_grid_tls() {
+    netgen 76 --grid --grid.x-number 4 --grid.y-number 3 --grid.length 130 --grid.attach-length 70 \
+        --default.lanenumber 2 --default.speed 11.11 "${TLS[@]}" "${PEDS[@]}"
+    vtypes full
+    flows 176 2.0 60 --fringe-factor 5 --min-distance 250
+    finish 0 "4x3 grid of fixed-time signals with sidewalks and crossings, 130 m blocks, 2 lanes at 40 km/h, full mix, people walking"
+    walkers 276 1.5
 }
 
 ALL=()

@@ -9,6 +9,7 @@ use std::collections::VecDeque;
 
 use destine_predictor::{AgentKind, AgentState};
 
+use crate::traci::subscription::INVALID_DOUBLE;
 use crate::traci::VehicleSample;
 
 /// Convert SUMO's angle (degrees clockwise from north) to a heading in
@@ -70,9 +71,17 @@ pub fn observe_person(sample: &VehicleSample) -> Result<Observed, BadSample> {
     Ok(o)
 }
 
+/// Whether `v` is SUMO's "no value" (`INVALID_DOUBLE_VALUE`, -2^30) or
+/// beyond it: what SUMO reports as the position of a vehicle that is off
+/// the road, e.g. for every step of a teleport.
+fn is_sumo_invalid(v: f64) -> bool {
+    v.abs() >= INVALID_DOUBLE.abs()
+}
+
 /// Turn a raw sample into an observed state. NaN or infinite values (a
-/// vehicle mid-teleport, a corrupt answer) are an error naming the vehicle,
-/// never a silently wrong number.
+/// corrupt answer) and SUMO's invalid value (a vehicle mid-teleport, whose
+/// position SUMO gives as -2^30) are an error naming the vehicle, never a
+/// silently wrong number.
 pub fn observe(sample: &VehicleSample) -> Result<Observed, BadSample> {
     let fields = [
         ("x", sample.front_x_m),
@@ -86,6 +95,12 @@ pub fn observe(sample: &VehicleSample) -> Result<Observed, BadSample> {
         return Err(BadSample {
             vehicle: sample.id.clone(),
             reason: format!("{name} is {v}"),
+        });
+    }
+    if let Some((name, v)) = fields.iter().find(|(_, v)| is_sumo_invalid(*v)) {
+        return Err(BadSample {
+            vehicle: sample.id.clone(),
+            reason: format!("{name} is {v}, SUMO's invalid value (off the road, e.g. mid-teleport)"),
         });
     }
     let heading_rad = heading_from_sumo_angle(sample.angle_deg);
@@ -237,6 +252,23 @@ mod tests {
         let e = observe(&s).unwrap_err();
         assert_eq!(e.vehicle, "v");
         assert!(e.reason.contains("speed"));
+    }
+
+    #[test]
+    fn a_vehicle_mid_teleport_is_an_error_naming_the_vehicle() {
+        // What libsumo gave for a vehicle mid-teleport on p57_rbt_5arm
+        // (seed 1): the front at SUMO's invalid value, a valid angle.
+        let mut s = sample(205.0);
+        s.front_x_m = INVALID_DOUBLE;
+        s.front_y_m = INVALID_DOUBLE;
+        let e = observe(&s).unwrap_err();
+        assert_eq!(e.vehicle, "v");
+        assert!(e.reason.contains("x is -1073741824"), "{}", e.reason);
+        assert!(e.reason.contains("teleport"), "{}", e.reason);
+        // Far, but a real coordinate, stays.
+        s.front_x_m = 1.0e8;
+        s.front_y_m = -1.0e8;
+        assert!(observe(&s).is_ok());
     }
 
     #[test]

@@ -180,6 +180,48 @@ fn teleports_equal_tcp_and_sumos_warnings_go_to_the_log() {
     );
 }
 
+/// A vehicle mid-teleport is reported at SUMO's invalid value (-2^30) for
+/// every step of its teleport; observing it is an error naming it, so
+/// neither a harvest nor the closed loop takes it for a position (session
+/// 21 found such rows, 1.5e9 m/s jumps, in harvested windows).
+#[test]
+fn vehicles_mid_teleport_are_not_observed() {
+    use destine_sim::observe::observe;
+    use destine_sim::traci::subscription::INVALID_DOUBLE;
+    let mut opts = SumoOptions::new(&scenario("grid4").sumocfg, 42);
+    opts.extra_args = vec!["--time-to-teleport".into(), "2".into()];
+    let _guard = one_at_a_time();
+    let mut ls = LibsumoSim::launch(&opts).unwrap();
+    let (mut invalid, mut observed) = (0, 0);
+    for _ in 0..600 {
+        let obs = ls.step().unwrap();
+        for v in &obs.vehicles {
+            match observe(v) {
+                Ok(o) => {
+                    observed += 1;
+                    assert!(
+                        o.state.x_m.abs() < 1e4 && o.state.y_m.abs() < 1e4,
+                        "{}: observed at ({}, {})",
+                        v.id,
+                        o.state.x_m,
+                        o.state.y_m
+                    );
+                }
+                Err(e) => {
+                    assert_eq!(v.front_x_m, INVALID_DOUBLE, "{e}");
+                    assert_eq!(e.vehicle, v.id);
+                    invalid += 1;
+                }
+            }
+        }
+    }
+    ls.close().unwrap();
+    assert!(
+        invalid > 3 && observed > 1000,
+        "{invalid} samples mid-teleport, {observed} observed: the test proves little"
+    );
+}
+
 /// Behaviour-style commands on a few vehicles, then the trace goes on: both
 /// backends must stay identical, and answer every command alike.
 fn commands() -> Box<Script> {

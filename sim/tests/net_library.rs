@@ -157,8 +157,8 @@ fn suite_networks(name: &str) -> BTreeSet<String> {
         .collect()
 }
 
-/// Issue #13's split: whole networks apart in train_big / val_big /
-/// test_big, RESCO ingolstadt* (and cologne1/3, parts of cologne8) in none
+/// Issue #13's split: whole networks apart in train_big (with train_more) /
+/// val_big / test_big, RESCO ingolstadt* (and cologne1/3, parts of cologne8) in none
 /// of them, and the held-out closed-loop suite free of anything trained or
 /// selected on. Every procedural network named is one procedural.sh builds.
 #[test]
@@ -170,6 +170,16 @@ fn the_big_suites_split_whole_networks_and_hold_out_ingolstadt() {
     );
     let heldout = suite_networks("heldout");
     assert!(train.len() >= 30 && val.len() >= 4 && test.len() >= 4);
+    // train_more and train_more2 (session 21) only add training networks.
+    let more: BTreeSet<String> = suite_networks("train_more")
+        .union(&suite_networks("train_more2"))
+        .cloned()
+        .collect();
+    assert!(more.len() >= 35);
+    for other in [&val, &test, &heldout] {
+        assert!(more.is_disjoint(other), "{:?}", more.intersection(other));
+    }
+    let train: BTreeSet<String> = train.union(&more).cloned().collect();
     assert!(train.is_disjoint(&val), "{:?}", train.intersection(&val));
     assert!(train.is_disjoint(&test), "{:?}", train.intersection(&test));
     assert!(val.is_disjoint(&test), "{:?}", val.intersection(&test));
