@@ -180,20 +180,30 @@ fn teleports_equal_tcp_and_sumos_warnings_go_to_the_log() {
     );
 }
 
-/// A vehicle mid-teleport is reported at SUMO's invalid value (-2^30) for
-/// every step of its teleport; observing it is an error naming it, so
-/// neither a harvest nor the closed loop takes it for a position (session
-/// 21 found such rows, 1.5e9 m/s jumps, in harvested windows).
+/// A vehicle mid-teleport can be reported at SUMO's invalid value (-2^30,
+/// its lane empty) for many steps: on the procedural `p57_rbt_5arm` (seed 1)
+/// one is from step 1942 on, for 66 steps (session 21 found it in
+/// harvested windows as a 1.5e9 m jump). Observing it is an error naming
+/// it, so neither a harvest nor the closed loop takes it for a position.
 #[test]
 fn vehicles_mid_teleport_are_not_observed() {
     use destine_sim::observe::observe;
     use destine_sim::traci::subscription::INVALID_DOUBLE;
-    let mut opts = SumoOptions::new(&scenario("grid4").sumocfg, 42);
-    opts.extra_args = vec!["--time-to-teleport".into(), "2".into()];
+    let root = common::repo_root();
+    let built = std::process::Command::new(root.join("scenarios/procedural.sh"))
+        .arg("p57_rbt_5arm")
+        .output()
+        .unwrap();
+    assert!(
+        built.status.success(),
+        "scenarios/procedural.sh p57_rbt_5arm: {}",
+        String::from_utf8_lossy(&built.stderr)
+    );
+    let cfg = root.join(".gen/p57_rbt_5arm/p57_rbt_5arm.sumocfg");
     let _guard = one_at_a_time();
-    let mut ls = LibsumoSim::launch(&opts).unwrap();
+    let mut ls = LibsumoSim::launch(&SumoOptions::new(&cfg, 1)).unwrap();
     let (mut invalid, mut observed) = (0, 0);
-    for _ in 0..600 {
+    for _ in 0..2100 {
         let obs = ls.step().unwrap();
         for v in &obs.vehicles {
             match observe(v) {
@@ -217,7 +227,7 @@ fn vehicles_mid_teleport_are_not_observed() {
     }
     ls.close().unwrap();
     assert!(
-        invalid > 3 && observed > 1000,
+        invalid >= 10 && observed > 10_000,
         "{invalid} samples mid-teleport, {observed} observed: the test proves little"
     );
 }
