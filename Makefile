@@ -200,26 +200,33 @@ train-roadway: train-signals-turns
 	cp $(ROADWAY2_OUT)/best.config.json predictor/weights/destine_cpu2pfr.config.json
 
 # Issue #13, session 21: destine_cpu2pfr one more round on FULL_MIX
-# (runs/cpu2pfr3), then nineteen more training networks (scenarios/
-# procedural.sh p42..p60, suite train_more, seeds 1-2: 3914 windows) added
-# to FULL_MIX (FULL_MIX2, 14,214 windows) and 3 epochs on that (runs/cpu2pfx).
+# (runs/cpu2pfr3), then 35 more training networks (scenarios/procedural.sh
+# p42..p76; suites train_more, 19 networks, and train_more2, 16, seeds 1-2:
+# 3914 + 3296 windows): 3 epochs with the first 19 added to FULL_MIX
+# (FULL_MIX2, 14,214 windows; runs/cpu2pfx), then 3 with all 35 (FULL_MIX3,
+# 17,510; runs/cpu2pfy). Shipped as destine_cpu2pfx.
 MORE ?= $(DATA)/train_more
+MORE2 ?= $(DATA)/train_more2
 FULL_MIX2 ?= runs/ds/train_full_mix2
+FULL_MIX3 ?= runs/ds/train_full_mix3
 ROADWAY3_OUT ?= runs/cpu2pfr3
 MORE_OUT ?= runs/cpu2pfx
+MORE2_OUT ?= runs/cpu2pfy
+MORE_TRAIN = RAYON_NUM_THREADS=1 $(CARGO) run -- train --val $(DATA)/val --preset cpu2 \
+  --pedestrians-on-roadway --manoeuvre-loss-weight 3 --epochs 3 --batch-size 4 --resume
 train-more: train-roadway
 	scenarios/procedural.sh
-	test -f $(MORE).json || $(CARGO) run -q -- harvest scenarios/suites/train_more.toml \
-	  --out $(MORE) --stride-s 2 --jobs 2 --quiet --summary $(MORE).json
+	for s in train_more train_more2; do \
+	  test -f $(DATA)/$$s.json || $(CARGO) run -q -- harvest scenarios/suites/$$s.toml \
+	    --out $(DATA)/$$s --stride-s 2 --jobs 2 --quiet --summary $(DATA)/$$s.json || exit 1; \
+	done
 	test -d $(FULL_MIX2) || tools/mix_windows.sh $(FULL_MIX2) $(FULL_MIX) $(MORE)
-	RAYON_NUM_THREADS=1 $(CARGO) run -- train --train $(FULL_MIX) --val $(DATA)/val --preset cpu2 \
-	  --init $(ROADWAY2_OUT)/best.safetensors --pedestrians-on-roadway --manoeuvre-loss-weight 3 \
-	  --epochs 3 --batch-size 4 --seed 55 --out $(ROADWAY3_OUT) --resume
-	RAYON_NUM_THREADS=1 $(CARGO) run -- train --train $(FULL_MIX2) --val $(DATA)/val --preset cpu2 \
-	  --init $(ROADWAY3_OUT)/best.safetensors --pedestrians-on-roadway --manoeuvre-loss-weight 3 \
-	  --epochs 3 --batch-size 4 --seed 63 --out $(MORE_OUT) --resume
-	cp $(MORE_OUT)/best.safetensors predictor/weights/destine_cpu2pfx.safetensors
-	cp $(MORE_OUT)/best.config.json predictor/weights/destine_cpu2pfx.config.json
+	test -d $(FULL_MIX3) || tools/mix_windows.sh $(FULL_MIX3) $(FULL_MIX2) $(MORE2)
+	$(MORE_TRAIN) --train $(FULL_MIX) --init $(ROADWAY2_OUT)/best.safetensors --seed 55 --out $(ROADWAY3_OUT)
+	$(MORE_TRAIN) --train $(FULL_MIX2) --init $(ROADWAY3_OUT)/best.safetensors --seed 63 --out $(MORE_OUT)
+	$(MORE_TRAIN) --train $(FULL_MIX3) --init $(MORE_OUT)/best.safetensors --seed 67 --out $(MORE2_OUT)
+	cp $(MORE2_OUT)/best.safetensors predictor/weights/destine_cpu2pfx.safetensors
+	cp $(MORE2_OUT)/best.config.json predictor/weights/destine_cpu2pfx.config.json
 
 # Issue #13's size study (session 14): the cpu2 and mid presets from scratch
 # on the same data, recipe and seed, 3 epochs each, one thread each side by

@@ -100,7 +100,9 @@ pub fn observe(sample: &VehicleSample) -> Result<Observed, BadSample> {
     if let Some((name, v)) = fields.iter().find(|(_, v)| is_sumo_invalid(*v)) {
         return Err(BadSample {
             vehicle: sample.id.clone(),
-            reason: format!("{name} is {v}, SUMO's invalid value (off the road, e.g. mid-teleport)"),
+            reason: format!(
+                "{name} is {v}, SUMO's invalid value (off the road, e.g. mid-teleport)"
+            ),
         });
     }
     let heading_rad = heading_from_sumo_angle(sample.angle_deg);
