@@ -157,10 +157,11 @@ fn suite_networks(name: &str) -> BTreeSet<String> {
         .collect()
 }
 
-/// Issue #13's split: whole networks apart in train_big (with train_more) /
-/// val_big / test_big, RESCO ingolstadt* (and cologne1/3, parts of cologne8) in none
-/// of them, and the held-out closed-loop suite free of anything trained or
-/// selected on. Every procedural network named is one procedural.sh builds.
+/// Issue #13's split: whole networks apart in train_big (with train_more and
+/// train_more2) / val_big / test_big, RESCO ingolstadt* (and cologne1/3,
+/// parts of cologne8) in none of them, and the held-out closed-loop suite
+/// free of anything trained or selected on. Every procedural network named
+/// is one procedural.sh builds.
 #[test]
 fn the_big_suites_split_whole_networks_and_hold_out_ingolstadt() {
     let (train, val, test) = (
