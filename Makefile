@@ -6,7 +6,7 @@ PYTHON ?= python3
 STAMP  := $(VENV)/.installed
 CARGO  ?= cargo
 
-.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius train-full-mix train-signals-turns train-roadway train-more size-study ablation ablation-seeds eval clean-venv
+.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius train-full-mix train-signals-turns train-roadway train-more train-more3 size-study ablation ablation-seeds eval clean-venv
 
 # SUMO 1.28.0 (official eclipse-sumo wheel), traci, sumolib into a project-local venv.
 setup: $(STAMP)
@@ -228,6 +228,23 @@ train-more: train-roadway
 	cp $(MORE2_OUT)/best.safetensors predictor/weights/destine_cpu2pfx.safetensors
 	cp $(MORE2_OUT)/best.config.json predictor/weights/destine_cpu2pfx.config.json
 
+# Issue #13, session 22: sixteen more training networks (procedural.sh
+# p77..p92, suite train_more3, seeds 1-2) and more real geometry (RESCO
+# cologne8 and arterial4x4 later in their hour: suites train_late and
+# train_late2), added to FULL_MIX3 (FULL_MIX4); 3 epochs from
+# destine_cpu2pfx (runs/cpu2pfy) into runs/cpu2pfz.
+MORE3_SUITES ?= train_more3 train_late train_late2
+FULL_MIX4 ?= runs/ds/train_full_mix4
+MORE3_OUT ?= runs/cpu2pfz
+train-more3: train-more
+	scenarios/procedural.sh
+	for s in $(MORE3_SUITES); do \
+	  test -f $(DATA)/$$s.json || $(CARGO) run -q -- harvest scenarios/suites/$$s.toml \
+	    --out $(DATA)/$$s --stride-s 2 --jobs 2 --quiet --summary $(DATA)/$$s.json || exit 1; \
+	done
+	test -d $(FULL_MIX4) || tools/mix_windows.sh $(FULL_MIX4) $(FULL_MIX3) $(addprefix $(DATA)/,$(MORE3_SUITES))
+	$(MORE_TRAIN) --train $(FULL_MIX4) --init $(MORE2_OUT)/best.safetensors --seed 71 --out $(MORE3_OUT)
+
 # Issue #13's size study (session 14): the cpu2 and mid presets from scratch
 # on the same data, recipe and seed, 3 epochs each, one thread each side by
 # side; then both scored on the validation and test splits.
@@ -264,9 +281,15 @@ ABLATION_SEED ?= 42
 ABLATION_OUT ?= runs/ablation
 ABLATION_LIMIT ?= 2000
 ABLATION_EPOCHS ?= 6
+# Training folder and extra `destine train` flags of the ablation (session 22
+# ran it on the shipped model's data and inputs: ABLATION_TRAIN=$(FULL_MIX3)
+# ABLATION_LIMIT=4000 ABLATION_FLAGS="$(SHIPPED_INPUTS)").
+ABLATION_TRAIN ?= $(DATA)/train
+ABLATION_FLAGS ?=
+SHIPPED_INPUTS = --lane-signals --lane-crossings --pedestrians-on-roadway --manoeuvre-loss-weight 3
 ablation: harvest
 	for v in $(ABLATION); do \
-	  $(CARGO) run -q -- train --train $(DATA)/train --val $(DATA)/val --preset cpu2 --variant $$v \
+	  $(CARGO) run -q -- train --train $(ABLATION_TRAIN) --val $(DATA)/val --preset cpu2 --variant $$v $(ABLATION_FLAGS) \
 	    --limit $(ABLATION_LIMIT) --epochs $(ABLATION_EPOCHS) --batch-size 4 --seed $(ABLATION_SEED) \
 	    --out $(ABLATION_OUT)/$$v --resume || exit 1; \
 	  $(CARGO) run -q -- eval --data $(DATA)/test --predictor destine \
@@ -282,8 +305,8 @@ ablation-seeds: harvest
 	mkdir -p $(ABLATION_SEEDS_OUT)
 	wait_s=240; for v in $(ABLATION); do \
 	  delay=0; for s in $(ABLATION_SEEDS); do \
-	    (sleep $$delay; RAYON_NUM_THREADS=1 $(CARGO) run -q -- train --train $(DATA)/train --val $(DATA)/val \
-	      --preset cpu2 --variant $$v --limit $(ABLATION_LIMIT) --epochs $(ABLATION_EPOCHS) --batch-size 4 \
+	    (sleep $$delay; RAYON_NUM_THREADS=1 $(CARGO) run -q -- train --train $(ABLATION_TRAIN) --val $(DATA)/val \
+	      --preset cpu2 --variant $$v $(ABLATION_FLAGS) --limit $(ABLATION_LIMIT) --epochs $(ABLATION_EPOCHS) --batch-size 4 \
 	      --seed $$s --out $(ABLATION_SEEDS_OUT)/s$$s/$$v --resume > $(ABLATION_SEEDS_OUT)/s$$s-$$v.log 2>&1 && \
 	     RAYON_NUM_THREADS=1 $(CARGO) run -q -- eval --data $(DATA)/test --predictor destine \
 	      --weights $(ABLATION_SEEDS_OUT)/s$$s/$$v/best.safetensors \

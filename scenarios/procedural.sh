@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Generates the procedural scenario library (issue #13): 32 networks p01..p32
 # (and the people networks p33..p41 of issue #16, and the training-only
-# networks p42..p76 of session 21)
+# networks p42..p76 of session 21 and p77..p92 of session 22)
 # of five families -- netgenerate grids, spiders (radial cities) and random
 # networks, hand-laid roundabouts and arterials (plain .nod/.edg written by
 # python and converted by netconvert) -- each with seed-dependent flow demand
@@ -973,6 +973,129 @@ build_p76_ped_grid_tls() {
     flows 176 2.0 60 --fringe-factor 5 --min-distance 250
     finish 0 "4x3 grid of fixed-time signals with sidewalks and crossings, 130 m blocks, 2 lanes at 40 km/h, full mix, people walking"
     walkers 276 1.5
+}
+
+# --- session 22: sixteen more training-only networks (suite train_more3) -------
+
+build_p77_rbt_grid4() {
+    plain rbt_grid nx=3 ny=2 r=18 d=240 arm=160
+    netconv --no-turnarounds true
+    vtypes light
+    flows 177 1.8 60 --fringe-factor 5 --min-distance 300
+    finish 0 "3x2 grid of single-lane roundabouts (radius 18 m, 240 m apart), 1 lane at 50 km/h, cars, trucks, motorcycles"
+}
+build_p78_rbt_grid5() {
+    plain rbt_grid nx=4 ny=2 r=14 d=200 arm=140 speed=11.11
+    netconv --no-turnarounds true
+    vtypes cars2
+    flows 178 1.7 60 --fringe-factor 5 --min-distance 300
+    finish 1 "4x2 grid of small single-lane roundabouts (radius 14 m, 200 m apart), 1 lane at 40 km/h, cars of two profiles"
+}
+build_p79_rbt_grid6() {
+    plain rbt_grid nx=2 ny=3 r=26 d=280 arm=180 lanes=2 ring_lanes=2
+    netconv --no-turnarounds true
+    vtypes heavy
+    flows 179 1.4 60 --fringe-factor 5 --min-distance 300
+    finish 0 "2x3 grid of 2-lane roundabouts (radius 26 m, 280 m apart), 2 lanes at 50 km/h, heavy vehicles"
+}
+build_p80_rbt_chain3() {
+    plain rbt_chain n=5 r=16 d=200 side=140
+    netconv --no-turnarounds true
+    vtypes cars3
+    flows 180 1.5 60 --fringe-factor max
+    finish 1 "2-lane road at 60 km/h through five 2-lane roundabouts (radius 16 m, 200 m apart) with 1-lane side streets both ways, cars of three profiles"
+}
+build_p81_rbt_4arm2() {
+    plain rbt_single r=30 arm=220 angles=0,80,180,260 ring_lanes=2 arm_lanes=2 arm_speed=16.67
+    netconv --no-turnarounds true
+    vtypes suburb
+    flows 181 1.5 24 --fringe-factor max
+    finish 0 "2-lane roundabout (radius 30 m) with four irregular 2-lane arms of 220 m at 60 km/h, cars, trucks, motorcycles"
+}
+build_p82_rand_mid2() {
+    netgen 82 --rand --rand.iterations 60 --rand.bidi-probability 1 \
+        --rand.min-distance 120 --rand.max-distance 250 --rand.min-angle 45 --rand.connectivity 0.95 \
+        --random-lanenumber true --default.lanenumber 2 --default.speed 13.89 \
+        --default-junction-type priority --tls.guess true
+    vtypes full
+    flows 182 1.6 70 --fringe-factor 3 --min-distance 300
+    finish 0 "random network (60 iterations, 120-250 m edges), 1-2 lanes at 50 km/h, priority junctions with guessed signals, full mix"
+}
+build_p83_rand_act2() {
+    netgen 83 --rand --rand.iterations 70 --rand.bidi-probability 1 \
+        --rand.min-distance 90 --rand.max-distance 180 --rand.min-angle 45 --rand.connectivity 0.95 \
+        --default.lanenumber 2 --default.speed 13.89 "${ACT[@]}" "${TURN[@]}"
+    vtypes light
+    flows 183 1.5 70 --fringe-factor 3 --min-distance 300
+    finish 1 "random network (70 iterations, 90-180 m edges), actuated signals, 2 lanes + left-turn lanes at 50 km/h, cars, trucks, motorcycles"
+}
+build_p84_rand_rbl3() {
+    netgen 84 --rand --rand.iterations 50 --rand.bidi-probability 1 \
+        --rand.min-distance 80 --rand.max-distance 150 --rand.min-angle 50 --rand.connectivity 0.95 \
+        --default.lanenumber 1 --default.speed 8.33 --default-junction-type right_before_left
+    vtypes cars3
+    flows 184 2.2 50 --fringe-factor 3 --min-distance 200
+    finish 0 "random network (50 iterations, 80-150 m edges), right-before-left, 1 lane at 30 km/h, cars of three profiles"
+}
+build_p85_rand_city() {
+    netgen 85 --rand --rand.iterations 100 --rand.bidi-probability 0.9 \
+        --rand.min-distance 60 --rand.max-distance 160 --rand.min-angle 40 --rand.connectivity 0.95 \
+        --random-lanenumber true --default.lanenumber 2 --default.speed 11.11 \
+        --default-junction-type priority --tls.guess true --tls.guess.threshold 35
+    vtypes heavy
+    flows 185 1.8 80 --fringe-factor 3 --min-distance 250
+    finish 1 "dense city-like random network with 10% one-way streets (100 iterations, 60-160 m edges), 1-2 lanes at 40 km/h, guessed signals, heavy vehicles"
+}
+build_p86_spider_fast2() {
+    netgen 86 --spider --spider.arm-number 6 --spider.circle-number 4 --spider.space-radius 170 \
+        --spider.attach-length 170 --default.lanenumber 2 --default.speed 19.44 \
+        --default-junction-type priority --tls.guess true --tls.guess.threshold 45
+    vtypes suburb
+    flows 186 1.1 60 --fringe-factor 5 --min-distance 500
+    finish 0 "large radial city: 6 arms x 4 rings 170 m apart with a centre, 2 lanes at 70 km/h, guessed signals, cars, trucks, motorcycles"
+}
+build_p87_spider_act2() {
+    netgen 87 --spider --spider.arm-number 7 --spider.circle-number 3 --spider.space-radius 120 \
+        --spider.omit-center true --spider.attach-length 120 \
+        --default.lanenumber 1 --default.speed 13.89 "${ACT[@]}"
+    vtypes bikes
+    flows 187 1.8 60 --fringe-factor 5 --min-distance 250
+    finish 0 "radial city: 7 arms x 3 rings 120 m apart around a ring road, actuated signals, 1 lane at 50 km/h, cars, bicycles, motorcycles"
+}
+build_p88_grid_rect2() {
+    netgen 88 --grid --grid.x-number 5 --grid.y-number 3 --grid.x-length 180 --grid.y-length 90 \
+        --grid.attach-length 100 --default.lanenumber 2 --default.speed 13.89 "${TLS[@]}" "${TURN[@]}"
+    vtypes full
+    flows 188 1.3 70 --fringe-factor 5 --min-distance 300
+    finish 0 "5x3 grid of fixed-time signals, 180 x 90 m blocks, 2 lanes + left-turn lanes at 50 km/h, full mix"
+}
+build_p89_grid_stop3() {
+    netgen 89 --grid --grid.number 4 --grid.length 110 --grid.attach-length 70 \
+        --default.lanenumber 1 --default.speed 11.11 --default-junction-type allway_stop
+    vtypes light
+    flows 189 2.2 60 --fringe-factor 4 --min-distance 200
+    finish 1 "4x4 grid of all-way stops, 110 m blocks, 1 lane at 40 km/h, cars, trucks, motorcycles"
+}
+build_p90_art_grid3() {
+    plain art_grid nx=7 ny=3 dx=150 dy=160 row=1 col=4 attach=180
+    netconv --tls.default-type actuated --no-turnarounds true
+    vtypes light
+    flows 190 1.1 80 -L --fringe-factor 6 --min-distance 400
+    finish 1 "7x3 grid with a 3-lane 60 km/h arterial row and a 2-lane collector column (actuated signals), 1-lane local streets, cars, trucks, motorcycles"
+}
+build_p91_boulevard3() {
+    plain boulevard n=5 d=200 gap=14 side=100
+    netconv --junctions.join true --junctions.join-dist 18 --tls.default-type static --no-turnarounds true
+    vtypes full
+    flows 191 1.2 60 -L --fringe-factor 8 --min-distance 400
+    finish 0 "divided boulevard: two one-way 2-lane carriageways at 70 km/h, 5 signalized cross streets, service streets on both sides, full mix"
+}
+build_p92_grid_prio3() {
+    netgen 92 --grid --grid.x-number 6 --grid.y-number 3 --grid.length 140 --grid.attach-length 120 \
+        --default.lanenumber 2 --default.speed 16.67 --default-junction-type priority
+    vtypes suburb
+    flows 192 1.3 60 --fringe-factor 6 --min-distance 400
+    finish 0 "6x3 grid of priority junctions, 140 m blocks, 2 lanes at 60 km/h, cars, trucks, motorcycles"
 }
 
 ALL=()
