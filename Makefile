@@ -228,12 +228,12 @@ train-more: train-roadway
 	cp $(MORE2_OUT)/best.safetensors predictor/weights/destine_cpu2pfx.safetensors
 	cp $(MORE2_OUT)/best.config.json predictor/weights/destine_cpu2pfx.config.json
 
-# Issue #13, session 22: sixteen more training networks (procedural.sh
-# p77..p92, suite train_more3, seeds 1-2) and more real geometry (RESCO
+# Issue #13, session 22: 32 more training networks (procedural.sh p77..p108,
+# suites train_more3 and train_more4, seeds 1-2) and more real geometry (RESCO
 # cologne8 and arterial4x4 later in their hour: suites train_late and
 # train_late2), added to FULL_MIX3 (FULL_MIX4); 3 epochs from
 # destine_cpu2pfx (runs/cpu2pfy) into runs/cpu2pfz.
-MORE3_SUITES ?= train_more3 train_late train_late2
+MORE3_SUITES ?= train_more3 train_more4 train_late train_late2
 FULL_MIX4 ?= runs/ds/train_full_mix4
 MORE3_OUT ?= runs/cpu2pfz
 train-more3: train-more

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Generates the procedural scenario library (issue #13): 32 networks p01..p32
 # (and the people networks p33..p41 of issue #16, and the training-only
-# networks p42..p76 of session 21 and p77..p92 of session 22)
+# networks p42..p76 of session 21 and p77..p108 of session 22)
 # of five families -- netgenerate grids, spiders (radial cities) and random
 # networks, hand-laid roundabouts and arterials (plain .nod/.edg written by
 # python and converted by netconvert) -- each with seed-dependent flow demand
@@ -975,7 +975,7 @@ build_p76_ped_grid_tls() {
     walkers 276 1.5
 }
 
-# --- session 22: sixteen more training-only networks (suite train_more3) -------
+# --- session 22: 32 more training-only networks (suites train_more3, train_more4) ---
 
 build_p77_rbt_grid4() {
     plain rbt_grid nx=3 ny=2 r=18 d=240 arm=160
@@ -1096,6 +1096,128 @@ build_p92_grid_prio3() {
     vtypes suburb
     flows 192 1.3 60 --fringe-factor 6 --min-distance 400
     finish 0 "6x3 grid of priority junctions, 140 m blocks, 2 lanes at 60 km/h, cars, trucks, motorcycles"
+}
+
+build_p93_rbt_grid7() {
+    plain rbt_grid nx=3 ny=3 r=17 d=190 arm=130
+    netconv --no-turnarounds true
+    vtypes light
+    flows 193 1.6 60 --fringe-factor 5 --min-distance 300
+    finish 0 "3x3 grid of single-lane roundabouts (radius 17 m, 190 m apart), 1 lane at 50 km/h, cars, trucks, motorcycles"
+}
+build_p94_rbt_grid8() {
+    plain rbt_grid nx=4 ny=3 r=20 d=230 arm=150
+    netconv --no-turnarounds true
+    vtypes full
+    flows 194 1.4 70 --fringe-factor 5 --min-distance 350
+    finish 1 "4x3 grid of single-lane roundabouts (radius 20 m, 230 m apart), 1 lane at 50 km/h, full mix"
+}
+build_p95_rbt_chain4() {
+    plain rbt_chain n=6 r=18 d=180 side=120 arms=3
+    netconv --no-turnarounds true
+    vtypes light
+    flows 195 1.4 60 --fringe-factor max
+    finish 0 "2-lane road at 60 km/h through six 2-lane roundabouts (radius 18 m, 180 m apart) with 1-lane side streets on alternating sides, cars, trucks, motorcycles"
+}
+build_p96_rbt_3arm3() {
+    plain rbt_single r=22 arm=240 angles=30,150,270 arm_lanes=2
+    netconv --no-turnarounds true
+    vtypes heavy
+    flows 196 1.7 18 --fringe-factor max
+    finish 0 "single-lane roundabout (radius 22 m) with three 2-lane arms of 240 m, heavy vehicles"
+}
+build_p97_rbt_6arm2() {
+    plain rbt_single r=38 arm=190 angles=0,55,120,180,235,300 ring_lanes=2
+    netconv --no-turnarounds true
+    vtypes cars3
+    flows 197 1.5 36 --fringe-factor max
+    finish 1 "2-lane roundabout (radius 38 m) with six irregular 2-way arms of 190 m, cars of three profiles"
+}
+build_p98_rand_prio3() {
+    netgen 98 --rand --rand.iterations 80 --rand.bidi-probability 1 \
+        --rand.min-distance 80 --rand.max-distance 170 --rand.min-angle 45 --rand.connectivity 0.95 \
+        --default.lanenumber 1 --default.speed 11.11 --default-junction-type priority
+    vtypes light
+    flows 198 1.8 70 --fringe-factor 3 --min-distance 250
+    finish 0 "random network (80 iterations, 80-170 m edges), priority junctions, 1 lane at 40 km/h, cars, trucks, motorcycles"
+}
+build_p99_rand_tls4() {
+    netgen 99 --rand --rand.iterations 45 --rand.bidi-probability 1 \
+        --rand.min-distance 150 --rand.max-distance 300 --rand.min-angle 45 --rand.connectivity 0.95 \
+        --default.lanenumber 2 --default.speed 16.67 "${TLS[@]}" "${TURN[@]}"
+    vtypes suburb
+    flows 199 1.3 60 --fringe-factor 3 --min-distance 500
+    finish 0 "random network (45 iterations, 150-300 m edges), fixed-time signals, 2 lanes + left-turn lanes at 60 km/h, cars, trucks, motorcycles"
+}
+build_p100_rand_oneway3() {
+    netgen 100 --rand --rand.iterations 70 --rand.bidi-probability 0.7 \
+        --rand.min-distance 90 --rand.max-distance 200 --rand.min-angle 40 --rand.connectivity 0.95 \
+        --random-lanenumber true --default.lanenumber 2 --default.speed 13.89 \
+        --default-junction-type priority --tls.guess true
+    vtypes full
+    flows 200 1.8 70 --fringe-factor 3 --min-distance 300
+    finish 0 "random network with 30% one-way streets (70 iterations, 90-200 m edges), 1-2 lanes at 50 km/h, guessed signals, full mix"
+}
+build_p101_rand_act3() {
+    netgen 101 --rand --rand.iterations 60 --rand.bidi-probability 1 \
+        --rand.min-distance 100 --rand.max-distance 220 --rand.min-angle 45 --rand.connectivity 0.95 \
+        --default.lanenumber 1 --default.speed 13.89 "${ACT[@]}"
+    vtypes bikes
+    flows 201 1.9 60 --fringe-factor 3 --min-distance 300
+    finish 1 "random network (60 iterations, 100-220 m edges), actuated signals, 1 lane at 50 km/h, cars, bicycles, motorcycles"
+}
+build_p102_spider_a6c() {
+    netgen 102 --spider --spider.arm-number 6 --spider.circle-number 5 --spider.space-radius 100 \
+        --spider.omit-center true --spider.attach-length 100 --default.lanenumber 1 --default.speed 13.89 \
+        --default-junction-type priority --tls.guess true --tls.guess.threshold 40
+    vtypes cars3
+    flows 202 1.6 60 --fringe-factor 5 --min-distance 300
+    finish 0 "radial city: 6 arms x 5 rings 100 m apart around a ring road, guessed signals, 1 lane at 50 km/h, cars of three profiles"
+}
+build_p103_spider_rbl2() {
+    netgen 103 --spider --spider.arm-number 5 --spider.circle-number 4 --spider.space-radius 80 \
+        --spider.attach-length 80 --default.lanenumber 1 --default.speed 8.33 \
+        --default-junction-type right_before_left
+    vtypes cars2
+    flows 203 2.4 50 --fringe-factor 4 --min-distance 200
+    finish 0 "radial city: 5 arms x 4 rings 80 m apart with a centre, right-before-left, 1 lane at 30 km/h, cars of two profiles"
+}
+build_p104_spider_tls3() {
+    netgen 104 --spider --spider.arm-number 8 --spider.circle-number 3 --spider.space-radius 140 \
+        --spider.omit-center true --spider.attach-length 140 \
+        --default.lanenumber 2 --default.speed 13.89 "${TLS[@]}" "${TURN[@]}"
+    vtypes heavy
+    flows 204 1.3 70 --fringe-factor 5 --min-distance 300
+    finish 0 "radial city: 8 arms x 3 rings 140 m apart around a ring road, fixed-time signals, 2 lanes + left-turn lanes at 50 km/h, heavy vehicles"
+}
+build_p105_grid_act6() {
+    netgen 105 --grid --grid.number 5 --grid.length 150 --grid.attach-length 100 \
+        --default.lanenumber 2 --default.speed 13.89 "${ACT[@]}"
+    vtypes light
+    flows 205 1.3 70 --fringe-factor 5 --min-distance 300
+    finish 1 "5x5 grid of actuated signals, 150 m blocks, 2 lanes at 50 km/h, cars, trucks, motorcycles"
+}
+build_p106_grid_long() {
+    netgen 106 --grid --grid.x-number 8 --grid.y-number 2 --grid.x-length 120 --grid.y-length 200 \
+        --grid.attach-length 100 --random-lanenumber true --default.lanenumber 2 --default.speed 13.89 \
+        --default-junction-type priority --tls.guess true
+    vtypes full
+    flows 206 1.4 70 --fringe-factor 5 --min-distance 300
+    finish 0 "8x2 grid of 1-2 lane streets (120 x 200 m blocks) at 50 km/h, priority junctions with guessed signals, full mix"
+}
+build_p107_art_grid4() {
+    plain art_grid nx=6 ny=5 dx=130 dy=120 row=3 col=1 attach=160
+    netconv --tls.default-type static --no-turnarounds true
+    vtypes cars3
+    flows 207 1.2 80 -L --fringe-factor 6 --min-distance 350
+    finish 0 "6x5 grid with a 3-lane 60 km/h arterial row and a 2-lane collector column (fixed-time signals), 1-lane local streets, cars of three profiles"
+}
+build_p108_boulevard4() {
+    plain boulevard n=6 d=180 gap=18 side=110
+    netconv --junctions.join true --junctions.join-dist 22 --tls.default-type actuated --no-turnarounds true
+    vtypes light
+    flows 208 1.2 60 -L --fringe-factor 8 --min-distance 400
+    finish 1 "divided boulevard: two one-way 2-lane carriageways at 70 km/h, 6 actuated cross streets, service streets on both sides, cars, trucks, motorcycles"
 }
 
 ALL=()
