@@ -228,22 +228,31 @@ train-more: train-roadway
 	cp $(MORE2_OUT)/best.safetensors predictor/weights/destine_cpu2pfx.safetensors
 	cp $(MORE2_OUT)/best.config.json predictor/weights/destine_cpu2pfx.config.json
 
-# Issue #13, session 22: 32 more training networks (procedural.sh p77..p108,
-# suites train_more3 and train_more4, seeds 1-2) and more real geometry (RESCO
-# cologne8 and arterial4x4 later in their hour: suites train_late and
-# train_late2), added to FULL_MIX3 (FULL_MIX4); 3 epochs from
-# destine_cpu2pfx (runs/cpu2pfy) into runs/cpu2pfz.
+# Issue #13, session 22: 48 more training networks (procedural.sh p77..p124,
+# suites train_more3..train_more5, 16 each, seeds 1-2) and more real
+# geometry (RESCO cologne8 and arterial4x4 later in their hour: suites
+# train_late and train_late2). Round 1: the first 32 and the late runs
+# added to FULL_MIX3 (FULL_MIX4, 25,878 windows), 3 epochs from
+# destine_cpu2pfx (runs/cpu2pfy) into runs/cpu2pfz; round 2: train_more5
+# added too (FULL_MIX5, 29,174), 2 epochs into runs/cpu2pfz2.
 MORE3_SUITES ?= train_more3 train_more4 train_late train_late2
+MORE5_SUITES ?= train_more5
 FULL_MIX4 ?= runs/ds/train_full_mix4
+FULL_MIX5 ?= runs/ds/train_full_mix5
 MORE3_OUT ?= runs/cpu2pfz
+MORE5_OUT ?= runs/cpu2pfz2
+MORE3_TRAIN = RAYON_NUM_THREADS=1 $(CARGO) run -- train --val $(DATA)/val --preset cpu2 \
+  --pedestrians-on-roadway --manoeuvre-loss-weight 3 --batch-size 4 --resume
 train-more3: train-more
 	scenarios/procedural.sh
-	for s in $(MORE3_SUITES); do \
+	for s in $(MORE3_SUITES) $(MORE5_SUITES); do \
 	  test -f $(DATA)/$$s.json || $(CARGO) run -q -- harvest scenarios/suites/$$s.toml \
 	    --out $(DATA)/$$s --stride-s 2 --jobs 2 --quiet --summary $(DATA)/$$s.json || exit 1; \
 	done
 	test -d $(FULL_MIX4) || tools/mix_windows.sh $(FULL_MIX4) $(FULL_MIX3) $(addprefix $(DATA)/,$(MORE3_SUITES))
-	$(MORE_TRAIN) --train $(FULL_MIX4) --init $(MORE2_OUT)/best.safetensors --seed 71 --out $(MORE3_OUT)
+	test -d $(FULL_MIX5) || tools/mix_windows.sh $(FULL_MIX5) $(FULL_MIX4) $(addprefix $(DATA)/,$(MORE5_SUITES))
+	$(MORE3_TRAIN) --train $(FULL_MIX4) --init $(MORE2_OUT)/best.safetensors --epochs 3 --seed 71 --out $(MORE3_OUT)
+	$(MORE3_TRAIN) --train $(FULL_MIX5) --init $(MORE3_OUT)/best.safetensors --epochs 2 --seed 73 --out $(MORE5_OUT)
 
 # Issue #13's size study (session 14): the cpu2 and mid presets from scratch
 # on the same data, recipe and seed, 3 epochs each, one thread each side by

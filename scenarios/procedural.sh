@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Generates the procedural scenario library (issue #13): 32 networks p01..p32
 # (and the people networks p33..p41 of issue #16, and the training-only
-# networks p42..p76 of session 21 and p77..p108 of session 22)
+# networks p42..p76 of session 21 and p77..p124 of session 22)
 # of five families -- netgenerate grids, spiders (radial cities) and random
 # networks, hand-laid roundabouts and arterials (plain .nod/.edg written by
 # python and converted by netconvert) -- each with seed-dependent flow demand
@@ -975,7 +975,7 @@ build_p76_ped_grid_tls() {
     walkers 276 1.5
 }
 
-# --- session 22: 32 more training-only networks (suites train_more3, train_more4) ---
+# --- session 22: 48 more training-only networks (suites train_more3..train_more5) ---
 
 build_p77_rbt_grid4() {
     plain rbt_grid nx=3 ny=2 r=18 d=240 arm=160
@@ -1218,6 +1218,124 @@ build_p108_boulevard4() {
     vtypes light
     flows 208 1.2 60 -L --fringe-factor 8 --min-distance 400
     finish 1 "divided boulevard: two one-way 2-lane carriageways at 70 km/h, 6 actuated cross streets, service streets on both sides, cars, trucks, motorcycles"
+}
+
+build_p109_rbt_chain5() {
+    plain rbt_chain n=4 r=24 d=260 side=160
+    netconv --no-turnarounds true
+    vtypes full
+    flows 209 1.5 50 --fringe-factor max
+    finish 1 "2-lane road at 60 km/h through four 2-lane roundabouts (radius 24 m, 260 m apart) with 1-lane side streets both ways, full mix"
+}
+build_p110_rbt_5arm2() {
+    plain rbt_single r=18 arm=200 angles=0,70,150,220,290
+    netconv --no-turnarounds true
+    vtypes light
+    flows 210 1.8 30 --fringe-factor max
+    finish 0 "single-lane roundabout (radius 18 m) with five irregular 2-way arms of 200 m, cars, trucks, motorcycles"
+}
+build_p111_rbt_mini() {
+    plain rbt_single r=10 arm=160 angles=0,90,180,270 arm_speed=8.33
+    netconv --no-turnarounds true
+    vtypes cars2
+    flows 211 2.0 24 --fringe-factor max
+    finish 0 "mini roundabout (radius 10 m) with four 2-way arms of 160 m at 30 km/h, cars of two profiles"
+}
+build_p112_rbt_grid9() {
+    plain rbt_grid nx=2 ny=2 r=30 d=300 arm=200 lanes=2 ring_lanes=2 speed=16.67
+    netconv --no-turnarounds true
+    vtypes suburb
+    flows 212 1.3 50 --fringe-factor 5 --min-distance 300
+    finish 0 "2x2 grid of 2-lane roundabouts (radius 30 m, 300 m apart), 2 lanes at 60 km/h, cars, trucks, motorcycles"
+}
+build_p113_rbt_grid10() {
+    plain rbt_grid nx=5 ny=2 r=15 d=170 arm=120
+    netconv --no-turnarounds true
+    vtypes bikes
+    flows 213 1.7 60 --fringe-factor 5 --min-distance 300
+    finish 1 "5x2 grid of single-lane roundabouts (radius 15 m, 170 m apart), 1 lane at 50 km/h, cars, bicycles, motorcycles"
+}
+build_p114_rand_sparse2() {
+    netgen 114 --rand --rand.iterations 30 --rand.bidi-probability 1 \
+        --rand.min-distance 200 --rand.max-distance 400 --rand.min-angle 50 --rand.connectivity 0.95 \
+        --default.lanenumber 1 --default.speed 19.44 --default-junction-type priority
+    vtypes suburb
+    flows 214 1.8 50 --fringe-factor 3 --min-distance 600
+    finish 0 "sparse random network (30 iterations, 200-400 m edges), priority junctions, 1 lane at 70 km/h, cars, trucks, motorcycles"
+}
+build_p115_rand_dense3() {
+    netgen 115 --rand --rand.iterations 110 --rand.bidi-probability 1 \
+        --rand.min-distance 50 --rand.max-distance 120 --rand.min-angle 40 --rand.connectivity 0.95 \
+        --default.lanenumber 1 --default.speed 8.33 --default-junction-type priority --tls.guess true
+    vtypes cars3
+    flows 215 2.0 80 --fringe-factor 3 --min-distance 200
+    finish 0 "dense random network (110 iterations, 50-120 m edges), 1 lane at 30 km/h, priority junctions with guessed signals, cars of three profiles"
+}
+build_p116_rand_wide2() {
+    netgen 116 --rand --rand.iterations 50 --rand.bidi-probability 1 \
+        --rand.min-distance 150 --rand.max-distance 280 --rand.min-angle 45 --rand.connectivity 0.95 \
+        --default.lanenumber 3 --default.speed 16.67 "${ACT[@]}" "${TURN[@]}"
+    vtypes heavy
+    flows 216 1.0 60 --fringe-factor 3 --min-distance 500
+    finish 0 "random network (50 iterations, 150-280 m edges), actuated signals, 3 lanes + left-turn lanes at 60 km/h, heavy vehicles"
+}
+build_p117_rand_prio4() {
+    netgen 117 --rand --rand.iterations 60 --rand.bidi-probability 1 \
+        --rand.min-distance 120 --rand.max-distance 240 --rand.min-angle 45 --rand.connectivity 0.95 \
+        --default.lanenumber 2 --default.speed 13.89 --default-junction-type priority
+    vtypes bikes
+    flows 217 1.6 60 --fringe-factor 3 --min-distance 300
+    finish 1 "random network (60 iterations, 120-240 m edges), priority junctions, 2 lanes at 50 km/h, cars, bicycles, motorcycles"
+}
+build_p118_spider_a4c() {
+    netgen 118 --spider --spider.arm-number 4 --spider.circle-number 6 --spider.space-radius 70 \
+        --spider.attach-length 80 --default.lanenumber 1 --default.speed 11.11 --default-junction-type priority
+    vtypes light
+    flows 218 2.0 50 --fringe-factor 4 --min-distance 200
+    finish 0 "radial city: 4 arms x 6 rings 70 m apart with a centre, priority junctions, 1 lane at 40 km/h, cars, trucks, motorcycles"
+}
+build_p119_spider_a10() {
+    netgen 119 --spider --spider.arm-number 10 --spider.circle-number 2 --spider.space-radius 160 \
+        --spider.omit-center true --spider.attach-length 140 \
+        --default.lanenumber 1 --default.speed 13.89 "${TLS[@]}"
+    vtypes full
+    flows 219 1.6 60 --fringe-factor 5 --min-distance 250
+    finish 0 "radial city: 10 arms x 2 rings 160 m apart around a ring road, fixed-time signals, 1 lane at 50 km/h, full mix"
+}
+build_p120_spider_wide() {
+    netgen 120 --spider --spider.arm-number 4 --spider.circle-number 4 --spider.space-radius 220 \
+        --spider.attach-length 200 --default.lanenumber 3 --default.speed 16.67 "${ACT[@]}"
+    vtypes heavy
+    flows 220 1.0 60 --fringe-factor 5 --min-distance 500
+    finish 1 "radial city: 4 arms x 4 rings 220 m apart with a centre, actuated signals, 3 lanes at 60 km/h, heavy vehicles"
+}
+build_p121_grid_3lane() {
+    netgen 121 --grid --grid.x-number 4 --grid.y-number 3 --grid.length 250 --grid.attach-length 150 \
+        --default.lanenumber 3 --default.speed 16.67 "${TLS[@]}" "${TURN[@]}"
+    vtypes suburb
+    flows 221 0.9 60 --fringe-factor 6 --min-distance 500
+    finish 0 "4x3 grid of fixed-time signals, 250 m blocks, 3 lanes + left-turn lanes at 60 km/h, cars, trucks, motorcycles"
+}
+build_p122_grid_small() {
+    netgen 122 --grid --grid.number 7 --grid.length 70 --grid.attach-length 50 \
+        --default.lanenumber 1 --default.speed 8.33 --default-junction-type right_before_left
+    vtypes cars3
+    flows 222 2.2 60 --fringe-factor 4 --min-distance 200
+    finish 1 "7x7 grid of right-before-left junctions, 70 m blocks, 1 lane at 30 km/h, cars of three profiles"
+}
+build_p123_art_grid5() {
+    plain art_grid nx=8 ny=4 dx=120 dy=140 row=2 col=5 attach=200
+    netconv --tls.default-type actuated --no-turnarounds true
+    vtypes heavy
+    flows 223 1.1 80 -L --fringe-factor 6 --min-distance 400
+    finish 0 "8x4 grid with a 3-lane 60 km/h arterial row and a 2-lane collector column (actuated signals), 1-lane local streets, heavy vehicles"
+}
+build_p124_boulevard5() {
+    plain boulevard n=4 d=280 gap=24 side=150
+    netconv --junctions.join true --junctions.join-dist 28 --tls.default-type static --no-turnarounds true
+    vtypes bikes
+    flows 224 1.2 60 -L --fringe-factor 8 --min-distance 400
+    finish 0 "divided boulevard: two one-way 2-lane carriageways at 70 km/h, 4 signalized cross streets, service streets on both sides, cars, bicycles, motorcycles"
 }
 
 ALL=()
