@@ -253,8 +253,8 @@ train-more3: train-more
 	test -d $(FULL_MIX5) || tools/mix_windows.sh $(FULL_MIX5) $(FULL_MIX4) $(addprefix $(DATA)/,$(MORE5_SUITES))
 	$(MORE3_TRAIN) --train $(FULL_MIX4) --init $(MORE2_OUT)/best.safetensors --epochs 3 --seed 71 --out $(MORE3_OUT)
 	$(MORE3_TRAIN) --train $(FULL_MIX5) --init $(MORE3_OUT)/best.safetensors --epochs 2 --seed 73 --out $(MORE5_OUT)
-	cp $(MORE3_OUT)/best.safetensors predictor/weights/destine_cpu2pfz.safetensors
-	cp $(MORE3_OUT)/best.config.json predictor/weights/destine_cpu2pfz.config.json
+	cp $(MORE5_OUT)/best.safetensors predictor/weights/destine_cpu2pfz.safetensors
+	cp $(MORE5_OUT)/best.config.json predictor/weights/destine_cpu2pfz.config.json
 
 # Issue #13's size study (session 14): the cpu2 and mid presets from scratch
 # on the same data, recipe and seed, 3 epochs each, one thread each side by
