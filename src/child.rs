@@ -40,7 +40,9 @@ pub fn run_to_end(mut cmd: Command) -> Result<Option<ExitStatus>, String> {
 }
 
 /// Runs `cmd` to its end ([`run_to_end`]) and parses the JSON it left at
-/// `result` (removed afterwards); the error says why there is none.
+/// `result` (removed afterwards); the error says why there is none (a child
+/// killed by the signal passed on to it, before it could catch it, reads
+/// `interrupted by SIGTERM` as one that caught it does).
 pub fn run_for_json<T: serde::de::DeserializeOwned>(
     cmd: Command,
     result: &Path,
@@ -52,6 +54,16 @@ pub fn run_for_json<T: serde::de::DeserializeOwned>(
         .and_then(|t| serde_json::from_str::<T>(&t).map_err(|e| e.to_string()));
     let _ = std::fs::remove_file(result);
     read.map_err(|e| {
+        // Killed by the very signal passed on to it, before it could catch
+        // it (still starting up): it was cut short like the jobs in flight.
+        if let (Some(sig), Some(signal)) = (
+            crate::signals::received(),
+            status.and_then(|s| std::os::unix::process::ExitStatusExt::signal(&s)),
+        ) {
+            if sig == signal {
+                return crate::signals::interrupted_text(sig);
+            }
+        }
         format!(
             "its process ({}) left no result ({e})",
             status.map_or_else(|| "status unknown".to_string(), |s| s.to_string())
