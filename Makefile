@@ -213,7 +213,7 @@ ROADWAY3_OUT ?= runs/cpu2pfr3
 MORE_OUT ?= runs/cpu2pfx
 MORE2_OUT ?= runs/cpu2pfy
 MORE_TRAIN = RAYON_NUM_THREADS=1 $(CARGO) run -- train --val $(DATA)/val --preset cpu2 \
-  --pedestrians-on-roadway --manoeuvre-loss-weight 3 --epochs 3 --batch-size 4 --resume
+  --pedestrians-on-roadway --manoeuvre-loss-weight 3 --batch-size 4 --resume
 train-more: train-roadway
 	scenarios/procedural.sh
 	for s in train_more train_more2; do \
@@ -222,9 +222,9 @@ train-more: train-roadway
 	done
 	test -d $(FULL_MIX2) || tools/mix_windows.sh $(FULL_MIX2) $(FULL_MIX) $(MORE)
 	test -d $(FULL_MIX3) || tools/mix_windows.sh $(FULL_MIX3) $(FULL_MIX2) $(MORE2)
-	$(MORE_TRAIN) --train $(FULL_MIX) --init $(ROADWAY2_OUT)/best.safetensors --seed 55 --out $(ROADWAY3_OUT)
-	$(MORE_TRAIN) --train $(FULL_MIX2) --init $(ROADWAY3_OUT)/best.safetensors --seed 63 --out $(MORE_OUT)
-	$(MORE_TRAIN) --train $(FULL_MIX3) --init $(MORE_OUT)/best.safetensors --seed 67 --out $(MORE2_OUT)
+	$(MORE_TRAIN) --train $(FULL_MIX) --init $(ROADWAY2_OUT)/best.safetensors --epochs 3 --seed 55 --out $(ROADWAY3_OUT)
+	$(MORE_TRAIN) --train $(FULL_MIX2) --init $(ROADWAY3_OUT)/best.safetensors --epochs 3 --seed 63 --out $(MORE_OUT)
+	$(MORE_TRAIN) --train $(FULL_MIX3) --init $(MORE_OUT)/best.safetensors --epochs 3 --seed 67 --out $(MORE2_OUT)
 	cp $(MORE2_OUT)/best.safetensors predictor/weights/destine_cpu2pfx.safetensors
 	cp $(MORE2_OUT)/best.config.json predictor/weights/destine_cpu2pfx.config.json
 
@@ -241,8 +241,6 @@ FULL_MIX4 ?= runs/ds/train_full_mix4
 FULL_MIX5 ?= runs/ds/train_full_mix5
 MORE3_OUT ?= runs/cpu2pfz
 MORE5_OUT ?= runs/cpu2pfz2
-MORE3_TRAIN = RAYON_NUM_THREADS=1 $(CARGO) run -- train --val $(DATA)/val --preset cpu2 \
-  --pedestrians-on-roadway --manoeuvre-loss-weight 3 --batch-size 4 --resume
 train-more3: train-more
 	scenarios/procedural.sh
 	for s in $(MORE3_SUITES) $(MORE5_SUITES); do \
@@ -251,8 +249,8 @@ train-more3: train-more
 	done
 	test -d $(FULL_MIX4) || tools/mix_windows.sh $(FULL_MIX4) $(FULL_MIX3) $(addprefix $(DATA)/,$(MORE3_SUITES))
 	test -d $(FULL_MIX5) || tools/mix_windows.sh $(FULL_MIX5) $(FULL_MIX4) $(addprefix $(DATA)/,$(MORE5_SUITES))
-	$(MORE3_TRAIN) --train $(FULL_MIX4) --init $(MORE2_OUT)/best.safetensors --epochs 3 --seed 71 --out $(MORE3_OUT)
-	$(MORE3_TRAIN) --train $(FULL_MIX5) --init $(MORE3_OUT)/best.safetensors --epochs 2 --seed 73 --out $(MORE5_OUT)
+	$(MORE_TRAIN) --train $(FULL_MIX4) --init $(MORE2_OUT)/best.safetensors --epochs 3 --seed 71 --out $(MORE3_OUT)
+	$(MORE_TRAIN) --train $(FULL_MIX5) --init $(MORE3_OUT)/best.safetensors --epochs 2 --seed 73 --out $(MORE5_OUT)
 	cp $(MORE5_OUT)/best.safetensors predictor/weights/destine_cpu2pfz.safetensors
 	cp $(MORE5_OUT)/best.config.json predictor/weights/destine_cpu2pfz.config.json
 

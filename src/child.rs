@@ -2,6 +2,7 @@
 //! `suite --jobs N` and `harvest --jobs N` run each job in a child of their
 //! own and read back what it wrote.
 
+use std::os::unix::process::ExitStatusExt;
 use std::path::Path;
 use std::process::{Command, ExitStatus, Stdio};
 
@@ -56,13 +57,10 @@ pub fn run_for_json<T: serde::de::DeserializeOwned>(
     read.map_err(|e| {
         // Killed by the very signal passed on to it, before it could catch
         // it (still starting up): it was cut short like the jobs in flight.
-        if let (Some(sig), Some(signal)) = (
-            crate::signals::received(),
-            status.and_then(|s| std::os::unix::process::ExitStatusExt::signal(&s)),
-        ) {
-            if sig == signal {
-                return crate::signals::interrupted_text(sig);
-            }
+        if let Some(sig) =
+            crate::signals::received().filter(|&sig| status.and_then(|s| s.signal()) == Some(sig))
+        {
+            return crate::signals::interrupted_text(sig);
         }
         format!(
             "its process ({}) left no result ({e})",

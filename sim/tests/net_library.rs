@@ -157,9 +157,9 @@ fn suite_networks(name: &str) -> BTreeSet<String> {
         .collect()
 }
 
-/// Issue #13's split: whole networks apart in train_big (with train_more,
-/// train_more2, train_more3, train_more4, train_more5 and the later-hour RESCO runs of train_late and
-/// train_late2) / val_big / test_big, RESCO ingolstadt* (and cologne1/3,
+/// Issue #13's split: whole networks apart in train_big (with train_more ..
+/// train_more5 and the later-hour RESCO runs of train_late and train_late2)
+/// / val_big / test_big, RESCO ingolstadt* (and cologne1/3,
 /// parts of cologne8) in none of them, and the held-out closed-loop suite
 /// free of anything trained or selected on. Every procedural network named
 /// is one procedural.sh builds.
