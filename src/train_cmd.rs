@@ -4,10 +4,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 use destine_predictor::config::PredictorConfig;
-use destine_predictor::dataset::cache::{load_samples_cached, CacheOutcome};
+use destine_predictor::dataset::cache::{load_samples_cached, open_samples_cached, CacheOutcome};
 use destine_predictor::dataset::find_scenario_dirs;
 use destine_predictor::sample::TrainSample;
-use destine_predictor::train::{train, write_curves, TrainConfig};
+use destine_predictor::train::{train, write_curves, SampleSet, TrainConfig};
 use destine_sim::record::Recorder;
 
 #[derive(Debug, clap::Args)]
@@ -78,6 +78,11 @@ pub struct TrainArgs {
     /// sorted order (for ablations at a size that fits the machine).
     #[arg(long)]
     pub limit: Option<usize>,
+    /// Hold every training sample in memory instead of reading each from
+    /// the sample cache when its batch comes (the same samples and order,
+    /// so the same run; only memory and time differ).
+    #[arg(long)]
+    pub in_memory: bool,
 }
 
 /// At most `limit` items, evenly spaced: item i is kept when
@@ -95,7 +100,8 @@ fn evenly_spaced<T>(items: Vec<T>, limit: Option<usize>) -> Vec<T> {
     }
 }
 
-fn load_all(root: &Path, limit: Option<usize>) -> anyhow::Result<Vec<TrainSample>> {
+/// The scenario folders of `root` (at most `limit`, evenly spaced).
+fn scenario_dirs(root: &Path, limit: Option<usize>) -> anyhow::Result<Vec<PathBuf>> {
     let dirs = evenly_spaced(find_scenario_dirs(root)?, limit);
     if dirs.is_empty() {
         bail!(
@@ -103,21 +109,48 @@ fn load_all(root: &Path, limit: Option<usize>) -> anyhow::Result<Vec<TrainSample
             root.display()
         );
     }
-    let t0 = std::time::Instant::now();
-    let (samples, outcome) = load_samples_cached(root, &dirs)
-        .with_context(|| format!("loading the samples of {}", root.display()))?;
+    Ok(dirs)
+}
+
+fn report_load(root: &Path, what: &str, n: usize, t0: std::time::Instant, outcome: CacheOutcome) {
     let how = match outcome {
         CacheOutcome::Hit(dir) => format!("from the cache {}", dir.display()),
         CacheOutcome::Written(dir) => format!("converted, cached in {}", dir.display()),
         CacheOutcome::NotWritten(why) => format!("converted; not cached: {why}"),
     };
     eprintln!(
-        "{}: {} samples in {:.1} s ({how})",
+        "{}: {n} samples {what} in {:.1} s ({how})",
         root.display(),
-        samples.len(),
         t0.elapsed().as_secs_f64()
     );
+}
+
+/// Every sample of `root`, in memory.
+fn load_all(root: &Path, limit: Option<usize>) -> anyhow::Result<Vec<TrainSample>> {
+    let dirs = scenario_dirs(root, limit)?;
+    let t0 = std::time::Instant::now();
+    let (samples, outcome) = load_samples_cached(root, &dirs)
+        .with_context(|| format!("loading the samples of {}", root.display()))?;
+    report_load(root, "loaded", samples.len(), t0, outcome);
     Ok(samples)
+}
+
+/// The training samples of `root`: in memory, or left in its sample cache
+/// and read per batch.
+fn training_set(
+    root: &Path,
+    limit: Option<usize>,
+    in_memory: bool,
+) -> anyhow::Result<Box<dyn SampleSet>> {
+    if in_memory {
+        return Ok(Box::new(load_all(root, limit)?));
+    }
+    let dirs = scenario_dirs(root, limit)?;
+    let t0 = std::time::Instant::now();
+    let (samples, outcome) = open_samples_cached(root, &dirs)
+        .with_context(|| format!("indexing the samples of {}", root.display()))?;
+    report_load(root, "indexed (read per batch)", samples.len(), t0, outcome);
+    Ok(Box::new(samples))
 }
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
@@ -152,7 +185,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         manoeuvre_loss_weight: w,
         ..tc
     };
-    let train_set = load_all(&args.train, args.limit)?;
+    let train_set = training_set(&args.train, args.limit, args.in_memory)?;
     let val_set = load_all(&args.val, None)?;
     eprintln!(
         "training {} preset ({} variant) on {} samples, validating on {}; output in {}",
@@ -197,7 +230,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let outcome = train(
         &cfg,
         &tc,
-        &train_set,
+        train_set.as_ref(),
         &val_set,
         &args.out,
         args.resume,

@@ -15,6 +15,7 @@
 //! Every random choice is drawn from the seed and the step (or epoch and
 //! sample), never from a stream, so a resumed run continues bit for bit.
 
+use std::borrow::Cow;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -222,6 +223,59 @@ pub enum TrainError {
     NoSamples,
     #[error("loss is not finite ({0}) at step {1}")]
     NonFiniteLoss(f64, usize),
+    #[error("training data: {0}")]
+    Dataset(#[from] crate::dataset::DatasetError),
+    #[error("no sample {index} (the set holds {len})")]
+    NoSuchSample { index: usize, len: usize },
+}
+
+/// Training samples by index: held in memory (a slice or `Vec`) or read
+/// from disk on use ([`crate::dataset::cache::CachedSamples`]), with the
+/// same samples in the same order either way.
+pub trait SampleSet {
+    fn len(&self) -> usize;
+
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Sample `index` (`< len()`).
+    fn sample(&self, index: usize) -> Result<Cow<'_, TrainSample>, TrainError>;
+
+    /// Checks every sample ([`TrainSample::validate`]).
+    fn validate(&self) -> Result<(), TrainError> {
+        for index in 0..self.len() {
+            self.sample(index)?
+                .validate()
+                .map_err(|source| TrainError::Sample { index, source })?;
+        }
+        Ok(())
+    }
+}
+
+impl SampleSet for [TrainSample] {
+    fn len(&self) -> usize {
+        <[TrainSample]>::len(self)
+    }
+
+    fn sample(&self, index: usize) -> Result<Cow<'_, TrainSample>, TrainError> {
+        self.get(index)
+            .map(Cow::Borrowed)
+            .ok_or(TrainError::NoSuchSample {
+                index,
+                len: <[TrainSample]>::len(self),
+            })
+    }
+}
+
+impl SampleSet for Vec<TrainSample> {
+    fn len(&self) -> usize {
+        self.as_slice().len()
+    }
+
+    fn sample(&self, index: usize) -> Result<Cow<'_, TrainSample>, TrainError> {
+        self.as_slice().sample(index)
+    }
 }
 
 /// The numbers of one epoch.
@@ -783,9 +837,9 @@ impl Trainer {
 
     /// Runs one epoch (the next one): shuffled batches, then validation,
     /// checkpoint, best model and curves under `out_dir` (if given).
-    pub fn run_epoch(
+    pub fn run_epoch<S: SampleSet + ?Sized>(
         &mut self,
-        train: &[TrainSample],
+        train: &S,
         val: &[TrainSample],
         out_dir: Option<&Path>,
     ) -> Result<EpochStats, TrainError> {
@@ -817,20 +871,18 @@ impl Trainer {
         let mut forced = 0usize;
         let mut lr = self.learning_rate_at(self.state.step);
         for (bi, idx) in order.chunks(bs).enumerate() {
-            let mirrored: Vec<(usize, TrainSample)> = idx
-                .iter()
-                .filter(|&&i| self.mirrored_in(epoch, i))
-                .map(|&i| (i, train[i].mirrored()))
-                .collect();
-            let batch: Vec<&TrainSample> = idx
+            let samples = idx
                 .iter()
                 .map(|&i| {
-                    mirrored
-                        .iter()
-                        .find(|(j, _)| *j == i)
-                        .map_or(&train[i], |(_, m)| m)
+                    let s = train.sample(i)?;
+                    Ok(if self.mirrored_in(epoch, i) {
+                        Cow::Owned(s.mirrored())
+                    } else {
+                        s
+                    })
                 })
-                .collect();
+                .collect::<Result<Vec<_>, TrainError>>()?;
+            let batch: Vec<&TrainSample> = samples.iter().map(AsRef::as_ref).collect();
             let teacher = self.teacher_forcing_at(epoch, self.state.step);
             forced += usize::from(teacher);
             let st = self.train_step(&batch, teacher)?;
@@ -882,16 +934,20 @@ impl Trainer {
     }
 
     /// Runs the remaining epochs; `on_epoch` sees each epoch's numbers.
-    pub fn fit(
+    pub fn fit<S: SampleSet + ?Sized>(
         &mut self,
-        train: &[TrainSample],
+        train: &S,
         val: &[TrainSample],
         out_dir: Option<&Path>,
         on_epoch: &mut dyn FnMut(&EpochStats),
     ) -> Result<(), TrainError> {
-        for (index, s) in train.iter().chain(val.iter()).enumerate() {
-            s.validate()
-                .map_err(|source| TrainError::Sample { index, source })?;
+        train.validate()?;
+        // Validation samples are numbered after the training ones.
+        for (i, s) in val.iter().enumerate() {
+            s.validate().map_err(|source| TrainError::Sample {
+                index: train.len() + i,
+                source,
+            })?;
         }
         while self.state.next_epoch < self.tc.epochs {
             let stats = self.run_epoch(train, val, out_dir)?;
@@ -968,10 +1024,10 @@ pub struct TrainOutcome {
 /// starts from `init`'s weights (fine-tuning: fresh optimizer and schedule)
 /// or from a fresh initialization.
 #[allow(clippy::too_many_arguments)] // the data, where, and how to start
-pub fn train(
+pub fn train<S: SampleSet + ?Sized>(
     cfg: &PredictorConfig,
     tc: &TrainConfig,
-    train: &[TrainSample],
+    train: &S,
     val: &[TrainSample],
     out_dir: &Path,
     resume: bool,

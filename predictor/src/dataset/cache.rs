@@ -7,6 +7,11 @@
 //! root/.destine-cache/<key>/shard-0000.bin   MessagePack Vec<TrainSample>, fields by name
 //! ```
 //!
+//! A shard is a MessagePack array whose items are the samples, one after
+//! the other; [`open_samples_cached`] indexes where each one starts, so that
+//! a training set larger than memory is read one sample at a time on use
+//! ([`CachedSamples`]) instead of all at once ([`load_samples_cached`]).
+//!
 //! `<key>` is a SHA-256 over the [`SourceStamp`]s of the scenario folders
 //! asked for (relative path, both file sizes and modification times) and
 //! [`CACHE_FORMAT`]: a different subset, a re-harvested folder or a new
@@ -14,6 +19,8 @@
 //! the stamps, so a key is never trusted on its hash alone. A cache that
 //! cannot be written is reported and skipped; the samples are still returned.
 
+use std::borrow::Cow;
+use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
@@ -22,6 +29,7 @@ use sha2::{Digest, Sha256};
 
 use super::{load_sample, DatasetError, ScenarioFiles};
 use crate::sample::TrainSample;
+use crate::train::{SampleSet, TrainError};
 
 /// Folder under a dataset root that holds its caches.
 pub const CACHE_DIR: &str = ".destine-cache";
@@ -105,12 +113,15 @@ pub fn cache_dir_for(root: &Path, stamps: &[SourceStamp]) -> PathBuf {
     root.join(CACHE_DIR).join(key)
 }
 
-fn read_cache(dir: &Path, stamps: &[SourceStamp]) -> Option<Vec<TrainSample>> {
+/// The manifest in `dir` when it is of this format and these stamps.
+fn read_manifest(dir: &Path, stamps: &[SourceStamp]) -> Option<Manifest> {
     let text = std::fs::read_to_string(dir.join(MANIFEST)).ok()?;
     let manifest: Manifest = serde_json::from_str(&text).ok()?;
-    if manifest.format != CACHE_FORMAT || manifest.sources != stamps {
-        return None;
-    }
+    (manifest.format == CACHE_FORMAT && manifest.sources == stamps).then_some(manifest)
+}
+
+fn read_cache(dir: &Path, stamps: &[SourceStamp]) -> Option<Vec<TrainSample>> {
+    let manifest = read_manifest(dir, stamps)?;
     let mut out = Vec::with_capacity(stamps.len());
     for shard in &manifest.shards {
         let bytes = std::fs::read(dir.join(shard)).ok()?;
@@ -120,23 +131,40 @@ fn read_cache(dir: &Path, stamps: &[SourceStamp]) -> Option<Vec<TrainSample>> {
     (out.len() == stamps.len()).then_some(out)
 }
 
-fn write_cache(dir: &Path, stamps: &[SourceStamp], samples: &[TrainSample]) -> Result<(), String> {
-    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    let mut shards = Vec::new();
-    for (i, chunk) in samples.chunks(SHARD_SAMPLES).enumerate() {
-        let name = format!("shard-{i:04}.bin");
-        let bytes = rmp_serde::to_vec_named(chunk).map_err(|e| format!("encoding {name}: {e}"))?;
-        let path = dir.join(&name);
-        super::write_atomically(&path, |mut f| {
-            std::io::Write::write_all(&mut f, &bytes).map_err(|e| DatasetError::io(&path, e))
-        })
-        .map_err(|e| e.to_string())?;
-        shards.push(name);
+/// Where one sample's bytes lie in its shard: offset and length.
+type Span = (u64, usize);
+
+fn shard_name(i: usize) -> String {
+    format!("shard-{i:04}.bin")
+}
+
+/// Writes shard `i` (the MessagePack array of `samples`) and returns where
+/// each sample lies in it.
+fn write_shard(dir: &Path, i: usize, samples: &[TrainSample]) -> Result<Vec<Span>, String> {
+    let name = shard_name(i);
+    let encoding = |e: &dyn std::fmt::Display| format!("encoding {name}: {e}");
+    let mut bytes = Vec::new();
+    let len = u32::try_from(samples.len()).map_err(|e| encoding(&e))?;
+    rmp::encode::write_array_len(&mut bytes, len).map_err(|e| encoding(&e))?;
+    let mut spans = Vec::with_capacity(samples.len());
+    for s in samples {
+        let start = bytes.len();
+        rmp_serde::encode::write_named(&mut bytes, s).map_err(|e| encoding(&e))?;
+        spans.push((start as u64, bytes.len() - start));
     }
+    let path = dir.join(&name);
+    super::write_atomically(&path, |mut f| {
+        std::io::Write::write_all(&mut f, &bytes).map_err(|e| DatasetError::io(&path, e))
+    })
+    .map_err(|e| e.to_string())?;
+    Ok(spans)
+}
+
+fn write_manifest(dir: &Path, stamps: &[SourceStamp], shards: usize) -> Result<(), String> {
     let manifest = Manifest {
         format: CACHE_FORMAT,
         sources: stamps.to_vec(),
-        shards,
+        shards: (0..shards).map(shard_name).collect(),
     };
     let json = serde_json::to_string(&manifest).map_err(|e| e.to_string())?;
     let path = dir.join(MANIFEST);
@@ -144,6 +172,16 @@ fn write_cache(dir: &Path, stamps: &[SourceStamp], samples: &[TrainSample]) -> R
         std::io::Write::write_all(&mut f, json.as_bytes()).map_err(|e| DatasetError::io(&path, e))
     })
     .map_err(|e| e.to_string())
+}
+
+fn write_cache(dir: &Path, stamps: &[SourceStamp], samples: &[TrainSample]) -> Result<(), String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let chunks = samples.chunks(SHARD_SAMPLES);
+    let shards = chunks.len();
+    for (i, chunk) in chunks.enumerate() {
+        write_shard(dir, i, chunk)?;
+    }
+    write_manifest(dir, stamps, shards)
 }
 
 /// The samples of scenario folders `dirs` (under `root`, in this order):
@@ -172,6 +210,136 @@ pub fn load_samples_cached(
     Ok((samples, outcome))
 }
 
+/// The samples of a cache, left on disk and read one at a time on use: a
+/// training set that does not fit in memory (session 22's 29,174 harvest
+/// windows took ~16 GB as [`TrainSample`]s). Every sample was decoded and
+/// checked once when the cache was opened.
+#[derive(Debug)]
+pub struct CachedSamples {
+    dir: PathBuf,
+    /// `[shards]` the open shard files and their paths.
+    shards: Vec<(std::fs::File, PathBuf)>,
+    /// `[samples]` the shard of each sample and where it lies there.
+    spans: Vec<(usize, Span)>,
+}
+
+impl CachedSamples {
+    /// The cache folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Reads and decodes sample `index`.
+    pub fn read(&self, index: usize) -> Result<TrainSample, DatasetError> {
+        let (shard, (offset, len)) = *self.spans.get(index).ok_or_else(|| {
+            DatasetError::invalid(
+                &self.dir,
+                format!("no sample {index} (the cache holds {})", self.spans.len()),
+            )
+        })?;
+        let (file, path) = &self.shards[shard];
+        let mut bytes = vec![0u8; len];
+        file.read_exact_at(&mut bytes, offset)
+            .map_err(|e| DatasetError::io(path, e))?;
+        rmp_serde::from_slice(&bytes)
+            .map_err(|e| DatasetError::invalid(path, format!("sample at byte {offset}: {e}")))
+    }
+
+    /// Opens the shards of a valid manifest in `dir` and indexes them (None
+    /// when anything does not match or does not decode).
+    fn open(dir: &Path, stamps: &[SourceStamp]) -> Option<Self> {
+        let manifest = read_manifest(dir, stamps)?;
+        let indexed = manifest
+            .shards
+            .par_iter()
+            .map(|name| {
+                let path = dir.join(name);
+                let spans = index_shard(&path)?;
+                Some((std::fs::File::open(&path).ok()?, path, spans))
+            })
+            .collect::<Option<Vec<_>>>()?;
+        let mut out = CachedSamples {
+            dir: dir.to_path_buf(),
+            shards: Vec::with_capacity(indexed.len()),
+            spans: Vec::with_capacity(stamps.len()),
+        };
+        for (i, (file, path, spans)) in indexed.into_iter().enumerate() {
+            out.spans.extend(spans.into_iter().map(|s| (i, s)));
+            out.shards.push((file, path));
+        }
+        (out.spans.len() == stamps.len()).then_some(out)
+    }
+}
+
+impl SampleSet for CachedSamples {
+    fn len(&self) -> usize {
+        self.spans.len()
+    }
+
+    fn sample(&self, index: usize) -> Result<Cow<'_, TrainSample>, TrainError> {
+        Ok(Cow::Owned(self.read(index)?))
+    }
+
+    /// Checked when the cache was opened.
+    fn validate(&self) -> Result<(), TrainError> {
+        Ok(())
+    }
+}
+
+/// Where each sample of a shard lies, every one decoded and checked (None
+/// when the shard does not read, decode or check).
+fn index_shard(path: &Path) -> Option<Vec<Span>> {
+    let bytes = std::fs::read(path).ok()?;
+    let mut rest: &[u8] = &bytes;
+    let n = rmp::decode::read_array_len(&mut rest).ok()?;
+    let mut spans = Vec::with_capacity(n as usize);
+    for _ in 0..n {
+        let start = bytes.len() - rest.len();
+        let sample: TrainSample = rmp_serde::from_read(&mut rest).ok()?;
+        sample.validate().ok()?;
+        spans.push((start as u64, bytes.len() - rest.len() - start));
+    }
+    rest.is_empty().then_some(spans)
+}
+
+/// The samples of scenario folders `dirs` (under `root`, in this order),
+/// left on disk: the cache when one matches, else converted shard by shard
+/// (at most one shard's samples in memory) into a new one. Unlike
+/// [`load_samples_cached`], a cache that cannot be written is an error, as
+/// is a folder that fails to convert or a sample that fails its check.
+pub fn open_samples_cached(
+    root: &Path,
+    dirs: &[PathBuf],
+) -> Result<(CachedSamples, CacheOutcome), DatasetError> {
+    let stamps = dirs
+        .iter()
+        .map(|d| source_stamp(root, d))
+        .collect::<Result<Vec<_>, _>>()?;
+    let dir = cache_dir_for(root, &stamps);
+    if let Some(samples) = CachedSamples::open(&dir, &stamps) {
+        return Ok((samples, CacheOutcome::Hit(dir)));
+    }
+    let unwritable = |why: String| DatasetError::invalid(&dir, format!("writing the cache: {why}"));
+    std::fs::create_dir_all(&dir).map_err(|e| DatasetError::io(&dir, e))?;
+    let chunks = dirs.chunks(SHARD_SAMPLES);
+    let shards = chunks.len();
+    for (i, chunk) in chunks.enumerate() {
+        let samples = chunk
+            .par_iter()
+            .map(|d| load_sample(d))
+            .collect::<Result<Vec<_>, _>>()?;
+        for (s, d) in samples.iter().zip(chunk) {
+            s.validate()
+                .map_err(|e| DatasetError::invalid(d, e.to_string()))?;
+        }
+        write_shard(&dir, i, &samples).map_err(unwritable)?;
+    }
+    write_manifest(&dir, &stamps, shards).map_err(unwritable)?;
+    let samples = CachedSamples::open(&dir, &stamps)
+        .ok_or_else(|| DatasetError::invalid(&dir, "the cache just written does not read back"))?;
+    Ok((samples, CacheOutcome::Written(dir)))
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
@@ -184,14 +352,113 @@ mod tests {
 
     /// A dataset root with two copies of the AV2 sample under other ids.
     fn dataset() -> tempfile::TempDir {
+        dataset_of(&["a", "b"])
+    }
+
+    /// A dataset root with the AV2 sample under each of these ids, each
+    /// later copy's tracks 1 m further along x, so that no two samples are
+    /// equal.
+    fn dataset_of(ids: &[&str]) -> tempfile::TempDir {
         let tmp = tempfile::tempdir().unwrap();
         let src = find_scenario_dirs(&av2_sample_root()).unwrap();
         let (mut scenario, map) = super::super::read_scenario_dir(&src[0]).unwrap();
-        for id in ["a", "b"] {
-            scenario.scenario_id = id.to_owned();
+        for id in ids {
+            scenario.scenario_id = (*id).to_owned();
             write_scenario(&tmp.path().join(id), &scenario, &map).unwrap();
+            for state in scenario.tracks.iter_mut().flat_map(|t| &mut t.states) {
+                state.position_x_m += 1.0;
+            }
         }
         tmp
+    }
+
+    fn read_all(set: &CachedSamples) -> Vec<TrainSample> {
+        (0..set.len()).map(|i| set.read(i).unwrap()).collect()
+    }
+
+    #[test]
+    fn streamed_samples_are_the_loaded_ones_in_order() {
+        let tmp = dataset_of(&["a", "b", "c"]);
+        let dirs = find_scenario_dirs(tmp.path()).unwrap();
+        let direct: Vec<TrainSample> = dirs.iter().map(|d| load_sample(d).unwrap()).collect();
+        assert!(direct[0] != direct[1] && direct[1] != direct[2]);
+        // Written by the streaming side, read by both.
+        let (set, o1) = open_samples_cached(tmp.path(), &dirs).unwrap();
+        assert!(matches!(o1, CacheOutcome::Written(_)), "{o1:?}");
+        assert_eq!(set.len(), 3);
+        assert_eq!(read_all(&set), direct);
+        let (loaded, o2) = load_samples_cached(tmp.path(), &dirs).unwrap();
+        assert!(matches!(o2, CacheOutcome::Hit(_)), "{o2:?}");
+        assert_eq!(loaded, direct);
+        let (again, o3) = open_samples_cached(tmp.path(), &dirs).unwrap();
+        assert!(matches!(o3, CacheOutcome::Hit(_)), "{o3:?}");
+        assert_eq!(again.sample(2).unwrap().as_ref(), &direct[2]);
+        assert!(matches!(
+            again.sample(3),
+            Err(TrainError::Dataset(DatasetError::Invalid { .. }))
+        ));
+        // Written by the in-memory side (another subset), read streaming.
+        let (_, o4) = load_samples_cached(tmp.path(), &dirs[1..]).unwrap();
+        assert!(matches!(o4, CacheOutcome::Written(_)), "{o4:?}");
+        let (tail, o5) = open_samples_cached(tmp.path(), &dirs[1..]).unwrap();
+        assert!(matches!(o5, CacheOutcome::Hit(_)), "{o5:?}");
+        assert_eq!(read_all(&tail), direct[1..]);
+    }
+
+    #[test]
+    fn training_on_the_streamed_cache_is_the_in_memory_run() {
+        use crate::config::PredictorConfig;
+        use crate::train::{TrainConfig, Trainer};
+        let tmp = dataset_of(&["a", "b", "c", "d"]);
+        let dirs = find_scenario_dirs(tmp.path()).unwrap();
+        let (streamed, _) = open_samples_cached(tmp.path(), &dirs).unwrap();
+        let (in_memory, _) = load_samples_cached(tmp.path(), &dirs).unwrap();
+        // cpu2's recipe mirrors some samples, chosen by their index.
+        let cfg = PredictorConfig::preset("cpu2").unwrap();
+        let tc = TrainConfig {
+            epochs: 2,
+            batch_size: 2,
+            progress: false,
+            ..TrainConfig::for_preset("cpu2")
+        };
+        let run = |set: &dyn SampleSet| {
+            let mut t = Trainer::new(&cfg, &tc, set.len()).unwrap();
+            let epochs: Vec<f64> = (0..2)
+                .map(|_| t.run_epoch(set, &[], None).unwrap().train_loss)
+                .collect();
+            epochs
+        };
+        let a = run(&streamed);
+        assert!(a.iter().all(|l| l.is_finite()), "{a:?}");
+        assert_eq!(a, run(&in_memory));
+        // Another order of the same samples is another run.
+        let reversed: Vec<TrainSample> = in_memory.iter().rev().cloned().collect();
+        assert_ne!(a, run(&reversed));
+    }
+
+    #[test]
+    fn a_streamed_cache_with_a_bad_shard_is_converted_again() {
+        let tmp = dataset();
+        let dirs = find_scenario_dirs(tmp.path()).unwrap();
+        let (first, o1) = open_samples_cached(tmp.path(), &dirs).unwrap();
+        let expected = read_all(&first);
+        let shard = first.dir().join("shard-0000.bin");
+        // A shard cut short: the last sample would not decode.
+        let bytes = std::fs::read(&shard).unwrap();
+        std::fs::write(&shard, &bytes[..bytes.len() - 10]).unwrap();
+        let (again, o2) = open_samples_cached(tmp.path(), &dirs).unwrap();
+        assert!(matches!(o2, CacheOutcome::Written(_)), "{o2:?}");
+        assert_eq!(o1, o2);
+        assert_eq!(read_all(&again), expected);
+        // A file that fails to convert is an error naming it.
+        let files = ScenarioFiles::in_dir(&dirs[0]).unwrap();
+        std::fs::write(&files.map_path, "{").unwrap();
+        let err = open_samples_cached(tmp.path(), &dirs).unwrap_err();
+        assert!(
+            err.to_string()
+                .contains(&files.map_path.display().to_string()),
+            "{err}"
+        );
     }
 
     #[test]
