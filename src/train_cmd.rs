@@ -7,14 +7,15 @@ use destine_predictor::config::PredictorConfig;
 use destine_predictor::dataset::cache::{load_samples_cached, open_samples_cached, CacheOutcome};
 use destine_predictor::dataset::find_scenario_dirs;
 use destine_predictor::sample::TrainSample;
-use destine_predictor::train::{train, write_curves, SampleSet, TrainConfig};
+use destine_predictor::train::{train, write_curves, ChainedSamples, SampleSet, TrainConfig};
 use destine_sim::record::Recorder;
 
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
-    /// Training data: a folder of AV2-layout scenario folders.
-    #[arg(long)]
-    pub train: PathBuf,
+    /// Training data: a folder of AV2-layout scenario folders, or several
+    /// (`--train A B`), trained on as one set, each with its own cache.
+    #[arg(long, required = true, num_args = 1..)]
+    pub train: Vec<PathBuf>,
     /// Validation data, same layout.
     #[arg(long)]
     pub val: PathBuf,
@@ -74,8 +75,9 @@ pub struct TrainArgs {
     /// goal=learned4, wp=2hz, tta=nomask1.
     #[arg(long, default_value = "full")]
     pub variant: String,
-    /// Train on at most this many samples, evenly spaced over the folder's
-    /// sorted order (for ablations at a size that fits the machine).
+    /// Train on at most this many samples of each --train folder, evenly
+    /// spaced over its sorted order (for ablations at a size that fits the
+    /// machine).
     #[arg(long)]
     pub limit: Option<usize>,
     /// Hold every training sample in memory instead of reading each from
@@ -135,6 +137,25 @@ fn load_all(root: &Path, limit: Option<usize>) -> anyhow::Result<Vec<TrainSample
     Ok(samples)
 }
 
+/// The training samples of `roots`, one after the other.
+fn training_sets(
+    roots: &[PathBuf],
+    limit: Option<usize>,
+    in_memory: bool,
+) -> anyhow::Result<Box<dyn SampleSet>> {
+    let mut sets = roots
+        .iter()
+        .map(|r| training_set(r, limit, in_memory))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    Ok(match sets.pop() {
+        Some(only) if sets.is_empty() => only,
+        last => {
+            sets.extend(last);
+            Box::new(ChainedSamples(sets))
+        }
+    })
+}
+
 /// The training samples of `root`: in memory, or left in its sample cache
 /// and read per batch.
 fn training_set(
@@ -185,7 +206,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         manoeuvre_loss_weight: w,
         ..tc
     };
-    let train_set = training_set(&args.train, args.limit, args.in_memory)?;
+    let train_set = training_sets(&args.train, args.limit, args.in_memory)?;
     let val_set = load_all(&args.val, None)?;
     eprintln!(
         "training {} preset ({} variant) on {} samples, validating on {}; output in {}",

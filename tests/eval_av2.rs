@@ -1,5 +1,6 @@
 //! `destine eval` on the real Argoverse 2 sample (tests/data/av2-sample)
-//! and on a freshly harvested dataset, through the binary.
+//! and on a freshly harvested dataset, and `destine train` on the sample,
+//! through the binary.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
@@ -145,6 +146,70 @@ fn eval_cv_on_the_real_av2_sample_gives_finite_metrics() {
     assert_eq!(per_class, agents, "{v}");
     // Per trajectory type of the truth: every scored AV2 track has a future.
     assert_types_add_up(&v);
+}
+
+/// `destine train` on two folders at once: the samples of both, the same
+/// run whether they are read from the cache per batch or held in memory;
+/// a folder without scenarios is an error naming it.
+#[test]
+fn train_cli_on_two_folders_streamed_or_in_memory_alike() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    av2_dataset(&a);
+    av2_dataset(&b);
+    let run = |out: &str, extra: &[&str]| {
+        let out = tmp.path().join(out);
+        let mut args = vec![
+            "train",
+            "--train",
+            a.to_str().unwrap(),
+            b.to_str().unwrap(),
+            "--val",
+            a.to_str().unwrap(),
+            "--preset",
+            "cpu2",
+            "--epochs",
+            "1",
+            "--batch-size",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let o = destine(&args);
+        let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert!(o.status.success(), "{stderr}");
+        assert!(stderr.contains("on 2 samples, validating on 1"), "{stderr}");
+        assert!(out.join("best.safetensors").exists());
+        let curves = std::fs::read_to_string(out.join("curves.csv")).unwrap();
+        let row = curves.lines().nth(1).unwrap().to_owned();
+        // Every column but the wall time.
+        let cols: Vec<&str> = row.split(',').collect();
+        (stderr, [&cols[..7], &cols[8..]].concat().join(","))
+    };
+    let (log, streamed) = run("streamed", &[]);
+    assert!(log.contains("indexed (read per batch)"), "{log}");
+    let (log, in_memory) = run("in_memory", &["--in-memory"]);
+    assert!(!log.contains("indexed"), "{log}");
+    assert_eq!(streamed, in_memory);
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let o = destine(&[
+        "train",
+        "--train",
+        a.to_str().unwrap(),
+        empty.to_str().unwrap(),
+        "--val",
+        a.to_str().unwrap(),
+        "--out",
+        tmp.path().join("x").to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        stderr.contains(&format!("{}: no scenario folders", empty.display())),
+        "{stderr}"
+    );
 }
 
 /// Predictions made inside the project, written as an AV2 submission and

@@ -268,6 +268,45 @@ impl SampleSet for [TrainSample] {
     }
 }
 
+/// Several sample sets one after the other: sample `i` of the second set
+/// is sample `first.len() + i` here.
+pub struct ChainedSamples(pub Vec<Box<dyn SampleSet>>);
+
+impl SampleSet for ChainedSamples {
+    fn len(&self) -> usize {
+        self.0.iter().map(|s| s.len()).sum()
+    }
+
+    fn sample(&self, index: usize) -> Result<Cow<'_, TrainSample>, TrainError> {
+        let mut rest = index;
+        for set in &self.0 {
+            if rest < set.len() {
+                return set.sample(rest);
+            }
+            rest -= set.len();
+        }
+        Err(TrainError::NoSuchSample {
+            index,
+            len: self.len(),
+        })
+    }
+
+    fn validate(&self) -> Result<(), TrainError> {
+        let mut first = 0;
+        for set in &self.0 {
+            set.validate().map_err(|e| match e {
+                TrainError::Sample { index, source } => TrainError::Sample {
+                    index: first + index,
+                    source,
+                },
+                e => e,
+            })?;
+            first += set.len();
+        }
+        Ok(())
+    }
+}
+
 impl SampleSet for Vec<TrainSample> {
     fn len(&self) -> usize {
         self.as_slice().len()
@@ -1242,6 +1281,29 @@ mod tests {
             4,
         );
         assert_eq!(lr(&never), a);
+    }
+
+    #[test]
+    fn chained_sets_number_their_samples_one_after_the_other() {
+        let a: Vec<TrainSample> = (0..2).map(|i| synthetic_sample(300 + i, 4)).collect();
+        let mut b: Vec<TrainSample> = (0..3).map(|i| synthetic_sample(400 + i, 4)).collect();
+        let chain = ChainedSamples(vec![Box::new(a.clone()), Box::new(b.clone())]);
+        assert_eq!(chain.len(), 5);
+        for (i, want) in a.iter().chain(&b).enumerate() {
+            assert_eq!(chain.sample(i).unwrap().as_ref(), want);
+        }
+        assert!(matches!(
+            chain.sample(5),
+            Err(TrainError::NoSuchSample { index: 5, len: 5 })
+        ));
+        chain.validate().unwrap();
+        // A broken sample is named by its index in the chain.
+        b[1].scored.pop();
+        let chain = ChainedSamples(vec![Box::new(a), Box::new(b)]);
+        assert!(matches!(
+            chain.validate(),
+            Err(TrainError::Sample { index: 3, .. })
+        ));
     }
 
     #[test]
