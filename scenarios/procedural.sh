@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Generates the procedural scenario library (issue #13): 32 networks p01..p32
 # (and the people networks p33..p41 of issue #16, and the training-only
-# networks p42..p76 of session 21 and p77..p124 of session 22)
+# networks p42..p76 of session 21, p77..p124 of session 22 and p125..p172
+# of session 23)
 # of five families -- netgenerate grids, spiders (radial cities) and random
 # networks, hand-laid roundabouts and arterials (plain .nod/.edg written by
 # python and converted by netconvert) -- each with seed-dependent flow demand
@@ -1336,6 +1337,406 @@ build_p124_boulevard5() {
     vtypes bikes
     flows 224 1.2 60 -L --fringe-factor 8 --min-distance 400
     finish 0 "divided boulevard: two one-way 2-lane carriageways at 70 km/h, 4 signalized cross streets, service streets on both sides, cars, bicycles, motorcycles"
+}
+
+# --- session 23: 48 more training-only networks (suites train_more6..train_more8) ---
+# Geometry a motion predictor finds hard: irregular random networks (acute
+# angles, short edges, one-way streets, 5-6 leg junctions, dead ends),
+# perturbed grids and spiders, 12-leg and 3-arm spiders, guessed
+# roundabouts, dense roundabout grids, multi-lane junctions with turn lanes.
+
+build_p125_rand_twisty() {
+    netgen 125 --rand --rand.iterations 120 --rand.bidi-probability 1 \
+        --rand.min-distance 45 --rand.max-distance 110 --rand.min-angle 25 --rand.connectivity 0.95 \
+        --default.lanenumber 1 --default.speed 8.33 --default-junction-type priority \
+        --tls.guess true --tls.guess.threshold 30
+    vtypes cars3
+    flows 225 2.0 80 --fringe-factor 3 --min-distance 200
+    finish 1 "twisty dense random network (120 iterations, 45-110 m edges, angles down to 25 degrees), 1 lane at 30 km/h, priority junctions with guessed signals, cars of three profiles"
+}
+build_p126_rand_acute() {
+    netgen 126 --rand --rand.iterations 70 --rand.bidi-probability 1 \
+        --rand.min-distance 90 --rand.max-distance 200 --rand.min-angle 20 --rand.connectivity 0.95 \
+        --default.lanenumber 2 --default.speed 13.89 "${TLS[@]}"
+    vtypes full
+    flows 226 1.4 70 --fringe-factor 3 --min-distance 300
+    finish 0 "random network with acute junction angles (70 iterations, 90-200 m edges, angles down to 20 degrees), fixed-time signals, 2 lanes at 50 km/h, full mix"
+}
+build_p127_rand_express() {
+    netgen 127 --rand --rand.iterations 30 --rand.bidi-probability 1 \
+        --rand.min-distance 220 --rand.max-distance 400 --rand.min-angle 40 --rand.connectivity 0.95 \
+        --default.lanenumber 3 --default.speed 22.22 "${ACT[@]}" "${TURN[@]}"
+    vtypes suburb
+    flows 227 1.0 60 --fringe-factor 3 --min-distance 700
+    finish 0 "sparse fast random network (30 iterations, 220-400 m edges), 3 lanes + left-turn lanes at 80 km/h, actuated signals, cars, trucks, motorcycles"
+}
+build_p128_rand_oneway4() {
+    netgen 128 --rand --rand.iterations 90 --rand.bidi-probability 0.5 \
+        --rand.min-distance 60 --rand.max-distance 140 --rand.min-angle 40 --rand.connectivity 0.95 \
+        --random-lanenumber true --default.lanenumber 2 --default.speed 11.11 --default-junction-type priority
+    vtypes bikes
+    flows 228 1.8 80 --fringe-factor 3 --min-distance 250
+    finish 1 "random network with 50% one-way streets (90 iterations, 60-140 m edges), 1-2 lanes at 40 km/h, priority junctions, cars, bicycles, motorcycles"
+}
+build_p129_rand_stop3() {
+    netgen 129 --rand --rand.iterations 60 --rand.bidi-probability 1 \
+        --rand.min-distance 70 --rand.max-distance 150 --rand.min-angle 30 --rand.connectivity 0.95 \
+        --default.lanenumber 1 --default.speed 11.11 --default-junction-type allway_stop
+    vtypes heavy
+    flows 229 2.6 50 --fringe-factor 3 --min-distance 200
+    finish 0 "random network (60 iterations, 70-150 m edges, angles down to 30 degrees), all-way stops, 1 lane at 40 km/h, heavy vehicles"
+}
+build_p130_rand_rbl4() {
+    netgen 130 --rand --rand.iterations 130 --rand.bidi-probability 1 \
+        --rand.min-distance 40 --rand.max-distance 100 --rand.min-angle 35 --rand.connectivity 0.95 \
+        --default.lanenumber 1 --default.speed 8.33 --default-junction-type right_before_left
+    vtypes cars2
+    flows 230 2.2 70 --fringe-factor 3 --min-distance 150
+    finish 1 "very dense random network (130 iterations, 40-100 m edges), right-before-left junctions, 1 lane at 30 km/h, cars of two profiles"
+}
+build_p131_rand_hubs() {
+    # Node degree drawn mostly from 4-6 neighbours: many 5- and 6-leg junctions.
+    netgen 131 --rand --rand.iterations 60 --rand.bidi-probability 1 \
+        --rand.min-distance 100 --rand.max-distance 220 --rand.min-angle 30 --rand.connectivity 0.95 \
+        --rand.neighbor-dist3 2 --rand.neighbor-dist4 6 --rand.neighbor-dist5 6 --rand.neighbor-dist6 6 \
+        --default.lanenumber 2 --default.speed 13.89 --default-junction-type priority --tls.guess true
+    vtypes light
+    flows 231 1.6 70 --fringe-factor 3 --min-distance 300
+    finish 0 "random network with many 5- and 6-leg junctions (60 iterations, 100-220 m edges), 2 lanes at 50 km/h, priority junctions with guessed signals, cars, trucks, motorcycles"
+}
+build_p132_rand_grid3() {
+    netgen 132 --rand --rand.grid --rand.iterations 60 --rand.bidi-probability 1 \
+        --rand.min-distance 150 --rand.max-distance 300 --rand.connectivity 0.9 \
+        --default.lanenumber 3 --default.speed 16.67 "${ACT[@]}" "${TURN[@]}"
+    vtypes heavy
+    flows 232 1.1 60 --fringe-factor 3 --min-distance 450
+    finish 0 "irregular grid (netgenerate --rand.grid, 60 iterations, 150 m spacing), 3 lanes + left-turn lanes at 60 km/h, actuated signals, heavy vehicles"
+}
+build_p133_rand_pstop() {
+    netgen 133 --rand --rand.iterations 50 --rand.bidi-probability 1 \
+        --rand.min-distance 90 --rand.max-distance 180 --rand.min-angle 40 --rand.connectivity 0.95 \
+        --default.lanenumber 1 --default.speed 13.89 --default-junction-type priority_stop
+    vtypes cars3
+    flows 233 1.9 60 --fringe-factor 3 --min-distance 250
+    finish 0 "random network (50 iterations, 90-180 m edges), priority junctions with stop signs on the minor roads, 1 lane at 50 km/h, cars of three profiles"
+}
+build_p134_rand_ror() {
+    netgen 134 --rand --rand.iterations 55 --rand.bidi-probability 1 \
+        --rand.min-distance 100 --rand.max-distance 200 --rand.min-angle 45 --rand.connectivity 0.95 \
+        --default.lanenumber 2 --default.speed 13.89 \
+        --default-junction-type traffic_light_right_on_red --tls.default-type static
+    vtypes full
+    flows 234 1.5 70 --fringe-factor 3 --min-distance 300
+    finish 1 "random network (55 iterations, 100-200 m edges), fixed-time signals with right turn on red, 2 lanes at 50 km/h, full mix"
+}
+build_p135_rand_wide3() {
+    netgen 135 --rand --rand.iterations 50 --rand.bidi-probability 1 \
+        --rand.min-distance 140 --rand.max-distance 280 --rand.min-angle 40 --rand.connectivity 0.95 \
+        --random-lanenumber true --default.lanenumber 4 --default.speed 16.67 \
+        --default-junction-type priority --tls.guess true
+    vtypes suburb
+    flows 235 1.0 70 --fringe-factor 3 --min-distance 450
+    finish 0 "wide random network (50 iterations, 140-280 m edges), 1-4 lanes at 60 km/h, priority junctions with guessed signals, cars, trucks, motorcycles"
+}
+build_p136_rand_act4() {
+    netgen 136 --rand --rand.iterations 75 --rand.bidi-probability 1 \
+        --rand.min-distance 70 --rand.max-distance 160 --rand.min-angle 30 --rand.connectivity 0.95 \
+        --default.lanenumber 1 --default.speed 11.11 "${ACT[@]}" "${TURN[@]}"
+    vtypes bikes
+    flows 236 2.0 70 --fringe-factor 3 --min-distance 250
+    finish 1 "random network (75 iterations, 70-160 m edges, angles down to 30 degrees), actuated signals, 1 lane + left-turn lanes at 40 km/h, cars, bicycles, motorcycles"
+}
+build_p137_rand_city2() {
+    netgen 137 --rand --rand.iterations 150 --rand.bidi-probability 0.8 \
+        --rand.min-distance 50 --rand.max-distance 130 --rand.min-angle 35 --rand.connectivity 0.95 \
+        --random-lanenumber true --default.lanenumber 2 --default.speed 11.11 \
+        --default-junction-type priority --tls.guess true --tls.guess.threshold 30
+    vtypes full
+    flows 237 1.6 100 --fringe-factor 3 --min-distance 250
+    finish 1 "large dense city-like random network with 20% one-way streets (150 iterations, 50-130 m edges), 1-2 lanes at 40 km/h, guessed signals, full mix"
+}
+build_p138_rand_incoming() {
+    netgen 138 --rand --rand.iterations 55 --rand.bidi-probability 1 \
+        --rand.min-distance 120 --rand.max-distance 240 --rand.min-angle 45 --rand.connectivity 0.95 \
+        --default.lanenumber 2 --default.speed 13.89 "${TLS[@]}" --tls.layout incoming "${TURN[@]}"
+    vtypes light
+    flows 238 1.4 70 --fringe-factor 3 --min-distance 300
+    finish 0 "random network (55 iterations, 120-240 m edges), fixed-time signals serving one approach at a time, 2 lanes + left-turn lanes at 50 km/h, cars, trucks, motorcycles"
+}
+build_p139_rand_fast2() {
+    netgen 139 --rand --rand.iterations 40 --rand.bidi-probability 1 \
+        --rand.min-distance 200 --rand.max-distance 380 --rand.min-angle 30 --rand.connectivity 0.95 \
+        --default.lanenumber 2 --default.speed 22.22 --default-junction-type priority
+    vtypes cars2
+    flows 239 1.3 60 --fringe-factor 3 --min-distance 600
+    finish 0 "fast random network (40 iterations, 200-380 m edges, angles down to 30 degrees), 2 lanes at 80 km/h, priority junctions, cars of two profiles"
+}
+build_p140_rand_deadend() {
+    netgen 140 --rand --rand.iterations 80 --rand.bidi-probability 1 \
+        --rand.min-distance 70 --rand.max-distance 150 --rand.min-angle 40 --rand.connectivity 0.7 \
+        --default.lanenumber 1 --default.speed 11.11 --default-junction-type priority --tls.guess true
+    vtypes light
+    flows 240 2.0 60 --fringe-factor 3 --min-distance 250
+    finish 0 "random network with many dead ends (connectivity 0.7, 80 iterations, 70-150 m edges), 1 lane at 40 km/h, priority junctions with guessed signals, cars, trucks, motorcycles"
+}
+
+build_p141_spider_a3() {
+    netgen 141 --spider --spider.arm-number 3 --spider.circle-number 5 --spider.space-radius 100 \
+        --spider.attach-length 100 --default.lanenumber 1 --default.speed 13.89 --default-junction-type priority \
+        --tls.set A1
+    vtypes cars3
+    flows 241 1.8 50 --fringe-factor 4 --min-distance 250
+    finish 0 "radial city: 3 arms x 5 rings 100 m apart (triangular rings) with a signalized centre, priority junctions, 1 lane at 50 km/h, cars of three profiles"
+}
+build_p142_spider_a12() {
+    netgen 142 --spider --spider.arm-number 12 --spider.circle-number 3 --spider.space-radius 110 \
+        --spider.attach-length 100 --default.lanenumber 1 --default.speed 11.11 \
+        --default-junction-type priority --tls.guess true --tls.guess.threshold 30
+    vtypes full
+    flows 242 1.6 70 --fringe-factor 5 --min-distance 250
+    finish 1 "radial city: 12 arms x 3 rings 110 m apart with a 12-leg centre junction, priority junctions with guessed signals, 1 lane at 40 km/h, full mix"
+}
+build_p143_spider_tight() {
+    netgen 143 --spider --spider.arm-number 6 --spider.circle-number 6 --spider.space-radius 60 \
+        --spider.attach-length 60 --default.lanenumber 1 --default.speed 8.33 \
+        --default-junction-type right_before_left --tls.set A1
+    vtypes bikes
+    flows 243 2.4 50 --fringe-factor 4 --min-distance 150
+    finish 1 "compact radial city: 6 arms x 6 rings 60 m apart with a signalized centre, right-before-left junctions, 1 lane at 30 km/h, cars, bicycles, motorcycles"
+}
+build_p144_spider_3lane() {
+    netgen 144 --spider --spider.arm-number 6 --spider.circle-number 3 --spider.space-radius 180 \
+        --spider.omit-center true --spider.attach-length 160 \
+        --default.lanenumber 3 --default.speed 16.67 "${ACT[@]}" "${TURN[@]}"
+    vtypes heavy
+    flows 244 1.0 70 --fringe-factor 5 --min-distance 500
+    finish 0 "radial city: 6 arms x 3 rings 180 m apart around a ring road, actuated signals, 3 lanes + left-turn lanes at 60 km/h, heavy vehicles"
+}
+# spider_roundabout ARMS: the inner ring B1..B<ARMS> of a spider without a
+# centre node made one-way counter-clockwise (the clockwise edges removed)
+# and a roundabout (netconvert --roundabouts.guess, which does not take the
+# two-way ring of p29).
+spider_roundabout() {
+    local arms=$1 i cw=()
+    for ((i = 1; i <= arms; i++)); do cw+=("B$((i % arms + 1))B$i"); done
+    "$NETCONVERT" -s "$NAME.net.xml" --remove-edges.explicit "$(IFS=,; echo "${cw[*]}")" \
+        --roundabouts.guess true "${NET_COMMON[@]}" --seed 42 -o "$NAME.rbt.net.xml" >/dev/null
+    mv "$NAME.rbt.net.xml" "$NAME.net.xml"
+    strip_header "$NAME.net.xml"
+    if ! grep -q "<roundabout " "$NAME.net.xml"; then
+        echo "procedural.sh: $NAME: no roundabout guessed" >&2
+        exit 1
+    fi
+}
+build_p145_spider_rbt2() {
+    netgen 145 --spider --spider.arm-number 6 --spider.circle-number 4 --spider.space-radius 70 \
+        --spider.omit-center true --spider.attach-length 90 \
+        --default.lanenumber 1 --default.speed 11.11 --default-junction-type priority
+    spider_roundabout 6
+    vtypes light
+    flows 245 1.8 60 --fringe-factor 5 --min-distance 200
+    finish 0 "radial city: 6 arms x 4 rings 70 m apart whose inner ring is a one-way roundabout (netconvert --roundabouts.guess), priority junctions, 1 lane at 40 km/h, cars, trucks, motorcycles"
+}
+build_p146_spider_perturb() {
+    netgen 146 --spider --spider.arm-number 7 --spider.circle-number 4 --spider.space-radius 100 \
+        --spider.attach-length 100 --perturb-x "normc(0,15,-30,30)" --perturb-y "normc(0,15,-30,30)" \
+        --default.lanenumber 2 --default.speed 13.89 "${TLS[@]}" --tls.set A1
+    vtypes cars2
+    flows 246 1.5 70 --fringe-factor 5 --min-distance 300
+    finish 0 "irregular radial city: 7 arms x 4 rings 100 m apart with a centre, junctions shifted up to 30 m at random, fixed-time signals, 2 lanes at 50 km/h, cars of two profiles"
+}
+build_p147_spider_a8turn() {
+    netgen 147 --spider --spider.arm-number 8 --spider.circle-number 4 --spider.space-radius 90 \
+        --spider.omit-center true --spider.attach-length 90 \
+        --default.lanenumber 1 --default.speed 13.89 "${TLS[@]}" "${TURN[@]}"
+    vtypes cars3
+    flows 247 1.6 70 --fringe-factor 5 --min-distance 250
+    finish 1 "radial city: 8 arms x 4 rings 90 m apart around a ring road, fixed-time signals, 1 lane + left-turn lanes at 50 km/h, cars of three profiles"
+}
+build_p148_spider_fast3() {
+    netgen 148 --spider --spider.arm-number 5 --spider.circle-number 3 --spider.space-radius 250 \
+        --spider.attach-length 200 --default.lanenumber 2 --default.speed 19.44 --default-junction-type priority \
+        --tls.set A1
+    vtypes suburb
+    flows 248 1.1 60 --fringe-factor 5 --min-distance 600
+    finish 0 "large radial city: 5 arms x 3 rings 250 m apart with a signalized centre, priority junctions, 2 lanes at 70 km/h, cars, trucks, motorcycles"
+}
+
+build_p149_grid_dense() {
+    netgen 149 --grid --grid.number 8 --grid.length 60 --grid.attach-length 40 \
+        --default.lanenumber 1 --default.speed 8.33 "${TLS[@]}"
+    vtypes light
+    flows 249 1.6 100 --fringe-factor 4 --min-distance 200
+    finish 0 "dense 8x8 grid of fixed-time signals, 60 m blocks, 1 lane at 30 km/h, cars, trucks, motorcycles"
+}
+build_p150_grid_4lane() {
+    netgen 150 --grid --grid.number 3 --grid.length 320 --grid.attach-length 200 \
+        --default.lanenumber 4 --default.speed 16.67 "${ACT[@]}" --turn-lanes 1 --turn-lanes.length 80
+    vtypes suburb
+    flows 250 0.8 60 --fringe-factor 6 --min-distance 600
+    finish 0 "3x3 grid of actuated signals, 320 m blocks, 4 lanes + 80 m left-turn lanes at 60 km/h, cars, trucks, motorcycles"
+}
+build_p151_grid_perturb() {
+    netgen 151 --grid --grid.number 5 --grid.length 120 --grid.attach-length 80 \
+        --perturb-x "normc(0,15,-30,30)" --perturb-y "normc(0,15,-30,30)" \
+        --default.lanenumber 1 --default.speed 11.11 --default-junction-type priority \
+        --tls.guess true --tls.guess.threshold 30
+    vtypes full
+    flows 251 1.6 70 --fringe-factor 5 --min-distance 250
+    finish 1 "irregular 5x5 grid (junctions shifted up to 30 m at random), 120 m blocks, 1 lane at 40 km/h, priority junctions with guessed signals, full mix"
+}
+build_p152_grid_perturb_rbl() {
+    netgen 152 --grid --grid.x-number 6 --grid.y-number 5 --grid.length 80 --grid.attach-length 50 \
+        --perturb-x "normc(0,10,-20,20)" --perturb-y "normc(0,10,-20,20)" \
+        --default.lanenumber 1 --default.speed 8.33 --default-junction-type right_before_left
+    vtypes bikes
+    flows 252 2.0 60 --fringe-factor 4 --min-distance 200
+    finish 1 "irregular 6x5 grid (junctions shifted up to 20 m at random), 80 m blocks, right-before-left junctions, 1 lane at 30 km/h, cars, bicycles, motorcycles"
+}
+build_p153_grid_turn2() {
+    netgen 153 --grid --grid.number 4 --grid.length 180 --grid.attach-length 120 \
+        --default.lanenumber 2 --default.speed 13.89 "${ACT[@]}" --turn-lanes 2 --turn-lanes.length 60
+    vtypes light
+    flows 253 1.2 70 --fringe-factor 5 --min-distance 350
+    finish 0 "4x4 grid of actuated signals, 180 m blocks, 2 lanes + two 60 m left-turn lanes at 50 km/h, cars, trucks, motorcycles"
+}
+build_p154_grid_incoming() {
+    netgen 154 --grid --grid.x-number 5 --grid.y-number 4 --grid.length 140 --grid.attach-length 100 \
+        --default.lanenumber 2 --default.speed 13.89 "${TLS[@]}" --tls.layout incoming "${TURN[@]}"
+    vtypes full
+    flows 254 1.3 70 --fringe-factor 5 --min-distance 300
+    finish 0 "5x4 grid of fixed-time signals serving one approach at a time, 140 m blocks, 2 lanes + left-turn lanes at 50 km/h, full mix"
+}
+build_p155_grid_pstop() {
+    netgen 155 --grid --grid.x-number 6 --grid.y-number 4 --grid.x-length 110 --grid.y-length 90 \
+        --grid.attach-length 70 --default.lanenumber 1 --default.speed 11.11 --default-junction-type priority_stop
+    vtypes heavy
+    flows 255 2.0 60 --fringe-factor 4 --min-distance 250
+    finish 0 "6x4 grid, 110 x 90 m blocks, priority junctions with stop signs on the minor roads, 1 lane at 40 km/h, heavy vehicles"
+}
+build_p156_grid_long2() {
+    netgen 156 --grid --grid.x-number 9 --grid.y-number 2 --grid.x-length 80 --grid.y-length 250 \
+        --grid.attach-length 80 --random-lanenumber true --default.lanenumber 3 --default.speed 13.89 \
+        --default-junction-type priority --tls.guess true
+    vtypes cars2
+    flows 256 1.4 70 --fringe-factor 5 --min-distance 300
+    finish 1 "9x2 grid of 1-3 lane streets (80 x 250 m blocks) at 50 km/h, priority junctions with guessed signals, cars of two profiles"
+}
+build_p157_grid_ror() {
+    netgen 157 --grid --grid.number 5 --grid.length 100 --grid.attach-length 80 \
+        --default.lanenumber 2 --default.speed 11.11 \
+        --default-junction-type traffic_light_right_on_red --tls.default-type static
+    vtypes bikes
+    flows 257 1.5 80 --fringe-factor 5 --min-distance 250
+    finish 0 "5x5 grid of fixed-time signals with right turn on red, 100 m blocks, 2 lanes at 40 km/h, cars, bicycles, motorcycles"
+}
+build_p158_grid_fast2() {
+    netgen 158 --grid --grid.x-number 4 --grid.y-number 3 --grid.length 380 --grid.attach-length 250 \
+        --default.lanenumber 2 --default.speed 22.22 "${ACT[@]}" --turn-lanes 1 --turn-lanes.length 80
+    vtypes light
+    flows 258 1.1 60 --fringe-factor 6 --min-distance 700
+    finish 0 "4x3 grid of actuated signals, 380 m blocks, 2 lanes + 80 m left-turn lanes at 80 km/h, cars, trucks, motorcycles"
+}
+
+build_p159_rbt_grid11() {
+    plain rbt_grid nx=4 ny=4 r=14 d=160 arm=100 speed=11.11
+    netconv --no-turnarounds true
+    vtypes cars3
+    flows 259 1.6 80 --fringe-factor 5 --min-distance 300
+    finish 1 "4x4 grid of small single-lane roundabouts (radius 14 m, 160 m apart), 1 lane at 40 km/h, cars of three profiles"
+}
+build_p160_rbt_grid12() {
+    plain rbt_grid nx=3 ny=2 r=28 d=260 arm=180 lanes=2 ring_lanes=2
+    netconv --no-turnarounds true
+    vtypes full
+    flows 260 1.3 60 --fringe-factor 5 --min-distance 300
+    finish 0 "3x2 grid of 2-lane roundabouts (radius 28 m, 260 m apart), 2 lanes at 50 km/h, full mix"
+}
+build_p161_rbt_grid13() {
+    plain rbt_grid nx=5 ny=3 r=12 d=130 arm=90 speed=8.33
+    netconv --no-turnarounds true
+    vtypes bikes
+    flows 261 1.8 70 --fringe-factor 5 --min-distance 250
+    finish 1 "5x3 grid of mini roundabouts (radius 12 m, 130 m apart), 1 lane at 30 km/h, cars, bicycles, motorcycles"
+}
+build_p162_rbt_grid14() {
+    plain rbt_grid nx=2 ny=4 r=20 d=210 arm=150 ring_lanes=2
+    netconv --no-turnarounds true
+    vtypes heavy
+    flows 262 1.5 60 --fringe-factor 5 --min-distance 300
+    finish 0 "2x4 grid of 2-lane roundabouts (radius 20 m, 210 m apart), 1 lane at 50 km/h, heavy vehicles"
+}
+build_p163_rbt_chain6() {
+    plain rbt_chain n=7 r=14 d=150 side=100
+    netconv --no-turnarounds true
+    vtypes light
+    flows 263 1.4 70 --fringe-factor max
+    finish 0 "2-lane road at 60 km/h through seven 2-lane roundabouts (radius 14 m, 150 m apart) with 1-lane side streets both ways, cars, trucks, motorcycles"
+}
+build_p164_rbt_chain7() {
+    plain rbt_chain n=3 r=32 d=360 side=200 arms=3
+    netconv --no-turnarounds true
+    vtypes suburb
+    flows 264 1.6 40 --fringe-factor max
+    finish 1 "2-lane road at 60 km/h through three 2-lane roundabouts (radius 32 m, 360 m apart) with 1-lane side streets on alternating sides, cars, trucks, motorcycles"
+}
+build_p165_rbt_7arm() {
+    plain rbt_single r=40 arm=180 angles=0,50,100,155,205,260,310 ring_lanes=2
+    netconv --no-turnarounds true
+    vtypes full
+    flows 265 1.5 42 --fringe-factor max
+    finish 0 "2-lane roundabout (radius 40 m) with seven irregular 2-way arms of 180 m, full mix"
+}
+build_p166_rbt_3arm4() {
+    plain rbt_single r=12 arm=150 angles=0,100,220 arm_speed=8.33
+    netconv --no-turnarounds true
+    vtypes cars2
+    flows 266 2.0 18 --fringe-factor max
+    finish 1 "mini roundabout (radius 12 m) with three irregular 2-way arms of 150 m at 30 km/h, cars of two profiles"
+}
+build_p167_rbt_4arm3() {
+    plain rbt_single r=28 arm=260 angles=20,100,200,290 ring_lanes=2 arm_lanes=2 arm_speed=19.44
+    netconv --no-turnarounds true
+    vtypes heavy
+    flows 267 1.4 24 --fringe-factor max
+    finish 0 "2-lane roundabout (radius 28 m) with four irregular 2-lane arms of 260 m at 70 km/h, heavy vehicles"
+}
+build_p168_art_grid6() {
+    plain art_grid nx=9 ny=3 dx=100 dy=120 row=1 col=4 attach=150
+    netconv --tls.default-type static --no-turnarounds true
+    vtypes bikes
+    flows 268 1.2 80 -L --fringe-factor 6 --min-distance 350
+    finish 0 "9x3 grid with a 3-lane 60 km/h arterial row and a 2-lane collector column (fixed-time signals), 1-lane local streets, cars, bicycles, motorcycles"
+}
+build_p169_art_grid7() {
+    plain art_grid nx=4 ny=6 dx=180 dy=110 row=4 col=2 attach=180
+    netconv --tls.default-type actuated --no-turnarounds true
+    vtypes cars3
+    flows 269 1.1 80 -L --fringe-factor 6 --min-distance 400
+    finish 1 "4x6 grid with a 3-lane 60 km/h arterial row and a 2-lane collector column (actuated signals), 1-lane local streets, cars of three profiles"
+}
+build_p170_boulevard6() {
+    plain boulevard n=7 d=150 gap=12 side=90
+    netconv --junctions.join true --junctions.join-dist 16 --tls.default-type actuated --no-turnarounds true
+    vtypes cars2
+    flows 270 1.1 70 -L --fringe-factor 8 --min-distance 400
+    finish 1 "divided boulevard: two one-way 2-lane carriageways at 70 km/h, 7 actuated cross streets 150 m apart, service streets on both sides, cars of two profiles"
+}
+build_p171_boulevard7() {
+    plain boulevard n=3 d=350 gap=30 side=180
+    netconv --junctions.join true --junctions.join-dist 34 --tls.default-type static --no-turnarounds true
+    vtypes heavy
+    flows 271 1.3 60 -L --fringe-factor 8 --min-distance 400
+    finish 0 "divided boulevard: two one-way 2-lane carriageways 30 m apart at 70 km/h, 3 signalized cross streets 350 m apart, service streets on both sides, heavy vehicles"
+}
+build_p172_spider_rbt3() {
+    netgen 172 --spider --spider.arm-number 8 --spider.circle-number 3 --spider.space-radius 100 \
+        --spider.omit-center true --spider.attach-length 100 \
+        --default.lanenumber 2 --default.speed 13.89 --default-junction-type priority
+    spider_roundabout 8
+    vtypes full
+    flows 272 1.3 70 --fringe-factor 5 --min-distance 300
+    finish 0 "radial city: 8 arms x 3 rings 100 m apart whose inner ring is a one-way 2-lane roundabout (netconvert --roundabouts.guess), priority junctions, 2 lanes at 50 km/h, full mix"
 }
 
 ALL=()
