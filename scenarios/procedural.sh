@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Generates the procedural scenario library (issue #13): 32 networks p01..p32
 # (and the people networks p33..p41 of issue #16, and the training-only
-# networks p42..p76 of session 21, p77..p124 of session 22 and p125..p172
+# networks p42..p76 of session 21, p77..p124 of session 22 and p125..p220
 # of session 23)
 # of five families -- netgenerate grids, spiders (radial cities) and random
 # networks, hand-laid roundabouts and arterials (plain .nod/.edg written by
@@ -1737,6 +1737,401 @@ build_p172_spider_rbt3() {
     vtypes full
     flows 272 1.3 70 --fringe-factor 5 --min-distance 300
     finish 0 "radial city: 8 arms x 3 rings 100 m apart whose inner ring is a one-way 2-lane roundabout (netconvert --roundabouts.guess), priority junctions, 2 lanes at 50 km/h, full mix"
+}
+
+# --- session 23, second batch: 48 more training-only networks (suites
+# train_more9..train_more11) ---
+# Controls and shapes the library lacked: delay-based signals, short and long
+# fixed-time cycles, left-before-right, signalized spider centres, networks of
+# mostly T junctions, random road priorities, joined junction clusters,
+# one-way grids and spiders, 90 km/h roads, 4-lane random roads, roundabout
+# grids up to 6x2, an 8-arm and a T-shaped roundabout, edge arterials and a
+# boulevard whose wide median splits each crossing into two signals.
+DLY=(--default-junction-type traffic_light --tls.default-type delay_based)
+
+build_p173_rand_tjunc() {
+    # Node degree drawn mostly from 3 neighbours: many T junctions.
+    netgen 173 --rand --rand.iterations 70 --rand.bidi-probability 1 \
+        --rand.min-distance 80 --rand.max-distance 180 --rand.min-angle 35 --rand.connectivity 0.95 \
+        --rand.neighbor-dist1 0 --rand.neighbor-dist2 2 --rand.neighbor-dist3 10 --rand.neighbor-dist4 2 \
+        --rand.neighbor-dist5 0 --rand.neighbor-dist6 0 \
+        --default.lanenumber 1 --default.speed 11.11 --default-junction-type priority_stop
+    vtypes light
+    flows 273 2.1 60 --fringe-factor 3 --min-distance 250
+    finish 0 "random network of mostly 3-leg junctions (70 iterations, 80-180 m edges), priority junctions with stop signs on the minor roads, 1 lane at 40 km/h, cars, trucks, motorcycles"
+}
+build_p174_rand_delay() {
+    netgen 174 --rand --rand.iterations 60 --rand.bidi-probability 1 \
+        --rand.min-distance 100 --rand.max-distance 210 --rand.min-angle 40 --rand.connectivity 0.95 \
+        --default.lanenumber 2 --default.speed 13.89 "${DLY[@]}" "${TURN[@]}"
+    vtypes full
+    flows 274 1.7 70 --fringe-factor 3 --min-distance 300
+    finish 1 "random network (60 iterations, 100-210 m edges), delay-based signals, 2 lanes + left-turn lanes at 50 km/h, full mix"
+}
+build_p175_rand_lbr() {
+    netgen 175 --rand --rand.iterations 50 --rand.bidi-probability 1 \
+        --rand.min-distance 70 --rand.max-distance 140 --rand.min-angle 45 --rand.connectivity 0.95 \
+        --default.lanenumber 1 --default.speed 8.33 --default-junction-type left_before_right
+    vtypes bikes
+    flows 275 2.2 50 --fringe-factor 3 --min-distance 200
+    finish 1 "random network (50 iterations, 70-140 m edges), left-before-right junctions, 1 lane at 30 km/h, cars, bicycles, motorcycles"
+}
+build_p176_rand_4lane() {
+    netgen 176 --rand --rand.iterations 35 --rand.bidi-probability 1 \
+        --rand.min-distance 180 --rand.max-distance 350 --rand.min-angle 40 --rand.connectivity 0.95 \
+        --default.lanenumber 4 --default.speed 19.44 "${ACT[@]}" --turn-lanes 1 --turn-lanes.length 70
+    vtypes suburb
+    flows 276 0.8 60 --fringe-factor 3 --min-distance 600
+    finish 0 "sparse random network of 4-lane roads (35 iterations, 180-350 m edges), actuated signals, 70 m left-turn lanes, 70 km/h, cars, trucks, motorcycles"
+}
+build_p177_rand_oneway5() {
+    netgen 177 --rand --rand.iterations 100 --rand.bidi-probability 0.4 \
+        --rand.min-distance 60 --rand.max-distance 130 --rand.min-angle 35 --rand.connectivity 0.95 \
+        --random-lanenumber true --default.lanenumber 2 --default.speed 11.11 \
+        --default-junction-type priority --tls.guess true --tls.guess.threshold 30
+    vtypes cars3
+    flows 277 1.8 80 --fringe-factor 3 --min-distance 200
+    finish 0 "random network with 60% one-way streets (100 iterations, 60-130 m edges), 1-2 lanes at 40 km/h, priority junctions with guessed signals, cars of three profiles"
+}
+build_p178_rand_shortcyc() {
+    netgen 178 --rand --rand.iterations 55 --rand.bidi-probability 1 \
+        --rand.min-distance 110 --rand.max-distance 230 --rand.min-angle 40 --rand.connectivity 0.95 \
+        --default.lanenumber 1 --default.speed 13.89 "${TLS[@]}" --tls.cycle.time 50
+    vtypes heavy
+    flows 278 1.8 60 --fringe-factor 3 --min-distance 300
+    finish 0 "random network (55 iterations, 110-230 m edges), fixed-time signals on a short 50 s cycle, 1 lane at 50 km/h, heavy vehicles"
+}
+build_p179_rand_longcyc() {
+    netgen 179 --rand --rand.iterations 65 --rand.bidi-probability 1 \
+        --rand.min-distance 130 --rand.max-distance 260 --rand.min-angle 30 --rand.connectivity 0.95 \
+        --default.lanenumber 2 --default.speed 16.67 "${TLS[@]}" --tls.cycle.time 120 --tls.yellow.time 4 \
+        "${TURN[@]}"
+    vtypes cars2
+    flows 279 1.3 60 --fringe-factor 3 --min-distance 400
+    finish 0 "random network (65 iterations, 130-260 m edges, angles down to 30 degrees), fixed-time signals on a long 120 s cycle (4 s yellow), 2 lanes + left-turn lanes at 60 km/h, cars of two profiles"
+}
+build_p180_rand_stop4() {
+    netgen 180 --rand --rand.iterations 50 --rand.bidi-probability 1 \
+        --rand.min-distance 100 --rand.max-distance 200 --rand.min-angle 40 --rand.connectivity 0.95 \
+        --default.lanenumber 2 --default.speed 11.11 --default-junction-type allway_stop
+    vtypes bikes
+    flows 280 2.2 50 --fringe-factor 3 --min-distance 250
+    finish 0 "random network (50 iterations, 100-200 m edges), all-way stops on 2-lane roads at 40 km/h, cars, bicycles, motorcycles"
+}
+build_p181_rand_rprio() {
+    netgen 181 --rand --rand.iterations 80 --rand.bidi-probability 1 \
+        --rand.min-distance 70 --rand.max-distance 170 --rand.min-angle 30 --rand.connectivity 0.95 \
+        --random-priority true --default.priority 4 --random-lanenumber true --default.lanenumber 2 \
+        --default.speed 13.89 --default-junction-type priority
+    vtypes full
+    flows 281 1.9 70 --fringe-factor 3 --min-distance 250
+    finish 1 "random network with random road priorities (80 iterations, 70-170 m edges, angles down to 30 degrees), 1-2 lanes at 50 km/h, priority junctions, full mix"
+}
+build_p182_rand_joined() {
+    netgen 182 --rand --rand.iterations 130 --rand.bidi-probability 1 \
+        --rand.min-distance 30 --rand.max-distance 90 --rand.min-angle 30 --rand.connectivity 0.95 \
+        --default.lanenumber 1 --default.speed 8.33 --default-junction-type priority \
+        --junctions.join true --junctions.join-dist 35 \
+        --tls.guess true --tls.guess.threshold 20 --tls.guess.joining true
+    vtypes cars2
+    flows 282 2.0 70 --fringe-factor 3 --min-distance 150
+    finish 0 "very dense random network (130 iterations, 30-90 m edges) whose junctions closer than 35 m are joined into clusters (--junctions.join), 1 lane at 30 km/h, guessed signals, cars of two profiles"
+}
+build_p183_rand_grid4() {
+    netgen 183 --rand --rand.grid --rand.iterations 80 --rand.bidi-probability 0.75 \
+        --rand.min-distance 80 --rand.max-distance 160 --rand.connectivity 0.9 \
+        --default.lanenumber 1 --default.speed 11.11 --default-junction-type priority_stop
+    vtypes light
+    flows 283 2.0 60 --fringe-factor 3 --min-distance 250
+    finish 1 "irregular grid (netgenerate --rand.grid, 80 iterations, 80 m spacing) with 25% one-way streets, priority junctions with stop signs on the minor roads, 1 lane at 40 km/h, cars, trucks, motorcycles"
+}
+build_p184_rand_grid5() {
+    netgen 184 --rand --rand.grid --rand.iterations 45 --rand.bidi-probability 1 \
+        --rand.min-distance 200 --rand.max-distance 400 --rand.connectivity 0.9 \
+        --default.lanenumber 2 --default.speed 19.44 "${TLS[@]}" "${TURN[@]}"
+    vtypes suburb
+    flows 284 1.2 60 --fringe-factor 3 --min-distance 600
+    finish 0 "coarse irregular grid (netgenerate --rand.grid, 45 iterations, 200 m spacing), fixed-time signals, 2 lanes + left-turn lanes at 70 km/h, cars, trucks, motorcycles"
+}
+build_p185_rand_ror2() {
+    netgen 185 --rand --rand.iterations 70 --rand.bidi-probability 1 \
+        --rand.min-distance 80 --rand.max-distance 170 --rand.min-angle 35 --rand.connectivity 0.95 \
+        --default.lanenumber 1 --default.speed 11.11 \
+        --default-junction-type traffic_light_right_on_red --tls.default-type actuated
+    vtypes bikes
+    flows 285 2.0 60 --fringe-factor 3 --min-distance 250
+    finish 0 "random network (70 iterations, 80-170 m edges), actuated signals with right turn on red, 1 lane at 40 km/h, cars, bicycles, motorcycles"
+}
+build_p186_rand_rural() {
+    netgen 186 --rand --rand.iterations 25 --rand.bidi-probability 1 \
+        --rand.min-distance 250 --rand.max-distance 450 --rand.min-angle 50 --rand.connectivity 0.95 \
+        --default.lanenumber 2 --default.speed 25.00 --default-junction-type priority
+    vtypes suburb
+    flows 286 1.3 50 --fringe-factor 3 --min-distance 700
+    finish 0 "rural random network (25 iterations, 250-450 m edges), 2 lanes at 90 km/h, priority junctions, cars, trucks, motorcycles"
+}
+build_p187_rand_incoming2() {
+    netgen 187 --rand --rand.iterations 60 --rand.bidi-probability 1 \
+        --rand.min-distance 110 --rand.max-distance 230 --rand.min-angle 35 --rand.connectivity 0.95 \
+        --random-lanenumber true --default.lanenumber 3 --default.speed 16.67 \
+        "${ACT[@]}" --tls.layout incoming
+    vtypes heavy
+    flows 287 1.4 60 --fringe-factor 3 --min-distance 350
+    finish 0 "random network (60 iterations, 110-230 m edges), actuated signals serving one approach at a time, 1-3 lanes at 60 km/h, heavy vehicles"
+}
+build_p188_rand_deadend2() {
+    netgen 188 --rand --rand.iterations 90 --rand.bidi-probability 1 \
+        --rand.min-distance 60 --rand.max-distance 140 --rand.min-angle 30 --rand.connectivity 0.6 \
+        --random-lanenumber true --default.lanenumber 2 --default.speed 11.11 "${TLS[@]}"
+    vtypes cars3
+    flows 288 2.0 60 --fringe-factor 3 --min-distance 200
+    finish 0 "random network with many dead ends (connectivity 0.6, 90 iterations, 60-140 m edges), fixed-time signals, 1-2 lanes at 40 km/h, cars of three profiles"
+}
+
+build_p189_spider_delay() {
+    netgen 189 --spider --spider.arm-number 5 --spider.circle-number 4 --spider.space-radius 110 \
+        --spider.attach-length 110 --default.lanenumber 2 --default.speed 13.89 "${DLY[@]}" --tls.set A1
+    vtypes cars3
+    flows 289 1.5 70 --fringe-factor 5 --min-distance 300
+    finish 0 "radial city: 5 arms x 4 rings 110 m apart with a signalized centre, delay-based signals, 2 lanes at 50 km/h, cars of three profiles"
+}
+build_p190_spider_oneway() {
+    netgen 190 --spider --spider.arm-number 8 --spider.circle-number 4 --spider.space-radius 90 \
+        --spider.omit-center true --spider.attach-length 90 --bidi-probability 0.75 \
+        --default.lanenumber 1 --default.speed 11.11 --default-junction-type priority \
+        --tls.guess true --tls.guess.threshold 25
+    vtypes bikes
+    flows 290 1.9 60 --fringe-factor 5 --min-distance 250
+    finish 1 "radial city: 8 arms x 4 rings 90 m apart around a ring road with 25% one-way streets, priority junctions with guessed signals, 1 lane at 40 km/h, cars, bicycles, motorcycles"
+}
+build_p191_spider_perturb2() {
+    netgen 191 --spider --spider.arm-number 6 --spider.circle-number 5 --spider.space-radius 80 \
+        --spider.attach-length 80 --perturb-x "normc(0,12,-25,25)" --perturb-y "normc(0,12,-25,25)" \
+        --default.lanenumber 1 --default.speed 11.11 --default-junction-type priority_stop --tls.set A1
+    vtypes light
+    flows 291 1.9 60 --fringe-factor 5 --min-distance 250
+    finish 1 "irregular radial city: 6 arms x 5 rings 80 m apart with a signalized centre, junctions shifted up to 25 m at random, priority junctions with stop signs on the minor roads, 1 lane at 40 km/h, cars, trucks, motorcycles"
+}
+build_p192_spider_rbt4() {
+    # Rings C..E actuated; the inner ring B stays unsignalized for the
+    # roundabout.
+    netgen 192 --spider --spider.arm-number 5 --spider.circle-number 4 --spider.space-radius 120 \
+        --spider.omit-center true --spider.attach-length 120 \
+        --default.lanenumber 1 --default.speed 16.67 --default-junction-type priority \
+        --tls.default-type actuated --tls.set C1,C2,C3,C4,C5,D1,D2,D3,D4,D5,E1,E2,E3,E4,E5
+    spider_roundabout 5
+    vtypes full
+    flows 292 1.5 60 --fringe-factor 5 --min-distance 300
+    finish 0 "radial city: 5 arms x 4 rings 120 m apart whose inner ring is a one-way roundabout (netconvert --roundabouts.guess), actuated signals on the three outer rings, 1 lane at 60 km/h, full mix"
+}
+build_p193_spider_a6cyc() {
+    netgen 193 --spider --spider.arm-number 6 --spider.circle-number 3 --spider.space-radius 160 \
+        --spider.attach-length 150 --default.lanenumber 2 --default.speed 16.67 "${TLS[@]}" --tls.set A1 \
+        --tls.cycle.time 70 "${TURN[@]}"
+    vtypes suburb
+    flows 293 1.2 60 --fringe-factor 5 --min-distance 450
+    finish 0 "radial city: 6 arms x 3 rings 160 m apart with a signalized 6-leg centre, fixed-time signals on a 70 s cycle, 2 lanes + left-turn lanes at 60 km/h, cars, trucks, motorcycles"
+}
+build_p194_spider_a10c() {
+    netgen 194 --spider --spider.arm-number 10 --spider.circle-number 3 --spider.space-radius 90 \
+        --spider.attach-length 90 --default.lanenumber 1 --default.speed 13.89 --default-junction-type priority \
+        --tls.set A1
+    vtypes cars2
+    flows 294 1.7 60 --fringe-factor 5 --min-distance 250
+    finish 0 "radial city: 10 arms x 3 rings 90 m apart with a signalized 10-leg centre, priority junctions, 1 lane at 50 km/h, cars of two profiles"
+}
+build_p195_spider_4lane() {
+    netgen 195 --spider --spider.arm-number 4 --spider.circle-number 3 --spider.space-radius 260 \
+        --spider.attach-length 220 --default.lanenumber 4 --default.speed 19.44 "${ACT[@]}" --tls.set A1 \
+        --turn-lanes 1 --turn-lanes.length 70
+    vtypes heavy
+    flows 295 0.9 60 --fringe-factor 5 --min-distance 600
+    finish 1 "large radial city: 4 arms x 3 rings 260 m apart with a signalized centre, actuated signals, 4 lanes + 70 m left-turn lanes at 70 km/h, heavy vehicles"
+}
+build_p196_grid_perturb_act() {
+    netgen 196 --grid --grid.number 6 --grid.length 110 --grid.attach-length 80 \
+        --perturb-x "normc(0,10,-20,20)" --perturb-y "normc(0,10,-20,20)" \
+        --default.lanenumber 2 --default.speed 13.89 "${ACT[@]}"
+    vtypes cars3
+    flows 296 1.3 80 --fringe-factor 5 --min-distance 300
+    finish 0 "irregular 6x6 grid (junctions shifted up to 20 m at random), 110 m blocks, actuated signals, 2 lanes at 50 km/h, cars of three profiles"
+}
+build_p197_grid_oneway() {
+    netgen 197 --grid --grid.x-number 6 --grid.y-number 5 --grid.length 100 --grid.attach-length 70 \
+        --bidi-probability 0.6 --random-lanenumber true --default.lanenumber 2 --default.speed 11.11 \
+        --default-junction-type priority --tls.guess true --tls.guess.threshold 30
+    vtypes full
+    flows 297 1.6 70 --fringe-factor 5 --min-distance 250
+    finish 1 "6x5 grid with 40% one-way streets, 100 m blocks, 1-2 lanes at 40 km/h, priority junctions with guessed signals, full mix"
+}
+build_p198_grid_perturb_stop() {
+    netgen 198 --grid --grid.x-number 5 --grid.y-number 4 --grid.x-length 140 --grid.y-length 100 \
+        --grid.attach-length 70 --perturb-x "normc(0,12,-25,25)" --perturb-y "normc(0,12,-25,25)" \
+        --default.lanenumber 1 --default.speed 11.11 --default-junction-type allway_stop
+    vtypes cars2
+    flows 298 2.2 50 --fringe-factor 4 --min-distance 200
+    finish 0 "irregular 5x4 grid (junctions shifted up to 25 m at random), 140 x 100 m blocks, all-way stops, 1 lane at 40 km/h, cars of two profiles"
+}
+build_p199_grid_perturb_fast() {
+    netgen 199 --grid --grid.number 4 --grid.length 300 --grid.attach-length 200 \
+        --perturb-x "normc(0,20,-40,40)" --perturb-y "normc(0,20,-40,40)" \
+        --default.lanenumber 2 --default.speed 22.22 "${TLS[@]}" --turn-lanes 1 --turn-lanes.length 60
+    vtypes suburb
+    flows 299 1.3 60 --fringe-factor 6 --min-distance 600
+    finish 0 "irregular 4x4 grid (junctions shifted up to 40 m at random), 300 m blocks, fixed-time signals, 2 lanes + 60 m left-turn lanes at 80 km/h, cars, trucks, motorcycles"
+}
+build_p200_grid_perturb_mixed() {
+    netgen 200 --grid --grid.x-number 6 --grid.y-number 4 --grid.x-length 150 --grid.y-length 90 \
+        --grid.attach-length 90 --perturb-x "normc(0,10,-20,20)" --perturb-y "normc(0,10,-20,20)" \
+        --random-lanenumber true --default.lanenumber 3 --default.speed 13.89 "${ACT[@]}" "${TURN[@]}"
+    vtypes heavy
+    flows 300 1.2 70 --fringe-factor 5 --min-distance 300
+    finish 1 "irregular 6x4 grid (junctions shifted up to 20 m at random), 150 x 90 m blocks, 1-3 lanes + left-turn lanes at 50 km/h, actuated signals, heavy vehicles"
+}
+
+build_p201_rbt_grid15() {
+    plain rbt_grid nx=3 ny=3 r=24 d=250 arm=160 lanes=2 ring_lanes=2
+    netconv --no-turnarounds true
+    vtypes light
+    flows 301 1.3 70 --fringe-factor 5 --min-distance 350
+    finish 0 "3x3 grid of 2-lane roundabouts (radius 24 m, 250 m apart), 2 lanes at 50 km/h, cars, trucks, motorcycles"
+}
+build_p202_rbt_grid16() {
+    plain rbt_grid nx=6 ny=2 r=11 d=120 arm=80 speed=8.33
+    netconv --no-turnarounds true
+    vtypes bikes
+    flows 302 1.8 70 --fringe-factor 5 --min-distance 250
+    finish 1 "6x2 grid of mini roundabouts (radius 11 m, 120 m apart), 1 lane at 30 km/h, cars, bicycles, motorcycles"
+}
+build_p203_rbt_grid17() {
+    plain rbt_grid nx=4 ny=2 r=34 d=360 arm=240 lanes=2 ring_lanes=2 speed=19.44
+    netconv --no-turnarounds true
+    vtypes suburb
+    flows 303 1.2 60 --fringe-factor 5 --min-distance 500
+    finish 0 "4x2 grid of large 2-lane roundabouts (radius 34 m, 360 m apart), 2 lanes at 70 km/h, cars, trucks, motorcycles"
+}
+build_p204_rbt_grid18() {
+    plain rbt_grid nx=4 ny=3 r=16 d=150 arm=110 speed=11.11 ring_lanes=2
+    netconv --no-turnarounds true
+    vtypes cars3
+    flows 304 1.5 70 --fringe-factor 5 --min-distance 300
+    finish 0 "4x3 grid of 2-lane roundabouts (radius 16 m, 150 m apart), 1 lane at 40 km/h, cars of three profiles"
+}
+build_p205_rbt_chain8() {
+    plain rbt_chain n=8 r=12 d=130 side=90 arms=3
+    netconv --no-turnarounds true
+    vtypes cars2
+    flows 305 1.3 70 --fringe-factor max
+    finish 0 "2-lane road at 60 km/h through eight 2-lane roundabouts (radius 12 m, 130 m apart) with 1-lane side streets on alternating sides, cars of two profiles"
+}
+build_p206_rbt_chain9() {
+    plain rbt_chain n=2 r=40 d=450 side=250
+    netconv --no-turnarounds true
+    vtypes heavy
+    flows 306 1.6 30 --fringe-factor max
+    finish 1 "2-lane road at 60 km/h through two large 2-lane roundabouts (radius 40 m, 450 m apart) with 1-lane side streets both ways, heavy vehicles"
+}
+build_p207_rbt_8arm() {
+    plain rbt_single r=50 arm=170 angles=0,45,90,135,180,225,270,315 ring_lanes=2
+    netconv --no-turnarounds true
+    vtypes full
+    flows 307 1.6 48 --fringe-factor max
+    finish 0 "2-lane roundabout (radius 50 m) with eight 2-way arms of 170 m, full mix"
+}
+build_p208_rbt_5arm3() {
+    plain rbt_single r=26 arm=250 angles=10,85,160,215,300 ring_lanes=2 arm_lanes=2 arm_speed=22.22
+    netconv --no-turnarounds true
+    vtypes suburb
+    flows 308 1.7 30 --fringe-factor max
+    finish 1 "2-lane roundabout (radius 26 m) with five irregular 2-lane arms of 250 m at 80 km/h, cars, trucks, motorcycles"
+}
+build_p209_rbt_tee() {
+    plain rbt_single r=30 arm=280 angles=0,90,180 ring_lanes=2 arm_lanes=2 arm_speed=16.67
+    netconv --no-turnarounds true
+    vtypes heavy
+    flows 309 1.6 18 --fringe-factor max
+    finish 0 "T-shaped 2-lane roundabout (radius 30 m) with three 2-lane arms of 280 m at 60 km/h, heavy vehicles"
+}
+build_p210_rbt_4arm4() {
+    plain rbt_single r=14 arm=130 angles=0,75,165,250 arm_speed=11.11
+    netconv --no-turnarounds true
+    vtypes light
+    flows 310 2.0 24 --fringe-factor max
+    finish 1 "small single-lane roundabout (radius 14 m) with four irregular 2-way arms of 130 m at 40 km/h, cars, trucks, motorcycles"
+}
+
+build_p211_art_grid8() {
+    plain art_grid nx=5 ny=3 dx=220 dy=180 row=1 col=2 attach=250
+    netconv --tls.default-type delay_based --no-turnarounds true
+    vtypes suburb
+    flows 311 1.1 70 -L --fringe-factor 6 --min-distance 450
+    finish 0 "5x3 grid of 220 x 180 m blocks with a 3-lane 60 km/h arterial row and a 2-lane collector column (delay-based signals), 1-lane local streets, cars, trucks, motorcycles"
+}
+build_p212_art_grid9() {
+    plain art_grid nx=10 ny=4 dx=80 dy=100 row=2 col=7 attach=120
+    netconv --tls.default-type static --tls.cycle.time 60 --no-turnarounds true
+    vtypes bikes
+    flows 312 1.2 90 -L --fringe-factor 6 --min-distance 350
+    finish 1 "dense 10x4 grid of 80 x 100 m blocks with a 3-lane 60 km/h arterial row and a 2-lane collector column (fixed-time signals, 60 s cycle), 1-lane local streets, cars, bicycles, motorcycles"
+}
+build_p213_art_grid10() {
+    plain art_grid nx=6 ny=6 dx=110 dy=110 row=0 col=5 attach=150
+    netconv --tls.default-type actuated --no-turnarounds true
+    vtypes full
+    flows 313 1.1 80 -L --fringe-factor 6 --min-distance 350
+    finish 0 "6x6 grid of 110 m blocks with a 3-lane 60 km/h arterial along its south edge and a 2-lane collector along its east edge (actuated signals), 1-lane local streets, full mix"
+}
+build_p214_art_grid11() {
+    plain art_grid nx=7 ny=5 dx=140 dy=90 row=2 col=3 attach=180
+    netconv --tls.default-type static --tls.allred.time 3 --no-turnarounds true
+    vtypes light
+    flows 314 1.2 80 -L --fringe-factor 6 --min-distance 400
+    finish 0 "7x5 grid of 140 x 90 m blocks with a 3-lane 60 km/h arterial row and a 2-lane collector column (fixed-time signals with 3 s all-red clearance), 1-lane local streets, cars, trucks, motorcycles"
+}
+build_p215_boulevard8() {
+    plain boulevard n=8 d=120 gap=16 side=80
+    netconv --junctions.join true --junctions.join-dist 20 --tls.default-type delay_based --no-turnarounds true
+    vtypes cars3
+    flows 315 1.1 70 -L --fringe-factor 8 --min-distance 400
+    finish 1 "divided boulevard: two one-way 2-lane carriageways at 70 km/h, 8 cross streets 120 m apart with delay-based signals, service streets on both sides, cars of three profiles"
+}
+build_p216_boulevard9() {
+    plain boulevard n=2 d=450 gap=22 side=200
+    netconv --junctions.join true --junctions.join-dist 26 --tls.default-type actuated --no-turnarounds true
+    vtypes suburb
+    flows 316 1.4 50 -L --fringe-factor 8 --min-distance 400
+    finish 0 "divided boulevard: two one-way 2-lane carriageways at 70 km/h, 2 actuated cross streets 450 m apart, service streets on both sides, cars, trucks, motorcycles"
+}
+build_p217_boulevard10() {
+    # No --junctions.join: the 40 m median keeps two signals per crossing.
+    plain boulevard n=5 d=240 gap=40 side=160
+    netconv --tls.default-type static --no-turnarounds true
+    vtypes heavy
+    flows 317 1.2 60 -L --fringe-factor 8 --min-distance 400
+    finish 1 "divided boulevard with a 40 m median: two one-way 2-lane carriageways at 70 km/h, 5 cross streets 240 m apart each with a fixed-time signal on either carriageway, service streets on both sides, heavy vehicles"
+}
+build_p218_grid_hier() {
+    netgen 218 --grid --grid.x-number 7 --grid.y-number 5 --grid.length 120 --grid.attach-length 90 \
+        --random-priority true --default.priority 3 --random-lanenumber true --default.lanenumber 3 \
+        --default.speed 13.89 --default-junction-type priority --tls.guess true --tls.guess.threshold 110
+    vtypes cars2
+    flows 318 1.4 80 --fringe-factor 5 --min-distance 300
+    finish 0 "mixed 7x5 grid of 1-3 lane streets with random road priorities, 120 m blocks at 50 km/h, priority junctions, the busier ones with guessed signals, cars of two profiles"
+}
+build_p219_art_grid12() {
+    plain art_grid nx=5 ny=7 dx=120 dy=150 row=3 col=0 attach=200
+    netconv --tls.default-type static --tls.layout incoming --no-turnarounds true
+    vtypes heavy
+    flows 319 1.1 80 -L --fringe-factor 6 --min-distance 400
+    finish 0 "5x7 grid of 120 x 150 m blocks with a 3-lane 60 km/h arterial row and a 2-lane collector along its west edge (fixed-time signals serving one approach at a time), 1-lane local streets, heavy vehicles"
+}
+build_p220_boulevard11() {
+    plain boulevard n=4 d=200 gap=10 side=70
+    netconv --junctions.join true --junctions.join-dist 14 --tls.default-type static --tls.cycle.time 100 \
+        --no-turnarounds true
+    vtypes full
+    flows 320 1.4 60 -L --fringe-factor 8 --min-distance 350
+    finish 0 "divided boulevard: two one-way 2-lane carriageways 10 m apart at 70 km/h, 4 cross streets 200 m apart with fixed-time signals on a 100 s cycle, service streets 70 m out on both sides, full mix"
 }
 
 ALL=()

@@ -158,7 +158,7 @@ fn suite_networks(name: &str) -> BTreeSet<String> {
 }
 
 /// Issue #13's split: whole networks apart in train_big (with train_more ..
-/// train_more8 and the later-hour RESCO runs of train_late .. train_late4)
+/// train_more11 and the later-hour RESCO runs of train_late .. train_late4)
 /// / val_big / test_big, RESCO ingolstadt* (and cologne1/3,
 /// parts of cologne8) in none of them, and the held-out closed-loop suite
 /// free of anything trained or selected on. Every procedural network named
@@ -173,7 +173,7 @@ fn the_big_suites_split_whole_networks_and_hold_out_ingolstadt() {
     let heldout = suite_networks("heldout");
     assert!(train.len() >= 30 && val.len() >= 4 && test.len() >= 4);
     // train_more, train_more2 (session 21), train_more3..train_more5,
-    // train_late and train_late2 (session 22), train_more6..train_more8,
+    // train_late and train_late2 (session 22), train_more6..train_more11,
     // train_late3 and train_late4 (session 23) only add training networks.
     let more: BTreeSet<String> = [
         "train_more",
@@ -184,6 +184,9 @@ fn the_big_suites_split_whole_networks_and_hold_out_ingolstadt() {
         "train_more6",
         "train_more7",
         "train_more8",
+        "train_more9",
+        "train_more10",
+        "train_more11",
         "train_late",
         "train_late2",
         "train_late3",
@@ -192,7 +195,7 @@ fn the_big_suites_split_whole_networks_and_hold_out_ingolstadt() {
     .into_iter()
     .flat_map(suite_networks)
     .collect();
-    assert!(more.len() >= 133, "{more:?}");
+    assert!(more.len() >= 181, "{more:?}");
     let resco_late: BTreeSet<String> = ["train_late", "train_late2", "train_late3", "train_late4"]
         .into_iter()
         .flat_map(suite_networks)
