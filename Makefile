@@ -6,7 +6,7 @@ PYTHON ?= python3
 STAMP  := $(VENV)/.installed
 CARGO  ?= cargo
 
-.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius train-full-mix train-signals-turns train-roadway train-more train-more3 size-study ablation ablation-seeds eval clean-venv
+.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius train-full-mix train-signals-turns train-roadway train-more train-more3 train-more6 size-study ablation ablation-seeds eval clean-venv
 
 # SUMO 1.28.0 (official eclipse-sumo wheel), traci, sumolib into a project-local venv.
 setup: $(STAMP)
@@ -253,6 +253,30 @@ train-more3: train-more
 	$(MORE_TRAIN) --train $(FULL_MIX5) --init $(MORE3_OUT)/best.safetensors --epochs 2 --seed 73 --out $(MORE5_OUT)
 	cp $(MORE5_OUT)/best.safetensors predictor/weights/destine_cpu2pfz.safetensors
 	cp $(MORE5_OUT)/best.config.json predictor/weights/destine_cpu2pfz.config.json
+
+# Issue #13, session 23: training reads its samples from the cache per
+# batch (1.6 GB instead of ~16 GB), so the data grows again: 48 more
+# procedural networks (p125..p172, suites train_more6..8) and real geometry
+# 10 and 50 min into the hour (train_late3, train_late4), each folder its
+# own --train (no mix folder, no second cache of FULL_MIX5's windows).
+# Round 3: 2 epochs on 40,838 windows from destine_cpu2pfz (runs/cpu2pfz2)
+# into runs/cpu2pg. Round 3b, beside it on the other core: 48 more
+# (p173..p220, suites train_more9..11) too, 50,726 windows, 2 epochs from
+# the same start into runs/cpu2pgb.
+MORE6_SUITES ?= train_more6 train_more7 train_more8 train_late3 train_late4
+MORE9_SUITES ?= train_more9 train_more10 train_more11
+MORE6_OUT ?= runs/cpu2pg
+MORE9_OUT ?= runs/cpu2pgb
+train-more6: train-more3
+	scenarios/procedural.sh
+	for s in $(MORE6_SUITES) $(MORE9_SUITES); do \
+	  test -f $(DATA)/$$s.json || $(CARGO) run -q -- harvest scenarios/suites/$$s.toml \
+	    --out $(DATA)/$$s --stride-s 2 --jobs 2 --quiet --summary $(DATA)/$$s.json || exit 1; \
+	done
+	$(MORE_TRAIN) --train $(FULL_MIX5) $(addprefix $(DATA)/,$(MORE6_SUITES)) \
+	  --init $(MORE5_OUT)/best.safetensors --epochs 2 --seed 79 --out $(MORE6_OUT)
+	$(MORE_TRAIN) --train $(FULL_MIX5) $(addprefix $(DATA)/,$(MORE6_SUITES) $(MORE9_SUITES)) \
+	  --init $(MORE5_OUT)/best.safetensors --epochs 2 --seed 83 --out $(MORE9_OUT)
 
 # Issue #13's size study (session 14): the cpu2 and mid presets from scratch
 # on the same data, recipe and seed, 3 epochs each, one thread each side by
