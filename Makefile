@@ -260,13 +260,16 @@ train-more3: train-more
 # 10 and 50 min into the hour (train_late3, train_late4), each folder its
 # own --train (no mix folder, no second cache of FULL_MIX5's windows).
 # Round 3: 2 epochs on 40,838 windows from destine_cpu2pfz (runs/cpu2pfz2)
-# into runs/cpu2pg. Round 3b, beside it on the other core: 48 more
-# (p173..p220, suites train_more9..11) too, 50,726 windows, 2 epochs from
-# the same start into runs/cpu2pgb.
+# into runs/cpu2pg (val K=6 0.421 -> 0.409). Round 3b (run beside it on
+# the other core): 48 more (p173..p220, suites train_more9..11) too, 50,726
+# windows of 221 networks, 2 epochs from the same start into runs/cpu2pgb
+# (0.404). Round 4: 1 more epoch over those from round 3b into runs/cpu2pgc
+# (0.400): the default destine_cpu2pg.
 MORE6_SUITES ?= train_more6 train_more7 train_more8 train_late3 train_late4
 MORE9_SUITES ?= train_more9 train_more10 train_more11
 MORE6_OUT ?= runs/cpu2pg
 MORE9_OUT ?= runs/cpu2pgb
+MORE10_OUT ?= runs/cpu2pgc
 train-more6: train-more3
 	scenarios/procedural.sh
 	for s in $(MORE6_SUITES) $(MORE9_SUITES); do \
@@ -277,6 +280,10 @@ train-more6: train-more3
 	  --init $(MORE5_OUT)/best.safetensors --epochs 2 --seed 79 --out $(MORE6_OUT)
 	$(MORE_TRAIN) --train $(FULL_MIX5) $(addprefix $(DATA)/,$(MORE6_SUITES) $(MORE9_SUITES)) \
 	  --init $(MORE5_OUT)/best.safetensors --epochs 2 --seed 83 --out $(MORE9_OUT)
+	$(MORE_TRAIN) --train $(FULL_MIX5) $(addprefix $(DATA)/,$(MORE6_SUITES) $(MORE9_SUITES)) \
+	  --init $(MORE9_OUT)/best.safetensors --epochs 1 --seed 89 --out $(MORE10_OUT)
+	cp $(MORE10_OUT)/best.safetensors predictor/weights/destine_cpu2pg.safetensors
+	cp $(MORE10_OUT)/best.config.json predictor/weights/destine_cpu2pg.config.json
 
 # Issue #13's size study (session 14): the cpu2 and mid presets from scratch
 # on the same data, recipe and seed, 3 epochs each, one thread each side by

@@ -1,4 +1,4 @@
-//! The shipped DESTINE weights. `destine_cpu2pfz.safetensors` (the default of
+//! The shipped DESTINE weights. `destine_cpu2pg.safetensors` (the default of
 //! `--predictor destine`: `destine_cpu2.safetensors` of issue #13, trained on
 //! the procedural and RESCO networks, fine-tuned with people, shown the
 //! crossings, fine-tuned where cars meet people, then with vehicles seeing
@@ -7,7 +7,7 @@
 //! given the lanes' light states and weighing the manoeuvring agents
 //! more (`destine_cpu2pfm`), then with vehicles seeing only the pedestrians
 //! on the roadway (`destine_cpu2pfr`), then trained with more networks,
-//! `destine_cpu2pfx`, and more again):
+//! `destine_cpu2pfx`, more again, `destine_cpu2pfz`, and more again):
 //! it loads under the cpu2 preset with crossings, that
 //! radius, the lights and the roadway switch, it is not the random
 //! initialization, and
@@ -90,8 +90,8 @@ fn shipped_weights_load_and_are_trained() {
     lights.lane_features.signals = true;
     trained(&shipped("destine_cpu2pfm.safetensors"), &lights);
     // That fine-tuned on with vehicles shown only the pedestrians on the
-    // roadway, that trained with more networks (session 21), and the
-    // default: that trained with more again (session 22).
+    // roadway, that trained with more networks (session 21), that trained
+    // with more again (session 22), and the default: more again (session 23).
     let roadway = PredictorConfig {
         pedestrian_neighbors_on_roadway: true,
         ..lights
@@ -99,6 +99,7 @@ fn shipped_weights_load_and_are_trained() {
     trained(&shipped("destine_cpu2pfr.safetensors"), &roadway);
     trained(&shipped("destine_cpu2pfx.safetensors"), &roadway);
     trained(&shipped("destine_cpu2pfz.safetensors"), &roadway);
+    trained(&shipped("destine_cpu2pg.safetensors"), &roadway);
 }
 
 /// `weights` load under `config`, differ from the random initialization and
@@ -214,7 +215,7 @@ fn the_older_cpu_weights_beat_constant_velocity_on_held_out_windows() {
 /// velocity's, fewer misses than physics6.
 #[test]
 fn the_default_cpu2_weights_beat_physics6_on_held_out_windows() {
-    shipped("destine_cpu2pfz.safetensors");
+    shipped("destine_cpu2pg.safetensors");
     let (tmp, data) = held_out_windows();
     let cv = eval(tmp.path(), &data, "cv", &[]);
     let physics = eval(tmp.path(), &data, "physics6", &[]);
