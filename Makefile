@@ -205,6 +205,12 @@ train-roadway: train-signals-turns
 # 3914 + 3296 windows): 3 epochs with the first 19 added to FULL_MIX
 # (FULL_MIX2, 14,214 windows; runs/cpu2pfx), then 3 with all 35 (FULL_MIX3,
 # 17,510; runs/cpu2pfy). Shipped as destine_cpu2pfx.
+# $(call harvest_suites,S1 S2 ...): harvest scenarios/suites/S.toml into
+# $(DATA)/S at a 2 s stride, each unless its summary $(DATA)/S.json exists.
+harvest_suites = for s in $(1); do \
+	  test -f $(DATA)/$$s.json || $(CARGO) run -q -- harvest scenarios/suites/$$s.toml \
+	    --out $(DATA)/$$s --stride-s 2 --jobs 2 --quiet --summary $(DATA)/$$s.json || exit 1; \
+	done
 MORE ?= $(DATA)/train_more
 MORE2 ?= $(DATA)/train_more2
 FULL_MIX2 ?= runs/ds/train_full_mix2
@@ -216,10 +222,7 @@ MORE_TRAIN = RAYON_NUM_THREADS=1 $(CARGO) run -- train --val $(DATA)/val --prese
   --pedestrians-on-roadway --manoeuvre-loss-weight 3 --batch-size 4 --resume
 train-more: train-roadway
 	scenarios/procedural.sh
-	for s in train_more train_more2; do \
-	  test -f $(DATA)/$$s.json || $(CARGO) run -q -- harvest scenarios/suites/$$s.toml \
-	    --out $(DATA)/$$s --stride-s 2 --jobs 2 --quiet --summary $(DATA)/$$s.json || exit 1; \
-	done
+	$(call harvest_suites,train_more train_more2)
 	test -d $(FULL_MIX2) || tools/mix_windows.sh $(FULL_MIX2) $(FULL_MIX) $(MORE)
 	test -d $(FULL_MIX3) || tools/mix_windows.sh $(FULL_MIX3) $(FULL_MIX2) $(MORE2)
 	$(MORE_TRAIN) --train $(FULL_MIX) --init $(ROADWAY2_OUT)/best.safetensors --epochs 3 --seed 55 --out $(ROADWAY3_OUT)
@@ -243,10 +246,7 @@ MORE3_OUT ?= runs/cpu2pfz
 MORE5_OUT ?= runs/cpu2pfz2
 train-more3: train-more
 	scenarios/procedural.sh
-	for s in $(MORE3_SUITES) $(MORE5_SUITES); do \
-	  test -f $(DATA)/$$s.json || $(CARGO) run -q -- harvest scenarios/suites/$$s.toml \
-	    --out $(DATA)/$$s --stride-s 2 --jobs 2 --quiet --summary $(DATA)/$$s.json || exit 1; \
-	done
+	$(call harvest_suites,$(MORE3_SUITES) $(MORE5_SUITES))
 	test -d $(FULL_MIX4) || tools/mix_windows.sh $(FULL_MIX4) $(FULL_MIX3) $(addprefix $(DATA)/,$(MORE3_SUITES))
 	test -d $(FULL_MIX5) || tools/mix_windows.sh $(FULL_MIX5) $(FULL_MIX4) $(addprefix $(DATA)/,$(MORE5_SUITES))
 	$(MORE_TRAIN) --train $(FULL_MIX4) --init $(MORE2_OUT)/best.safetensors --epochs 3 --seed 71 --out $(MORE3_OUT)
@@ -270,17 +270,15 @@ MORE9_SUITES ?= train_more9 train_more10 train_more11
 MORE6_OUT ?= runs/cpu2pg
 MORE9_OUT ?= runs/cpu2pgb
 MORE10_OUT ?= runs/cpu2pgc
+MORE9_TRAIN_DIRS = $(FULL_MIX5) $(addprefix $(DATA)/,$(MORE6_SUITES) $(MORE9_SUITES))
 train-more6: train-more3
 	scenarios/procedural.sh
-	for s in $(MORE6_SUITES) $(MORE9_SUITES); do \
-	  test -f $(DATA)/$$s.json || $(CARGO) run -q -- harvest scenarios/suites/$$s.toml \
-	    --out $(DATA)/$$s --stride-s 2 --jobs 2 --quiet --summary $(DATA)/$$s.json || exit 1; \
-	done
+	$(call harvest_suites,$(MORE6_SUITES) $(MORE9_SUITES))
 	$(MORE_TRAIN) --train $(FULL_MIX5) $(addprefix $(DATA)/,$(MORE6_SUITES)) \
 	  --init $(MORE5_OUT)/best.safetensors --epochs 2 --seed 79 --out $(MORE6_OUT)
-	$(MORE_TRAIN) --train $(FULL_MIX5) $(addprefix $(DATA)/,$(MORE6_SUITES) $(MORE9_SUITES)) \
+	$(MORE_TRAIN) --train $(MORE9_TRAIN_DIRS) \
 	  --init $(MORE5_OUT)/best.safetensors --epochs 2 --seed 83 --out $(MORE9_OUT)
-	$(MORE_TRAIN) --train $(FULL_MIX5) $(addprefix $(DATA)/,$(MORE6_SUITES) $(MORE9_SUITES)) \
+	$(MORE_TRAIN) --train $(MORE9_TRAIN_DIRS) \
 	  --init $(MORE9_OUT)/best.safetensors --epochs 1 --seed 89 --out $(MORE10_OUT)
 	cp $(MORE10_OUT)/best.safetensors predictor/weights/destine_cpu2pg.safetensors
 	cp $(MORE10_OUT)/best.config.json predictor/weights/destine_cpu2pg.config.json
