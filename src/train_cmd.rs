@@ -143,17 +143,11 @@ fn training_sets(
     limit: Option<usize>,
     in_memory: bool,
 ) -> anyhow::Result<Box<dyn SampleSet>> {
-    let mut sets = roots
+    let sets = roots
         .iter()
         .map(|r| training_set(r, limit, in_memory))
         .collect::<anyhow::Result<Vec<_>>>()?;
-    Ok(match sets.pop() {
-        Some(only) if sets.is_empty() => only,
-        last => {
-            sets.extend(last);
-            Box::new(ChainedSamples(sets))
-        }
-    })
+    Ok(Box::new(ChainedSamples(sets)))
 }
 
 /// The training samples of `root`: in memory, or left in its sample cache
