@@ -424,7 +424,7 @@ build_p10_grid_suburb() {
         --tls.guess true --tls.guess.threshold 60
     vtypes suburb
     flows 110 1.1 60 --fringe-factor 6 --min-distance 500
-    finish 0 "suburban 4x4 grid, 250 m blocks, 2 lanes at 90 km/h, priority junctions with guessed signals, cars, trucks, motorcycles"
+    finish 0 "suburban 4x4 grid, 250 m blocks, 2 lanes at 90 km/h, priority junctions (signals guessed, none at these speeds), cars, trucks, motorcycles"
 }
 
 # --- spiders (netgenerate --spider) ---------------------------------------------
@@ -474,7 +474,7 @@ build_p16_spider_fast() {
         --default-junction-type priority --tls.guess true --tls.guess.threshold 50
     vtypes suburb
     flows 116 1.0 60 --fringe-factor 5 --min-distance 600
-    finish 0 "large radial city: 5 arms x 5 rings 200 m apart with a centre, 2 lanes at 80 km/h, guessed signals, cars, trucks, motorcycles"
+    finish 0 "large radial city: 5 arms x 5 rings 200 m apart with an unregulated centre, 2 lanes at 80 km/h, priority junctions (signals guessed, none at these speeds), cars, trucks, motorcycles"
 }
 
 # --- random networks (netgenerate --rand) -----------------------------------------
@@ -927,7 +927,7 @@ build_p70_rand_fast() {
         --default.lanenumber 2 --default.speed 22.22 --default-junction-type priority --tls.guess true
     vtypes suburb
     flows 170 1.3 60 --fringe-factor 3 --min-distance 600
-    finish 0 "fast random network (40 iterations, 200-400 m edges), 2 lanes at 80 km/h, guessed signals, cars, trucks, motorcycles"
+    finish 0 "fast random network (40 iterations, 200-400 m edges), 2 lanes at 80 km/h, priority junctions (signals guessed, none at these speeds), cars, trucks, motorcycles"
 }
 build_p71_rand_grid2() {
     netgen 71 --rand --rand.grid --rand.iterations 50 --rand.bidi-probability 1 \
