@@ -252,22 +252,26 @@ impl CachedSamples {
         let indexed = manifest
             .shards
             .par_iter()
-            .map(|name| {
-                let path = dir.join(name);
-                let spans = index_shard(&path)?;
-                Some((std::fs::File::open(&path).ok()?, path, spans))
-            })
+            .map(|name| Some((name.clone(), index_shard(&dir.join(name))?)))
             .collect::<Option<Vec<_>>>()?;
+        let out = Self::from_spans(dir, indexed).ok()?;
+        (out.spans.len() == stamps.len()).then_some(out)
+    }
+
+    /// The cache in `dir` of these shards (file name, where its samples lie).
+    fn from_spans(dir: &Path, spans: Vec<(String, Vec<Span>)>) -> Result<Self, DatasetError> {
         let mut out = CachedSamples {
             dir: dir.to_path_buf(),
-            shards: Vec::with_capacity(indexed.len()),
-            spans: Vec::with_capacity(stamps.len()),
+            shards: Vec::with_capacity(spans.len()),
+            spans: Vec::new(),
         };
-        for (i, (file, path, spans)) in indexed.into_iter().enumerate() {
-            out.spans.extend(spans.into_iter().map(|s| (i, s)));
+        for (i, (name, shard)) in spans.into_iter().enumerate() {
+            let path = dir.join(name);
+            let file = std::fs::File::open(&path).map_err(|e| DatasetError::io(&path, e))?;
             out.shards.push((file, path));
+            out.spans.extend(shard.into_iter().map(|s| (i, s)));
         }
-        (out.spans.len() == stamps.len()).then_some(out)
+        Ok(out)
     }
 }
 
@@ -321,9 +325,8 @@ pub fn open_samples_cached(
     }
     let unwritable = |why: String| DatasetError::invalid(&dir, format!("writing the cache: {why}"));
     std::fs::create_dir_all(&dir).map_err(|e| DatasetError::io(&dir, e))?;
-    let chunks = dirs.chunks(SHARD_SAMPLES);
-    let shards = chunks.len();
-    for (i, chunk) in chunks.enumerate() {
+    let mut spans = Vec::new();
+    for (i, chunk) in dirs.chunks(SHARD_SAMPLES).enumerate() {
         let samples = chunk
             .par_iter()
             .map(|d| load_sample(d))
@@ -332,11 +335,13 @@ pub fn open_samples_cached(
             s.validate()
                 .map_err(|e| DatasetError::invalid(d, e.to_string()))?;
         }
-        write_shard(&dir, i, &samples).map_err(unwritable)?;
+        spans.push((
+            shard_name(i),
+            write_shard(&dir, i, &samples).map_err(unwritable)?,
+        ));
     }
-    write_manifest(&dir, &stamps, shards).map_err(unwritable)?;
-    let samples = CachedSamples::open(&dir, &stamps)
-        .ok_or_else(|| DatasetError::invalid(&dir, "the cache just written does not read back"))?;
+    write_manifest(&dir, &stamps, spans.len()).map_err(unwritable)?;
+    let samples = CachedSamples::from_spans(&dir, spans)?;
     Ok((samples, CacheOutcome::Written(dir)))
 }
 
