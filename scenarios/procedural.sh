@@ -2,7 +2,7 @@
 # Generates the procedural scenario library (issue #13): 32 networks p01..p32
 # (and the people networks p33..p41 of issue #16, and the training-only
 # networks p42..p76 of session 21, p77..p124 of session 22 and p125..p220
-# of session 23)
+# of session 23, and their car-following variants p221..p236 of session 24)
 # of five families -- netgenerate grids, spiders (radial cities) and random
 # networks, hand-laid roundabouts and arterials (plain .nod/.edg written by
 # python and converted by netconvert) -- each with seed-dependent flow demand
@@ -345,6 +345,40 @@ warmup_s = 90
 # SUMO --seed when a suite or the command line gives none.
 seed = 42
 EOF
+}
+
+# cf_variant SRC DESCRIPTION: NAME re-demanded (session 24): the network,
+# flows and configuration of the training scenario SRC (built first if it is
+# not), with each driver profile of its vTypeDistribution split four ways, a
+# quarter of its probability each, over SUMO's car-following models Krauss
+# (as before), IDM, EIDM and ACC. The routes and profiles stay SRC's; only
+# how the drivers follow, brake and close gaps changes.
+cf_variant() {
+    local src=$1 description=$2 sublane=0
+    [[ -f "$GEN/$src/.done" ]] || main "$src"
+    grep -q "lateral-resolution" "$GEN/$src/$src.sumocfg" && sublane=1
+    cp "$GEN/$src/$src.net.xml" "$NAME.net.xml"
+    "$PYTHON" - "$GEN/$src/$src.rou.xml" "$NAME.rou.xml" "$src" "$NAME" <<'EOF'
+import re, sys
+src_path, out_path, src, name = sys.argv[1:]
+routes = open(src_path, encoding="utf-8").read()
+dist = re.search(r"<vTypeDistribution.*?</vTypeDistribution>", routes, re.S)
+if dist is None:
+    sys.exit(f"{src_path}: no vTypeDistribution")
+def split(m):
+    line, out = m.group(0), []
+    p = float(re.search(r'probability="([0-9.]+)"', line).group(1))
+    for model in ("Krauss", "IDM", "EIDM", "ACC"):
+        v = re.sub(r'id="([^"]+)"', lambda i: f'id="{i.group(1)}_{model.lower()}"', line, count=1)
+        v = re.sub(r'probability="[0-9.]+"', f'probability="{p / 4:.4f}" carFollowModel="{model}"', v)
+        out.append(v)
+    return "\n".join(out)
+body = re.sub(r"[ \t]*<vType [^>]*/>", split, dist.group(0))
+routes = routes[: dist.start()] + body + routes[dist.end():]
+routes = routes.replace(f'id="{src}.', f'id="{name}.')
+open(out_path, "w", encoding="utf-8").write(routes)
+EOF
+    finish "$sublane" "$description"
 }
 
 TLS=(--default-junction-type traffic_light --tls.default-type static)
@@ -2132,6 +2166,59 @@ build_p220_boulevard11() {
     vtypes full
     flows 320 1.4 60 -L --fringe-factor 8 --min-distance 350
     finish 0 "divided boulevard: two one-way 2-lane carriageways 10 m apart at 70 km/h, 4 cross streets 200 m apart with fixed-time signals on a 100 s cycle, service streets 70 m out on both sides, full mix"
+}
+
+# --- car-following variants (session 24): training networks re-demanded ---------
+# p221..p236: sixteen training networks of every family, each with its own
+# flows and a quarter of its drivers on each of Krauss, IDM, EIDM and ACC.
+
+build_p221_cf_rand_twisty() {
+    cf_variant p125_rand_twisty "p125_rand_twisty's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models"
+}
+build_p222_cf_rand_hubs() {
+    cf_variant p131_rand_hubs "p131_rand_hubs's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models"
+}
+build_p223_cf_rand_city2() {
+    cf_variant p137_rand_city2 "p137_rand_city2's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models"
+}
+build_p224_cf_rand_fast2() {
+    cf_variant p139_rand_fast2 "p139_rand_fast2's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models"
+}
+build_p225_cf_spider_3lane() {
+    cf_variant p144_spider_3lane "p144_spider_3lane's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models"
+}
+build_p226_cf_spider_fast3() {
+    cf_variant p148_spider_fast3 "p148_spider_fast3's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models"
+}
+build_p227_cf_grid_4lane() {
+    cf_variant p150_grid_4lane "p150_grid_4lane's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models"
+}
+build_p228_cf_grid_turn2() {
+    cf_variant p153_grid_turn2 "p153_grid_turn2's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models"
+}
+build_p229_cf_grid_fast2() {
+    cf_variant p158_grid_fast2 "p158_grid_fast2's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models"
+}
+build_p230_cf_rbt_grid14() {
+    cf_variant p162_rbt_grid14 "p162_rbt_grid14's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models"
+}
+build_p231_cf_rbt_7arm() {
+    cf_variant p165_rbt_7arm "p165_rbt_7arm's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models"
+}
+build_p232_cf_art_grid7() {
+    cf_variant p169_art_grid7 "p169_art_grid7's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models"
+}
+build_p233_cf_boulevard7() {
+    cf_variant p171_boulevard7 "p171_boulevard7's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models"
+}
+build_p234_cf_rand_4lane() {
+    cf_variant p176_rand_4lane "p176_rand_4lane's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models"
+}
+build_p235_cf_rand_grid4() {
+    cf_variant p183_rand_grid4 "p183_rand_grid4's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models"
+}
+build_p236_cf_grid_perturb_act() {
+    cf_variant p196_grid_perturb_act "p196_grid_perturb_act's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models"
 }
 
 ALL=()

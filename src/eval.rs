@@ -62,6 +62,11 @@ pub struct EvalArgs {
     /// Write the result as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Write one CSV row per scored agent here: its K = 1 and K = 6 errors,
+    /// the best mode and its endpoint error along and across the agent's
+    /// heading, the truth's displacement and the modes' diversity.
+    #[arg(long, value_name = "CSV")]
+    pub agents_csv: Option<PathBuf>,
 }
 
 /// Where the scored horizon came from.
@@ -184,6 +189,11 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
             args.data.display()
         );
     }
+    let mut rows = args
+        .agents_csv
+        .as_deref()
+        .map(crate::eval_agents::AgentCsv::create)
+        .transpose()?;
     let mut acc = MetricsAccumulator::new();
     let mut by_class: std::collections::BTreeMap<String, MetricsAccumulator> =
         std::collections::BTreeMap::new();
@@ -313,13 +323,28 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
             let start = track
                 .state_at(current)
                 .map_or(AgentState::INVALID, |s| s.to_agent_state());
-            if let Some(kind) = classify(&start, &truth) {
+            let kind = classify(&start, &truth);
+            if let Some(kind) = kind {
                 let of_type = by_type.entry(kind).or_default();
                 of_type.add_scores(&k1, &k6);
                 of_type.add_diversity(&cut);
             }
+            if let Some(rows) = rows.as_mut() {
+                rows.write(
+                    (&scenario.scenario_id, id, track.object_type.as_str()),
+                    kind.map(TrajectoryType::as_str),
+                    &start,
+                    &truth,
+                    &cut,
+                    &k1,
+                    &k6,
+                )?;
+            }
             agents += 1;
         }
+    }
+    if let Some(rows) = rows {
+        rows.finish()?;
     }
     let horizon_steps = horizon.map_or(0, |h| h.0);
     if missing > 0 {

@@ -4,6 +4,7 @@
 mod bench;
 mod child;
 mod eval;
+mod eval_agents;
 mod harvest_cmd;
 mod inspect;
 mod predictors;

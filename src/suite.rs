@@ -57,6 +57,10 @@ pub struct PredictorAggregate {
     /// The same per trajectory type of what the agents then did.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub by_trajectory_type: BTreeMap<String, MetricsSummary>,
+    /// The same per coverage of the agents (`full`, `short_history`,
+    /// `leaves_early`; [`destine_sim::driver::coverage_key`]).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub by_coverage: BTreeMap<String, MetricsSummary>,
     /// The ego metrics over the runs (those with an ego).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ego: Option<EgoReport>,
@@ -151,6 +155,7 @@ impl SuiteResult {
                         by_behaviour: acc.by_behaviour_summary(),
                         by_class: acc.by_class_summary(),
                         by_trajectory_type: acc.by_trajectory_type_summary(),
+                        by_coverage: acc.by_coverage_summary(),
                         ego,
                     },
                 )

@@ -111,6 +111,24 @@ fn run_records_and_inspect_reproduces_the_summary() {
     let miss = |t: &str| by_type[t]["k6"]["miss_rate"].as_f64().unwrap();
     assert!(by_type.contains_key("stationary"), "{by_type:?}");
     assert!(miss("right_turn") > miss("straight"), "{by_type:?}");
+    // Per coverage: every scored prediction once, under one of the three
+    // keys; cars that entered within 2 s are predicted too (1 s of history
+    // is enough). (None of grid4's cars arrives in these 40 s.)
+    let by_coverage = s["by_coverage"].as_object().unwrap();
+    let covered: u64 = by_coverage
+        .values()
+        .map(|m| m["k6"]["count"].as_u64().unwrap())
+        .sum();
+    assert_eq!(covered, scored, "{by_coverage:?}");
+    for key in by_coverage.keys() {
+        assert!(
+            ["full", "short_history", "leaves_early"].contains(&key.as_str()),
+            "{key}"
+        );
+    }
+    for key in ["full", "short_history"] {
+        assert!(by_coverage.contains_key(key), "{key}: {by_coverage:?}");
+    }
 
     // The viewer's own tooling (rerun-sdk 0.36.3, the crate's version) accepts it.
     rerun_verify(&rrd);

@@ -225,6 +225,26 @@ pub fn fde(pred_xy: &[[f64; 2]], truth_xy: &[[f64; 2]], truth_valid: &[bool]) ->
     }
 }
 
+/// The final displacement error of one trajectory split along and across a
+/// direction: `[along_m, cross_m]` of `pred - truth` at the last compared
+/// step, `along_m` positive where the prediction lies ahead of the truth in
+/// the direction `heading_rad` (counter-clockwise from +x), `cross_m`
+/// positive where it lies to the left. `None` when no step is compared.
+pub fn final_error_along_across(
+    pred_xy: &[[f64; 2]],
+    truth_xy: &[[f64; 2]],
+    truth_valid: &[bool],
+    heading_rad: f64,
+) -> Option<[f64; 2]> {
+    let t = compared_steps(pred_xy, truth_xy, truth_valid).last()?;
+    let (dx, dy) = (
+        pred_xy[t][0] - truth_xy[t][0],
+        pred_xy[t][1] - truth_xy[t][1],
+    );
+    let (sin, cos) = heading_rad.sin_cos();
+    Some([dx * cos + dy * sin, -dx * sin + dy * cos])
+}
+
 /// Displacement error at the 0-based step `t`; undefined when it is masked.
 pub fn de_at(
     pred_xy: &[[f64; 2]],

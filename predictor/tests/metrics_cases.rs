@@ -2,8 +2,9 @@
 //! K = 1 uses the most probable mode), masked steps, off-road, aggregation.
 
 use destine_predictor::metrics::{
-    ade, de_at, displacement_errors, fde, metric_by_name, metric_names, metrics_by_name,
-    score_agent, top_k_modes, MetricInput, MetricsAccumulator, MetricsError, MetricsSummary,
+    ade, de_at, displacement_errors, fde, final_error_along_across, metric_by_name, metric_names,
+    metrics_by_name, score_agent, top_k_modes, MetricInput, MetricsAccumulator, MetricsError,
+    MetricsSummary,
 };
 use destine_predictor::{AgentPrediction, AgentState, T_PRED};
 
@@ -65,6 +66,29 @@ fn single_trajectory_errors() {
         assert!(de.iter().all(|r| r.valid && close(r.value, 1.0)));
         assert_eq!(de_at(&p, &g, &valid, 9).valid, t_len >= 10);
     }
+}
+
+#[test]
+fn final_error_splits_along_and_across_the_heading() {
+    // Truth ends at (30, 0); the prediction ends 2 m short and 1 m to the
+    // left of it along +x.
+    let t = truth(T_PRED);
+    let mut p = t.clone();
+    p[T_PRED - 1] = [28.0, 1.0];
+    let valid = vec![true; T_PRED];
+    let [along, across] = final_error_along_across(&p, &t, &valid, 0.0).unwrap();
+    assert!(close(along, -2.0) && close(across, 1.0), "{along} {across}");
+    // Seen along +y (heading 90 degrees) the same error is 1 m ahead and 2 m
+    // to the left: the prediction lies toward -x, the left of +y.
+    let [along, across] =
+        final_error_along_across(&p, &t, &valid, std::f64::consts::FRAC_PI_2).unwrap();
+    assert!(close(along, 1.0) && close(across, 2.0), "{along} {across}");
+    // The last valid truth step decides; with none there is no error.
+    let mut masked = valid.clone();
+    masked[T_PRED - 1] = false;
+    let [along, across] = final_error_along_across(&p, &t, &masked, 0.0).unwrap();
+    assert!(close(along, 0.0) && close(across, 0.0), "{along} {across}");
+    assert!(final_error_along_across(&p, &t, &[false; T_PRED], 0.0).is_none());
 }
 
 #[test]

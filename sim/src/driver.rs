@@ -96,7 +96,25 @@ struct Pending {
     made_step: u64,
     made_time_s: f64,
     behaviour: String,
+    /// Valid steps of the history the prediction saw (of [`T_OBS`]).
+    observed_steps: usize,
     prediction: AgentPrediction,
+}
+
+/// How much of an agent a closed-loop prediction saw and was scored on, the
+/// key of the summaries' `by_coverage`: `short_history` (fewer than
+/// [`T_OBS`] observed steps: the agent entered less than 2 s before),
+/// `leaves_early` (a whole history, but the agent left before the horizon
+/// ended: scored at its last step) or `full`. An open-loop dataset scores
+/// only `full` agents (tracks present over the whole window).
+pub fn coverage_key(observed_steps: usize, truth_valid: &[bool]) -> &'static str {
+    if observed_steps < T_OBS {
+        "short_history"
+    } else if truth_valid.last() != Some(&true) {
+        "leaves_early"
+    } else {
+        "full"
+    }
 }
 
 /// One scored prediction, as logged to the recording's `scores` entity.
@@ -190,6 +208,9 @@ pub struct RunSummary {
     /// [`destine_predictor::trajectory_type`]).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub by_trajectory_type: BTreeMap<String, MetricsSummary>,
+    /// The same per [`coverage_key`]: `full`, `short_history`, `leaves_early`.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub by_coverage: BTreeMap<String, MetricsSummary>,
     /// Why the run was cut short.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
@@ -276,6 +297,8 @@ pub struct Accumulators {
     pub by_class: BTreeMap<String, MetricsAccumulator>,
     #[serde(default)]
     pub by_trajectory_type: BTreeMap<String, MetricsAccumulator>,
+    #[serde(default)]
+    pub by_coverage: BTreeMap<String, MetricsAccumulator>,
 }
 
 impl Accumulators {
@@ -293,6 +316,9 @@ impl Accumulators {
                 .or_default()
                 .merge(v);
         }
+        for (k, v) in &other.by_coverage {
+            self.by_coverage.entry(k.clone()).or_default().merge(v);
+        }
     }
 
     /// `by_class` as summaries.
@@ -308,6 +334,11 @@ impl Accumulators {
     /// `by_trajectory_type` as summaries.
     pub fn by_trajectory_type_summary(&self) -> BTreeMap<String, MetricsSummary> {
         summaries(&self.by_trajectory_type)
+    }
+
+    /// `by_coverage` as summaries.
+    pub fn by_coverage_summary(&self) -> BTreeMap<String, MetricsSummary> {
+        summaries(&self.by_coverage)
     }
 }
 
@@ -349,6 +380,7 @@ pub struct Driver<'a> {
     by_behaviour: BTreeMap<String, MetricsAccumulator>,
     by_class: BTreeMap<String, MetricsAccumulator>,
     by_trajectory_type: BTreeMap<String, MetricsAccumulator>,
+    by_coverage: BTreeMap<String, MetricsAccumulator>,
     agents_seen: BTreeSet<String>,
     warned: BTreeSet<String>,
     scored: usize,
@@ -409,6 +441,7 @@ impl<'a> Driver<'a> {
             by_behaviour: BTreeMap::new(),
             by_class: BTreeMap::new(),
             by_trajectory_type: BTreeMap::new(),
+            by_coverage: BTreeMap::new(),
             agents_seen: BTreeSet::new(),
             warned: BTreeSet::new(),
             scored: 0,
@@ -943,6 +976,7 @@ impl<'a> Driver<'a> {
                 made_step: self.step,
                 made_time_s: self.time_s,
                 behaviour,
+                observed_steps: agent.history.iter().filter(|s| s.valid).count(),
                 prediction: pred,
             });
             n += 1;
@@ -1017,7 +1051,7 @@ impl<'a> Driver<'a> {
             due.iter().map(score).collect()
         };
         let mut n = 0;
-        for ((p, _, kind, motion), (k1, k6, diversity_m)) in due.into_iter().zip(scores) {
+        for ((p, (_, valid), kind, motion), (k1, k6, diversity_m)) in due.into_iter().zip(scores) {
             self.overall.add_scores(&k1, &k6);
             self.overall.diversity_m.add(diversity_m);
             let class = destine_predictor::dataset::object_type_from_agent_kind(kind);
@@ -1025,6 +1059,10 @@ impl<'a> Driver<'a> {
                 entry(&mut self.by_behaviour, &p.behaviour),
                 entry(&mut self.by_class, class.as_str()),
                 motion.and_then(|m| entry(&mut self.by_trajectory_type, m.as_str())),
+                entry(
+                    &mut self.by_coverage,
+                    coverage_key(p.observed_steps, &valid),
+                ),
             ]
             .into_iter()
             .flatten()
@@ -1095,6 +1133,7 @@ impl<'a> Driver<'a> {
             by_behaviour,
             by_class,
             by_trajectory_type,
+            by_coverage,
             agents_seen,
             scored,
             watches,
@@ -1136,6 +1175,7 @@ impl<'a> Driver<'a> {
             by_behaviour: summaries(&by_behaviour),
             by_class: summaries(&by_class),
             by_trajectory_type: summaries(&by_trajectory_type),
+            by_coverage: summaries(&by_coverage),
             error,
             recovery,
             ego: ego.map(|e| e.report()),
@@ -1153,6 +1193,7 @@ impl<'a> Driver<'a> {
                 by_behaviour,
                 by_class,
                 by_trajectory_type,
+                by_coverage,
             },
         };
         let mut result = Ok(());

@@ -158,7 +158,8 @@ fn suite_networks(name: &str) -> BTreeSet<String> {
 }
 
 /// Issue #13's split: whole networks apart in train_big (with train_more ..
-/// train_more11 and the later-hour RESCO runs of train_late .. train_late4)
+/// train_more11, the later-hour RESCO runs of train_late .. train_late5 and
+/// the car-following variants of train_cf1)
 /// / val_big / test_big, RESCO ingolstadt* (and cologne1/3,
 /// parts of cologne8) in none of them, and the held-out closed-loop suite
 /// free of anything trained or selected on. Every procedural network named
@@ -174,7 +175,8 @@ fn the_big_suites_split_whole_networks_and_hold_out_ingolstadt() {
     assert!(train.len() >= 30 && val.len() >= 4 && test.len() >= 4);
     // train_more, train_more2 (session 21), train_more3..train_more5,
     // train_late and train_late2 (session 22), train_more6..train_more11,
-    // train_late3 and train_late4 (session 23) only add training networks.
+    // train_late3 and train_late4 (session 23), train_late5 and train_cf1
+    // (session 24) only add training networks.
     let more: BTreeSet<String> = [
         "train_more",
         "train_more2",
@@ -191,15 +193,23 @@ fn the_big_suites_split_whole_networks_and_hold_out_ingolstadt() {
         "train_late2",
         "train_late3",
         "train_late4",
+        "train_late5",
+        "train_cf1",
     ]
     .into_iter()
     .flat_map(suite_networks)
     .collect();
-    assert!(more.len() >= 181, "{more:?}");
-    let resco_late: BTreeSet<String> = ["train_late", "train_late2", "train_late3", "train_late4"]
-        .into_iter()
-        .flat_map(suite_networks)
-        .collect();
+    assert!(more.len() >= 197, "{more:?}");
+    let resco_late: BTreeSet<String> = [
+        "train_late",
+        "train_late2",
+        "train_late3",
+        "train_late4",
+        "train_late5",
+    ]
+    .into_iter()
+    .flat_map(suite_networks)
+    .collect();
     assert!(
         resco_late.is_subset(&train),
         "later-hour runs of networks train_big does not train on: {:?}",
@@ -225,6 +235,24 @@ fn the_big_suites_split_whole_networks_and_hold_out_ingolstadt() {
     }
     assert!(heldout.iter().any(|n| n.starts_with("ingolstadt")));
     let script = std::fs::read_to_string(scenarios_dir().join("procedural.sh")).unwrap();
+    // A car-following variant re-demands a network trained on already.
+    let cf = suite_networks("train_cf1");
+    assert_eq!(cf.len(), 16, "{cf:?}");
+    for n in &cf {
+        let body = script
+            .split(&format!("build_{n}() {{"))
+            .nth(1)
+            .unwrap_or_else(|| panic!("{n} is not in procedural.sh"));
+        let src = body
+            .trim_start()
+            .strip_prefix("cf_variant ")
+            .and_then(|rest| rest.split_whitespace().next())
+            .unwrap_or_else(|| panic!("{n}: not a cf_variant"));
+        assert!(
+            train.contains(src) && src != n,
+            "{n} varies {src}, not a training network"
+        );
+    }
     for n in train.iter().chain(&val).chain(&test).chain(&heldout) {
         if n.starts_with('p') && n.as_bytes().get(1).is_some_and(u8::is_ascii_digit) {
             assert!(
