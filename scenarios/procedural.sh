@@ -2,7 +2,7 @@
 # Generates the procedural scenario library (issue #13): 32 networks p01..p32
 # (and the people networks p33..p41 of issue #16, and the training-only
 # networks p42..p76 of session 21, p77..p124 of session 22 and p125..p220
-# of session 23, and their car-following variants p221..p236 of session 24)
+# of session 23, and the car-following variants p221..p241 of session 24)
 # of five families -- netgenerate grids, spiders (radial cities) and random
 # networks, hand-laid roundabouts and arterials (plain .nod/.edg written by
 # python and converted by netconvert) -- each with seed-dependent flow demand
@@ -379,6 +379,40 @@ routes = routes.replace(f'id="{src}.', f'id="{name}.')
 open(out_path, "w", encoding="utf-8").write(routes)
 EOF
     finish "$sublane" "$description"
+}
+
+# cf_variant_resco SRC: NAME from the RESCO network SRC (.resco/SRC, fetched
+# by tools/fetch_resco.sh): its network, demand and configuration (begin and
+# end times too), with each of its vTypes made a vTypeDistribution of the
+# same id over Krauss, IDM, EIDM and ACC (a quarter each), so that the
+# vehicles that name the type draw one of the four as they depart.
+cf_variant_resco() {
+    local src=$1 dir="$ROOT/.resco/$1"
+    if [[ ! -f "$dir/$src.sumocfg" ]]; then
+        echo "procedural.sh: $NAME needs $dir/$src.sumocfg: run tools/fetch_resco.sh first" >&2
+        exit 2
+    fi
+    cp "$dir/$src.net.xml" "$NAME.net.xml"
+    sed -e "s/$src\.net\.xml/$NAME.net.xml/" -e "s/$src\.rou\.xml/$NAME.rou.xml/" \
+        "$dir/$src.sumocfg" >"$NAME.sumocfg"
+    "$PYTHON" - "$dir/$src.rou.xml" "$NAME.rou.xml" <<'EOF'
+import re, sys
+src_path, out_path = sys.argv[1:]
+routes = open(src_path, encoding="utf-8").read()
+def split(m):
+    line, indent = m.group(0).strip(), m.group(1)
+    vid = re.search(r'id="([^"]+)"', line).group(1)
+    out = [f'{indent}<vTypeDistribution id="{vid}">']
+    for model in ("Krauss", "IDM", "EIDM", "ACC"):
+        v = line.replace(f'id="{vid}"', f'id="{vid}_{model.lower()}" probability="0.25" carFollowModel="{model}"', 1)
+        out.append(f"{indent}    {v}")
+    out.append(f"{indent}</vTypeDistribution>")
+    return "\n".join(out)
+routes, n = re.subn(r"([ \t]*)<vType [^>]*/>", split, routes)
+if n == 0:
+    sys.exit(f"{src_path}: no vType")
+open(out_path, "w", encoding="utf-8").write(routes)
+EOF
 }
 
 TLS=(--default-junction-type traffic_light --tls.default-type static)
@@ -2219,6 +2253,28 @@ build_p235_cf_rand_grid4() {
 }
 build_p236_cf_grid_perturb_act() {
     cf_variant p196_grid_perturb_act "p196_grid_perturb_act's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models"
+}
+
+# p237..p240: the four procedural validation networks (val_big) varied the
+# same way, for suite val_cf: validation of how the predictors carry over to
+# other car-following models. Never trained on.
+build_p237_cf_grid_guess() {
+    cf_variant p07_grid_guess "p07_grid_guess's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models (validation only)"
+}
+build_p238_cf_spider_a7() {
+    cf_variant p13_spider_a7 "p13_spider_a7's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models (validation only)"
+}
+build_p239_cf_rand_oneway() {
+    cf_variant p19_rand_oneway "p19_rand_oneway's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models (validation only)"
+}
+build_p240_cf_rbt_6arm() {
+    cf_variant p26_rbt_6arm "p26_rbt_6arm's network and flows, each driver profile split over the Krauss, IDM, EIDM and ACC car-following models (validation only)"
+}
+
+# p241: RESCO cologne8 (a training network: real geometry and demand) varied
+# the same way, for suite train_late6.
+build_p241_cf_cologne8() {
+    cf_variant_resco cologne8
 }
 
 ALL=()

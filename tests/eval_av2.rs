@@ -342,6 +342,20 @@ fn harvest_cli_then_eval() {
     assert!(windows >= 2, "{s}");
     assert_eq!(s["windows_by_split"]["tiny"].as_u64(), Some(windows));
     assert_eq!(find_scenario_dirs(&data).unwrap().len() as u64, windows);
+    let rows_csv = tmp.path().join("agents.csv");
+    let v = eval_json(
+        &[
+            "--data",
+            data.to_str().unwrap(),
+            "--predictor",
+            "physics6",
+            "--agents-csv",
+            rows_csv.to_str().unwrap(),
+        ],
+        &tmp.path().join("eval.json"),
+    );
+    assert_eq!(v["scenarios"].as_u64(), Some(windows));
+    assert_agent_rows(&rows_csv, &v);
     let v = eval_json(
         &["--data", data.to_str().unwrap(), "--predictor", "ctrv"],
         &tmp.path().join("eval.json"),
@@ -368,6 +382,40 @@ fn harvest_cli_then_eval() {
         waiting < straight,
         "stationary {waiting} m, straight {straight} m"
     );
+}
+
+/// `--agents-csv`'s rows against the report `v` of the same run: one per
+/// scored agent, their means the report's, the best of six never worse than
+/// the most probable, the miss its FDE over 2 m, and the along / across split
+/// the best mode's whole FDE.
+fn assert_agent_rows(path: &Path, v: &Value) {
+    let mut reader = csv::Reader::from_path(path).unwrap();
+    let header = reader.headers().unwrap().clone();
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let (k1, k6, miss, along, across) = (
+        col("k1_fde_m"),
+        col("k6_min_fde_m"),
+        col("k6_miss"),
+        col("k6_along_m"),
+        col("k6_across_m"),
+    );
+    let num = |r: &csv::StringRecord, i: usize| r[i].parse::<f64>().unwrap();
+    let (mut n, mut sum_k1, mut sum_k6) = (0u64, 0.0, 0.0);
+    for r in reader.records() {
+        let r = r.unwrap();
+        let (f1, f6) = (num(&r, k1), num(&r, k6));
+        assert!(f6 <= f1 + 1e-9, "{r:?}");
+        assert_eq!(&r[miss], if f6 > 2.0 { "true" } else { "false" }, "{r:?}");
+        let split = num(&r, along).hypot(num(&r, across));
+        assert!((split - f6).abs() < 1e-6, "{split} vs {f6}: {r:?}");
+        n += 1;
+        sum_k1 += f1;
+        sum_k6 += f6;
+    }
+    assert_eq!(Some(n), v["agents"].as_u64());
+    let mean = |k: &str| v["metrics"][k]["min_fde_m"].as_f64().unwrap();
+    assert!((sum_k1 / n as f64 - mean("k1")).abs() < 1e-9, "{v}");
+    assert!((sum_k6 / n as f64 - mean("k6")).abs() < 1e-9, "{v}");
 }
 
 /// `[7]` modes of 60 steps from the agent's last observed state: constant

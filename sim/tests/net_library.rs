@@ -157,6 +157,21 @@ fn suite_networks(name: &str) -> BTreeSet<String> {
         .collect()
 }
 
+/// The network `n`'s builder in procedural.sh varies (`cf_variant SRC ...`
+/// or `cf_variant_resco SRC`).
+fn cf_source<'a>(script: &'a str, n: &str) -> &'a str {
+    script
+        .split(&format!("build_{n}() {{"))
+        .nth(1)
+        .and_then(|body| {
+            let body = body.trim_start();
+            body.strip_prefix("cf_variant ")
+                .or_else(|| body.strip_prefix("cf_variant_resco "))
+        })
+        .and_then(|rest| rest.split_whitespace().next())
+        .unwrap_or_else(|| panic!("{n}: no `cf_variant SRC` builder in procedural.sh"))
+}
+
 /// Issue #13's split: whole networks apart in train_big (with train_more ..
 /// train_more11, the later-hour RESCO runs of train_late .. train_late5 and
 /// the car-following variants of train_cf1)
@@ -175,8 +190,8 @@ fn the_big_suites_split_whole_networks_and_hold_out_ingolstadt() {
     assert!(train.len() >= 30 && val.len() >= 4 && test.len() >= 4);
     // train_more, train_more2 (session 21), train_more3..train_more5,
     // train_late and train_late2 (session 22), train_more6..train_more11,
-    // train_late3 and train_late4 (session 23), train_late5 and train_cf1
-    // (session 24) only add training networks.
+    // train_late3 and train_late4 (session 23), train_late5, train_late6 and
+    // train_cf1 (session 24) only add training networks.
     let more: BTreeSet<String> = [
         "train_more",
         "train_more2",
@@ -194,6 +209,7 @@ fn the_big_suites_split_whole_networks_and_hold_out_ingolstadt() {
         "train_late3",
         "train_late4",
         "train_late5",
+        "train_late6",
         "train_cf1",
     ]
     .into_iter()
@@ -235,23 +251,23 @@ fn the_big_suites_split_whole_networks_and_hold_out_ingolstadt() {
     }
     assert!(heldout.iter().any(|n| n.starts_with("ingolstadt")));
     let script = std::fs::read_to_string(scenarios_dir().join("procedural.sh")).unwrap();
-    // A car-following variant re-demands a network trained on already.
+    // A car-following variant re-demands a network of its split: train_cf1
+    // training networks, val_cf validation ones (beside those as they are).
     let cf = suite_networks("train_cf1");
     assert_eq!(cf.len(), 16, "{cf:?}");
-    for n in &cf {
-        let body = script
-            .split(&format!("build_{n}() {{"))
-            .nth(1)
-            .unwrap_or_else(|| panic!("{n} is not in procedural.sh"));
-        let src = body
-            .trim_start()
-            .strip_prefix("cf_variant ")
-            .and_then(|rest| rest.split_whitespace().next())
-            .unwrap_or_else(|| panic!("{n}: not a cf_variant"));
+    for n in cf.iter().chain(&suite_networks("train_late6")) {
+        let src = cf_source(&script, n);
         assert!(
             train.contains(src) && src != n,
             "{n} varies {src}, not a training network"
         );
+    }
+    let val_cf = suite_networks("val_cf");
+    assert_eq!(val_cf.len(), 8, "{val_cf:?}");
+    for n in val_cf.difference(&val) {
+        let src = cf_source(&script, n);
+        assert!(val.contains(src), "{n} varies {src}, not a val network");
+        assert!(!train.contains(n) && !test.contains(n) && !heldout.contains(n));
     }
     for n in train.iter().chain(&val).chain(&test).chain(&heldout) {
         if n.starts_with('p') && n.as_bytes().get(1).is_some_and(u8::is_ascii_digit) {
