@@ -6,7 +6,7 @@ PYTHON ?= python3
 STAMP  := $(VENV)/.installed
 CARGO  ?= cargo
 
-.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius train-full-mix train-signals-turns train-roadway train-more train-more3 train-more6 size-study ablation ablation-seeds eval clean-venv
+.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius train-full-mix train-signals-turns train-roadway train-more train-more3 train-more6 train-cf size-study ablation ablation-seeds eval clean-venv
 
 # SUMO 1.28.0 (official eclipse-sumo wheel), traci, sumolib into a project-local venv.
 setup: $(STAMP)
@@ -205,11 +205,12 @@ train-roadway: train-signals-turns
 # 3914 + 3296 windows): 3 epochs with the first 19 added to FULL_MIX
 # (FULL_MIX2, 14,214 windows; runs/cpu2pfx), then 3 with all 35 (FULL_MIX3,
 # 17,510; runs/cpu2pfy). Shipped as destine_cpu2pfx.
-# $(call harvest_suites,S1 S2 ...): harvest scenarios/suites/S.toml into
-# $(DATA)/S at a 2 s stride, each unless its summary $(DATA)/S.json exists.
+# $(call harvest_suites,S1 S2 ...[,STRIDE]): harvest scenarios/suites/S.toml
+# into $(DATA)/S at a STRIDE s stride (default 2), each unless its summary
+# $(DATA)/S.json exists.
 harvest_suites = for s in $(1); do \
 	  test -f $(DATA)/$$s.json || $(CARGO) run -q -- harvest scenarios/suites/$$s.toml \
-	    --out $(DATA)/$$s --stride-s 2 --jobs 2 --quiet --summary $(DATA)/$$s.json || exit 1; \
+	    --out $(DATA)/$$s --stride-s $(or $(2),2) --jobs 2 --quiet --summary $(DATA)/$$s.json || exit 1; \
 	done
 MORE ?= $(DATA)/train_more
 MORE2 ?= $(DATA)/train_more2
@@ -282,6 +283,38 @@ train-more6: train-more3
 	  --init $(MORE9_OUT)/best.safetensors --epochs 1 --seed 89 --out $(MORE10_OUT)
 	cp $(MORE10_OUT)/best.safetensors predictor/weights/destine_cpu2pg.safetensors
 	cp $(MORE10_OUT)/best.config.json predictor/weights/destine_cpu2pg.config.json
+
+# Issue #13, session 24: more real demand and other car-following models.
+# train_late5: RESCO cologne8 over its whole hour, six more seeds, at a 6 s
+# stride (3300 windows). train_cf1: 16 training networks re-demanded with
+# every driver profile split over Krauss, IDM, EIDM and ACC (procedural.sh
+# p221..p236, 3296 windows); train_late6: train_late5's cologne8 so (p241,
+# 3300). Round 5 (from destine_cpu2pg, runs/cpu2pgc): 1 epoch with
+# train_late5 added into runs/cpu2ph; beside it round 5b, with the real
+# demand weighing more (train_late5 three times, train_late3 and 4 twice)
+# into runs/cpu2phb. Round 6: the car-following data added, 1 epoch each,
+# from round 5 into runs/cpu2pi and from round 5b (real demand and the
+# car-following data twice) into runs/cpu2pib.
+LATE5_SUITES ?= train_late5 train_late6
+CF_SUITES ?= train_cf1
+ROUND5_OUT ?= runs/cpu2ph
+ROUND5B_OUT ?= runs/cpu2phb
+ROUND6_OUT ?= runs/cpu2pi
+ROUND6B_OUT ?= runs/cpu2pib
+REAL_MORE = $(addprefix $(DATA)/,train_late5 train_late5 train_late3 train_late4)
+CF_DIRS = $(addprefix $(DATA)/,train_cf1 train_late6)
+train-cf: train-more6
+	scenarios/procedural.sh
+	$(call harvest_suites,$(CF_SUITES))
+	$(call harvest_suites,$(LATE5_SUITES),6)
+	$(MORE_TRAIN) --train $(MORE9_TRAIN_DIRS) $(DATA)/train_late5 \
+	  --init $(MORE10_OUT)/best.safetensors --epochs 1 --seed 97 --out $(ROUND5_OUT)
+	$(MORE_TRAIN) --train $(MORE9_TRAIN_DIRS) $(DATA)/train_late5 $(REAL_MORE) \
+	  --init $(MORE10_OUT)/best.safetensors --epochs 1 --seed 101 --out $(ROUND5B_OUT)
+	$(MORE_TRAIN) --train $(MORE9_TRAIN_DIRS) $(DATA)/train_late5 $(CF_DIRS) \
+	  --init $(ROUND5_OUT)/best.safetensors --epochs 1 --seed 103 --out $(ROUND6_OUT)
+	$(MORE_TRAIN) --train $(MORE9_TRAIN_DIRS) $(DATA)/train_late5 $(REAL_MORE) $(CF_DIRS) $(CF_DIRS) \
+	  --init $(ROUND5B_OUT)/best.safetensors --epochs 1 --seed 107 --out $(ROUND6B_OUT)
 
 # Issue #13's size study (session 14): the cpu2 and mid presets from scratch
 # on the same data, recipe and seed, 3 epochs each, one thread each side by
