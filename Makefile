@@ -294,13 +294,16 @@ train-more6: train-more3
 # demand weighing more (train_late5 three times, train_late3 and 4 twice)
 # into runs/cpu2phb. Round 6: the car-following data added, 1 epoch each,
 # from round 5 into runs/cpu2pi and from round 5b (real demand and the
-# car-following data twice) into runs/cpu2pib.
+# car-following data twice) into runs/cpu2pib. Round 7: 1 more epoch from
+# round 6 on its data into runs/cpu2pic (val K=6 0.400 -> 0.383, best on
+# val): the default destine_cpu2pi.
 LATE5_SUITES ?= train_late5 train_late6
 CF_SUITES ?= train_cf1
 ROUND5_OUT ?= runs/cpu2ph
 ROUND5B_OUT ?= runs/cpu2phb
 ROUND6_OUT ?= runs/cpu2pi
 ROUND6B_OUT ?= runs/cpu2pib
+ROUND7_OUT ?= runs/cpu2pic
 REAL_MORE = $(addprefix $(DATA)/,train_late5 train_late5 train_late3 train_late4)
 CF_DIRS = $(addprefix $(DATA)/,train_cf1 train_late6)
 train-cf: train-more6
@@ -315,6 +318,10 @@ train-cf: train-more6
 	  --init $(ROUND5_OUT)/best.safetensors --epochs 1 --seed 103 --out $(ROUND6_OUT)
 	$(MORE_TRAIN) --train $(MORE9_TRAIN_DIRS) $(DATA)/train_late5 $(REAL_MORE) $(CF_DIRS) $(CF_DIRS) \
 	  --init $(ROUND5B_OUT)/best.safetensors --epochs 1 --seed 107 --out $(ROUND6B_OUT)
+	$(MORE_TRAIN) --train $(MORE9_TRAIN_DIRS) $(DATA)/train_late5 $(CF_DIRS) \
+	  --init $(ROUND6_OUT)/best.safetensors --epochs 1 --seed 109 --out $(ROUND7_OUT)
+	cp $(ROUND7_OUT)/best.safetensors predictor/weights/destine_cpu2pi.safetensors
+	cp $(ROUND7_OUT)/best.config.json predictor/weights/destine_cpu2pi.config.json
 
 # Issue #13's size study (session 14): the cpu2 and mid presets from scratch
 # on the same data, recipe and seed, 3 epochs each, one thread each side by
