@@ -6,7 +6,7 @@ PYTHON ?= python3
 STAMP  := $(VENV)/.installed
 CARGO  ?= cargo
 
-.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius train-full-mix train-signals-turns train-roadway train-more train-more3 train-more6 train-cf size-study ablation ablation-seeds eval clean-venv
+.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius train-full-mix train-signals-turns train-roadway train-more train-more3 train-more6 train-cf train-r8 size-study ablation ablation-seeds eval clean-venv
 
 # SUMO 1.28.0 (official eclipse-sumo wheel), traci, sumolib into a project-local venv.
 setup: $(STAMP)
@@ -322,6 +322,21 @@ train-cf: train-more6
 	  --init $(ROUND6_OUT)/best.safetensors --epochs 1 --seed 109 --out $(ROUND7_OUT)
 	cp $(ROUND7_OUT)/best.safetensors predictor/weights/destine_cpu2pi.safetensors
 	cp $(ROUND7_OUT)/best.config.json predictor/weights/destine_cpu2pi.config.json
+
+# Session 25: round 8, 1 more epoch from round 7 on round 6's data
+# (runs/cpu2pj, seed 113; val K=6 0.383 -> 0.380), and round 8b beside it
+# with the car-following data twice (runs/cpu2pjb, seed 117; 0.382). Chosen
+# by val: round 8, the default destine_cpu2pj (its modes lane-snapped at
+# inference, `--lane-snap-m`, default 2.5 m).
+ROUND8_OUT ?= runs/cpu2pj
+ROUND8B_OUT ?= runs/cpu2pjb
+train-r8: train-cf
+	$(MORE_TRAIN) --train $(MORE9_TRAIN_DIRS) $(DATA)/train_late5 $(CF_DIRS) \
+	  --init $(ROUND7_OUT)/best.safetensors --epochs 1 --seed 113 --out $(ROUND8_OUT)
+	$(MORE_TRAIN) --train $(MORE9_TRAIN_DIRS) $(DATA)/train_late5 $(CF_DIRS) $(CF_DIRS) \
+	  --init $(ROUND7_OUT)/best.safetensors --epochs 1 --seed 117 --out $(ROUND8B_OUT)
+	cp $(ROUND8_OUT)/best.safetensors predictor/weights/destine_cpu2pj.safetensors
+	cp $(ROUND8_OUT)/best.config.json predictor/weights/destine_cpu2pj.config.json
 
 # Issue #13's size study (session 14): the cpu2 and mid presets from scratch
 # on the same data, recipe and seed, 3 epochs each, one thread each side by

@@ -98,6 +98,11 @@ pub enum BenchCommand {
         seconds: f64,
         #[arg(long)]
         weights: Option<PathBuf>,
+        /// DESTINE's lane-snap offsets to compare, metres (0: off); each
+        /// DESTINE predictor runs once per value, named `NAME@snap=M`.
+        /// Default: the default offset only.
+        #[arg(long, value_delimiter = ',', value_name = "M")]
+        lane_snap_m: Vec<f64>,
         #[arg(long)]
         json: bool,
         #[command(flatten)]
@@ -224,13 +229,28 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
             warmup_s,
             seconds,
             weights,
+            lane_snap_m,
             json,
             sumo,
         } => {
             let dir = tempfile::tempdir().context("a folder for the recordings")?;
             let mut rows = Vec::new();
+            let mut runs: Vec<(String, Option<f64>)> = Vec::new();
             for name in &predictor {
-                let p = crate::predictors::make(name, weights.as_deref())?;
+                if lane_snap_m.is_empty() || !name.starts_with("destine") {
+                    runs.push((name.clone(), None));
+                } else {
+                    runs.extend(
+                        lane_snap_m
+                            .iter()
+                            .map(|&m| (format!("{name}@snap={m}"), Some(m))),
+                    );
+                }
+            }
+            for (label, snap) in &runs {
+                let name = label.split('@').next().unwrap_or(label);
+                let p = crate::predictors::make(name, weights.as_deref(), *snap)?;
+                let name = label;
                 for &backend in &backends {
                     let record = (!no_record)
                         .then(|| dir.path().join(format!("{name}_{}.rrd", backend.name())));

@@ -67,6 +67,10 @@ pub struct EvalArgs {
     /// heading, the truth's displacement and the modes' diversity.
     #[arg(long, value_name = "CSV")]
     pub agents_csv: Option<PathBuf>,
+    /// Snap DESTINE's vehicle modes onto lane centre lines within this many
+    /// metres (0: off; default 2.5).
+    #[arg(long, value_name = "M", conflicts_with = "predictions")]
+    pub lane_snap_m: Option<f64>,
 }
 
 /// Where the scored horizon came from.
@@ -97,6 +101,10 @@ pub struct EvalReport {
     pub data: PathBuf,
     /// The predictor's name, or `predictions` for an external file.
     pub predictor: String,
+    /// What predicted (weights, hash, lane snapping); absent for a
+    /// submission file.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub predictor_info: Option<destine_predictor::PredictorInfo>,
     /// The submission file scored, if any.
     pub predictions: Option<PathBuf>,
     /// Scenario folders scored.
@@ -131,8 +139,12 @@ enum Source {
 
 /// `--predictor NAME [--weights F]` -> a predictor (through the CLI's shared
 /// predictor factory: `destine` loads the weights, else the shipped ones).
-fn make_predictor(name: &str, weights: Option<&Path>) -> anyhow::Result<Box<dyn Predictor>> {
-    match crate::predictors::make(name, weights)? {
+fn make_predictor(
+    name: &str,
+    weights: Option<&Path>,
+    lane_snap_m: Option<f64>,
+) -> anyhow::Result<Box<dyn Predictor>> {
+    match crate::predictors::make(name, weights, lane_snap_m)? {
         Some(p) => Ok(p),
         None => bail!(
             "`destine eval` needs a predictor; choose one of {}",
@@ -168,7 +180,11 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     let given_steps = args.horizon_s.map(horizon_steps_from_s).transpose()?;
     let source = match &args.predictions {
         Some(p) => Source::Submission(read_submission(p)?, p.clone()),
-        None => Source::Model(make_predictor(&args.predictor, args.weights.as_deref())?),
+        None => Source::Model(make_predictor(
+            &args.predictor,
+            args.weights.as_deref(),
+            args.lane_snap_m,
+        )?),
     };
     let horizon_from = match (given_steps, &source) {
         (Some(_), _) => HorizonFrom::HorizonS,
@@ -350,13 +366,14 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     if missing > 0 {
         eprintln!("warning: {missing} scored agents have no prediction and are not counted");
     }
-    let predictor = match &source {
-        Source::Model(p) => p.name().to_owned(),
-        Source::Submission(..) => "predictions".to_owned(),
+    let (predictor, predictor_info) = match &source {
+        Source::Model(p) => (p.name().to_owned(), Some(p.info())),
+        Source::Submission(..) => ("predictions".to_owned(), None),
     };
     Ok(EvalReport {
         data: args.data.clone(),
         predictor,
+        predictor_info,
         predictions: args.predictions.clone(),
         scenarios: dirs.len(),
         agents,

@@ -64,6 +64,10 @@ enum Command {
         /// the people nearby cost or give the vehicles' predictions).
         #[arg(long, value_name = "M")]
         pedestrian_neighbor_radius_m: Option<f64>,
+        /// Snap DESTINE's vehicle modes onto lane centre lines within this
+        /// many metres (0: off; default 2.5).
+        #[arg(long, value_name = "M")]
+        lane_snap_m: Option<f64>,
         /// Simulated seconds from the configuration's begin time (default:
         /// the scenario's duration_s, else 60).
         #[arg(long, value_parser = positive_seconds, allow_negative_numbers = true)]
@@ -123,6 +127,10 @@ enum Command {
         /// Run DESTINE on random weights when it has none (marked untrained).
         #[arg(long)]
         allow_untrained: bool,
+        /// Snap DESTINE's vehicle modes onto lane centre lines within this
+        /// many metres (0: off; default 2.5).
+        #[arg(long, value_name = "M")]
+        lane_snap_m: Option<f64>,
         /// Runs at once (one sumo each).
         #[arg(long, default_value_t = 1, value_parser = at_least_one_usize)]
         jobs: usize,
@@ -163,6 +171,8 @@ enum Command {
         weights: Option<PathBuf>,
         #[arg(long)]
         allow_untrained: bool,
+        #[arg(long)]
+        lane_snap_m: Option<f64>,
         #[arg(long)]
         out: PathBuf,
         #[arg(long, default_value_t = 1, value_parser = at_least_one_u64)]
@@ -329,6 +339,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
             weights,
             allow_untrained,
             pedestrian_neighbor_radius_m,
+            lane_snap_m,
             duration_s,
             warmup_s,
             predict_every,
@@ -345,6 +356,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
                 weights,
                 allow_untrained,
                 pedestrian_neighbor_radius_m,
+                lane_snap_m,
             };
             request.check_against(std::slice::from_ref(&predictor))?;
             let scenario = destine_sim::scenario::Scenario::load(&scenario)?;
@@ -386,6 +398,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
             predictor,
             weights,
             allow_untrained,
+            lane_snap_m,
             jobs,
             shard,
             predict_every,
@@ -403,6 +416,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
                     weights,
                     allow_untrained,
                     pedestrian_neighbor_radius_m: None,
+                    lane_snap_m,
                 },
                 jobs,
                 shard: shard.as_deref().map(suite::parse_shard).transpose()?,
@@ -422,6 +436,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
             predictor,
             weights,
             allow_untrained,
+            lane_snap_m,
             out,
             predict_every,
             no_record,
@@ -438,6 +453,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
                     weights,
                     allow_untrained,
                     pedestrian_neighbor_radius_m: None,
+                    lane_snap_m,
                 },
                 jobs: 1,
                 shard: None,

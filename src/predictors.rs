@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context};
 use destine_predictor::baseline::{baseline_by_name, BASELINE_NAMES};
 use destine_predictor::config::PredictorConfig;
+use destine_predictor::lane_snap::{LaneSnap, SnapConfig};
 use destine_predictor::model::Destine;
 use destine_predictor::{Predictor, PredictorInfo};
 use sha2::Digest;
@@ -15,7 +16,7 @@ pub fn default_weights() -> PathBuf {
     match std::env::var_os("DESTINE_WEIGHTS") {
         Some(p) => PathBuf::from(p),
         None => Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("predictor/weights/destine_cpu2pi.safetensors"),
+            .join("predictor/weights/destine_cpu2pj.safetensors"),
     }
 }
 
@@ -72,9 +73,23 @@ pub struct PredictorRequest {
     /// `--pedestrian-neighbor-radius-m`: overrides the weights' radius within
     /// which DESTINE's vehicles see pedestrians.
     pub pedestrian_neighbor_radius_m: Option<f64>,
+    /// `--lane-snap-m`: DESTINE's vehicle modes are snapped onto the lanes
+    /// within this offset (0: not snapped); `None`: the default
+    /// ([`SnapConfig::default`]).
+    pub lane_snap_m: Option<f64>,
 }
 
 impl PredictorRequest {
+    /// The lane snapping asked for; `None` for none.
+    fn lane_snap(&self) -> anyhow::Result<Option<SnapConfig>> {
+        match self.lane_snap_m {
+            None => Ok(Some(SnapConfig::default())),
+            Some(m) => {
+                SnapConfig::with_max_offset(m).map_err(|e| anyhow::anyhow!("--lane-snap-m: {e}"))
+            }
+        }
+    }
+
     /// `--weights` only makes sense when some predictor is a plain `destine`.
     pub fn check_against(&self, names: &[String]) -> anyhow::Result<()> {
         if let Some(w) = &self.weights {
@@ -87,13 +102,21 @@ impl PredictorRequest {
                 );
             }
         }
+        let any_destine = names
+            .iter()
+            .any(|n| n == "destine" || n.starts_with("destine:"));
         if let Some(r) = self.pedestrian_neighbor_radius_m {
-            if !names
-                .iter()
-                .any(|n| n == "destine" || n.starts_with("destine:"))
-            {
+            if !any_destine {
                 bail!(
                     "--pedestrian-neighbor-radius-m {r} is for DESTINE only (given: {})",
+                    names.join(",")
+                );
+            }
+        }
+        if let Some(m) = self.lane_snap_m {
+            if !any_destine {
+                bail!(
+                    "--lane-snap-m {m} is for DESTINE only (given: {})",
                     names.join(",")
                 );
             }
@@ -129,19 +152,28 @@ fn load_destine(
         trained: true,
         ..model.info()
     };
-    Ok(Box::new(Described {
+    let described: Box<dyn Predictor> = Box::new(Described {
         info,
         inner: Box::new(model),
-    }))
+    });
+    match req.lane_snap()? {
+        Some(cfg) => Ok(Box::new(LaneSnap::new(described, cfg))),
+        None => Ok(described),
+    }
 }
 
-/// [`make_with`] for one predictor with `--weights` and no untrained
-/// DESTINE (`eval`, `bench`).
-pub fn make(name: &str, weights: Option<&Path>) -> anyhow::Result<Option<Box<dyn Predictor>>> {
+/// [`make_with`] for one predictor with `--weights`, `--lane-snap-m` and no
+/// untrained DESTINE (`eval`, `bench`).
+pub fn make(
+    name: &str,
+    weights: Option<&Path>,
+    lane_snap_m: Option<f64>,
+) -> anyhow::Result<Option<Box<dyn Predictor>>> {
     let req = PredictorRequest {
         weights: weights.map(Path::to_path_buf),
         allow_untrained: false,
         pedestrian_neighbor_radius_m: None,
+        lane_snap_m,
     };
     req.check_against(&[name.to_string()])?;
     make_with(name, &req)

@@ -466,6 +466,9 @@ fn run_in_child(
     if let Some(w) = &opts.request.weights {
         cmd.arg("--weights").arg(w);
     }
+    if let Some(m) = opts.request.lane_snap_m {
+        cmd.arg("--lane-snap-m").arg(m.to_string());
+    }
     if opts.request.allow_untrained {
         cmd.arg("--allow-untrained");
     }

@@ -356,6 +356,7 @@ fn harvest_cli_then_eval() {
     );
     assert_eq!(v["scenarios"].as_u64(), Some(windows));
     assert_agent_rows(&rows_csv, &v);
+    assert_lane_snapping(&data, tmp.path());
     let v = eval_json(
         &["--data", data.to_str().unwrap(), "--predictor", "ctrv"],
         &tmp.path().join("eval.json"),
@@ -382,6 +383,55 @@ fn harvest_cli_then_eval() {
         waiting < straight,
         "stationary {waiting} m, straight {straight} m"
     );
+}
+
+/// DESTINE's modes snapped onto the lanes (the default) against the same
+/// weights unsnapped, on harvested SUMO windows: the report says which, and
+/// since SUMO's cars drive on their lanes' centre lines, snapping brings the
+/// best of six closer to them.
+fn assert_lane_snapping(data: &Path, tmp: &Path) {
+    let data = data.to_str().unwrap();
+    let eval = |extra: &[&str]| {
+        let mut args = vec!["--data", data, "--predictor", "destine"];
+        args.extend_from_slice(extra);
+        eval_json(&args, &tmp.join("snap.json"))
+    };
+    let snapped = eval(&[]);
+    let plain = eval(&["--lane-snap-m", "0"]);
+    assert_eq!(
+        snapped["predictor_info"]["lane_snap_m"].as_f64(),
+        Some(2.5),
+        "{snapped}"
+    );
+    assert!(
+        plain["predictor_info"].get("lane_snap_m").is_none(),
+        "{plain}"
+    );
+    assert_eq!(snapped["agents"], plain["agents"]);
+    let k6 = |v: &Value| {
+        v["by_class"]["vehicle"]["k6"]["min_fde_m"]
+            .as_f64()
+            .unwrap()
+    };
+    assert_ne!(k6(&snapped), k6(&plain), "snapping changed nothing");
+    assert!(
+        k6(&snapped) < k6(&plain),
+        "snapped {} m, plain {} m",
+        k6(&snapped),
+        k6(&plain)
+    );
+    let out = destine(&[
+        "eval",
+        "--data",
+        data,
+        "--predictor",
+        "cv",
+        "--lane-snap-m",
+        "1",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--lane-snap-m 1 is for DESTINE only"), "{err}");
 }
 
 /// `--agents-csv`'s rows against the report `v` of the same run: one per

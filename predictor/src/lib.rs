@@ -53,6 +53,7 @@ pub mod features;
 pub mod fused;
 pub mod geometry;
 pub mod goal;
+pub mod lane_snap;
 pub mod loss;
 pub mod model;
 pub mod nn;

@@ -9,7 +9,7 @@ use std::collections::HashMap;
 pub struct PointGrid {
     cell_m: f64,
     /// Cell -> indices of its points, ascending.
-    cells: HashMap<(i64, i64), Vec<usize>>,
+    cells: HashMap<(i64, i64), Vec<usize>, foldhash::fast::FixedState>,
 }
 
 impl PointGrid {
@@ -22,7 +22,8 @@ impl PointGrid {
         } else {
             1.0
         };
-        let mut cells: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
+        let mut cells: HashMap<(i64, i64), Vec<usize>, foldhash::fast::FixedState> =
+            HashMap::default();
         for (i, p) in points.into_iter().enumerate() {
             if p[0].is_finite() && p[1].is_finite() {
                 cells.entry(Self::cell_of(cell_m, p)).or_default().push(i);
@@ -44,11 +45,19 @@ impl PointGrid {
     /// order; empty for a non-finite `p` or a NaN radius, every point for
     /// an infinite one.
     pub fn candidates(&self, p: [f64; 2], radius_m: f64) -> Vec<usize> {
+        let mut out = Vec::new();
+        self.for_each_candidate(p, radius_m, |i| out.push(i));
+        out
+    }
+
+    /// [`Self::candidates`] handed to `f` one by one, without collecting.
+    pub fn for_each_candidate(&self, p: [f64; 2], radius_m: f64, mut f: impl FnMut(usize)) {
         if !(p[0].is_finite() && p[1].is_finite()) || radius_m.is_nan() {
-            return Vec::new();
+            return;
         }
+        let mut all = || self.cells.values().flatten().for_each(|&i| f(i));
         if radius_m.is_infinite() {
-            return self.cells.values().flatten().copied().collect();
+            return all();
         }
         let r = radius_m.max(0.0);
         let (x0, y0) = Self::cell_of(self.cell_m, [p[0] - r, p[1] - r]);
@@ -57,17 +66,15 @@ impl PointGrid {
         // then every point is a candidate.
         let span = (x1.saturating_sub(x0) as i128 + 1) * (y1.saturating_sub(y0) as i128 + 1);
         if span > 9 && span > 4 * self.cells.len() as i128 {
-            return self.cells.values().flatten().copied().collect();
+            return all();
         }
-        let mut out = Vec::new();
         for x in x0..=x1 {
             for y in y0..=y1 {
                 if let Some(ids) = self.cells.get(&(x, y)) {
-                    out.extend_from_slice(ids);
+                    ids.iter().for_each(|&i| f(i));
                 }
             }
         }
-        out
     }
 }
 

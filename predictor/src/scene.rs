@@ -306,6 +306,10 @@ pub struct PredictorInfo {
     /// roadway ([`crate::PredictorConfig::pedestrian_neighbors_on_roadway`]).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub pedestrian_neighbors_on_roadway: bool,
+    /// Modes snapped onto lane centre lines within this offset, metres
+    /// ([`crate::lane_snap`]); absent when not snapped.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lane_snap_m: Option<f64>,
     /// Learned parameters (0 for the physics baselines).
     pub parameters: usize,
     /// False for a learned model running on its random initialisation.
