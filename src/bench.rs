@@ -235,22 +235,21 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
         } => {
             let dir = tempfile::tempdir().context("a folder for the recordings")?;
             let mut rows = Vec::new();
-            let mut runs: Vec<(String, Option<f64>)> = Vec::new();
+            // (predictor, its name in the table, its lane-snap offset)
+            let mut runs: Vec<(&str, String, Option<f64>)> = Vec::new();
             for name in &predictor {
                 if lane_snap_m.is_empty() || !name.starts_with("destine") {
-                    runs.push((name.clone(), None));
+                    runs.push((name, name.clone(), None));
                 } else {
                     runs.extend(
                         lane_snap_m
                             .iter()
-                            .map(|&m| (format!("{name}@snap={m}"), Some(m))),
+                            .map(|&m| (name.as_str(), format!("{name}@snap={m}"), Some(m))),
                     );
                 }
             }
-            for (label, snap) in &runs {
-                let name = label.split('@').next().unwrap_or(label);
-                let p = crate::predictors::make(name, weights.as_deref(), *snap)?;
-                let name = label;
+            for (predictor, name, snap) in &runs {
+                let p = crate::predictors::make(predictor, weights.as_deref(), *snap)?;
                 for &backend in &backends {
                     let record = (!no_record)
                         .then(|| dir.path().join(format!("{name}_{}.rrd", backend.name())));

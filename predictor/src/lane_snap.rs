@@ -87,6 +87,9 @@ const CELL_M: f64 = 10.0;
 /// The longest piece a centre-line segment is indexed as, metres.
 const PIECE_M: f64 = 5.0;
 
+/// Longer centre-line segments are not snapped to, metres.
+const MAX_SEGMENT_M: f64 = 50_000.0;
+
 /// Heading sectors of the index: a query looks only at the segments whose
 /// heading may lie within its angle.
 const SECTORS: usize = 8;
@@ -113,7 +116,9 @@ impl LaneSegments {
             for w in lane.centerline.windows(2) {
                 let d = [w[1][0] - w[0][0], w[1][1] - w[0][1]];
                 let length_m = d[0].hypot(d[1]);
-                if !(length_m > 1e-6 && length_m.is_finite()) {
+                // No real lane segment is longer than MAX_SEGMENT_M; a
+                // broken map's would take the memory of its pieces.
+                if !(length_m > 1e-6 && length_m <= MAX_SEGMENT_M) {
                     continue;
                 }
                 // Pieces of at most PIECE_M, so that a grid query reaches
