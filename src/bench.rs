@@ -238,7 +238,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
             // (predictor, its name in the table, its lane-snap offset)
             let mut runs: Vec<(&str, String, Option<f64>)> = Vec::new();
             for name in &predictor {
-                if lane_snap_m.is_empty() || !name.starts_with("destine") {
+                if lane_snap_m.is_empty() || !crate::predictors::is_destine(name) {
                     runs.push((name, name.clone(), None));
                 } else {
                     runs.extend(

@@ -27,6 +27,11 @@ pub fn names() -> Vec<&'static str> {
     v
 }
 
+/// Whether `--predictor` `name` is DESTINE (`destine` or `destine:PATH`).
+pub fn is_destine(name: &str) -> bool {
+    name == "destine" || name.starts_with("destine:")
+}
+
 /// The name of an untrained DESTINE in summaries and tables.
 pub const UNTRAINED_NAME: &str = "destine:untrained";
 
@@ -84,9 +89,7 @@ impl PredictorRequest {
     fn lane_snap(&self) -> anyhow::Result<Option<SnapConfig>> {
         match self.lane_snap_m {
             None => Ok(Some(SnapConfig::default())),
-            Some(m) => {
-                SnapConfig::with_max_offset(m).map_err(|e| anyhow::anyhow!("--lane-snap-m: {e}"))
-            }
+            Some(m) => SnapConfig::with_max_offset(m).context("--lane-snap-m"),
         }
     }
 
@@ -102,9 +105,7 @@ impl PredictorRequest {
                 );
             }
         }
-        let any_destine = names
-            .iter()
-            .any(|n| n == "destine" || n.starts_with("destine:"));
+        let any_destine = names.iter().any(|n| is_destine(n));
         if let Some(r) = self.pedestrian_neighbor_radius_m {
             if !any_destine {
                 bail!(

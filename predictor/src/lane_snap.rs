@@ -44,14 +44,17 @@ impl Default for SnapConfig {
     }
 }
 
+/// A lane-snap offset that is negative or not finite.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[error("the lane-snap offset must be finite and >= 0 m, got {0}")]
+pub struct BadSnapOffset(pub f64);
+
 impl SnapConfig {
     /// The default angle and ramp with the offset `max_offset_m`; `None`
     /// for 0 (no snapping). A negative or non-finite offset is an error.
-    pub fn with_max_offset(max_offset_m: f64) -> Result<Option<Self>, String> {
+    pub fn with_max_offset(max_offset_m: f64) -> Result<Option<Self>, BadSnapOffset> {
         if !(max_offset_m.is_finite() && max_offset_m >= 0.0) {
-            return Err(format!(
-                "the lane-snap offset must be finite and >= 0 m, got {max_offset_m}"
-            ));
+            return Err(BadSnapOffset(max_offset_m));
         }
         Ok((max_offset_m > 0.0).then(|| Self {
             max_offset_m,
