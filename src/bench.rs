@@ -251,8 +251,13 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
             for (predictor, name, snap) in &runs {
                 let p = crate::predictors::make(predictor, weights.as_deref(), *snap)?;
                 for &backend in &backends {
-                    let record = (!no_record)
-                        .then(|| dir.path().join(format!("{name}_{}.rrd", backend.name())));
+                    let record = (!no_record).then(|| {
+                        dir.path().join(format!(
+                            "{}_{}.rrd",
+                            crate::suite::file_safe(name),
+                            backend.name()
+                        ))
+                    });
                     let args = SumoArgs {
                         backend,
                         ..sumo.clone()

@@ -274,7 +274,7 @@ impl SuiteResult {
 
 /// `label` with every character but letters, digits, `.`, `_` and `-`
 /// replaced by `-`, for file names (`destine:ablation_a` -> `destine-ablation_a`).
-fn file_safe(label: &str) -> String {
+pub(crate) fn file_safe(label: &str) -> String {
     label
         .chars()
         .map(|c| {

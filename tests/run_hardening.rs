@@ -716,3 +716,36 @@ fn a_failed_run_leaves_the_rest_of_the_harvest() {
     assert!(windows >= 1, "{s}");
     assert_eq!(window_folders(&out_dir), windows);
 }
+
+/// `bench loop` runs, records and times a predictor given by its weights
+/// path (whose slashes stay out of the recording's file name), and says the
+/// machine it measured.
+#[test]
+fn bench_loop_times_a_recorded_run_of_a_predictor_named_by_path() {
+    let name = "destine:predictor/weights/destine_cpu2pj.safetensors";
+    let out = run(&[
+        "bench",
+        "loop",
+        "scenarios/grid4/scenario.toml",
+        "--predictor",
+        name,
+        "--backends",
+        "libsumo",
+        "--warmup-s",
+        "5",
+        "--seconds",
+        "1",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let bench: Value = serde_json::from_slice(&out.stdout).expect("bench loop --json");
+    assert!(bench["machine"].as_str().is_some(), "{bench}");
+    let row = &bench["rows"][0];
+    assert_eq!(row["predictor"], name, "{row}");
+    assert_eq!(row["steps"], 10, "{row}");
+    assert!(row["real_time_factor"].as_f64().unwrap() > 0.0, "{row}");
+    assert!(
+        row["record_ms"].as_f64().unwrap() > 0.0,
+        "nothing recorded: {row}"
+    );
+}
