@@ -1,8 +1,9 @@
 //! `destine eval --agents-csv F`: one CSV row per scored agent, to find out
 //! which agents a predictor misses and how: the K = 1 and K = 6 errors, the
 //! best mode, its endpoint error split along and across the agent's heading
-//! at t = 0 (too far / too short against off to the side), and the truth's
-//! own displacement. The rows are written as the agents are scored, so a run
+//! at t = 0 (too far / too short against off to the side) and against the
+//! path the truth drove (timing against route), and the truth's own
+//! displacement. The rows are written as the agents are scored, so a run
 //! stopped by a bad scenario keeps the rows before it.
 
 use std::fs::File;
@@ -10,7 +11,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use destine_predictor::metrics::{
-    final_error_along_across, prediction_diversity, truth_from_states, AgentScore,
+    final_error_along_across, final_error_along_path, prediction_diversity, top_k_modes,
+    truth_from_states, AgentScore,
 };
 use destine_predictor::{AgentPrediction, AgentState};
 use serde::Serialize;
@@ -41,6 +43,14 @@ pub struct AgentRow<'a> {
     /// t = 0 (positive: ahead of the truth) and across it (positive: left).
     pub k6_along_m: Option<f64>,
     pub k6_across_m: Option<f64>,
+    /// The best mode's endpoint against the path the truth drove
+    /// ([`final_error_along_path`]): along it (negative: short, the timing is
+    /// off) and off it (positive: left, the route is off).
+    pub k6_path_along_m: Option<f64>,
+    pub k6_path_off_m: Option<f64>,
+    /// The least distance off the truth's path of any of the six modes'
+    /// endpoints: small where some mode took the right route, however timed.
+    pub k6_route_off_m: Option<f64>,
     /// Mean pairwise distance of the modes' endpoints.
     pub diversity_m: Option<f64>,
 }
@@ -85,6 +95,15 @@ impl AgentCsv {
             let mode = pred.modes.get(b)?;
             final_error_along_across(mode, &truth_xy, &truth_valid, start.heading_rad)
         });
+        // The path starts where the agent stands at t = 0.
+        let start_xy = start.valid.then_some([start.x_m, start.y_m]);
+        let on_path =
+            |mode: &[[f64; 2]]| final_error_along_path(mode, &truth_xy, &truth_valid, start_xy?);
+        let path = k6.best_mode.and_then(|b| on_path(pred.modes.get(b)?));
+        let route_off_m = top_k_modes(&pred.probabilities, 6)
+            .into_iter()
+            .filter_map(|k| on_path(pred.modes.get(k)?).map(|e| e[1].abs()))
+            .min_by(f64::total_cmp);
         let row = AgentRow {
             scenario_id,
             track_id,
@@ -101,6 +120,9 @@ impl AgentCsv {
             k6_best_probability: k6.p_best,
             k6_along_m: split.map(|s| s[0]),
             k6_across_m: split.map(|s| s[1]),
+            k6_path_along_m: path.map(|e| e[0]),
+            k6_path_off_m: path.map(|e| e[1]),
+            k6_route_off_m: route_off_m,
             diversity_m: prediction_diversity(pred).get(),
         };
         self.writer

@@ -436,8 +436,9 @@ fn assert_lane_snapping(data: &Path, tmp: &Path) {
 
 /// `--agents-csv`'s rows against the report `v` of the same run: one per
 /// scored agent, their means the report's, the best of six never worse than
-/// the most probable, the miss its FDE over 2 m, and the along / across split
-/// the best mode's whole FDE.
+/// the most probable, the miss its FDE over 2 m, the along / across split
+/// the best mode's whole FDE, its distance off the truth's path at most that
+/// FDE, and the six modes' least distance off the path at most the best's.
 fn assert_agent_rows(path: &Path, v: &Value) {
     let mut reader = csv::Reader::from_path(path).unwrap();
     let header = reader.headers().unwrap().clone();
@@ -449,6 +450,7 @@ fn assert_agent_rows(path: &Path, v: &Value) {
         col("k6_along_m"),
         col("k6_across_m"),
     );
+    let (path_off, route_off) = (col("k6_path_off_m"), col("k6_route_off_m"));
     let num = |r: &csv::StringRecord, i: usize| r[i].parse::<f64>().unwrap();
     let (mut n, mut sum_k1, mut sum_k6) = (0u64, 0.0, 0.0);
     for r in reader.records() {
@@ -458,6 +460,9 @@ fn assert_agent_rows(path: &Path, v: &Value) {
         assert_eq!(&r[miss], if f6 > 2.0 { "true" } else { "false" }, "{r:?}");
         let split = num(&r, along).hypot(num(&r, across));
         assert!((split - f6).abs() < 1e-6, "{split} vs {f6}: {r:?}");
+        let off = num(&r, path_off).abs();
+        assert!(off <= f6 + 1e-9, "{r:?}");
+        assert!(num(&r, route_off) <= off + 1e-9, "{r:?}");
         n += 1;
         sum_k1 += f1;
         sum_k6 += f6;

@@ -245,6 +245,59 @@ pub fn final_error_along_across(
     Some([dx * cos + dy * sin, -dx * sin + dy * cos])
 }
 
+/// The final displacement error of one trajectory measured against the
+/// path the truth drove: `[along_m, off_m]`, where the prediction's point at
+/// the last compared step is projected onto the polyline from `start_xy`
+/// through the valid truth points up to that step. `along_m` is the arc
+/// length at the projection minus the path's length (negative: short of the
+/// truth, the timing is off), `off_m` the distance off the path (the route is
+/// off), positive to its left. Beyond either end the path is extended
+/// straight. `None` when no step is compared.
+pub fn final_error_along_path(
+    pred_xy: &[[f64; 2]],
+    truth_xy: &[[f64; 2]],
+    truth_valid: &[bool],
+    start_xy: [f64; 2],
+) -> Option<[f64; 2]> {
+    let t = compared_steps(pred_xy, truth_xy, truth_valid).last()?;
+    let p = pred_xy[t];
+    let mut path = vec![start_xy];
+    for s in compared_steps(pred_xy, truth_xy, truth_valid).take_while(|&s| s <= t) {
+        if distance_m(truth_xy[s], path[path.len() - 1]) > 1e-6 {
+            path.push(truth_xy[s]);
+        }
+    }
+    if path.len() < 2 {
+        // The truth did not move: the whole error is off the (point) path.
+        return Some([0.0, distance_m(p, start_xy)]);
+    }
+    let last = path.len() - 2;
+    let mut best: Option<(f64, [f64; 2])> = None;
+    let mut arc_m = 0.0;
+    for (i, w) in path.windows(2).enumerate() {
+        let (a, b) = (w[0], w[1]);
+        let d = [b[0] - a[0], b[1] - a[1]];
+        let len = d[0].hypot(d[1]);
+        let u = [d[0] / len, d[1] / len];
+        let r = [p[0] - a[0], p[1] - a[1]];
+        let mut along = r[0] * u[0] + r[1] * u[1];
+        if i > 0 {
+            along = along.max(0.0);
+        }
+        if i < last {
+            along = along.min(len);
+        }
+        let foot = [a[0] + along * u[0], a[1] + along * u[1]];
+        let dist = distance_m(p, foot);
+        if best.is_none_or(|(bd, _)| dist < bd) {
+            let off = u[0] * r[1] - u[1] * r[0];
+            best = Some((dist, [arc_m + along, off.signum() * dist]));
+        }
+        arc_m += len;
+    }
+    best.map(|(_, [s, off])| [s - arc_m, off])
+}
+
 /// Displacement error at the 0-based step `t`; undefined when it is masked.
 pub fn de_at(
     pred_xy: &[[f64; 2]],
@@ -937,5 +990,45 @@ mod diversity_tests {
         assert_eq!(back, plain.summary());
         let with = serde_json::to_value(whole.summary()).unwrap();
         assert_eq!(with["diversity_m"], serde_json::json!(2.5));
+    }
+
+    #[test]
+    fn final_error_along_path_splits_timing_from_route() {
+        let close =
+            |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1]).abs() < 1e-9;
+        // A left turn: 10 m east, then 10 m north; the last step masked.
+        let truth = vec![
+            [5.0, 0.0],
+            [10.0, 0.0],
+            [10.0, 5.0],
+            [10.0, 10.0],
+            [0.0, 0.0],
+        ];
+        let valid = vec![true, true, true, true, false];
+        let at = |end: [f64; 2]| {
+            let pred = vec![[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], end, [9.0, 9.0]];
+            final_error_along_path(&pred, &truth, &valid, [0.0, 0.0]).unwrap()
+        };
+        // On the route, 3 m short, and 2 m ahead (the path extended north).
+        assert!(close(at([10.0, 7.0]), [-3.0, 0.0]), "{:?}", at([10.0, 7.0]));
+        assert!(
+            close(at([10.0, 12.0]), [2.0, 0.0]),
+            "{:?}",
+            at([10.0, 12.0])
+        );
+        // It went straight on: 5 m off to the right of the northbound leg.
+        assert!(
+            close(at([15.0, 3.0]), [-7.0, -5.0]),
+            "{:?}",
+            at([15.0, 3.0])
+        );
+        // Left of the first leg, before the corner.
+        assert!(close(at([4.0, 1.0]), [-16.0, 1.0]), "{:?}", at([4.0, 1.0]));
+        // A truth that did not move: all of the error is off the path.
+        let still = vec![[0.0, 0.0]; 2];
+        let pred = vec![[0.0, 0.0], [3.0, 4.0]];
+        let e = final_error_along_path(&pred, &still, &[true, true], [0.0, 0.0]).unwrap();
+        assert!(close(e, [0.0, 5.0]), "{e:?}");
+        assert!(final_error_along_path(&pred, &still, &[false, false], [0.0, 0.0]).is_none());
     }
 }
