@@ -46,6 +46,11 @@ pub struct TrainArgs {
     /// from their exact predictions.
     #[arg(long)]
     pub lane_signals: bool,
+    /// Give the model each lane's speed limit (`lane_features.speed_limits`;
+    /// harvests of SUMO networks hold it, Argoverse 2 maps do not). With
+    /// --init the weights grow as with --lane-signals.
+    #[arg(long)]
+    pub lane_speed_limits: bool,
     /// Give the model the pedestrian crossings among its lane vectors
     /// (`lanes_keep_crossings`). The input width is unchanged, so --init
     /// weights load as they are.
@@ -175,6 +180,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     }
     let mut cfg = PredictorConfig::preset(&args.preset)?.module_variant(&args.variant)?;
     cfg.lane_features.signals |= args.lane_signals;
+    cfg.lane_features.speed_limits |= args.lane_speed_limits;
     cfg.lanes_keep_crossings |= args.lane_crossings;
     if args.pedestrian_neighbor_radius_m.is_some() {
         cfg.pedestrian_neighbor_radius_m = args.pedestrian_neighbor_radius_m;
@@ -223,6 +229,11 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
                 model = model
                     .with_lane_signals()
                     .with_context(|| format!("adding lane signals to {}", path.display()))?;
+            }
+            if args.lane_speed_limits {
+                model = model
+                    .with_lane_speed_limits()
+                    .with_context(|| format!("adding lane speed limits to {}", path.display()))?;
             }
             if args.lane_crossings {
                 model = model.with_lane_crossings();

@@ -82,7 +82,7 @@ impl LaneSelection {
 }
 
 /// Optional per-vector lane features beyond the centre line, width and
-/// intersection flag (issue #13). Both off is the shipped model.
+/// intersection flag (issue #13). All off is the shipped model.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct LaneFeatureConfig {
     /// Lane type, left/right neighbours, successor/predecessor counts, the
@@ -96,6 +96,11 @@ pub struct LaneFeatureConfig {
     /// scene has none: Argoverse 2 never has it). An ablation switch.
     #[serde(default)]
     pub signals: bool,
+    /// The lane's speed limit and whether the scene knows it
+    /// ([`crate::features::LANE_SPEED_FEATURES`] values; zero where it does
+    /// not: Argoverse 2 never has it). An ablation switch.
+    #[serde(default)]
+    pub speed_limits: bool,
 }
 
 fn default_lane_selection() -> LaneSelection {
@@ -298,6 +303,7 @@ impl PredictorConfig {
             lane_features: LaneFeatureConfig {
                 topology: true,
                 signals: false,
+                speed_limits: false,
             },
             canonical_agent_attributes: true,
             dropout: 0.1,

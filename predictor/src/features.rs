@@ -43,11 +43,17 @@ pub const LANE_TOPOLOGY_FEATURES: usize = 16;
 /// Signal features of a lane vector (after the topology ones, if any): the
 /// lane's signal one-hot red / yellow / green, all zero without a signal.
 pub const LANE_SIGNAL_FEATURES: usize = 3;
+/// Speed-limit features of a lane vector (after the signal ones, if any):
+/// the limit / [`SPEED_LIMIT_SCALE_MPS`] (at most 2) and a flag that the
+/// scene knows it, both zero where it does not.
+pub const LANE_SPEED_FEATURES: usize = 2;
+/// The speed limit that gives the feature 1, m/s (108 km/h).
+const SPEED_LIMIT_SCALE_MPS: f64 = 30.0;
 /// Distance to the lane's end at which its feature saturates, metres.
 const LANE_END_SCALE_M: f64 = 50.0;
 
 /// Values per lane vector under `cfg`: [`LANE_FEATURES`] plus the optional
-/// topology and signal groups.
+/// topology, signal and speed-limit groups.
 pub fn lane_feature_dim(cfg: &PredictorConfig) -> usize {
     LANE_FEATURES
         + if cfg.lane_features.topology {
@@ -57,6 +63,11 @@ pub fn lane_feature_dim(cfg: &PredictorConfig) -> usize {
         }
         + if cfg.lane_features.signals {
             LANE_SIGNAL_FEATURES
+        } else {
+            0
+        }
+        + if cfg.lane_features.speed_limits {
+            LANE_SPEED_FEATURES
         } else {
             0
         }
@@ -196,7 +207,8 @@ struct LaneVector {
     crossing: bool,
 }
 
-/// What the topology and signal features say of one lane of a scene.
+/// What the topology, signal and speed-limit features say of one lane of a
+/// scene.
 #[derive(Debug, Clone, Copy)]
 struct LaneContext {
     lane_type: Option<LaneType>,
@@ -208,6 +220,7 @@ struct LaneContext {
     /// Some successor turns left (or U), goes straight, turns right.
     leads: [bool; 3],
     signal: Option<SignalState>,
+    speed_limit_mps: Option<f64>,
 }
 
 /// The [`LaneContext`] of the lanes of the scene that `wanted` names (all
@@ -257,13 +270,14 @@ fn lane_contexts(scene: &Scene, wanted: Option<&[bool]>) -> Vec<Option<LaneConte
                 // A crossing's light is the pedestrians': harvested map
                 // archives do not hold it, so the closed loop does not show it.
                 signal: l.signal.filter(|_| l.lane_type != Some(LaneType::Crossing)),
+                speed_limit_mps: l.speed_limit_mps.filter(|v| v.is_finite() && *v >= 0.0),
             })
         })
         .collect()
 }
 
-/// Appends the optional lane features of vector `l` (topology, then
-/// signals), as `cfg` asks for them, to `f`: `[lane_feature_dim(cfg) -
+/// Appends the optional lane features of vector `l` (topology, signals,
+/// then the speed limit), as `cfg` asks for them, to `f`: `[lane_feature_dim(cfg) -
 /// LANE_FEATURES]`.
 fn lane_extra_features(
     cfg: &PredictorConfig,
@@ -299,6 +313,12 @@ fn lane_extra_features(
             None => {}
         }
         f.extend(sig);
+    }
+    if cfg.lane_features.speed_limits {
+        f.extend(match ctx.speed_limit_mps {
+            Some(v) => [(v / SPEED_LIMIT_SCALE_MPS).min(2.0), 1.0],
+            None => [0.0, 0.0],
+        });
     }
 }
 
@@ -1411,6 +1431,7 @@ mod tests {
             lane_features: LaneFeatureConfig {
                 topology: true,
                 signals: false,
+                speed_limits: false,
             },
             ..base.clone()
         };
@@ -1418,6 +1439,7 @@ mod tests {
             lane_features: LaneFeatureConfig {
                 topology: true,
                 signals: true,
+                speed_limits: false,
             },
             ..base.clone()
         };
@@ -1474,12 +1496,52 @@ mod tests {
             lane_features: LaneFeatureConfig {
                 topology: false,
                 signals: true,
+                speed_limits: false,
             },
             ..base
         };
         let s = kept(&sig, &scene);
         let sa0 = s.iter().find(|f| is_a0(f)).unwrap();
         assert_eq!(&sa0[6..], &[1.0, 0.0, 0.0]);
+    }
+
+    /// The speed-limit group comes last, after the signals: limit / 30 m/s
+    /// and a known flag, zeros where the lane has none (or a bad one).
+    #[test]
+    fn speed_limit_features() {
+        let mut scene = junction();
+        for (i, lane) in scene.lanes.iter_mut().enumerate() {
+            Arc::make_mut(lane).speed_limit_mps = [Some(15.0), None, Some(f64::NAN)][i % 3];
+        }
+        let cfg = PredictorConfig {
+            max_lane_segments: 1000,
+            lane_features: LaneFeatureConfig {
+                topology: false,
+                signals: true,
+                speed_limits: true,
+            },
+            ..PredictorConfig::cpu()
+        };
+        assert_eq!(
+            lane_feature_dim(&cfg),
+            6 + LANE_SIGNAL_FEATURES + LANE_SPEED_FEATURES
+        );
+        let rows = kept(&cfg, &scene);
+        let speeds: std::collections::BTreeSet<[u32; 2]> = rows
+            .iter()
+            .map(|f| [f[9].to_bits(), f[10].to_bits()])
+            .collect();
+        let want: std::collections::BTreeSet<[u32; 2]> = [[0.5f32, 1.0], [0.0, 0.0]]
+            .iter()
+            .map(|v| [v[0].to_bits(), v[1].to_bits()])
+            .collect();
+        assert_eq!(speeds, want, "{rows:?}");
+        // Lane a (the first, 15 m/s) keeps its red light before its limit.
+        let a0 = rows
+            .iter()
+            .find(|f| (f64::from(f[0]) / POS_SCALE + 27.5).abs() < 1e-3 && f[1].abs() < 1e-4)
+            .unwrap();
+        assert_eq!(&a0[6..], &[1.0, 0.0, 0.0, 0.5, 1.0]);
     }
 
     /// A truck of 12 x 2.5 m next to a car: as given, or (canonical) both
@@ -1691,6 +1753,7 @@ mod tests {
             lane_features: LaneFeatureConfig {
                 topology: true,
                 signals: true,
+                speed_limits: false,
             },
             max_lane_segments: 1000,
             ..PredictorConfig::cpu2()

@@ -340,11 +340,7 @@ mod tests {
             width_m: 3.2,
             is_intersection: false,
             lane_type,
-            successors: Vec::new(),
-            predecessors: Vec::new(),
-            left_neighbor: None,
-            right_neighbor: None,
-            signal: None,
+            ..SceneLane::default()
         })
     }
 

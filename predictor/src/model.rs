@@ -9,10 +9,12 @@ use std::path::{Path, PathBuf};
 use candle_core::{DType, Device, Tensor, D};
 use candle_nn::{Init, VarBuilder, VarMap};
 
-use crate::config::{ConfigError, PredictorConfig};
+use crate::config::{ConfigError, LaneFeatureConfig, PredictorConfig};
 use crate::decoder::{anchor_path, CoarseDecoder, FineCondition, FineDecoder};
 use crate::encoder::{Encoder, Encoding};
-use crate::features::{build_features, FeatureBatch, LANE_SIGNAL_FEATURES};
+use crate::features::{
+    build_features, lane_feature_dim, FeatureBatch, LANE_SIGNAL_FEATURES, LANE_SPEED_FEATURES,
+};
 
 /// The lane embedding's first weight `[C, lane_feature_dim]`, whose last
 /// columns are the signal features.
@@ -560,14 +562,50 @@ impl Destine {
         }
         let mut cfg = self.cfg.clone();
         cfg.lane_features.signals = true;
+        // The signal group sits after the basic and topology features.
+        let at = lane_feature_dim(&PredictorConfig {
+            lane_features: LaneFeatureConfig {
+                speed_limits: false,
+                ..self.cfg.lane_features
+            },
+            ..self.cfg.clone()
+        });
+        self.grown_lane_input(cfg, at, LANE_SIGNAL_FEATURES)
+    }
+
+    /// This model with `lane_features.speed_limits` turned on, grown as
+    /// [`Destine::with_lane_signals`] is by the [`LANE_SPEED_FEATURES`]
+    /// speed-limit features (the last group): it predicts as before until it
+    /// is trained.
+    pub fn with_lane_speed_limits(self) -> Result<Self, ModelError> {
+        if self.cfg.lane_features.speed_limits {
+            return Ok(self);
+        }
+        let mut cfg = self.cfg.clone();
+        cfg.lane_features.speed_limits = true;
+        let at = lane_feature_dim(&self.cfg);
+        self.grown_lane_input(cfg, at, LANE_SPEED_FEATURES)
+    }
+
+    /// This model's weights under `cfg`, the lane embedding's input grown by
+    /// `width` zero columns inserted at column `at`.
+    fn grown_lane_input(
+        self,
+        cfg: PredictorConfig,
+        at: usize,
+        width: usize,
+    ) -> Result<Self, ModelError> {
         let mut tensors = frozen_tensors(&self.varmap)?;
         let name = LANE_EMBED_WEIGHT.to_string();
         let w = tensors
             .get(&name)
             .ok_or_else(|| ModelError::MissingTensor { name: name.clone() })?;
-        let (out_dim, _) = w.dims2()?;
-        let pad = Tensor::zeros((out_dim, LANE_SIGNAL_FEATURES), w.dtype(), w.device())?;
-        let grown = Tensor::cat(&[w, &pad], 1)?;
+        let (out_dim, in_dim) = w.dims2()?;
+        let pad = Tensor::zeros((out_dim, width), w.dtype(), w.device())?;
+        let grown = Tensor::cat(
+            &[&w.narrow(1, 0, at)?, &pad, &w.narrow(1, at, in_dim - at)?],
+            1,
+        )?;
         tensors.insert(name, grown);
         let mut model = Self::new(&cfg, 0, &self.device)?;
         model.assign(&tensors)?;
@@ -920,5 +958,53 @@ mod tests {
         // Growing twice is growing once.
         let again = grown.with_lane_signals().unwrap();
         assert_eq!(crate::features::lane_feature_dim(again.config()), in_dim);
+    }
+
+    /// Speed limits grown first, then signals: the signal columns go in
+    /// before the speed-limit ones, the old columns keep their order, and
+    /// the model predicts as before throughout.
+    #[test]
+    fn grown_speed_limits_then_signals_predict_as_before() {
+        let model = Destine::new(&PredictorConfig::cpu2(), 7, &Device::Cpu).unwrap();
+        let mut scene = synthetic_sample(3, 6).scene;
+        for (i, lane) in scene.lanes.iter_mut().enumerate() {
+            let lane = std::sync::Arc::make_mut(lane);
+            lane.signal = [None, Some(crate::scene::SignalState::Green)][i % 2];
+            lane.speed_limit_mps = [Some(13.9), None, Some(27.8)][i % 3];
+        }
+        let lane_weight = |m: &Destine| {
+            m.named_tensors()
+                .unwrap()
+                .into_iter()
+                .find(|(n, _)| n == LANE_EMBED_WEIGHT)
+                .unwrap()
+                .1
+                .to_vec2::<f32>()
+                .unwrap()
+        };
+        let w0 = lane_weight(&model);
+        let before = model.predict(&scene).unwrap();
+        let grown = model
+            .with_lane_speed_limits()
+            .unwrap()
+            .with_lane_signals()
+            .unwrap();
+        let lf = grown.config().lane_features;
+        assert!(lf.speed_limits && lf.signals && lf.topology, "{lf:?}");
+        let w = lane_weight(&grown);
+        let old = w0[0].len();
+        assert_eq!(w[0].len(), old + LANE_SIGNAL_FEATURES + LANE_SPEED_FEATURES);
+        for (r0, r) in w0.iter().zip(&w) {
+            assert_eq!(&r[..old], &r0[..]);
+            assert!(r[old..].iter().all(|v| *v == 0.0));
+        }
+        let after = grown.predict(&scene).unwrap();
+        for (a, b) in before.agents.iter().zip(&after.agents) {
+            for (ma, mb) in a.modes.iter().zip(&b.modes) {
+                for (pa, pb) in ma.iter().zip(mb) {
+                    assert!((pa[0] - pb[0]).abs() < 1e-4 && (pa[1] - pb[1]).abs() < 1e-4);
+                }
+            }
+        }
     }
 }

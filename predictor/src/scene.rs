@@ -214,6 +214,10 @@ pub struct SceneLane {
     /// a signal or sources without signal states.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub signal: Option<SignalState>,
+    /// The lane's speed limit, m/s; `None` where the source does not say
+    /// (Argoverse 2 maps never do; SUMO networks always do).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speed_limit_mps: Option<f64>,
 }
 
 /// What a predictor sees at one instant.

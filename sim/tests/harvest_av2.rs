@@ -183,6 +183,12 @@ fn harvest_then_load_gives_back_the_tracks_and_lanes() {
                 .collect();
             assert_eq!(centre, lane.centerline, "lane {}", lane.id);
             assert_eq!(seg.is_intersection, lane.is_internal());
+            assert_eq!(
+                seg.speed_limit_mps,
+                Some(lane.speed_mps),
+                "lane {}",
+                lane.id
+            );
             assert_eq!(seg.left_lane_boundary.len(), lane.centerline.len());
             for s in &seg.successors {
                 let succ = &net.lanes()[*s as usize];
@@ -262,6 +268,9 @@ fn harvest_then_load_gives_back_the_tracks_and_lanes() {
             let want = lane.to_scene_lane();
             assert_eq!(sl.centerline, want.centerline);
             assert_eq!(sl.is_intersection, want.is_intersection);
+            // The speed limit travels through the archive, as the closed
+            // loop's scene has it.
+            assert_eq!(sl.speed_limit_mps, want.speed_limit_mps, "lane {}", lane.id);
             let tol = if lane.centerline.len() == 2 {
                 2e-3
             } else {
@@ -317,7 +326,8 @@ fn harvest_is_deterministic_for_a_seed() {
 
 /// pyarrow reads our parquet, its schema equals the real AV2 sample's
 /// (names, types, order), the categories and object types are AV2's, and the
-/// map archive has the real archive's structure.
+/// map archive has the real archive's structure (plus destine's own
+/// `walkable_areas` and lane `speed_limit_mps`).
 #[test]
 fn pyarrow_reads_our_files_with_the_av2_schema() {
     let dir = tempfile::tempdir().unwrap();
@@ -351,7 +361,9 @@ for f in files:
     assert sorted(k for k in m.keys() if k != "walkable_areas") == sorted(real_map.keys()), m.keys()
     if "walkable_areas" in m:
         assert m["walkable_areas"] and keys(m["walkable_areas"]) == keys(real_map["drivable_areas"])
-    assert keys(m["lane_segments"]) == keys(real_map["lane_segments"]), (keys(m["lane_segments"]), keys(real_map["lane_segments"]))
+    # speed_limit_mps: destine's addition, the SUMO lane's speed
+    ours_keys = [k for k in keys(m["lane_segments"]) if k != "speed_limit_mps"]
+    assert ours_keys == keys(real_map["lane_segments"]), (keys(m["lane_segments"]), keys(real_map["lane_segments"]))
     assert keys(m["drivable_areas"]) == keys(real_map["drivable_areas"])
     if m["pedestrian_crossings"]:
         assert keys(m["pedestrian_crossings"]) == keys(real_map["pedestrian_crossings"])
@@ -359,6 +371,7 @@ for f in files:
         assert int(k) == seg["id"]
         assert seg["lane_type"] in ("VEHICLE", "BIKE", "BUS")
         assert set(seg["left_lane_boundary"][0].keys()) == {"x", "y", "z"}
+        assert seg["speed_limit_mps"] > 0, seg["speed_limit_mps"]
 print("ok", len(files))
 "#;
     let output = std::process::Command::new(&python)

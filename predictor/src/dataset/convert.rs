@@ -157,8 +157,8 @@ fn mean_of_pairs(left: &[[f64; 2]], right: &[[f64; 2]]) -> (Vec<[f64; 2]>, f64) 
 
 /// One lane segment as a [`SceneLane`] (id = the segment id in decimal;
 /// lane type, successors, predecessors and neighbours from the archive, ids
-/// in decimal too; the signal state where a harvest wrote one, which AV2
-/// does not have).
+/// in decimal too; the signal state and speed limit where a harvest wrote
+/// them, which AV2 does not have).
 pub fn scene_lane(lane: &Av2LaneSegment, source: CenterlineSource) -> Option<SceneLane> {
     let (computed, width_m) = centerline_from_boundaries(&lane.left_xy(), &lane.right_xy())?;
     let centerline = match (&lane.centerline, source) {
@@ -179,6 +179,7 @@ pub fn scene_lane(lane: &Av2LaneSegment, source: CenterlineSource) -> Option<Sce
         left_neighbor: lane.left_neighbor_id.map(|i| i.to_string()),
         right_neighbor: lane.right_neighbor_id.map(|i| i.to_string()),
         signal: lane.signal,
+        speed_limit_mps: lane.speed_limit_mps,
     })
 }
 
@@ -216,6 +217,7 @@ pub fn crossing_lane(crossing: &Av2PedestrianCrossing) -> Option<SceneLane> {
         left_neighbor: None,
         right_neighbor: None,
         signal: None,
+        speed_limit_mps: None,
     })
 }
 

@@ -12,7 +12,9 @@
 //!       "left_lane_boundary": [P...], "left_lane_mark_type": str,
 //!       "left_neighbor_id": int | null, "predecessors": [int],
 //!       "right_lane_boundary": [P...], "right_lane_mark_type": str,
-//!       "right_neighbor_id": int | null, "successors": [int] } },
+//!       "right_neighbor_id": int | null,
+//!       "speed_limit_mps": m/s,                (destine's own, optional)
+//!       "successors": [int] } },
 //!   "pedestrian_crossings": { "<id>": { "edge1": [P...], "edge2": [P...], "id": int } },
 //!   "walkable_areas":       { "<id>": { "area_boundary": [P...], "id": int } }
 //! }
@@ -87,6 +89,11 @@ pub struct Av2LaneSegment {
     pub right_lane_boundary: Vec<Av2Point>,
     pub right_lane_mark_type: String,
     pub right_neighbor_id: Option<u64>,
+    /// The lane's speed limit, m/s. Not part of AV2 (left out when unknown,
+    /// so real archives read and write as they are): harvests of SUMO
+    /// networks write the lane's `speed`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speed_limit_mps: Option<f64>,
     pub successors: Vec<u64>,
     /// The lane's signal at the scenario's t = 0 (the last observed step).
     /// Not part of AV2, so not in the archive: harvests of signalized SUMO
@@ -127,6 +134,7 @@ impl Av2LaneSegment {
             right_lane_boundary: right.into_iter().map(Av2Point::from_xy).collect(),
             right_lane_mark_type: MARK_NONE.to_owned(),
             right_neighbor_id: None,
+            speed_limit_mps: None,
             successors: Vec::new(),
             signal: None,
         }

@@ -141,6 +141,7 @@ impl MapCatalog {
             seg.right_neighbor_id = neighbour(lane.index.checked_sub(1));
             seg.successors = segment_ids(&lane.successors);
             seg.predecessors = segment_ids(&lane.predecessors);
+            seg.speed_limit_mps = Some(lane.speed_mps);
             if !lane.is_internal() {
                 let mark = |n: Option<u64>| {
                     if n.is_some() {

@@ -357,6 +357,7 @@ impl Lane {
             left_neighbor: neighbour(self.index.checked_add(1)),
             right_neighbor: neighbour(self.index.checked_sub(1)),
             signal: None,
+            speed_limit_mps: Some(self.speed_mps),
         }
     }
 }
