@@ -6,7 +6,7 @@ PYTHON ?= python3
 STAMP  := $(VENV)/.installed
 CARGO  ?= cargo
 
-.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius train-full-mix train-signals-turns train-roadway train-more train-more3 train-more6 train-cf train-r8 size-study ablation ablation-seeds eval clean-venv
+.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius train-full-mix train-signals-turns train-roadway train-more train-more3 train-more6 train-cf train-r8 train-r10 size-study ablation ablation-seeds eval clean-venv
 
 # SUMO 1.28.0 (official eclipse-sumo wheel), traci, sumolib into a project-local venv.
 setup: $(STAMP)
@@ -337,6 +337,29 @@ train-r8: train-cf
 	  --init $(ROUND7_OUT)/best.safetensors --epochs 1 --seed 117 --out $(ROUND8B_OUT)
 	cp $(ROUND8_OUT)/best.safetensors predictor/weights/destine_cpu2pj.safetensors
 	cp $(ROUND8_OUT)/best.config.json predictor/weights/destine_cpu2pj.config.json
+
+# Session 26: round 9, 1 more epoch from round 8 on the same data
+# (runs/cpu2pk, seed 127; val K=6 0.380 -> 0.375), and round 9b beside it
+# with the manoeuvres weighing 5 instead of 3 (runs/cpu2pkb, seed 131;
+# 0.378). Round 10: 1 more epoch from round 9, seeds 137 and 139 side by
+# side (runs/cpu2pl, 0.369; runs/cpu2plb, 0.371). Chosen by val: round 10,
+# the default destine_cpu2pl.
+ROUND8_DIRS = $(MORE9_TRAIN_DIRS) $(DATA)/train_late5 $(CF_DIRS)
+ROUND9_OUT ?= runs/cpu2pk
+ROUND9B_OUT ?= runs/cpu2pkb
+ROUND10_OUT ?= runs/cpu2pl
+ROUND10B_OUT ?= runs/cpu2plb
+train-r10: train-r8
+	$(MORE_TRAIN) --train $(ROUND8_DIRS) --init $(ROUND8_OUT)/best.safetensors --epochs 1 --seed 127 \
+	  --out $(ROUND9_OUT)
+	$(subst --manoeuvre-loss-weight 3,--manoeuvre-loss-weight 5,$(MORE_TRAIN)) --train $(ROUND8_DIRS) \
+	  --init $(ROUND8_OUT)/best.safetensors --epochs 1 --seed 131 --out $(ROUND9B_OUT)
+	$(MORE_TRAIN) --train $(ROUND8_DIRS) --init $(ROUND9_OUT)/best.safetensors --epochs 1 --seed 137 \
+	  --out $(ROUND10_OUT)
+	$(MORE_TRAIN) --train $(ROUND8_DIRS) --init $(ROUND9_OUT)/best.safetensors --epochs 1 --seed 139 \
+	  --out $(ROUND10B_OUT)
+	cp $(ROUND10_OUT)/best.safetensors predictor/weights/destine_cpu2pl.safetensors
+	cp $(ROUND10_OUT)/best.config.json predictor/weights/destine_cpu2pl.config.json
 
 # Issue #13's size study (session 14): the cpu2 and mid presets from scratch
 # on the same data, recipe and seed, 3 epochs each, one thread each side by
