@@ -16,8 +16,9 @@ use crate::features::{
     build_features, lane_feature_dim, FeatureBatch, LANE_SIGNAL_FEATURES, LANE_SPEED_FEATURES,
 };
 
-/// The lane embedding's first weight `[C, lane_feature_dim]`, whose last
-/// columns are the signal features.
+/// The lane embedding's first weight `[C, lane_feature_dim]`: a column per
+/// lane feature, the groups in [`lane_feature_dim`]'s order (basic,
+/// topology, signals, speed limits).
 const LANE_EMBED_WEIGHT: &str = "encoder.local.lane_embed.l1.weight";
 use crate::goal::{GoalOutput, GoalPredictor};
 use crate::nn::{frozen_tensors, positive_scale, softmax_last, LayerNorm, Linear, SeededInit};
