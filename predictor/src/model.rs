@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use candle_core::{DType, Device, Tensor, D};
 use candle_nn::{Init, VarBuilder, VarMap};
 
-use crate::config::{ConfigError, LaneFeatureConfig, PredictorConfig};
+use crate::config::{ConfigError, PredictorConfig};
 use crate::decoder::{anchor_path, CoarseDecoder, FineCondition, FineDecoder};
 use crate::encoder::{Encoder, Encoding};
 use crate::features::{
@@ -563,14 +563,13 @@ impl Destine {
         }
         let mut cfg = self.cfg.clone();
         cfg.lane_features.signals = true;
-        // The signal group sits after the basic and topology features.
-        let at = lane_feature_dim(&PredictorConfig {
-            lane_features: LaneFeatureConfig {
-                speed_limits: false,
-                ..self.cfg.lane_features
-            },
-            ..self.cfg.clone()
-        });
+        // The signal group goes in before the speed limits, if any.
+        let speed = if self.cfg.lane_features.speed_limits {
+            LANE_SPEED_FEATURES
+        } else {
+            0
+        };
+        let at = lane_feature_dim(&self.cfg) - speed;
         self.grown_lane_input(cfg, at, LANE_SIGNAL_FEATURES)
     }
 
