@@ -202,6 +202,16 @@ enum Command {
     },
     /// Train DESTINE on AV2-layout folders (checkpoints, resume, curves).
     Train(train_cmd::TrainArgs),
+    /// Average weights made under one config, parameter by parameter (a
+    /// model soup of fine-tunes of one start), into a new weights file.
+    Average {
+        /// Two or more .safetensors weights files (configs beside or inside).
+        #[arg(required = true, num_args = 2..)]
+        weights: Vec<PathBuf>,
+        /// The averaged weights (its config.json is written beside it).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Write the raw observed vehicle states of a scenario to CSV (debugging).
     Trace {
         /// A scenario.toml or a .sumocfg.
@@ -475,6 +485,7 @@ fn run_cli(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Train(args) => train_cmd::run(&args),
+        Command::Average { weights, out } => train_cmd::average(&weights, &out),
         Command::Trace {
             scenario,
             steps,

@@ -314,3 +314,27 @@ mod tests {
         }
     }
 }
+
+/// `destine average`: the parameter-wise mean of `weights` into `out`.
+pub fn average(weights: &[PathBuf], out: &Path) -> anyhow::Result<()> {
+    let models = weights
+        .iter()
+        .map(|p| {
+            destine_predictor::model::Destine::load(p, &candle_core::Device::Cpu)
+                .with_context(|| format!("loading the weights {}", p.display()))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let mean = destine_predictor::model::Destine::mean_of(&models)
+        .context("averaging the weights (they must share one config)")?;
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    mean.save(out)
+        .with_context(|| format!("writing {}", out.display()))?;
+    println!(
+        "averaged {} weights files into {}",
+        weights.len(),
+        out.display()
+    );
+    Ok(())
+}

@@ -649,3 +649,54 @@ fn horizons_beyond_the_predictions_or_the_data_are_errors() {
         assert!(err.contains("--horizon-s"), "{bad}: {err}");
     }
 }
+
+/// `destine average`: the mean of a model with itself scores as the model
+/// does, the mean of two rounds is a loadable model of its own, and files
+/// under different configs or missing are errors naming them.
+#[test]
+fn average_cli_writes_weights_that_eval_loads() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    av2_dataset(&data);
+    let weights = |name: &str| {
+        repo_root()
+            .join("predictor/weights")
+            .join(format!("destine_{name}.safetensors"))
+    };
+    let (pj, pl) = (weights("cpu2pj"), weights("cpu2pl"));
+    let average = |inputs: &[&Path], out: &Path| {
+        let mut args = vec!["average"];
+        args.extend(inputs.iter().map(|p| p.to_str().unwrap()));
+        args.extend_from_slice(&["--out", out.to_str().unwrap()]);
+        destine(&args)
+    };
+    let score = |w: &Path, json: &str| {
+        let predictor = format!("destine:{}", w.display());
+        let v = eval_json(
+            &["--data", data.to_str().unwrap(), "--predictor", &predictor],
+            &tmp.path().join(json),
+        );
+        v["metrics"]["k6"]["min_fde_m"].as_f64().unwrap()
+    };
+    let same = tmp.path().join("soups/same.safetensors");
+    let o = average(&[&pl, &pl], &same);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(same.with_extension("config.json").exists());
+    let plain = score(&pl, "pl.json");
+    assert!((score(&same, "same.json") - plain).abs() < 1e-9);
+    let mixed = tmp.path().join("mixed.safetensors");
+    assert!(average(&[&pj, &pl], &mixed).status.success());
+    let m = score(&mixed, "mixed.json");
+    assert!(m.is_finite() && m != plain, "{m} vs {plain}");
+
+    let o = average(&[&weights("cpu"), &pl], &tmp.path().join("bad.safetensors"));
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("different config"), "{err}");
+    assert!(!tmp.path().join("bad.safetensors").exists());
+    let missing = tmp.path().join("none.safetensors");
+    let o = average(&[&pl, &missing], &tmp.path().join("bad.safetensors"));
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("none.safetensors"), "{err}");
+}

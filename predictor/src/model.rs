@@ -50,6 +50,8 @@ pub enum ModelError {
     ConfigMismatch { differences: String },
     #[error("{path} is a training checkpoint (weights with optimizer moments and training state), not a weights file: pass the best.safetensors written beside it, or resume training from it with `destine train --resume`")]
     Checkpoint { path: PathBuf },
+    #[error("a mean of weights needs at least one model")]
+    NoModels,
     #[error("weights file lacks tensor {name}")]
     MissingTensor { name: String },
     #[error("weights file has unexpected tensor {name}")]
@@ -552,6 +554,35 @@ impl Destine {
         Ok(model)
     }
 
+    /// The parameter-wise mean of `models`, all made under one config: a
+    /// "model soup" (Wortsman et al., 2022). Fine-tunes of one start lie in
+    /// one basin, and their mean often predicts better than any of them.
+    /// An empty list is [`ModelError::NoModels`]; models under different configs are
+    /// [`ModelError::ConfigMismatch`].
+    pub fn mean_of(models: &[Destine]) -> Result<Self, ModelError> {
+        let Some(first) = models.first() else {
+            return Err(ModelError::NoModels);
+        };
+        let mut sums: HashMap<String, Tensor> = first.named_tensors()?.into_iter().collect();
+        for model in &models[1..] {
+            check_same_config(first.config(), model.config())?;
+            for (name, t) in model.named_tensors()? {
+                let Some(sum) = sums.get_mut(&name) else {
+                    return Err(ModelError::UnexpectedTensor { name });
+                };
+                *sum = sum.add(&t)?;
+            }
+        }
+        let n = models.len() as f64;
+        let mut means = HashMap::with_capacity(sums.len());
+        for (name, sum) in sums {
+            means.insert(name, (sum / n)?);
+        }
+        let mut out = Self::new(first.config(), 0, first.device())?;
+        out.assign(&means)?;
+        Ok(out)
+    }
+
     /// This model with `lane_features.signals` turned on: the lane
     /// embedding's input grows by the [`LANE_SIGNAL_FEATURES`] signal
     /// features, their weights zero, so the grown model predicts what this one
@@ -911,6 +942,44 @@ mod tests {
         assert!(y.iter().all(|v| *v == 0.0 || (v - 1.0 / 0.7).abs() < 1e-6));
         let same: Vec<f32> = crate::nn::dropout(&x, 0.0, 9).unwrap().to_vec1().unwrap();
         assert!(same.iter().all(|v| *v == 1.0));
+    }
+
+    #[test]
+    fn mean_of_averages_every_parameter_under_one_config() {
+        let cfg = PredictorConfig::cpu();
+        let seeded = |seed: u64| Destine::new(&cfg, seed, &Device::Cpu).unwrap();
+        let (a, b) = (seeded(1), seeded(2));
+        let mean = Destine::mean_of(&[seeded(1), seeded(2)]).unwrap();
+        let (ta, tb, tm) = (
+            a.named_tensors().unwrap(),
+            b.named_tensors().unwrap(),
+            mean.named_tensors().unwrap(),
+        );
+        assert_eq!(tm.len(), ta.len());
+        let mut differed = 0;
+        for ((name, x), ((_, y), (mname, m))) in ta.iter().zip(tb.iter().zip(tm.iter())) {
+            assert_eq!(name, mname);
+            let x: Vec<f32> = x.flatten_all().unwrap().to_vec1().unwrap();
+            let y: Vec<f32> = y.flatten_all().unwrap().to_vec1().unwrap();
+            let m: Vec<f32> = m.flatten_all().unwrap().to_vec1().unwrap();
+            for ((x, y), m) in x.iter().zip(&y).zip(&m) {
+                assert!((m - (x + y) / 2.0).abs() < 1e-6, "{name}: {m} vs {x}, {y}");
+            }
+            differed += usize::from(x != y);
+        }
+        assert!(differed > 0, "two seeds gave identical models");
+        // The inference copy is rebuilt: the mean of a model with itself
+        // predicts what the model does.
+        let scene = synthetic_sample(3, 6).scene;
+        let same = Destine::mean_of(&[seeded(1), seeded(1)]).unwrap();
+        assert_eq!(same.predict(&scene).unwrap(), a.predict(&scene).unwrap());
+        assert_ne!(mean.predict(&scene).unwrap(), a.predict(&scene).unwrap());
+        assert!(matches!(Destine::mean_of(&[]), Err(ModelError::NoModels)));
+        let other = Destine::new(&PredictorConfig::cpu2(), 1, &Device::Cpu).unwrap();
+        assert!(matches!(
+            Destine::mean_of(&[a, other]),
+            Err(ModelError::ConfigMismatch { .. })
+        ));
     }
 
     #[test]
