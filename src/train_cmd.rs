@@ -72,6 +72,10 @@ pub struct TrainArgs {
     /// alike). A weight below 0 or not finite is an error.
     #[arg(long, value_name = "W", default_value_t = 1.0)]
     pub manoeuvre_loss_weight: f64,
+    /// The peak learning rate as a multiple of the recipe's (default 1,
+    /// and a quarter with --init). Must be finite and > 0.
+    #[arg(long, value_name = "F")]
+    pub learning_rate_factor: Option<f64>,
     /// Continue from the checkpoint in --out.
     #[arg(long)]
     pub resume: bool,
@@ -178,6 +182,11 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     if !(w.is_finite() && w >= 0.0) {
         bail!("--manoeuvre-loss-weight {w}: a finite weight >= 0 is needed");
     }
+    if let Some(f) = args.learning_rate_factor {
+        if !(f.is_finite() && f > 0.0) {
+            bail!("--learning-rate-factor {f}: a finite factor > 0 is needed");
+        }
+    }
     let mut cfg = PredictorConfig::preset(&args.preset)?.module_variant(&args.variant)?;
     cfg.lane_features.signals |= args.lane_signals;
     cfg.lane_features.speed_limits |= args.lane_speed_limits;
@@ -193,11 +202,14 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         TrainConfig {
             teacher_forcing_frac: 0.0,
             lr_restart_after_tf: false,
-            learning_rate: recipe.learning_rate / 4.0,
+            learning_rate: recipe.learning_rate * args.learning_rate_factor.unwrap_or(0.25),
             ..recipe
         }
     } else {
-        recipe
+        TrainConfig {
+            learning_rate: recipe.learning_rate * args.learning_rate_factor.unwrap_or(1.0),
+            ..recipe
+        }
     };
     let tc = TrainConfig {
         epochs: args.epochs,
