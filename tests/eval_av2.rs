@@ -212,6 +212,50 @@ fn train_cli_on_two_folders_streamed_or_in_memory_alike() {
     );
 }
 
+/// `--learning-rate-factor` scales the whole schedule: the rate the first of
+/// two epochs ends at is half as large at 0.5; 0 is an error.
+#[test]
+fn train_learning_rate_factor_scales_the_schedule() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    av2_dataset(&data);
+    let first_rate = |name: &str, factor: &str| {
+        let out = tmp.path().join(name);
+        let o = destine(&[
+            "train",
+            "--train",
+            data.to_str().unwrap(),
+            "--val",
+            data.to_str().unwrap(),
+            "--preset",
+            "cpu2",
+            "--epochs",
+            "2",
+            "--batch-size",
+            "1",
+            "--learning-rate-factor",
+            factor,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+        if !o.status.success() {
+            return Err(stderr);
+        }
+        let curves = std::fs::read_to_string(out.join("curves.csv")).unwrap();
+        let header: Vec<&str> = curves.lines().next().unwrap().split(',').collect();
+        let col = header.iter().position(|c| *c == "learning_rate").unwrap();
+        let row: Vec<&str> = curves.lines().nth(1).unwrap().split(',').collect();
+        Ok(row[col].parse::<f64>().unwrap())
+    };
+    let full = first_rate("full", "1").unwrap();
+    let half = first_rate("half", "0.5").unwrap();
+    assert!(full > 0.0, "{full}");
+    assert!((half / full - 0.5).abs() < 1e-3, "{half} vs {full}");
+    let err = first_rate("zero", "0").unwrap_err();
+    assert!(err.contains("--learning-rate-factor 0"), "{err}");
+}
+
 /// Predictions made inside the project, written as an AV2 submission and
 /// scored with `--predictions --horizon-s 3`, give the same numbers as
 /// `--predictor`; without `--horizon-s` the 3 s trajectories are shorter than
