@@ -556,9 +556,9 @@ impl Destine {
 
     /// The parameter-wise mean of `models`, all made under one config: a
     /// "model soup" (Wortsman et al., 2022). Fine-tunes of one start lie in
-    /// one basin, and their mean often predicts better than any of them.
-    /// An empty list is [`ModelError::NoModels`]; models under different configs are
-    /// [`ModelError::ConfigMismatch`].
+    /// one basin, so their mean is a working model; whether it beats them
+    /// is for validation to say. An empty list is [`ModelError::NoModels`];
+    /// models under different configs are [`ModelError::ConfigMismatch`].
     pub fn mean_of(models: &[Destine]) -> Result<Self, ModelError> {
         let Some(first) = models.first() else {
             return Err(ModelError::NoModels);
