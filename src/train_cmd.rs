@@ -310,23 +310,6 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-#[cfg(test)]
-mod tests {
-    use super::evenly_spaced;
-
-    #[test]
-    fn evenly_spaced_keeps_exactly_the_limit() {
-        let v: Vec<usize> = (0..10).collect();
-        assert_eq!(evenly_spaced(v.clone(), Some(3)), vec![0, 4, 7]);
-        assert_eq!(evenly_spaced(v.clone(), Some(0)), Vec::<usize>::new());
-        assert_eq!(evenly_spaced(v.clone(), None), v);
-        assert_eq!(evenly_spaced(v.clone(), Some(20)), v);
-        for n in 1..10 {
-            assert_eq!(evenly_spaced(v.clone(), Some(n)).len(), n);
-        }
-    }
-}
-
 /// `destine average`: the parameter-wise mean of `weights` into `out`.
 pub fn average(weights: &[PathBuf], out: &Path) -> anyhow::Result<()> {
     let models = weights
@@ -349,4 +332,21 @@ pub fn average(weights: &[PathBuf], out: &Path) -> anyhow::Result<()> {
         out.display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::evenly_spaced;
+
+    #[test]
+    fn evenly_spaced_keeps_exactly_the_limit() {
+        let v: Vec<usize> = (0..10).collect();
+        assert_eq!(evenly_spaced(v.clone(), Some(3)), vec![0, 4, 7]);
+        assert_eq!(evenly_spaced(v.clone(), Some(0)), Vec::<usize>::new());
+        assert_eq!(evenly_spaced(v.clone(), None), v);
+        assert_eq!(evenly_spaced(v.clone(), Some(20)), v);
+        for n in 1..10 {
+            assert_eq!(evenly_spaced(v.clone(), Some(n)).len(), n);
+        }
+    }
 }
