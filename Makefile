@@ -6,7 +6,7 @@ PYTHON ?= python3
 STAMP  := $(VENV)/.installed
 CARGO  ?= cargo
 
-.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius train-full-mix train-signals-turns train-roadway train-more train-more3 train-more6 train-cf train-r8 train-r10 train-r11 size-study ablation ablation-seeds eval clean-venv
+.PHONY: setup build run test bench harvest train train-cpu2 train-people train-signals train-crossings train-people2 people2-mix train-people-radius train-full-mix train-signals-turns train-roadway train-more train-more3 train-more6 train-cf train-r8 train-r10 train-r11 train-r12 size-study ablation ablation-seeds eval clean-venv
 
 # SUMO 1.28.0 (official eclipse-sumo wheel), traci, sumolib into a project-local venv.
 setup: $(STAMP)
@@ -364,7 +364,7 @@ train-r10: train-r8
 # Session 27: round 11, 1 more epoch from round 10 on the same data, at the
 # fine-tune's rate (runs/cpu2pm, seed 149; val K=6 0.369 -> 0.367) and at
 # twice it (runs/cpu2pmb, seed 151, --learning-rate-factor 0.5; 0.365),
-# side by side. Chosen by val: round 11b, the default destine_cpu2pmb.
+# side by side. Chosen by val: round 11b (destine_cpu2pmb).
 ROUND11_OUT ?= runs/cpu2pm
 ROUND11B_OUT ?= runs/cpu2pmb
 train-r11: train-r10
@@ -374,6 +374,16 @@ train-r11: train-r10
 	  --learning-rate-factor 0.5 --out $(ROUND11B_OUT)
 	cp $(ROUND11B_OUT)/best.safetensors predictor/weights/destine_cpu2pmb.safetensors
 	cp $(ROUND11B_OUT)/best.config.json predictor/weights/destine_cpu2pmb.config.json
+
+# Session 27: round 12, 1 more epoch from round 11b at its rate (runs/cpu2po,
+# seed 167, --learning-rate-factor 0.5; val K=6 0.365 -> 0.359): the default
+# destine_cpu2po.
+ROUND12_OUT ?= runs/cpu2po
+train-r12: train-r11
+	$(MORE_TRAIN) --train $(ROUND8_DIRS) --init $(ROUND11B_OUT)/best.safetensors --epochs 1 --seed 167 \
+	  --learning-rate-factor 0.5 --out $(ROUND12_OUT)
+	cp $(ROUND12_OUT)/best.safetensors predictor/weights/destine_cpu2po.safetensors
+	cp $(ROUND12_OUT)/best.config.json predictor/weights/destine_cpu2po.config.json
 
 # Issue #13's size study (session 14): the cpu2 and mid presets from scratch
 # on the same data, recipe and seed, 3 epochs each, one thread each side by
