@@ -196,20 +196,22 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     }
     cfg.pedestrian_neighbors_on_roadway |= args.pedestrians_on_roadway;
     let recipe = TrainConfig::for_preset(&args.preset);
+    // A fine-tune's weights move less: a quarter of the rate unless told.
+    let default_factor = if args.init.is_some() { 0.25 } else { 1.0 };
+    let recipe = TrainConfig {
+        learning_rate: recipe.learning_rate * args.learning_rate_factor.unwrap_or(default_factor),
+        ..recipe
+    };
     let tc = if args.init.is_some() {
         // A fine-tune: the goals are already learned (no teacher forcing,
-        // no restart) and the weights move less (a quarter of the rate).
+        // no restart).
         TrainConfig {
             teacher_forcing_frac: 0.0,
             lr_restart_after_tf: false,
-            learning_rate: recipe.learning_rate * args.learning_rate_factor.unwrap_or(0.25),
             ..recipe
         }
     } else {
-        TrainConfig {
-            learning_rate: recipe.learning_rate * args.learning_rate_factor.unwrap_or(1.0),
-            ..recipe
-        }
+        recipe
     };
     let tc = TrainConfig {
         epochs: args.epochs,
