@@ -272,19 +272,10 @@ impl SuiteResult {
     }
 }
 
-/// `label` with every character but letters, digits, `.`, `_` and `-`
-/// replaced by `-`, for file names (`destine:ablation_a` -> `destine-ablation_a`).
+/// `label` made file-safe, `-` for every other character
+/// (`destine:ablation_a` -> `destine-ablation_a`).
 pub(crate) fn file_safe(label: &str) -> String {
-    label
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') {
-                c
-            } else {
-                '-'
-            }
-        })
-        .collect()
+    destine_sim::record::render::file_safe(label, '-')
 }
 
 /// Parse `I/N` (0-based I).

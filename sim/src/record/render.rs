@@ -208,14 +208,16 @@ fn person_geometry(
     }
 }
 
-/// A file name made of `s` (ASCII letters, digits, `-`, `_`, `.` kept).
-fn file_safe(s: &str) -> String {
+/// `s` with every character but ASCII letters, digits, `-`, `_` and `.`
+/// replaced by `replacement`, for file names
+/// (`file_safe("destine:a", '-')` is `destine-a`).
+pub fn file_safe(s: &str, replacement: char) -> String {
     s.chars()
         .map(|c| {
-            if c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.' {
+            if c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.') {
                 c
             } else {
-                '_'
+                replacement
             }
         })
         .collect()
@@ -235,7 +237,7 @@ pub fn render_worst_pngs(
         let file = dir.join(format!(
             "worst_{:02}_{}_step{}.png",
             i + 1,
-            file_safe(&case.agent),
+            file_safe(&case.agent, '_'),
             case.made_step
         ));
         render_case_png(contents, i + 1, case, g, &file)?;
@@ -343,7 +345,7 @@ pub fn render_ego_pngs(
     let mut files = Vec::new();
     for (m, g) in moments.iter().zip(geometry.chunks(2)) {
         let [ego_g, other_g] = g else { continue };
-        let file = dir.join(format!("{}.png", file_safe(&m.stem)));
+        let file = dir.join(format!("{}.png", file_safe(&m.stem, '_')));
         let header = [m.header[0].as_str(), m.header[1].as_str()];
         render_png(contents, ego_g, None, &[other_g], header, &file)?;
         files.push(file);
