@@ -42,6 +42,18 @@ fn destine(args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
+/// `destine train --train TRAIN.. --val VAL --out OUT EXTRA..`.
+fn train(train: &[&Path], val: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
+    let mut args = vec!["train".to_owned(), "--train".to_owned()];
+    args.extend(train.iter().map(|p| p.display().to_string()));
+    for (flag, path) in [("--val", val), ("--out", out)] {
+        args.push(flag.to_owned());
+        args.push(path.display().to_string());
+    }
+    args.extend(extra.iter().map(|s| (*s).to_owned()));
+    destine(&args.iter().map(String::as_str).collect::<Vec<_>>())
+}
+
 fn eval_json(args: &[&str], json: &Path) -> Value {
     let mut all = vec!["eval"];
     all.extend_from_slice(args);
@@ -159,24 +171,9 @@ fn train_cli_on_two_folders_streamed_or_in_memory_alike() {
     av2_dataset(&b);
     let run = |out: &str, extra: &[&str]| {
         let out = tmp.path().join(out);
-        let mut args = vec![
-            "train",
-            "--train",
-            a.to_str().unwrap(),
-            b.to_str().unwrap(),
-            "--val",
-            a.to_str().unwrap(),
-            "--preset",
-            "cpu2",
-            "--epochs",
-            "1",
-            "--batch-size",
-            "1",
-            "--out",
-            out.to_str().unwrap(),
-        ];
+        let mut args = vec!["--preset", "cpu2", "--epochs", "1", "--batch-size", "1"];
         args.extend_from_slice(extra);
-        let o = destine(&args);
+        let o = train(&[&a, &b], &a, &out, &args);
         let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
         assert!(o.status.success(), "{stderr}");
         assert!(stderr.contains("on 2 samples, validating on 1"), "{stderr}");
@@ -194,16 +191,7 @@ fn train_cli_on_two_folders_streamed_or_in_memory_alike() {
     assert_eq!(streamed, in_memory);
     let empty = tmp.path().join("empty");
     std::fs::create_dir_all(&empty).unwrap();
-    let o = destine(&[
-        "train",
-        "--train",
-        a.to_str().unwrap(),
-        empty.to_str().unwrap(),
-        "--val",
-        a.to_str().unwrap(),
-        "--out",
-        tmp.path().join("x").to_str().unwrap(),
-    ]);
+    let o = train(&[&a, &empty], &a, &tmp.path().join("x"), &[]);
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success());
     assert!(
@@ -221,23 +209,21 @@ fn train_learning_rate_factor_scales_the_schedule() {
     av2_dataset(&data);
     let first_rate = |name: &str, factor: &str| {
         let out = tmp.path().join(name);
-        let o = destine(&[
-            "train",
-            "--train",
-            data.to_str().unwrap(),
-            "--val",
-            data.to_str().unwrap(),
-            "--preset",
-            "cpu2",
-            "--epochs",
-            "2",
-            "--batch-size",
-            "1",
-            "--learning-rate-factor",
-            factor,
-            "--out",
-            out.to_str().unwrap(),
-        ]);
+        let o = train(
+            &[&data],
+            &data,
+            &out,
+            &[
+                "--preset",
+                "cpu2",
+                "--epochs",
+                "2",
+                "--batch-size",
+                "1",
+                "--learning-rate-factor",
+                factor,
+            ],
+        );
         let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
         if !o.status.success() {
             return Err(stderr);
