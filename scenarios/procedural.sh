@@ -2,7 +2,8 @@
 # Generates the procedural scenario library (issue #13): 32 networks p01..p32
 # (and the people networks p33..p41 of issue #16, and the training-only
 # networks p42..p76 of session 21, p77..p124 of session 22 and p125..p220
-# of session 23, and the car-following variants p221..p241 of session 24)
+# of session 23, the car-following variants p221..p241 of session 24 and
+# the fast networks p242..p257 of session 28)
 # of five families -- netgenerate grids, spiders (radial cities) and random
 # networks, hand-laid roundabouts and arterials (plain .nod/.edg written by
 # python and converted by netconvert) -- each with seed-dependent flow demand
@@ -2275,6 +2276,138 @@ build_p240_cf_rbt_6arm() {
 # the same way, for suite train_late6.
 build_p241_cf_cologne8() {
     cf_variant_resco cologne8
+}
+
+# p242..p257 (session 28): sixteen fast networks for training only (suite
+# train_fast1). Roads at 70-100 km/h with 2-3 lanes were 18 of the ~240
+# training networks; here are more of them, of the spider, grid and random
+# families, with priority junctions, fixed-time and actuated signals, and
+# the sublane model on four.
+
+build_p242_spider_fast_a4() {
+    netgen 242 --spider --spider.arm-number 4 --spider.circle-number 4 --spider.space-radius 220 \
+        --spider.attach-length 200 --default.lanenumber 2 --default.speed 22.22 \
+        --default-junction-type priority --tls.guess true --tls.guess.threshold 50
+    vtypes suburb
+    flows 342 1.1 60 --fringe-factor 5 --min-distance 600
+    finish 0 "large radial city: 4 arms x 4 rings 220 m apart, 2 lanes at 80 km/h, priority junctions (signals guessed), cars, trucks, motorcycles"
+}
+build_p243_spider_fast_a6() {
+    netgen 243 --spider --spider.arm-number 6 --spider.circle-number 4 --spider.space-radius 180 \
+        --spider.omit-center true --spider.attach-length 200 --default.lanenumber 2 --default.speed 22.22 \
+        --default-junction-type priority
+    vtypes light
+    flows 343 1.0 60 --fringe-factor 5 --min-distance 600
+    finish 0 "large radial city: 6 arms x 4 rings 180 m apart without a centre, 2 lanes at 80 km/h, priority junctions, cars, trucks, motorcycles"
+}
+build_p244_spider_fast_a7() {
+    netgen 244 --spider --spider.arm-number 7 --spider.circle-number 3 --spider.space-radius 240 \
+        --spider.omit-center true --spider.attach-length 220 --default.lanenumber 2 --default.speed 25.00 \
+        --default-junction-type priority
+    vtypes suburb
+    flows 344 1.2 60 --fringe-factor 5 --min-distance 700
+    finish 0 "large radial city: 7 arms x 3 rings 240 m apart without a centre, 2 lanes at 90 km/h, priority junctions, cars, trucks, motorcycles"
+}
+build_p245_spider_fast_3lane() {
+    netgen 245 --spider --spider.arm-number 5 --spider.circle-number 4 --spider.space-radius 260 \
+        --spider.attach-length 220 --default.lanenumber 3 --default.speed 22.22 "${ACT[@]}" --tls.set A1 \
+        --turn-lanes 1 --turn-lanes.length 70
+    vtypes heavy
+    flows 345 0.9 60 --fringe-factor 5 --min-distance 700
+    finish 0 "large radial city: 5 arms x 4 rings 260 m apart, actuated signals, 3 lanes + 70 m left-turn lanes at 80 km/h, heavy vehicles"
+}
+build_p246_spider_fast_a8() {
+    netgen 246 --spider --spider.arm-number 8 --spider.circle-number 3 --spider.space-radius 200 \
+        --spider.attach-length 200 --default.lanenumber 2 --default.speed 19.44 "${TLS[@]}"
+    vtypes light
+    flows 346 1.0 60 --fringe-factor 5 --min-distance 600
+    finish 0 "radial city: 8 arms x 3 rings 200 m apart, fixed-time signals, 2 lanes at 70 km/h, cars, trucks, motorcycles"
+}
+build_p247_spider_fast_rings6() {
+    netgen 247 --spider --spider.arm-number 4 --spider.circle-number 6 --spider.space-radius 150 \
+        --spider.attach-length 200 --default.lanenumber 2 --default.speed 22.22 \
+        --default-junction-type priority
+    vtypes suburb
+    flows 347 1.1 60 --fringe-factor 5 --min-distance 600
+    finish 1 "radial city: 4 arms x 6 rings 150 m apart, 2 lanes at 80 km/h, priority junctions, cars, trucks, motorcycles"
+}
+build_p248_spider_express() {
+    netgen 248 --spider --spider.arm-number 6 --spider.circle-number 3 --spider.space-radius 300 \
+        --spider.omit-center true --spider.attach-length 250 --default.lanenumber 3 --default.speed 27.78 \
+        --default-junction-type priority
+    vtypes suburb
+    flows 348 1.0 60 --fringe-factor 5 --min-distance 800
+    finish 0 "express radial city: 6 arms x 3 rings 300 m apart without a centre, 3 lanes at 100 km/h, priority junctions, cars, trucks, motorcycles"
+}
+build_p249_spider_fast_mixed() {
+    netgen 249 --spider --spider.arm-number 5 --spider.circle-number 4 --spider.space-radius 220 \
+        --spider.omit-center true --spider.attach-length 200 --default.lanenumber 2 --default.speed 25.00 \
+        --default-junction-type priority
+    vtypes full
+    flows 349 1.0 60 --fringe-factor 5 --min-distance 600
+    finish 0 "large radial city: 5 arms x 4 rings 220 m apart without a centre, 2 lanes at 90 km/h, priority junctions, every vehicle class"
+}
+build_p250_grid_fast3() {
+    netgen 250 --grid --grid.number 5 --grid.length 300 --grid.attach-length 200 \
+        --default.lanenumber 2 --default.speed 25.00 --default-junction-type priority
+    vtypes suburb
+    flows 350 1.1 60 --fringe-factor 6 --min-distance 600
+    finish 0 "suburban 5x5 grid, 300 m blocks, 2 lanes at 90 km/h, priority junctions, cars, trucks, motorcycles"
+}
+build_p251_grid_fast_act() {
+    netgen 251 --grid --grid.number 4 --grid.length 350 --grid.attach-length 200 \
+        --default.lanenumber 3 --default.speed 22.22 "${ACT[@]}" --turn-lanes 1 --turn-lanes.length 70
+    vtypes heavy
+    flows 351 0.9 60 --fringe-factor 6 --min-distance 700
+    finish 0 "4x4 grid, 350 m blocks, actuated signals, 3 lanes + 70 m left-turn lanes at 80 km/h, heavy vehicles"
+}
+build_p252_grid_fast_perturb() {
+    netgen 252 --grid --grid.number 5 --grid.length 250 --grid.attach-length 200 \
+        --perturb-x "normc(0,25,-50,50)" --perturb-y "normc(0,25,-50,50)" \
+        --default.lanenumber 2 --default.speed 22.22 --default-junction-type priority
+    vtypes light
+    flows 352 1.1 60 --fringe-factor 6 --min-distance 600
+    finish 1 "irregular 5x5 grid (junctions shifted up to 50 m at random), 250 m blocks, 2 lanes at 80 km/h, priority junctions, cars, trucks, motorcycles"
+}
+build_p253_rand_fast3() {
+    netgen 253 --rand --rand.iterations 50 --rand.bidi-probability 1 \
+        --rand.min-distance 200 --rand.max-distance 350 --rand.min-angle 40 --rand.connectivity 0.95 \
+        --default.lanenumber 2 --default.speed 22.22 --default-junction-type priority
+    vtypes suburb
+    flows 353 1.1 60 --fringe-factor 3 --min-distance 600
+    finish 0 "fast random network (50 iterations, 200-350 m edges), 2 lanes at 80 km/h, priority junctions, cars, trucks, motorcycles"
+}
+build_p254_rand_fast_3lane() {
+    netgen 254 --rand --rand.iterations 35 --rand.bidi-probability 1 \
+        --rand.min-distance 250 --rand.max-distance 450 --rand.min-angle 45 --rand.connectivity 0.95 \
+        --default.lanenumber 3 --default.speed 25.00 "${ACT[@]}"
+    vtypes heavy
+    flows 354 0.9 60 --fringe-factor 3 --min-distance 700
+    finish 0 "sparse fast random network (35 iterations, 250-450 m edges), 3 lanes at 90 km/h, actuated signals, heavy vehicles"
+}
+build_p255_rand_fast_lanes() {
+    netgen 255 --rand --rand.iterations 40 --rand.bidi-probability 1 \
+        --rand.min-distance 220 --rand.max-distance 400 --rand.min-angle 40 --rand.connectivity 0.95 \
+        --random-lanenumber true --default.lanenumber 3 --default.speed 27.78 --default-junction-type priority
+    vtypes suburb
+    flows 355 1.0 60 --fringe-factor 3 --min-distance 700
+    finish 0 "fast random network (40 iterations, 220-400 m edges), 1-3 lanes at 100 km/h, priority junctions, cars, trucks, motorcycles"
+}
+build_p256_rand_fast_tls() {
+    netgen 256 --rand --rand.iterations 45 --rand.bidi-probability 1 \
+        --rand.min-distance 180 --rand.max-distance 320 --rand.min-angle 40 --rand.connectivity 0.95 \
+        --default.lanenumber 2 --default.speed 19.44 "${TLS[@]}" --turn-lanes 1 --turn-lanes.length 50
+    vtypes light
+    flows 356 1.0 60 --fringe-factor 3 --min-distance 600
+    finish 1 "random network (45 iterations, 180-320 m edges), fixed-time signals, 2 lanes + 50 m left-turn lanes at 70 km/h, cars, trucks, motorcycles"
+}
+build_p257_rand_fast_sublane() {
+    netgen 257 --rand --rand.iterations 40 --rand.bidi-probability 1 \
+        --rand.min-distance 200 --rand.max-distance 400 --rand.min-angle 40 --rand.connectivity 0.95 \
+        --default.lanenumber 2 --default.speed 22.22 --default-junction-type priority --tls.guess true
+    vtypes suburb
+    flows 357 1.2 60 --fringe-factor 3 --min-distance 600
+    finish 1 "fast random network (40 iterations, 200-400 m edges), 2 lanes at 80 km/h, priority junctions (signals guessed), cars, trucks, motorcycles"
 }
 
 ALL=()

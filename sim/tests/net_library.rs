@@ -174,7 +174,8 @@ fn cf_source<'a>(script: &'a str, n: &str) -> &'a str {
 
 /// Issue #13's split: whole networks apart in train_big (with train_more ..
 /// train_more11, the later-hour RESCO runs of train_late .. train_late5 and
-/// the car-following variants of train_cf1)
+/// the car-following variants of train_cf1 and the fast networks of
+/// train_fast1)
 /// / val_big / test_big, RESCO ingolstadt* (and cologne1/3,
 /// parts of cologne8) in none of them, and the held-out closed-loop suite
 /// free of anything trained or selected on. Every procedural network named
@@ -191,7 +192,8 @@ fn the_big_suites_split_whole_networks_and_hold_out_ingolstadt() {
     // train_more, train_more2 (session 21), train_more3..train_more5,
     // train_late and train_late2 (session 22), train_more6..train_more11,
     // train_late3 and train_late4 (session 23), train_late5, train_late6 and
-    // train_cf1 (session 24) only add training networks.
+    // train_cf1 (session 24) and train_fast1 (session 28) only add training
+    // networks.
     let more: BTreeSet<String> = [
         "train_more",
         "train_more2",
@@ -211,11 +213,12 @@ fn the_big_suites_split_whole_networks_and_hold_out_ingolstadt() {
         "train_late5",
         "train_late6",
         "train_cf1",
+        "train_fast1",
     ]
     .into_iter()
     .flat_map(suite_networks)
     .collect();
-    assert!(more.len() >= 197, "{more:?}");
+    assert!(more.len() >= 213, "{more:?}");
     let resco_late: BTreeSet<String> = [
         "train_late",
         "train_late2",
