@@ -385,6 +385,30 @@ train-r12: train-r11
 	cp $(ROUND12_OUT)/best.safetensors predictor/weights/destine_cpu2po.safetensors
 	cp $(ROUND12_OUT)/best.config.json predictor/weights/destine_cpu2po.config.json
 
+# Session 28: round 13, 1 more epoch from round 12 on the same data at x0.5
+# (runs/cpu2pq, seed 173) and x0.75 (runs/cpu2pr, seed 179) side by side;
+# val K=6 0.359 -> 0.352 both, round 13b (cpu2pr) by the fourth digit.
+ROUND13_OUT ?= runs/cpu2pq
+ROUND13B_OUT ?= runs/cpu2pr
+train-r13: train-r12
+	$(MORE_TRAIN) --train $(ROUND8_DIRS) --init $(ROUND12_OUT)/best.safetensors --epochs 1 --seed 173 \
+	  --learning-rate-factor 0.5 --out $(ROUND13_OUT)
+	$(MORE_TRAIN) --train $(ROUND8_DIRS) --init $(ROUND12_OUT)/best.safetensors --epochs 1 --seed 179 \
+	  --learning-rate-factor 0.75 --out $(ROUND13B_OUT)
+
+# Session 28: round 14, 1 more epoch from round 13b at x0.75 (runs/cpu2pt,
+# seed 181; val K=6 0.352 -> 0.346) and at x1 (runs/cpu2pu, seed 191;
+# 0.348), side by side: the default destine_cpu2pt.
+ROUND14_OUT ?= runs/cpu2pt
+ROUND14B_OUT ?= runs/cpu2pu
+train-r14: train-r13
+	$(MORE_TRAIN) --train $(ROUND8_DIRS) --init $(ROUND13B_OUT)/best.safetensors --epochs 1 --seed 181 \
+	  --learning-rate-factor 0.75 --out $(ROUND14_OUT)
+	$(MORE_TRAIN) --train $(ROUND8_DIRS) --init $(ROUND13B_OUT)/best.safetensors --epochs 1 --seed 191 \
+	  --learning-rate-factor 1 --out $(ROUND14B_OUT)
+	cp $(ROUND14_OUT)/best.safetensors predictor/weights/destine_cpu2pt.safetensors
+	cp $(ROUND14_OUT)/best.config.json predictor/weights/destine_cpu2pt.config.json
+
 # Issue #13's size study (session 14): the cpu2 and mid presets from scratch
 # on the same data, recipe and seed, 3 epochs each, one thread each side by
 # side; then both scored on the validation and test splits.
