@@ -156,6 +156,31 @@ fn hidden_people_are_simulated_but_neither_predicted_nor_scored() {
     assert!(err.contains("walker is not an agent kind"), "{err}");
 }
 
+/// `a` and `b` have the same shape and keys, the same strings, and numbers
+/// equal within 1e-6 relative (or 1e-9 absolute); `path` names the field.
+fn assert_json_close(a: &Value, b: &Value, path: &str) {
+    match (a, b) {
+        (Value::Object(x), Value::Object(y)) => {
+            assert_eq!(
+                x.keys().collect::<Vec<_>>(),
+                y.keys().collect::<Vec<_>>(),
+                "{path}"
+            );
+            for (k, v) in x {
+                assert_json_close(v, &y[k], &format!("{path}.{k}"));
+            }
+        }
+        (Value::Number(x), Value::Number(y)) => {
+            let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+            assert!(
+                (x - y).abs() <= 1e-9_f64.max(1e-6 * x.abs().max(y.abs())),
+                "{path}: {x} against {y}"
+            );
+        }
+        _ => assert_eq!(a, b, "{path}"),
+    }
+}
+
 /// DESTINE with every pedestrian out of the vehicles' reach
 /// (`--pedestrian-neighbor-radius-m 0.1`) predicts the vehicles exactly as
 /// with the people hidden from its scene: the people change a vehicle's
@@ -181,7 +206,9 @@ fn vehicles_with_people_out_of_reach_are_predicted_as_without_them() {
     );
     let vehicles = |s: &Value| s["by_class"]["vehicle"].clone();
     assert!(vehicles(&hidden)["k6"]["count"].as_u64().unwrap() > 50);
-    assert_eq!(vehicles(&out_of_reach), vehicles(&hidden));
+    // Equal to float rounding: the people still fill the batch, and a
+    // batch of another size may sum in another order (~1e-7 m).
+    assert_json_close(&vehicles(&out_of_reach), &vehicles(&hidden), "");
     // With the people in reach, they do change the vehicles' predictions.
     assert_ne!(vehicles(&seen), vehicles(&hidden));
 
