@@ -409,6 +409,23 @@ train-r14: train-r13
 	cp $(ROUND14_OUT)/best.safetensors predictor/weights/destine_cpu2pt.safetensors
 	cp $(ROUND14_OUT)/best.config.json predictor/weights/destine_cpu2pt.config.json
 
+# Session 29: round 15, 1 epoch from round 14 with the sixteen fast training
+# networks of train_fast1 added (63,918 windows), at x0.75 (runs/cpu2pw,
+# seed 197) and x0.5 (runs/cpu2px, seed 199) side by side. The fast
+# validation networks of val_fast are harvested too: `destine eval --data
+# $(DATA)/val_fast` joins the trainer's val in choosing (val_big has no lane
+# faster than 50 km/h).
+ROUND15_DIRS = $(ROUND8_DIRS) $(DATA)/train_fast1
+ROUND15_OUT ?= runs/cpu2pw
+ROUND15B_OUT ?= runs/cpu2px
+train-r15: train-r14
+	scenarios/procedural.sh
+	$(call harvest_suites,train_fast1 val_fast)
+	$(MORE_TRAIN) --train $(ROUND15_DIRS) --init $(ROUND14_OUT)/best.safetensors --epochs 1 --seed 197 \
+	  --learning-rate-factor 0.75 --out $(ROUND15_OUT)
+	$(MORE_TRAIN) --train $(ROUND15_DIRS) --init $(ROUND14_OUT)/best.safetensors --epochs 1 --seed 199 \
+	  --learning-rate-factor 0.5 --out $(ROUND15B_OUT)
+
 # Issue #13's size study (session 14): the cpu2 and mid presets from scratch
 # on the same data, recipe and seed, 3 epochs each, one thread each side by
 # side; then both scored on the validation and test splits.

@@ -3,7 +3,8 @@
 # (and the people networks p33..p41 of issue #16, and the training-only
 # networks p42..p76 of session 21, p77..p124 of session 22 and p125..p220
 # of session 23, the car-following variants p221..p241 of session 24 and
-# the fast networks p242..p257 of session 28)
+# the fast networks p242..p257 of session 28 and the fast validation
+# networks p258..p260 of session 29)
 # of five families -- netgenerate grids, spiders (radial cities) and random
 # networks, hand-laid roundabouts and arterials (plain .nod/.edg written by
 # python and converted by netconvert) -- each with seed-dependent flow demand
@@ -2408,6 +2409,35 @@ build_p257_rand_fast_sublane() {
     vtypes suburb
     flows 357 1.2 60 --fringe-factor 3 --min-distance 600
     finish 1 "fast random network (40 iterations, 200-400 m edges), 2 lanes at 80 km/h, priority junctions (signals guessed), cars, trucks, motorcycles"
+}
+
+# p258..p260 (session 29): three fast networks for validation only (suite
+# val_fast). The validation networks of val_big have no lane faster than
+# 50 km/h, so selection on them could not see fast roads. These are new
+# networks of the spider, grid and random families; none is test's p16.
+
+build_p258_val_spider_fast() {
+    netgen 258 --spider --spider.arm-number 6 --spider.circle-number 4 --spider.space-radius 210 \
+        --spider.attach-length 200 --default.lanenumber 2 --default.speed 22.22 \
+        --default-junction-type priority --tls.guess true --tls.guess.threshold 50
+    vtypes suburb
+    flows 358 1.0 60 --fringe-factor 5 --min-distance 600
+    finish 0 "large radial city: 6 arms x 4 rings 210 m apart, 2 lanes at 80 km/h, priority junctions (signals guessed), cars, trucks, motorcycles"
+}
+build_p259_val_grid_fast() {
+    netgen 259 --grid --grid.number 4 --grid.length 280 --grid.attach-length 200 \
+        --default.lanenumber 2 --default.speed 22.22 --default-junction-type priority
+    vtypes light
+    flows 359 1.1 60 --fringe-factor 6 --min-distance 600
+    finish 0 "4x4 grid, 280 m blocks, 2 lanes at 80 km/h, priority junctions, cars, trucks, motorcycles"
+}
+build_p260_val_rand_fast() {
+    netgen 260 --rand --rand.iterations 45 --rand.bidi-probability 1 \
+        --rand.min-distance 200 --rand.max-distance 380 --rand.min-angle 40 --rand.connectivity 0.95 \
+        --default.lanenumber 2 --default.speed 25.00 --default-junction-type priority --tls.guess true
+    vtypes suburb
+    flows 360 1.1 60 --fringe-factor 3 --min-distance 600
+    finish 0 "fast random network (45 iterations, 200-380 m edges), 2 lanes at 90 km/h, priority junctions (signals guessed), cars, trucks, motorcycles"
 }
 
 ALL=()

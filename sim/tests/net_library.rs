@@ -176,17 +176,22 @@ fn cf_source<'a>(script: &'a str, n: &str) -> &'a str {
 /// train_more11, the later-hour RESCO runs of train_late .. train_late5 and
 /// the car-following variants of train_cf1 and the fast networks of
 /// train_fast1)
-/// / val_big / test_big, RESCO ingolstadt* (and cologne1/3,
+/// / val_big (with the fast networks of val_fast) / test_big, RESCO ingolstadt* (and cologne1/3,
 /// parts of cologne8) in none of them, and the held-out closed-loop suite
 /// free of anything trained or selected on. Every procedural network named
 /// is one procedural.sh builds.
 #[test]
 fn the_big_suites_split_whole_networks_and_hold_out_ingolstadt() {
-    let (train, val, test) = (
+    let (train, val_big, test) = (
         suite_networks("train_big"),
         suite_networks("val_big"),
         suite_networks("test_big"),
     );
+    // val_fast (session 29) only adds validation networks.
+    let val_fast = suite_networks("val_fast");
+    assert_eq!(val_fast.len(), 3, "{val_fast:?}");
+    assert!(val_big.is_disjoint(&val_fast));
+    let val: BTreeSet<String> = val_big.union(&val_fast).cloned().collect();
     let heldout = suite_networks("heldout");
     assert!(train.len() >= 30 && val.len() >= 4 && test.len() >= 4);
     // train_more, train_more2 (session 21), train_more3..train_more5,
