@@ -411,7 +411,8 @@ train-r14: train-r13
 
 # Session 29: round 15, 1 epoch from round 14 with the sixteen fast training
 # networks of train_fast1 added (63,918 windows), at x0.75 (runs/cpu2pw,
-# seed 197) and x0.5 (runs/cpu2px, seed 199) side by side. The fast
+# seed 197; val K=6 0.346 -> 0.342, the default destine_cpu2pw) and x0.5
+# (runs/cpu2px, seed 199; 0.343) side by side. The fast
 # validation networks of val_fast are harvested too: `destine eval --data
 # $(DATA)/val_fast` joins the trainer's val in choosing (val_big has no lane
 # faster than 50 km/h).
@@ -425,6 +426,8 @@ train-r15: train-r14
 	  --learning-rate-factor 0.75 --out $(ROUND15_OUT)
 	$(MORE_TRAIN) --train $(ROUND15_DIRS) --init $(ROUND14_OUT)/best.safetensors --epochs 1 --seed 199 \
 	  --learning-rate-factor 0.5 --out $(ROUND15B_OUT)
+	cp $(ROUND15_OUT)/best.safetensors predictor/weights/destine_cpu2pw.safetensors
+	cp $(ROUND15_OUT)/best.config.json predictor/weights/destine_cpu2pw.config.json
 
 # Issue #13's size study (session 14): the cpu2 and mid presets from scratch
 # on the same data, recipe and seed, 3 epochs each, one thread each side by

@@ -16,7 +16,7 @@ pub fn default_weights() -> PathBuf {
     match std::env::var_os("DESTINE_WEIGHTS") {
         Some(p) => PathBuf::from(p),
         None => Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("predictor/weights/destine_cpu2pt.safetensors"),
+            .join("predictor/weights/destine_cpu2pw.safetensors"),
     }
 }
 

@@ -392,7 +392,7 @@ fn sha256_of(path: &Path) -> String {
 #[test]
 fn summaries_and_recordings_say_what_predicted() {
     let dir = tempfile::tempdir().unwrap();
-    let weights = root().join("predictor/weights/destine_cpu2pt.safetensors");
+    let weights = root().join("predictor/weights/destine_cpu2pw.safetensors");
     let rrd = dir.path().join("d.rrd");
     let summary = dir.path().join("d.json");
     let args = |rrd: &Path, summary: &Path| {
@@ -417,7 +417,7 @@ fn summaries_and_recordings_say_what_predicted() {
     assert!(info["weights"]
         .as_str()
         .unwrap()
-        .ends_with("destine_cpu2pt.safetensors"));
+        .ends_with("destine_cpu2pw.safetensors"));
     assert_eq!(info["pedestrian_neighbor_radius_m"], 10.0);
     assert_eq!(info["pedestrian_neighbors_on_roadway"], true);
     assert!(info["parameters"].as_u64().unwrap() > 10_000, "{info}");
@@ -722,7 +722,7 @@ fn a_failed_run_leaves_the_rest_of_the_harvest() {
 /// machine it measured.
 #[test]
 fn bench_loop_times_a_recorded_run_of_a_predictor_named_by_path() {
-    let name = "destine:predictor/weights/destine_cpu2pt.safetensors";
+    let name = "destine:predictor/weights/destine_cpu2pw.safetensors";
     let out = run(&[
         "bench",
         "loop",

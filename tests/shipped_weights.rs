@@ -1,4 +1,4 @@
-//! The shipped DESTINE weights. `destine_cpu2pt.safetensors` (the default of
+//! The shipped DESTINE weights. `destine_cpu2pw.safetensors` (the default of
 //! `--predictor destine`: `destine_cpu2.safetensors` of issue #13, trained on
 //! the procedural and RESCO networks, fine-tuned with people, shown the
 //! crossings, fine-tuned where cars meet people, then with vehicles seeing
@@ -9,9 +9,9 @@
 //! on the roadway (`destine_cpu2pfr`), then trained with more networks,
 //! `destine_cpu2pfx`, more again, `destine_cpu2pfz`, more again,
 //! `destine_cpu2pg`, then with more real demand and other car-following
-//! models, `destine_cpu2pi`, and seven more epochs on that data,
+//! models, `destine_cpu2pi`, seven more epochs on that data,
 //! `destine_cpu2pj`, `destine_cpu2pl`, `destine_cpu2pmb`, `destine_cpu2po`
-//! and `destine_cpu2pt`):
+//! and `destine_cpu2pt`, and one with more fast networks, `destine_cpu2pw`):
 //! it loads under the cpu2 preset with crossings, that
 //! radius, the lights and the roadway switch, it is not the random
 //! initialization, and
@@ -108,6 +108,7 @@ fn shipped_weights_load_and_are_trained() {
     trained(&shipped("destine_cpu2pmb.safetensors"), &roadway);
     trained(&shipped("destine_cpu2po.safetensors"), &roadway);
     trained(&shipped("destine_cpu2pt.safetensors"), &roadway);
+    trained(&shipped("destine_cpu2pw.safetensors"), &roadway);
 }
 
 /// `weights` load under `config`, differ from the random initialization and
@@ -223,7 +224,7 @@ fn the_older_cpu_weights_beat_constant_velocity_on_held_out_windows() {
 /// velocity's, fewer misses than physics6.
 #[test]
 fn the_default_cpu2_weights_beat_physics6_on_held_out_windows() {
-    shipped("destine_cpu2pt.safetensors");
+    shipped("destine_cpu2pw.safetensors");
     let (tmp, data) = held_out_windows();
     let cv = eval(tmp.path(), &data, "cv", &[]);
     let physics = eval(tmp.path(), &data, "physics6", &[]);
