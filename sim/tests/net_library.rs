@@ -176,9 +176,9 @@ fn cf_source<'a>(script: &'a str, n: &str) -> &'a str {
 /// train_more11, the later-hour RESCO runs of train_late .. train_late5 and
 /// the car-following variants of train_cf1 and the fast networks of
 /// train_fast1) / val_big (with the fast networks of val_fast) / test_big,
-/// RESCO ingolstadt* (and cologne1/3, parts of cologne8) in none of them, and the held-out closed-loop suite
-/// free of anything trained or selected on. Every procedural network named
-/// is one procedural.sh builds.
+/// RESCO ingolstadt* (and cologne1/3, parts of cologne8) in none of them,
+/// and the held-out closed-loop suite free of anything trained or selected
+/// on. Every procedural network named is one procedural.sh builds.
 #[test]
 fn the_big_suites_split_whole_networks_and_hold_out_ingolstadt() {
     let (train, val_big, test) = (
